@@ -1,0 +1,1 @@
+"""Robot, reference and topology processes (filled in by the distributed-swarm work)."""

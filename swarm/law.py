@@ -1,0 +1,237 @@
+"""The paper's control law as pure array functions: no I/O, numpy and the standard library only.
+
+Everything here is written once and called two ways: by the in-process simulator over all robots at once, and by
+each robot process for itself alone (a one-column state and the messages of its neighbours). Arrays have one
+column per robot; graph sums run over directed edge lists in CSR form (`Neighbourhood`), never dense m x m
+matrices.
+
+Equation numbers refer to Dong, Ben Ghalia, Farrell, *Distributed Control of Multiple Wheeled Mobile Robots*, with
+the misprints corrected as in `shared/paper/READING-NOTES.md`:
+
+* (21), (22): the `a_j (...)` term inside `sign()` has a plus sign, as in the stacked form (23);
+* (30) defines `u_2j`, and its term is `k3 u̇1j z3j` (it cancels the same term of (10));
+* `u̇1j` is computed analytically (differentiating (29), with `dû1j/dt` from (20) and (21)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Rows of a robot state array (shape (N_STATE, n), one column per robot). The first N_EXCHANGED rows are exactly
+# what a neighbour needs from a robot each step, in this order (see `neighbour_sums`).
+ZETA1, ZHAT1, ZHAT2, UHAT1_PREV, ZHAT3, X, Y, THETA = range(8)
+N_STATE = 8
+N_EXCHANGED = 4
+STATE_FIELDS = ("zeta1", "zhat1", "zhat2", "uhat1_prev", "zhat3", "x_m", "y_m", "theta_rad")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Control gains of Lemma 4 and Theorem 1 (the paper's simulation uses 2.0 for each)."""
+
+    k1: float = 2.0  # heading tracking, eq. (29)
+    k2: float = 2.0  # z2 tracking, eq. (30)
+    k3: float = 2.0  # change of variables, eq. (8)
+    rho1: float = 2.0  # sliding gain of the zeta1 estimator, eq. (21); Remark 2: rho1 >= max |theta0''|
+    rho2: float = 2.0  # sliding gain of the zhat2 estimator, eq. (22); Remark 2: rho2 >= max |z20'|
+    boundary_layer: float = 0.0  # 0: exact sign(); > 0: sat(s / boundary_layer)
+
+
+@dataclass(frozen=True, eq=False)
+class Neighbourhood:
+    """Who each robot listens to, as CSR rows: robot j's neighbours are `src[indptr[j]:indptr[j+1]]`.
+
+    `src` indexes whatever array the neighbour values are gathered from: all robots in the simulator, the stacked
+    neighbour messages in a robot process. `weight` holds b_ji per directed edge, `degree` the row sums of B.
+    """
+
+    indptr: np.ndarray  # (n + 1,) int64
+    src: np.ndarray  # (E,) int64
+    weight: np.ndarray  # (E,) float64, b_ji > 0
+    degree: np.ndarray  # (n,) float64, sum_i b_ji
+
+    @property
+    def n(self) -> int:
+        return len(self.indptr) - 1
+
+    @classmethod
+    def from_edges(cls, n: int, i: np.ndarray, j: np.ndarray, w: np.ndarray) -> Neighbourhood:
+        """Undirected weighted edges (i, j, w) between robot indices 0..n-1 -> both directions, rows sorted by
+        destination then source, so that every robot sums its neighbours in ascending robot order."""
+        i = np.asarray(i, dtype=np.int64)
+        j = np.asarray(j, dtype=np.int64)
+        w = np.asarray(w, dtype=np.float64)
+        dst = np.concatenate([i, j])
+        src = np.concatenate([j, i])
+        ww = np.concatenate([w, w])
+        order = np.lexsort((src, dst))
+        dst, src, ww = dst[order], src[order], ww[order]
+        counts = np.bincount(dst, minlength=n)
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        degree = np.bincount(dst, weights=ww, minlength=n).astype(np.float64)
+        return cls(indptr=indptr, src=src, weight=ww, degree=degree)
+
+    @classmethod
+    def single(cls, weights) -> Neighbourhood:
+        """One robot whose neighbours are the columns of its stacked neighbour values, in that order."""
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        return cls(
+            indptr=np.array([0, len(w)], dtype=np.int64),
+            src=np.arange(len(w), dtype=np.int64),
+            weight=w,
+            degree=np.array([w.sum()]) if len(w) else np.zeros(1),
+        )
+
+
+def neighbour_sums(nb: Neighbourhood, values: np.ndarray) -> np.ndarray:
+    """sum_{i in N_j} b_ji * values_i for every robot j: (q, E) edge values -> (q, n).
+
+    The multiply happens per edge before the sum, and each segment is reduced by the same numpy call whichever
+    way the law is called, so a robot process and the simulator get bit-identical sums.
+    """
+    q = values.shape[0]
+    n = nb.n
+    if len(nb.src) == 0:
+        return np.zeros((q, n))
+    weighted = values * nb.weight
+    starts = nb.indptr[:-1]
+    empty = starts == nb.indptr[1:]
+    if not empty.any():
+        return np.add.reduceat(weighted, starts, axis=1)
+    out = np.add.reduceat(weighted, np.minimum(starts, len(nb.src) - 1), axis=1)
+    out[:, empty] = 0.0
+    return out
+
+
+def sgn(s: np.ndarray, boundary_layer: float) -> np.ndarray:
+    """sign(s) of eqs. (21)-(22), or sat(s / boundary_layer) when a boundary layer is set."""
+    if boundary_layer > 0.0:
+        return np.clip(s / boundary_layer, -1.0, 1.0)
+    return np.sign(s)
+
+
+def body_frame(ex, ey, cos_t, sin_t):
+    """Position error (ex, ey) = (x - p_x, y - p_y) in the robot frame: the `(.) cos + (.) sin` and
+    `(.) sin - (.) cos` combinations of eq. (8). Returns (along, z3)."""
+    return ex * cos_t + ey * sin_t, ex * sin_t - ey * cos_t
+
+
+def change_of_variables(x, y, theta, px, py, omega, v, k3):
+    """Eq. (8): (x, y, theta, omega, v) -> (z1, z2, z3, u1, u2)."""
+    along, z3 = body_frame(x - px, y - py, np.cos(theta), np.sin(theta))
+    u1 = omega
+    z2 = along + k3 * u1 * z3
+    u2 = v - u1 * z3
+    return theta, z2, z3, u1, u2
+
+
+def transformed_rates(z2, z3, u1, u2, du1, k3):
+    """Eqs. (9)-(11): time derivatives of (z1, z2, z3) of the transformed model."""
+    dz1 = u1
+    dz2 = u2 + k3 * du1 * z3 + k3 * u1**2 * z2 - k3**2 * u1**3 * z3
+    dz3 = -k3 * u1**2 * z3 + u1 * z2
+    return dz1, dz2, dz3
+
+
+def reference_z20(x0, y0, theta0, omega0, k3):
+    """z20 of eq. (8) for system 0 (p_0x = p_0y = 0, u_10 = omega0)."""
+    along, z30 = body_frame(x0, y0, np.cos(theta0), np.sin(theta0))
+    return along + k3 * omega0 * z30
+
+
+def unicycle_step(x, y, theta, v, omega, dt_s):
+    """Eq. (1) integrated exactly over one step with v and omega held: the robot moves along a circular arc,
+    a chord of length v dt sinc(omega dt / 2) in the direction theta + omega dt / 2."""
+    half = 0.5 * omega * dt_s
+    chord = v * dt_s * np.sinc(half / np.pi)
+    mid = theta + half
+    return x + chord * np.cos(mid), y + chord * np.sin(mid), theta + omega * dt_s
+
+
+def initial_state(x, y, theta, px, py) -> np.ndarray:
+    """State array at t = 0 from the poses and pattern offsets. The paper leaves the observer's initial values
+    open; each robot starts from its own data: zhat1 = theta, (zhat2, zhat3) its own (z2, z3) of eq. (8) with
+    u1 = 0, zeta1 = 0, and the previous uhat1 that its first message carries is 0."""
+    x, y, theta = (np.asarray(q, dtype=np.float64).reshape(-1) for q in (x, y, theta))
+    state = np.zeros((N_STATE, x.shape[0]))
+    state[X], state[Y], state[THETA] = x, y, theta
+    state[ZHAT1] = theta
+    state[ZHAT2], state[ZHAT3] = body_frame(x - px, y - py, np.cos(theta), np.sin(theta))
+    return state
+
+
+def law_step(
+    state: np.ndarray,
+    neighbour_values: np.ndarray,
+    nb: Neighbourhood,
+    informed: np.ndarray,
+    theta0: float,
+    omega0: float,
+    z20: float,
+    px: np.ndarray,
+    py: np.ndarray,
+    gains: Gains,
+    dt_s: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One control step of every robot in `state`; returns (next state, v [m/s], omega [rad/s]).
+
+    `neighbour_values` (N_EXCHANGED, E) holds, for every directed edge of `nb`, the first N_EXCHANGED state rows of
+    the neighbour at the same step: zeta1, zhat1, zhat2 and uhat1 of the step before. `informed` is a_j (0 for a
+    robot that does not hear the reference); (theta0, omega0, z20) is the reference at this step and is ignored
+    where a_j = 0. Derivatives are held over the step: zeta1, zhat1, zhat2 advance by Euler steps of their
+    (piecewise-constant) rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc.
+    """
+    k1, k2, k3 = gains.k1, gains.k2, gains.k3
+    a = informed
+    zeta1, zh1, zh2, zh3 = state[ZETA1], state[ZHAT1], state[ZHAT2], state[ZHAT3]
+    x, y, theta = state[X], state[Y], state[THETA]
+    d = nb.degree
+
+    sums = neighbour_sums(nb, neighbour_values)  # sum_i b_ji q_i for the exchanged rows
+    # sum_i b_ji (q_j - q_i) = d_j q_j - sum_i b_ji q_i  (the Laplacian row of robot j)
+    l_zeta1 = d * zeta1 - sums[ZETA1]
+    l_zh1 = d * zh1 - sums[ZHAT1]
+    l_zh2 = d * zh2 - sums[ZHAT2]
+
+    # eq. (20): the estimate of u10 = omega0
+    uh1 = zeta1 - l_zh1 - a * (zh1 - theta0)
+    # eq. (21), corrected sign inside sign(): the estimate of zeta10 = theta0' = omega0
+    s1 = l_zeta1 + a * (zeta1 - omega0)
+    dzeta1 = -s1 - gains.rho1 * sgn(s1, gains.boundary_layer)
+    # eq. (22), corrected sign inside sign()
+    s2 = l_zh2 + a * (zh2 - z20)
+    uh2 = -s2 - gains.rho2 * sgn(s2, gains.boundary_layer)
+
+    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    along, z3 = body_frame(x - px, y - py, cos_t, sin_t)  # eq. (8)
+    u1 = -k1 * (theta - zh1) + uh1  # eq. (29), z1j = theta_j
+    z2 = along + k3 * u1 * z3  # eq. (8)
+
+    # u1' from differentiating (29): z1' = u1, zhat1' = uhat1 (16), uhat1' from (20) with zeta1' of (21) and
+    # z10' = omega0. The neighbours' uhat1 is the one their message carries (one step old).
+    l_uh1 = d * uh1 - sums[UHAT1_PREV]
+    duh1 = dzeta1 - l_uh1 - a * (uh1 - omega0)
+    du1 = -k1 * (u1 - uh1) + duh1
+
+    # eq. (30), corrected: u2 = -k2 (z2 - zhat2) + uhat2 - k3 u1' z3 - k3 u1^2 z2 + k3^2 u1^3 z3
+    u1_sq = u1 * u1
+    u2 = -k2 * (z2 - zh2) + uh2 + k3 * z3 * (k3 * u1_sq * u1 - du1) - k3 * u1_sq * z2
+    v = u2 + u1 * z3  # eq. (8): u2 = v - u1 z3
+    omega = u1
+
+    nxt = np.empty_like(state)
+    nxt[ZETA1] = zeta1 + dt_s * dzeta1
+    nxt[ZHAT1] = zh1 + dt_s * uh1  # eq. (16)
+    nxt[ZHAT2] = zh2 + dt_s * uh2  # eq. (17)
+    nxt[UHAT1_PREV] = uh1
+    # eq. (18) over the step with uhat1, zhat2 held: zh3' = -c zh3 + uh1 zh2, c = k3 uh1^2 >= 0
+    c_dt = k3 * uh1 * uh1 * dt_s
+    decay = np.exp(-c_dt)
+    small = c_dt < 1e-12
+    gain = np.where(small, dt_s, -np.expm1(-c_dt) / np.where(small, 1.0, c_dt) * dt_s)
+    nxt[ZHAT3] = decay * zh3 + gain * uh1 * zh2
+    nxt[X], nxt[Y], nxt[THETA] = unicycle_step(x, y, theta, v, omega, dt_s)
+    return nxt, v, omega
