@@ -16,6 +16,7 @@ the misprints corrected as in `shared/paper/READING-NOTES.md`:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -43,7 +44,7 @@ class Gains:
 class Neighbourhood:
     """Who each robot listens to, as CSR rows: robot j's neighbours are `src[indptr[j]:indptr[j+1]]`.
 
-    `src` indexes whatever array the neighbour values are gathered from: all robots in the simulator, the stacked
+    `src` indexes the array the neighbour values are gathered from: all robots in the simulator, the stacked
     neighbour messages in a robot process. `weight` holds b_ji per directed edge, `degree` the row sums of B.
     """
 
@@ -55,6 +56,18 @@ class Neighbourhood:
     @property
     def n(self) -> int:
         return len(self.indptr) - 1
+
+    @cached_property
+    def slots(self) -> tuple[tuple[np.ndarray | None, np.ndarray, np.ndarray], ...]:
+        """The CSR rows cut into slots: slot d holds the d-th neighbour of every robot with more than d of them,
+        as (rows or None for all robots, neighbour index, weight)."""
+        counts = np.diff(self.indptr)
+        out = []
+        for d in range(int(counts.max()) if len(counts) else 0):
+            rows = np.flatnonzero(counts > d)
+            pos = self.indptr[rows] + d
+            out.append((None if len(rows) == self.n else rows, self.src[pos], self.weight[pos]))
+        return tuple(out)
 
     @classmethod
     def from_edges(cls, n: int, i: np.ndarray, j: np.ndarray, w: np.ndarray) -> Neighbourhood:
@@ -71,39 +84,41 @@ class Neighbourhood:
         counts = np.bincount(dst, minlength=n)
         indptr = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(counts, out=indptr[1:])
-        degree = np.bincount(dst, weights=ww, minlength=n).astype(np.float64)
-        return cls(indptr=indptr, src=src, weight=ww, degree=degree)
+        return cls(indptr=indptr, src=src, weight=ww, degree=_row_sums(indptr, ww))
 
     @classmethod
     def single(cls, weights) -> Neighbourhood:
         """One robot whose neighbours are the columns of its stacked neighbour values, in that order."""
         w = np.asarray(weights, dtype=np.float64).reshape(-1)
-        return cls(
-            indptr=np.array([0, len(w)], dtype=np.int64),
-            src=np.arange(len(w), dtype=np.int64),
-            weight=w,
-            degree=np.array([w.sum()]) if len(w) else np.zeros(1),
-        )
+        indptr = np.array([0, len(w)], dtype=np.int64)
+        return cls(indptr=indptr, src=np.arange(len(w), dtype=np.int64), weight=w, degree=_row_sums(indptr, w))
 
 
-def neighbour_sums(nb: Neighbourhood, values: np.ndarray) -> np.ndarray:
-    """sum_{i in N_j} b_ji * values_i for every robot j: (q, E) edge values -> (q, n).
-
-    The multiply happens per edge before the sum, and each segment is reduced by the same numpy call whichever
-    way the law is called, so a robot process and the simulator get bit-identical sums.
-    """
-    q = values.shape[0]
-    n = nb.n
-    if len(nb.src) == 0:
-        return np.zeros((q, n))
-    weighted = values * nb.weight
-    starts = nb.indptr[:-1]
-    empty = starts == nb.indptr[1:]
-    if not empty.any():
-        return np.add.reduceat(weighted, starts, axis=1)
-    out = np.add.reduceat(weighted, np.minimum(starts, len(nb.src) - 1), axis=1)
-    out[:, empty] = 0.0
+def _row_sums(indptr: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """sum of each CSR row, added left to right (the same order however many rows there are)."""
+    out = np.zeros(len(indptr) - 1)
+    counts = np.diff(indptr)
+    for d in range(int(counts.max()) if len(counts) else 0):
+        rows = np.flatnonzero(counts > d)
+        out[rows] += w[indptr[rows] + d]
     return out
+
+
+def neighbour_sums(nb: Neighbourhood, source: np.ndarray) -> np.ndarray:
+    """sum_{i in N_j} b_ji * source[:, i] for every robot j: (q, N) -> (q, n).
+
+    The neighbours of each robot are added one slot at a time, left to right in CSR order. That order does not
+    depend on how many robots are evaluated together, so a robot process summing its own neighbours' messages
+    and the simulator summing over the whole graph get bit-identical results.
+    """
+    acc = np.zeros((source.shape[0], nb.n))
+    for rows, idx, w in nb.slots:
+        term = np.take(source, idx, axis=1) * w
+        if rows is None:
+            acc += term
+        else:
+            acc[:, rows] += term
+    return acc
 
 
 def sgn(s: np.ndarray, boundary_layer: float) -> np.ndarray:
@@ -151,15 +166,14 @@ def unicycle_step(x, y, theta, v, omega, dt_s):
     return x + chord * np.cos(mid), y + chord * np.sin(mid), theta + omega * dt_s
 
 
-def initial_state(x, y, theta, px, py) -> np.ndarray:
-    """State array at t = 0 from the poses and pattern offsets. The paper leaves the observer's initial values
-    open; each robot starts from its own data: zhat1 = theta, (zhat2, zhat3) its own (z2, z3) of eq. (8) with
-    u1 = 0, zeta1 = 0, and the previous uhat1 that its first message carries is 0."""
+def initial_state(x, y, theta) -> np.ndarray:
+    """State array at t = 0 from the poses. The paper leaves the estimator's initial values open: every estimate
+    (zeta1, zhat1, zhat2, zhat3, and the previous uhat1 that the first message carries) starts at 0, as an
+    integrator would. Starting zhat1 at the robot's own heading instead made the start-up transient worse (peak
+    |v| 89-214 m/s against 56-58 m/s after the first 2 s of the paper scenarios)."""
     x, y, theta = (np.asarray(q, dtype=np.float64).reshape(-1) for q in (x, y, theta))
     state = np.zeros((N_STATE, x.shape[0]))
     state[X], state[Y], state[THETA] = x, y, theta
-    state[ZHAT1] = theta
-    state[ZHAT2], state[ZHAT3] = body_frame(x - px, y - py, np.cos(theta), np.sin(theta))
     return state
 
 
@@ -178,8 +192,9 @@ def law_step(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One control step of every robot in `state`; returns (next state, v [m/s], omega [rad/s]).
 
-    `neighbour_values` (N_EXCHANGED, E) holds, for every directed edge of `nb`, the first N_EXCHANGED state rows of
-    the neighbour at the same step: zeta1, zhat1, zhat2 and uhat1 of the step before. `informed` is a_j (0 for a
+    `neighbour_values` (N_EXCHANGED, N) holds the columns that `nb.src` indexes: the first N_EXCHANGED state rows
+    of the neighbours at the same step (zeta1, zhat1, zhat2, and uhat1 of the step before). The simulator passes
+    `state[:N_EXCHANGED]` itself; a robot process stacks its neighbours' messages. `informed` is a_j (0 for a
     robot that does not hear the reference); (theta0, omega0, z20) is the reference at this step and is ignored
     where a_j = 0. Derivatives are held over the step: zeta1, zhat1, zhat2 advance by Euler steps of their
     (piecewise-constant) rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc.
@@ -190,7 +205,7 @@ def law_step(
     x, y, theta = state[X], state[Y], state[THETA]
     d = nb.degree
 
-    sums = neighbour_sums(nb, neighbour_values)  # sum_i b_ji q_i for the exchanged rows
+    sums = neighbour_sums(nb, neighbour_values)  # sum_i b_ji q_i of the exchanged rows
     # sum_i b_ji (q_j - q_i) = d_j q_j - sum_i b_ji q_i  (the Laplacian row of robot j)
     l_zeta1 = d * zeta1 - sums[ZETA1]
     l_zh1 = d * zh1 - sums[ZHAT1]

@@ -392,10 +392,11 @@ def _parse_robots(raw: Any) -> tuple[tuple[RobotSpec, ...], tuple[str, ...]]:
     scale = max(1.0, float(np.abs(offsets).max()))
     notices: tuple[str, ...] = ()
     if np.abs(centre).max() > 1e-9 * scale:
-        total = offsets.sum(axis=0)
+        total = np.round(offsets.sum(axis=0), 9) + 0.0
+        shown = np.round(centre, 9) + 0.0
         notices = (
             f"robots.offset: the pattern's offsets sum to ({total[0]:.6g}, {total[1]:.6g}), not zero; re-centred "
-            f"by subtracting their mean ({centre[0]:.6g}, {centre[1]:.6g})",
+            f"by subtracting their mean ({shown[0]:.6g}, {shown[1]:.6g})",
         )
         robots = [replace(r, offset=(r.offset[0] - float(centre[0]), r.offset[1] - float(centre[1]))) for r in robots]
     return tuple(robots), notices

@@ -1,6 +1,6 @@
 """The in-process simulator: every robot integrated together by the shared law (numpy and the standard library only).
 
-Step k, for every robot at once: gather the neighbours' exchanged rows of step k over the graph active at step k,
+Step k, for every robot at once: gather the neighbours' exchanged rows of step k (the first N_EXCHANGED rows of the state) over the graph active at step k,
 call `law.law_step` with the reference at t_k = k dt, advance to step k + 1. A robot process in lockstep does exactly
 the same for its own column, which is why the two agree to floating-point precision.
 """
@@ -67,7 +67,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None) ->
     z20 = z20_series(table, scn.gains.k3)
     px, py = scn.offsets
     x0, y0, th0 = scn.initial_poses
-    state = initial_state(x0, y0, th0, px, py)
+    state = initial_state(x0, y0, th0)
     informed = scn.informed
     schedule = scn.schedule
     neighbourhoods = {name: scn.neighbourhood(name) for name in set(schedule.names)}
@@ -83,9 +83,8 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None) ->
             nb = neighbourhoods[schedule.graph_at(k)]
             nxt = schedule.next_switch(k)
             switch_at = steps if nxt is None else nxt
-        values = np.take(state[:N_EXCHANGED], nb.src, axis=1)
         state, _, _ = law_step(
-            state, values, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py, scn.gains, scn.dt
+            state, state[:N_EXCHANGED], nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py, scn.gains, scn.dt
         )
         if progress is not None and k % report_every == 0:
             progress(k)

@@ -1,0 +1,31 @@
+"""The run folder: metrics.json, scenario.toml (the resolved scenario) and trajectory.npz."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from swarm.scenario import Scenario, scenario_to_toml
+from swarm.simulate import Trajectory
+
+
+def write_run_folder(out_dir: Path, scn: Scenario, traj: Trajectory, metrics: dict) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    (out_dir / "scenario.toml").write_text(scenario_to_toml(scn), encoding="utf-8")
+    np.savez(
+        out_dir / "trajectory.npz",
+        t=traj.t,
+        x=traj.x,
+        y=traj.y,
+        theta=traj.theta,
+        ref=traj.ref,
+        robot_ids=np.array(scn.robot_ids, dtype=np.int64),
+    )
+
+
+def load_trajectory(path: Path) -> Trajectory:
+    with np.load(path) as f:
+        return Trajectory(t=f["t"], x=f["x"], y=f["y"], theta=f["theta"], ref=f["ref"])

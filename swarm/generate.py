@@ -1,0 +1,52 @@
+"""Large valid scenarios for scale work: a ring lattice, a random centred pattern, a few informed robots."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm.graph import ring_lattice
+
+
+def generate_scenario_data(
+    n_robots: int, *, seed: int = 0, duration_s: float = 2.0, dt_s: float = 0.001, informed_count: int = 3
+) -> dict:
+    """A scenario document (the dict a TOML file parses to) with `n_robots` robots.
+
+    Pattern: uniform in a disk of radius 2 sqrt(n) m, centred. Start: each robot 1-3 m from its vertex around the
+    reference's start, heading off by up to 1 rad. Graph: ring lattice of degree 4 (connected, sparse). Informed:
+    `informed_count` robots spread evenly over the ring, a_j = 2. Reference and gains: the paper's.
+    """
+    rng = np.random.default_rng(seed)
+    n = n_robots
+    radius = 2.0 * np.sqrt(n)
+    r = radius * np.sqrt(rng.uniform(0.0, 1.0, n))
+    phi = rng.uniform(0.0, 2 * np.pi, n)
+    offsets = np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+    offsets -= offsets.mean(axis=0)
+    start = np.array([0.0, -12.0])
+    dist = rng.uniform(1.0, 3.0, n)
+    bearing = rng.uniform(0.0, 2 * np.pi, n)
+    pos = start + offsets + np.stack([dist * np.cos(bearing), dist * np.sin(bearing)], axis=1)
+    heading = rng.uniform(-1.0, 1.0, n)
+    informed = set(np.linspace(0, n, num=min(informed_count, n), endpoint=False).astype(int).tolist())
+    robots = []
+    for k in range(n):
+        robot = {
+            "id": k + 1,
+            "offset": [float(offsets[k, 0]), float(offsets[k, 1])],
+            "initial": [float(pos[k, 0]), float(pos[k, 1]), float(heading[k])],
+        }
+        if k in informed:
+            robot["informed"] = 2.0
+        robots.append(robot)
+    edges = ring_lattice(n, 2) + 1
+    return {
+        "name": f"generated-{n}",
+        "duration": duration_s,
+        "dt": dt_s,
+        "record_interval": max(dt_s, 0.01),
+        "gains": {},
+        "reference": {"v0": 6.0, "omega0": 0.5, "initial": [0.0, -12.0, 0.0]},
+        "robots": robots,
+        "topology": {"weight": 2.0, "graphs": {"ring": edges.tolist()}},
+    }

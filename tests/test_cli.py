@@ -1,0 +1,123 @@
+"""The command line: JSON metrics, the run folder, and one-line errors with exit code 2."""
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from swarm.cli import app
+from swarm.scenario import load_scenario, parse_scenario_text
+
+runner = CliRunner()
+ENV = {"COLUMNS": "250"}
+
+
+def swarm(*args, **kw):
+    return runner.invoke(app, list(args), env=ENV, **kw)
+
+
+def test_simulate_json_is_the_last_line_and_out_folder(tmp_path):
+    out = tmp_path / "run"
+    r = swarm("simulate", "paper-switching", "--duration", "1.5", "--json", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(m) >= {"scenario", "mode", "robots", "dt", "duration", "steps", "wall_seconds", "steps_per_second",
+                      "robot_steps_per_second", "final", "settling_time"}
+    assert (m["scenario"], m["mode"], m["robots"], m["dt"], m["duration"], m["steps"]) == (
+        "paper-switching", "simulate", 5, 0.001, 1.5, 1500)
+    assert set(m["final"]) == {"centroid_error", "heading_error", "formation_error"}
+    assert set(m["settling_time"]) == {"centroid", "heading", "formation"}
+    assert json.loads((out / "metrics.json").read_text()) == m
+    resolved = parse_scenario_text((out / "scenario.toml").read_text())
+    assert resolved.duration == 1.5 and resolved.robots == load_scenario("paper-switching").robots
+    with np.load(out / "trajectory.npz") as f:
+        assert f["t"].shape == (151,) and f["x"].shape == f["y"].shape == f["theta"].shape == (151, 5)
+        assert f["ref"].shape == (151, 3)
+        assert f["robot_ids"].tolist() == [1, 2, 3, 4, 5]
+
+
+def test_simulate_summary_table():
+    r = swarm("simulate", "paper-fixed", "--duration", "0.5")
+    assert r.exit_code == 0, r.output
+    assert "paper-fixed [simulate]: 5 robots, 500 steps of 1 ms" in r.stdout
+    for key in ("centroid", "heading", "formation"):
+        assert key in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["simulate", "nope"], "error: scenario: 'nope' is neither a file nor a built-in scenario"),
+        (["simulate", "paper-fixed", "--duration", "-2"], "error: --duration: must be > 0, got -2.0"),
+        (["simulate", "paper-fixed", "--duration", "0.0005"], "error: --duration: 0.0005 s is not a whole number of steps"),
+        (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: paper-fixed, paper-switching)"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, message):
+    r = swarm(*args)
+    assert r.exit_code == 2
+    assert r.stderr.strip() == r.stderr.strip().splitlines()[0]
+    assert r.stderr.startswith(message), r.stderr
+
+
+def test_bad_scenario_file_through_the_real_console_script(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(load_scenario_text().replace("id = 3", "id = 2"))
+    r = subprocess.run([sys.executable, "-m", "swarm.cli", "simulate", str(bad)], capture_output=True, text=True,
+                       env={**os.environ, **ENV})
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert r.stderr.strip() == "error: robots[2].id: duplicate robot id 2 (also robots[1].id)"
+    syntax = tmp_path / "syntax.toml"
+    syntax.write_text('name = "x"\n[gains\nk1 = 2\n')
+    r = subprocess.run([sys.executable, "-m", "swarm.cli", "scenario", "check", str(syntax)], capture_output=True,
+                       text=True, env={**os.environ, **ENV})
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.startswith(f"error: {syntax}: TOML syntax error: ") and "line 2" in r.stderr
+
+
+def load_scenario_text():
+    from swarm.scenario import builtin_text
+
+    return builtin_text("paper-switching")
+
+
+def test_scenario_list_show_check():
+    r = swarm("scenario", "list")
+    assert r.exit_code == 0 and r.stdout.split()[0] == "paper-fixed" and "paper-switching" in r.stdout
+    r = swarm("scenario", "show", "paper-switching")
+    assert r.exit_code == 0
+    assert tomllib.loads(r.stdout)["topology"]["schedule"] == [[0.0, "fig2"], [0.5, "fig7"]]
+    r = swarm("scenario", "check", "paper-switching")
+    assert r.exit_code == 0, r.output
+    assert r.stdout.startswith("ok: paper-switching: 5 robots (1 informed), 2 graph(s)")
+    assert "Remark 2: max|theta0''| = 0 (rho1 = 2)" in r.stdout
+
+
+def test_check_prints_warnings_and_notices(tmp_path):
+    text = load_scenario_text().replace("omega0 = 0.5", "omega0 = 0.0").replace("offset = [2.00, 0.00]", "offset = [3.00, 0.00]")
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    r = swarm("scenario", "check", str(f))
+    assert r.exit_code == 0
+    assert "notice: robots.offset: the pattern's offsets sum to (1, 0), not zero; re-centred" in r.stderr
+    assert "warning: reference.omega0: not persistently exciting (Assumption 1)" in r.stderr
+
+
+def test_generate_writes_a_valid_large_scenario(tmp_path):
+    f = tmp_path / "big.toml"
+    r = swarm("scenario", "generate", "--robots", "2000", "--out", str(f), "--seed", "3")
+    assert r.exit_code == 0, r.output
+    scn = parse_scenario_text(f.read_text())
+    assert len(scn.robots) == 2000 and len(scn.topology.graphs[0].edges) == 4000
+    assert 1 <= sum(r.informed > 0 for r in scn.robots) <= 5
+    assert abs(scn.offsets.sum(axis=1)).max() < 1e-6
+    r2 = swarm("scenario", "generate", "--robots", "2000", "--out", str(tmp_path / "b2.toml"), "--seed", "3")
+    assert r2.exit_code == 0 and (tmp_path / "b2.toml").read_text() == f.read_text()
+    r = swarm("scenario", "generate", "--robots", "0", "--out", str(f))
+    assert r.exit_code == 2

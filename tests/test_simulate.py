@@ -1,0 +1,85 @@
+"""The simulator against the paper's claims (4)-(7), the reference against closed forms, and the metrics."""
+
+import numpy as np
+import pytest
+
+from swarm.metrics import errors, run_metrics, settling_time, wrap_angle
+from swarm.reference import THETA0, X0, Y0, ReferenceSpec, Signal, reference_table
+from swarm.scenario import load_scenario, parse_scenario_data
+from swarm.simulate import simulate
+
+
+@pytest.fixture(scope="module", params=["paper-fixed", "paper-switching"])
+def paper_run(request):
+    scn = load_scenario(request.param)
+    traj, wall = simulate(scn)
+    return scn, traj, wall
+
+
+def test_paper_scenarios_satisfy_4_to_7(paper_run):
+    """Final centroid error < 0.1 m, heading < 0.02 rad, formation < 0.15 m with the paper's gains, exact sign()."""
+    scn, traj, _ = paper_run
+    err = errors(scn, traj)
+    assert err["centroid"][-1] < 0.1
+    assert err["heading"][-1] < 0.02
+    assert err["formation"][-1] < 0.15
+    # and they did converge from far away: the start is metres and radians off
+    assert err["centroid"][0] > 1.0 and err["formation"][0] > 2.0 and err["heading"][0] > 1.0
+    # the errors stay small over the last 10 s, not just at the final sample
+    last = traj.t >= scn.duration - 10.0
+    assert err["centroid"][last].max() < 0.1 and err["formation"][last].max() < 0.15
+
+
+def test_trajectory_is_sampled_every_record_interval(paper_run):
+    scn, traj, wall = paper_run
+    n = int(round(scn.duration / scn.record_interval)) + 1
+    assert traj.t.shape == (n,) and traj.x.shape == traj.y.shape == traj.theta.shape == (n, 5)
+    np.testing.assert_allclose(np.diff(traj.t), scn.record_interval, rtol=1e-9)
+    np.testing.assert_allclose(traj.x[0], scn.initial_poses[0])
+    # the reference column is the paper's circle
+    np.testing.assert_allclose(traj.ref[:, 0], 12 * np.sin(0.5 * traj.t), atol=1e-9)
+    np.testing.assert_allclose(traj.ref[:, 1], -12 * np.cos(0.5 * traj.t), atol=1e-9)
+    m = run_metrics(scn, traj, mode="simulate", wall_seconds=wall)
+    assert m["steps"] == 60000 and m["robot_steps_per_second"] == pytest.approx(5 * m["steps_per_second"])
+
+
+def test_reference_quadrature_against_closed_form():
+    """v0 = 6 + sin(0.3 t), omega0 = 0.5: x0 = 12 sin(0.5t) + [cos(0.2t)/0.2 - cos(0.8t)/0.8]/2 + C."""
+    ref = ReferenceSpec(v0=Signal(6.0, ((1.0, 0.3, 0.0),)), omega0=Signal(0.5), initial=(0.0, -12.0, 0.0))
+    table = reference_table(ref, 0.001, 20000)
+    t = np.arange(20001) * 0.001
+    x0 = 12 * np.sin(0.5 * t) + 0.5 * (np.cos(0.2 * t) / 0.2 - np.cos(0.8 * t) / 0.8) - 0.5 * (1 / 0.2 - 1 / 0.8)
+    y0 = -12 * np.cos(0.5 * t) + 0.5 * (np.sin(0.2 * t) / 0.2 - np.sin(0.8 * t) / 0.8) + (-12 + 12)
+    np.testing.assert_allclose(table[:, X0], x0, atol=1e-10)
+    np.testing.assert_allclose(table[:, Y0], y0 + 0.0, atol=1e-10)
+    np.testing.assert_allclose(table[:, THETA0], 0.5 * t, atol=1e-12)
+
+
+def test_time_varying_omega0_integrates_theta0_in_closed_form():
+    ref = ReferenceSpec(v0=Signal(3.0), omega0=Signal(0.2, ((0.5, 1.0, 0.3),)), initial=(1.0, 2.0, 0.1))
+    t = np.arange(1001) * 0.01
+    table = reference_table(ref, 0.01, 1000)
+    np.testing.assert_allclose(table[:, THETA0], 0.1 + 0.2 * t + 0.5 * (np.cos(0.3) - np.cos(t + 0.3)), atol=1e-12)
+    # half the step, same points: the quadrature has converged
+    fine = reference_table(ref, 0.005, 2000)[::2]
+    np.testing.assert_allclose(table[:, :2], fine[:, :2], atol=1e-11)
+    # the speed along the path is v0
+    speed = np.hypot(np.diff(fine[:, X0]), np.diff(fine[:, Y0])) / 0.01
+    np.testing.assert_allclose(speed, 3.0, rtol=1e-4)
+
+
+def test_settling_time_and_wrap():
+    t = np.arange(6) * 1.0
+    assert settling_time(t, np.array([1.0, 0.5, 0.01, 0.2, 0.01, 0.0]), 0.05) == 4.0
+    assert settling_time(t, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.1]), 0.05) is None
+    assert settling_time(t, np.zeros(6), 0.05) == 0.0
+    np.testing.assert_allclose(wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi, 0.1 - 2 * np.pi])), [np.pi, np.pi, np.pi, 0.1])
+
+
+def test_seven_robots_three_graphs_converge_towards_the_pattern(seven_doc):
+    seven_doc["duration"] = 30.0
+    scn = parse_scenario_data(seven_doc)
+    traj, _ = simulate(scn)
+    err = errors(scn, traj)
+    assert err["formation"][-1] < 0.1 * err["formation"][0]
+    assert err["heading"][-1] < 0.05
