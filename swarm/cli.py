@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -32,6 +33,8 @@ app = typer.Typer(
 )
 scenario_app = typer.Typer(help="List, show, check and generate scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
+topology_app = typer.Typer(help="The switching-topology manager (and live changes to a running one).")
+app.add_typer(topology_app, name="topology")
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
@@ -225,8 +228,183 @@ def scenario_generate(
     typer.echo(f"wrote {out} ({robots} robots, {len(scn.topology.graphs[0].edges)} edges)")
 
 
+class Mode(str, Enum):
+    lockstep = "lockstep"
+    realtime = "realtime"
+
+
+ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
+                                       "realtime: each robot at the wall-clock rate 1/dt.", case_sensitive=False)]
+ConnectOpt = Annotated[str, typer.Option("--connect", help="Zenoh router endpoint, e.g. tcp/192.168.1.10:7447.")]
+NamespaceOpt = Annotated[str, typer.Option("--namespace", help="The run's key namespace: swarm/<namespace>/...")]
+StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="Give up waiting for a neighbour "
+                                               "after this many seconds [s].")]
+
+
+def _endpoint(value: str, option: str) -> str:
+    proto, _, rest = value.partition("/")
+    if proto not in ("tcp", "udp", "quic", "tls", "unixsock-stream", "ws") or not rest:
+        raise fail(f"{option}: {value!r} is not a zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
+    return value
+
+
+def _namespace(value: str) -> str:
+    from swarm.keys import check_namespace
+
+    try:
+        return check_namespace(value)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+
+
+@app.command()
+def run(
+    scenario: ScenarioArg,
+    mode: ModeOpt = Mode.lockstep,
+    duration: DurationOpt = None,
+    out: OutOpt = None,
+    as_json: JsonOpt = False,
+    connect: Annotated[Optional[str], typer.Option("--connect", help="Join this zenoh router instead of starting "
+                                                   "one on loopback.")] = None,
+    external_agents: Annotated[bool, typer.Option("--external-agents", help="Do not start the robots: wait for "
+                                                  "`swarm agent` processes started elsewhere (needs --connect).")] = False,
+    namespace: Annotated[Optional[str], typer.Option("--namespace", help="Key namespace (default: a fresh "
+                                                     "random one).")] = None,
+    step_timeout: StepTimeoutOpt = 10.0,
+) -> None:
+    """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
+    import tempfile
+
+    from agents.launcher import Launcher, LaunchError
+    from swarm.metrics import run_metrics
+
+    scn = load_checked(scenario, duration)
+    if connect is not None:
+        _endpoint(connect, "--connect")
+    if external_agents and connect is None:
+        raise fail("--external-agents: needs --connect (the router the remote agents join)")
+    if namespace is not None:
+        _namespace(namespace)
+    work_dir = out if out is not None else Path(tempfile.mkdtemp(prefix="swarm-run-"))
+    progress = Progress(scn.steps, f"running ({mode.value})")
+    launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
+                        step_timeout_s=step_timeout, namespace=namespace, progress=progress)
+    try:
+        traj, wall, extras = launcher.run()
+    except LaunchError as exc:
+        progress.close()
+        raise fail(str(exc), EXIT_FAILED) from None
+    except KeyboardInterrupt:
+        progress.close()
+        raise fail("interrupted; every process of the run was stopped", 130) from None
+    finally:
+        progress.close()
+    metrics = run_metrics(scn, traj, mode=mode.value, wall_seconds=wall, **extras)
+    write_out(out, scn, traj, metrics)
+    emit(metrics, as_json)
+
+
+_FORWARD = {"ignore_unknown_options": True, "allow_extra_args": True, "help_option_names": []}
+
+
+@app.command(context_settings=_FORWARD)
+def agent(ctx: typer.Context) -> None:
+    """One robot process: publishes its state, follows its current neighbours, runs the law (--help for options)."""
+    from agents.process_cli import agent_main
+
+    raise typer.Exit(agent_main(ctx.args))
+
+
+@app.command(context_settings=_FORWARD)
+def reference(ctx: typer.Context) -> None:
+    """System 0: publishes q0(t), v0, omega0 for the informed robots (--help for options)."""
+    from agents.process_cli import reference_main
+
+    raise typer.Exit(reference_main(ctx.args))
+
+
+@topology_app.callback(invoke_without_command=True, context_settings=_FORWARD)
+def topology(ctx: typer.Context) -> None:
+    """The switching-topology manager (--help for options); `swarm topology set` changes a running one's graph."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from agents.process_cli import topology_main
+
+    raise typer.Exit(topology_main(ctx.args))
+
+
+def _parse_edge_list(text: str) -> list:
+    """'1-2,2-3:1.5' -> [[1, 2], [2, 3, 1.5]]"""
+    edges = []
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        pair, _, weight = part.partition(":")
+        a, sep, b = pair.partition("-")
+        try:
+            edge = [int(a), int(b)] + ([float(weight)] if weight else [])
+        except ValueError:
+            raise fail(f"--edges: {part!r} is not an edge (expected I-J or I-J:WEIGHT, e.g. 1-2,2-3:1.5)") from None
+        if not sep:
+            raise fail(f"--edges: {part!r} is not an edge (expected I-J or I-J:WEIGHT, e.g. 1-2,2-3:1.5)")
+        edges.append(edge)
+    if not edges:
+        raise fail(f"--edges: {text!r} holds no edge (expected I-J or I-J:WEIGHT, e.g. 1-2,2-3:1.5)")
+    return edges
+
+
+@topology_app.command("set", context_settings={"help_option_names": ["--help"]})
+def topology_set(
+    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    namespace: NamespaceOpt = "default",
+    graph: Annotated[Optional[str], typer.Option("--graph", help="Switch to this graph of the scenario.")] = None,
+    edges: Annotated[Optional[str], typer.Option("--edges", help="Switch to these edges: I-J or I-J:WEIGHT, "
+                                                 "comma-separated.")] = None,
+) -> None:
+    """Change the communication graph of a running swarm (refused if it would be disconnected)."""
+    from agents.common import RunAborted
+    from agents.topology import set_topology
+
+    if (graph is None) == (edges is None):
+        raise fail("--graph/--edges: give exactly one of them")
+    edge_list = _parse_edge_list(edges) if edges is not None else None
+    try:
+        ack = set_topology(endpoint=_endpoint(connect, "--connect"), namespace=_namespace(namespace), graph=graph,
+                           edges=edge_list)
+    except ValueError as exc:
+        raise fail(f"refused: {exc}") from None
+    except RunAborted as exc:
+        raise fail(str(exc), EXIT_FAILED) from None
+    typer.echo(f"ok: graph {ack['graph']!r} from step {ack['from_step']} (t = {ack['from_time']:g} s)")
+
+
+@app.command()
+def router(
+    listen: Annotated[list[str], typer.Option("--listen", help="Endpoint to listen on (repeatable).")] = [
+        "tcp/0.0.0.0:7447"],
+) -> None:
+    """A zenoh router for multi-host swarms (robots and launcher connect to it with --connect)."""
+    import threading
+
+    from agents.common import install_signal_handlers
+    from swarm.transport import open_router
+
+    endpoints = [_endpoint(e, "--listen") for e in listen]
+    install_signal_handlers()
+    import zenoh
+
+    try:
+        with open_router(endpoints):
+            typer.echo(f"zenoh router listening on {', '.join(endpoints)}", err=True)
+            threading.Event().wait()
+    except zenoh.ZError as exc:
+        raise fail(f"--listen: {exc}", EXIT_FAILED) from None
+    except KeyboardInterrupt:
+        pass
+
+
 def main() -> None:
-    app(prog_name="swarm")
+    from swarm.entry import main as entry_main
+
+    entry_main()
 
 
 if __name__ == "__main__":

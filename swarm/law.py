@@ -15,6 +15,7 @@ the misprints corrected as in `shared/paper/READING-NOTES.md`:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -121,11 +122,34 @@ def neighbour_sums(nb: Neighbourhood, source: np.ndarray) -> np.ndarray:
     return acc
 
 
-def sgn(s: np.ndarray, boundary_layer: float) -> np.ndarray:
+class ScalarOps:
+    """The few array functions the law uses, for Python floats: a robot process evaluates the same law body on
+    its own scalars, which is several times faster than numpy on one-element arrays. Arithmetic on floats and on
+    float64 arrays is the same IEEE arithmetic, so both give the same numbers."""
+
+    sin = staticmethod(math.sin)
+    cos = staticmethod(math.cos)
+    expm1 = staticmethod(math.expm1)
+    maximum = staticmethod(max)
+
+    @staticmethod
+    def sign(s: float) -> float:
+        return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0 * s)
+
+    @staticmethod
+    def clip(s: float, lo: float, hi: float) -> float:
+        return lo if s < lo else (hi if s > hi else s)
+
+    @staticmethod
+    def where(cond: bool, a: float, b: float) -> float:
+        return a if cond else b
+
+
+def sgn(s, boundary_layer: float, xp=np):
     """sign(s) of eqs. (21)-(22), or sat(s / boundary_layer) when a boundary layer is set."""
     if boundary_layer > 0.0:
-        return np.clip(s / boundary_layer, -1.0, 1.0)
-    return np.sign(s)
+        return xp.clip(s / boundary_layer, -1.0, 1.0)
+    return xp.sign(s)
 
 
 def body_frame(ex, ey, cos_t, sin_t):
@@ -157,13 +181,14 @@ def reference_z20(x0, y0, theta0, omega0, k3):
     return along + k3 * omega0 * z30
 
 
-def unicycle_step(x, y, theta, v, omega, dt_s):
+def unicycle_step(x, y, theta, v, omega, dt_s, xp=np):
     """Eq. (1) integrated exactly over one step with v and omega held: the robot moves along a circular arc,
-    a chord of length v dt sinc(omega dt / 2) in the direction theta + omega dt / 2."""
+    a chord of length v dt sin(h) / h, h = omega dt / 2, in the direction theta + h."""
     half = 0.5 * omega * dt_s
-    chord = v * dt_s * np.sinc(half / np.pi)
+    safe = xp.where(half == 0.0, 1e-300, half)  # sin(1e-300) / 1e-300 == 1.0 exactly: the straight line
+    chord = (v * dt_s) * xp.sin(safe) / safe
     mid = theta + half
-    return x + chord * np.cos(mid), y + chord * np.sin(mid), theta + omega * dt_s
+    return x + chord * xp.cos(mid), y + chord * xp.sin(mid), theta + omega * dt_s
 
 
 def initial_state(x, y, theta) -> np.ndarray:
@@ -190,22 +215,48 @@ def law_step(
     gains: Gains,
     dt_s: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One control step of every robot in `state`; returns (next state, v [m/s], omega [rad/s]).
+    """One control step of every robot in `state` (N_STATE, n); returns (next state, v [m/s], omega [rad/s]).
 
     `neighbour_values` (N_EXCHANGED, N) holds the columns that `nb.src` indexes: the first N_EXCHANGED state rows
-    of the neighbours at the same step (zeta1, zhat1, zhat2, and uhat1 of the step before). The simulator passes
-    `state[:N_EXCHANGED]` itself; a robot process stacks its neighbours' messages. `informed` is a_j (0 for a
-    robot that does not hear the reference); (theta0, omega0, z20) is the reference at this step and is ignored
-    where a_j = 0. Derivatives are held over the step: zeta1, zhat1, zhat2 advance by Euler steps of their
-    (piecewise-constant) rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc.
+    of the neighbours at the same step (zeta1, zhat1, zhat2, and uhat1 of the step before); the simulator passes
+    `state[:N_EXCHANGED]` itself. `informed` is a_j (0 for a robot that does not hear the reference);
+    (theta0, omega0, z20) is the reference at this step and is ignored where a_j = 0.
     """
+    sums = neighbour_sums(nb, neighbour_values)
+    rows, v, omega = _law(np, state, sums, nb.degree, informed, theta0, omega0, z20, px, py, gains, dt_s)
+    nxt = np.empty_like(state)
+    for i, row in enumerate(rows):
+        nxt[i] = row
+    return nxt, v, omega
+
+
+def law_step_one(
+    state, neighbour_values, weights, informed: float, theta0: float, omega0: float, z20: float, px: float,
+    py: float, gains: Gains, dt_s: float,
+) -> tuple[list[float], float, float]:
+    """The same step for one robot, on Python floats: `state` is its N_STATE values, `neighbour_values` one
+    sequence of N_EXCHANGED values per neighbour (its message), `weights` the b_ji in the same order.
+
+    The neighbour sums add left to right exactly as `neighbour_sums` does, so the estimator comes out
+    bit-identical to the robot's column of `law_step`."""
+    sums = [0.0] * N_EXCHANGED
+    degree = 0.0
+    for values, w in zip(neighbour_values, weights):
+        degree += w
+        for q in range(N_EXCHANGED):
+            sums[q] += values[q] * w
+    rows, v, omega = _law(ScalarOps, state, sums, degree, informed, theta0, omega0, z20, px, py, gains, dt_s)
+    return list(rows), v, omega
+
+
+def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s: float):
+    """The body of the law, eqs. (8), (16)-(22), (29)-(30), on numpy arrays (xp = numpy) or floats (ScalarOps).
+    Derivatives are held over the step: zeta1, zhat1, zhat2 advance by Euler steps of their (piecewise-constant)
+    rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc."""
     k1, k2, k3 = gains.k1, gains.k2, gains.k3
-    a = informed
     zeta1, zh1, zh2, zh3 = state[ZETA1], state[ZHAT1], state[ZHAT2], state[ZHAT3]
     x, y, theta = state[X], state[Y], state[THETA]
-    d = nb.degree
 
-    sums = neighbour_sums(nb, neighbour_values)  # sum_i b_ji q_i of the exchanged rows
     # sum_i b_ji (q_j - q_i) = d_j q_j - sum_i b_ji q_i  (the Laplacian row of robot j)
     l_zeta1 = d * zeta1 - sums[ZETA1]
     l_zh1 = d * zh1 - sums[ZHAT1]
@@ -215,13 +266,12 @@ def law_step(
     uh1 = zeta1 - l_zh1 - a * (zh1 - theta0)
     # eq. (21), corrected sign inside sign(): the estimate of zeta10 = theta0' = omega0
     s1 = l_zeta1 + a * (zeta1 - omega0)
-    dzeta1 = -s1 - gains.rho1 * sgn(s1, gains.boundary_layer)
+    dzeta1 = -s1 - gains.rho1 * sgn(s1, gains.boundary_layer, xp)
     # eq. (22), corrected sign inside sign()
     s2 = l_zh2 + a * (zh2 - z20)
-    uh2 = -s2 - gains.rho2 * sgn(s2, gains.boundary_layer)
+    uh2 = -s2 - gains.rho2 * sgn(s2, gains.boundary_layer, xp)
 
-    cos_t, sin_t = np.cos(theta), np.sin(theta)
-    along, z3 = body_frame(x - px, y - py, cos_t, sin_t)  # eq. (8)
+    along, z3 = body_frame(x - px, y - py, xp.cos(theta), xp.sin(theta))  # eq. (8)
     u1 = -k1 * (theta - zh1) + uh1  # eq. (29), z1j = theta_j
     z2 = along + k3 * u1 * z3  # eq. (8)
 
@@ -237,16 +287,19 @@ def law_step(
     v = u2 + u1 * z3  # eq. (8): u2 = v - u1 z3
     omega = u1
 
-    nxt = np.empty_like(state)
-    nxt[ZETA1] = zeta1 + dt_s * dzeta1
-    nxt[ZHAT1] = zh1 + dt_s * uh1  # eq. (16)
-    nxt[ZHAT2] = zh2 + dt_s * uh2  # eq. (17)
-    nxt[UHAT1_PREV] = uh1
-    # eq. (18) over the step with uhat1, zhat2 held: zh3' = -c zh3 + uh1 zh2, c = k3 uh1^2 >= 0
-    c_dt = k3 * uh1 * uh1 * dt_s
-    decay = np.exp(-c_dt)
-    small = c_dt < 1e-12
-    gain = np.where(small, dt_s, -np.expm1(-c_dt) / np.where(small, 1.0, c_dt) * dt_s)
-    nxt[ZHAT3] = decay * zh3 + gain * uh1 * zh2
-    nxt[X], nxt[Y], nxt[THETA] = unicycle_step(x, y, theta, v, omega, dt_s)
-    return nxt, v, omega
+    # eq. (18) over the step with uhat1, zhat2 held: zh3' = -c zh3 + uh1 zh2, c = k3 uh1^2 >= 0, solved exactly:
+    # zh3 e^{-c dt} + uh1 zh2 (1 - e^{-c dt}) / c  (the limit dt as c -> 0 comes out of the 1e-300 floor)
+    c_dt = xp.maximum((k3 * dt_s) * (uh1 * uh1), 1e-300)
+    em1 = xp.expm1(-c_dt)
+    x1, y1, theta1 = unicycle_step(x, y, theta, v, omega, dt_s, xp)
+    rows = (
+        zeta1 + dt_s * dzeta1,
+        zh1 + dt_s * uh1,  # eq. (16)
+        zh2 + dt_s * uh2,  # eq. (17)
+        uh1,
+        (1.0 + em1) * zh3 + (-dt_s * em1 / c_dt) * (uh1 * zh2),  # eq. (18)
+        x1,
+        y1,
+        theta1,
+    )
+    return rows, v, omega

@@ -15,6 +15,7 @@ from swarm.law import (
     change_of_variables,
     initial_state,
     law_step,
+    law_step_one,
     transformed_rates,
     unicycle_step,
 )
@@ -139,6 +140,8 @@ def random_law_inputs(seed, n=12):
 @pytest.mark.parametrize("boundary_layer", [0.0, 0.05])
 @pytest.mark.parametrize("seed", range(8))
 def test_per_robot_call_equals_its_row_of_the_vectorised_call(seed, boundary_layer):
+    """What a robot process computes from its own data and its neighbours' messages only (`law_step_one`, and
+    `law_step` on a one-column state) equals its column of the simulator's `law_step`, bit for bit."""
     nb, _, state, a, px, py, _ = random_law_inputs(seed)
     gains = Gains(boundary_layer=boundary_layer)
     ref = (0.7, 0.5, -3.0)  # theta0, omega0, z20
@@ -146,15 +149,14 @@ def test_per_robot_call_equals_its_row_of_the_vectorised_call(seed, boundary_lay
     for j in range(nb.n):
         lo, hi = nb.indptr[j], nb.indptr[j + 1]
         msgs = state[:N_EXCHANGED][:, nb.src[lo:hi]]  # what the neighbours' messages carry, in CSR order
-        own = state[:, [j]]
-        uninformed_ref = ref if a[j] > 0 else (0.0, 0.0, 0.0)  # a robot that is not informed hears nothing
-        one, vj, wj = law_step(
-            own, msgs, Neighbourhood.single(nb.weight[lo:hi]), a[[j]], *uninformed_ref, px[[j]], py[[j]], gains, 1e-3
-        )
-        # the estimator (what neighbours exchange, where sign() acts) is bit-identical
-        assert np.array_equal(one[:5, 0], full[:5, j]), j
-        np.testing.assert_allclose(one[:, 0], full[:, j], rtol=1e-14, atol=1e-14)
-        np.testing.assert_allclose([vj[0], wj[0]], [v[j], w[j]], rtol=1e-14, atol=1e-14)
+        heard = ref if a[j] > 0 else (0.0, 0.0, 0.0)  # a robot that is not informed hears nothing
+        one, vj, wj = law_step_one(state[:, j].tolist(), msgs.T.tolist(), nb.weight[lo:hi].tolist(), float(a[j]),
+                                   *heard, float(px[j]), float(py[j]), gains, 1e-3)
+        assert one == full[:, j].tolist(), j
+        assert (vj, wj) == (v[j], w[j])
+        col, vc, wc = law_step(state[:, [j]], msgs, Neighbourhood.single(nb.weight[lo:hi]), a[[j]], *heard,
+                               px[[j]], py[[j]], gains, 1e-3)
+        assert np.array_equal(col[:, 0], full[:, j]) and vc[0] == v[j]
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -1,0 +1,278 @@
+"""`swarm run`: start a distributed swarm, supervise it, collect the run.
+
+Embedded (the default): this process is the zenoh router, listening on a free loopback port with multicast
+scouting off; it starts the topology manager, the reference and one `swarm agent` process per robot, waits for all
+of them on liveliness, gives the start signal, records every robot's samples, and gives the done signal once it
+has them all. With `connect`, it joins an existing router instead (and with `external_agents`, waits for robots
+started elsewhere, e.g. on other hosts).
+
+Any child that dies ends the run at once with its name; Ctrl-C or SIGTERM stops every child within a couple of
+seconds.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agents.common import Presence
+from swarm import messages as msg
+from swarm.keys import Keys
+from swarm.reference import THETA0, X0, Y0, reference_table
+from swarm.scenario import Scenario, scenario_to_toml
+from swarm.simulate import Trajectory
+
+TERMINATE_GRACE_S = 1.5
+
+
+class LaunchError(RuntimeError):
+    """The distributed run failed; the message names the process and what happened."""
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+
+    def tail(self, lines: int = 5) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(text[-lines:])
+
+
+@dataclass
+class Collected:
+    """Samples and reports as they arrive (written from zenoh callbacks)."""
+
+    scn: Scenario
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self):
+        self.record_steps = self.scn.record_steps()
+        self.row = {int(k): r for r, k in enumerate(self.record_steps)}
+        m = len(self.scn.robots)
+        self.pose = np.full((3, len(self.record_steps), m), np.nan)
+        self.filled = 0
+        self.last_step = np.full(m, -1)
+        self.reports: dict[int, msg.Report] = {}
+        self.dropped = 0
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            s = msg.decode_sample(sample.payload.to_bytes())
+        except msg.MessageError:
+            with self.lock:
+                self.dropped += 1
+            return
+        col = self.scn.index_of.get(s.robot_id)
+        row = self.row.get(s.step)
+        with self.lock:
+            if col is None or row is None:
+                self.dropped += 1
+                return
+            if np.isnan(self.pose[0, row, col]):
+                self.filled += 1
+            self.pose[:, row, col] = s.pose
+            self.last_step[col] = max(self.last_step[col], s.step)
+
+    def on_report(self, sample: zenoh.Sample) -> None:
+        try:
+            r = msg.decode_report(sample.payload.to_bytes())
+        except msg.MessageError:
+            with self.lock:
+                self.dropped += 1
+            return
+        with self.lock:
+            if r.robot_id in self.scn.index_of:
+                self.reports[r.robot_id] = r
+
+    def complete(self) -> bool:
+        with self.lock:
+            return self.filled == self.pose[0].size and len(self.reports) == len(self.scn.robots)
+
+    def trajectory(self) -> Trajectory:
+        table = reference_table(self.scn.reference, self.scn.dt, self.scn.steps)[self.record_steps]
+        return Trajectory(
+            t=self.record_steps * self.scn.dt,
+            x=self.pose[0].copy(),
+            y=self.pose[1].copy(),
+            theta=self.pose[2].copy(),
+            ref=table[:, [X0, Y0, THETA0]].copy(),
+        )
+
+
+def _swarm_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "swarm", *args]
+
+
+class Launcher:
+    def __init__(self, scn: Scenario, *, mode: str, work_dir: Path, connect: str | None = None,
+                 external_agents: bool = False, step_timeout_s: float = 10.0, join_timeout_s: float | None = None,
+                 namespace: str | None = None, progress=None, extra_env: dict | None = None):
+        self.scn, self.mode, self.work_dir = scn, mode, work_dir
+        self.connect, self.external_agents = connect, external_agents
+        self.step_timeout_s = step_timeout_s
+        self.join_timeout_s = join_timeout_s if join_timeout_s is not None else 30.0 + 0.5 * len(scn.robots)
+        self.keys = Keys(namespace or f"run-{secrets.token_hex(4)}")
+        self.progress = progress
+        self.children: list[Child] = []
+        self.env = {**os.environ, **(extra_env or {})}
+        self.endpoint = ""
+
+    # ---- processes ----------------------------------------------------------------------------------------
+    def _spawn(self, name: str, args: list[str]) -> None:
+        log_dir = self.work_dir / "logs"
+        log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = log_dir / f"{name.replace(' ', '-')}.log"
+        with open(log_path, "wb") as log:
+            proc = subprocess.Popen(_swarm_command(*args), stdout=log, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, env=self.env)
+        self.children.append(Child(name, proc, log_path))
+
+    def _start_children(self, scenario_file: Path) -> None:
+        common = ["--connect", self.endpoint, "--namespace", self.keys.ns]
+        self._spawn("topology", ["topology", *common, "--scenario", str(scenario_file)])
+        self._spawn("reference", ["reference", *common, "--mode", self.mode])
+        if not self.external_agents:
+            for rid in self.scn.robot_ids:
+                self._spawn(f"robot {rid}", ["agent", *common, "--robot-id", str(rid), "--mode", self.mode,
+                                             "--step-timeout", str(self.step_timeout_s)])
+
+    def _check_children(self, finished_ok: set[str] = frozenset()) -> None:
+        for c in self.children:
+            code = c.proc.poll()
+            if code is not None and not (code == 0 and c.name in finished_ok):
+                why = f"exited with code {code}" if code >= 0 else f"was killed by signal {-code}"
+                tail = c.tail()
+                raise LaunchError(f"{c.name} (pid {c.proc.pid}) {why}" + (f": {tail}" if tail else ""))
+
+    def stop_children(self) -> None:
+        """SIGTERM everyone, then SIGKILL whoever is still there after the grace period."""
+        for c in self.children:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + TERMINATE_GRACE_S
+        for c in self.children:
+            left = deadline - time.monotonic()
+            try:
+                c.proc.wait(timeout=max(0.0, left))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait(timeout=2.0)
+
+    # ---- the run ------------------------------------------------------------------------------------------
+    def run(self) -> tuple[Trajectory, float, dict]:
+        from swarm.transport import free_loopback_endpoint, open_client, open_router
+
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        scenario_file = self.work_dir / "scenario.toml"
+        scenario_file.write_text(scenario_to_toml(self.scn), encoding="utf-8")
+        if self.connect:
+            self.endpoint = self.connect
+            session = open_client(self.connect)
+        else:
+            self.endpoint = free_loopback_endpoint()
+            session = open_router([self.endpoint])
+        try:
+            with session:
+                return self._run_in(session, scenario_file)
+        finally:
+            self.stop_children()
+
+    def _run_in(self, session: zenoh.Session, scenario_file: Path) -> tuple[Trajectory, float, dict]:
+        keys, scn = self.keys, self.scn
+        collected = Collected(scn)
+        subs = [
+            session.declare_subscriber(keys.all_samples, zenoh.handlers.Callback(collected.on_sample, indirect=False)),
+            session.declare_subscriber(keys.all_reports, zenoh.handlers.Callback(collected.on_report, indirect=False)),
+        ]
+        presence = Presence(session, keys)
+        launcher_token = session.liveliness().declare_token(keys.alive("launcher"))
+        self._start_children(scenario_file)
+
+        wanted = {keys.alive("topology"), keys.alive("reference")} | {keys.alive("robot", r) for r in scn.robot_ids}
+        deadline = time.monotonic() + self.join_timeout_s
+        while True:
+            with presence.cond:
+                missing = wanted - presence.alive
+                if not missing:
+                    break
+                presence.cond.wait(0.1)
+            self._check_children()
+            if time.monotonic() > deadline:
+                names = sorted(k.split("/alive/")[1] for k in missing)
+                raise LaunchError(f"timed out after {self.join_timeout_s:g} s waiting for {', '.join(names[:10])}"
+                                  f"{' ...' if len(names) > 10 else ''} to join")
+
+        lead_s = 0.3 if self.mode == "realtime" else 0.0
+        start_wall = time.time() + lead_s
+        start_token = session.liveliness().declare_token(f"{keys.alive('start')}/{int(start_wall * 1e6)}")
+        started = time.perf_counter()
+        robot_names = {f"robot {r}" for r in scn.robot_ids}
+        reported: set[str] = set()
+        while not collected.complete():
+            time.sleep(0.05)  # ok-sleep: supervision poll; data arrives by callback
+            with collected.lock:
+                reported = {f"robot {r}" for r in collected.reports}
+                done_steps = int(collected.last_step.min())
+            self._check_children(finished_ok=reported)
+            with presence.cond:
+                gone = [k for k in presence.gone if "/alive/robot/" in k]
+            for key in gone:
+                rid = int(key.rsplit("/", 1)[1])
+                if f"robot {rid}" not in reported and f"robot {rid}" in robot_names:
+                    self._check_children(finished_ok=reported)
+                    raise LaunchError(f"robot {rid} left the swarm before the end of the run (its liveliness token "
+                                      f"disappeared at about step {int(collected.last_step[scn.index_of[rid]])})")
+            if self.progress is not None:
+                self.progress(max(0, done_steps))
+        wall = time.perf_counter() - started
+        done_token = session.liveliness().declare_token(keys.alive("done"))
+        for c in self.children:
+            try:
+                c.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                pass
+        del subs, launcher_token, start_token, done_token
+        return collected.trajectory(), wall, self._extras(collected)
+
+    def _extras(self, collected: Collected) -> dict:
+        reports = [collected.reports[r] for r in self.scn.robot_ids]
+        out = {
+            "robot_pids": {str(r.robot_id): r.pid for r in reports},
+            "max_robot_rss_mb": max(r.peak_rss_mb for r in reports),
+            "dropped_messages": sum(r.dropped for r in reports) + collected.dropped,
+            "resent_messages": sum(r.pulls for r in reports),
+            "endpoint": self.endpoint,
+            "namespace": self.keys.ns,
+        }
+        if self.mode == "realtime":
+            hist = np.sum([np.asarray(r.age_hist, dtype=np.int64) for r in reports], axis=0)
+            bin_s = reports[0].age_bin_s
+            total_steps = sum(r.steps for r in reports)
+            late = sum(r.late_steps for r in reports)
+            out["late_steps"] = late
+            out["late_fraction"] = late / total_steps if total_steps else 0.0
+            out["neighbour_age_ms"] = {"median": _hist_quantile(hist, bin_s, 0.5) * 1e3,
+                                       "p99": _hist_quantile(hist, bin_s, 0.99) * 1e3}
+        return out
+
+
+def _hist_quantile(hist: np.ndarray, bin_s: float, q: float) -> float:
+    c = np.cumsum(hist)
+    if c[-1] == 0:
+        return 0.0
+    return float(np.searchsorted(c, q * c[-1]) * bin_s)

@@ -1,0 +1,116 @@
+"""Argument parsing of the robot-side processes (`swarm agent`, `swarm reference`, `swarm topology`).
+
+These are parsed with argparse, not typer: typer pulls in pydantic on every invocation (about 15 MB), and a
+robot process must stay under 50 MB. `swarm.entry` dispatches to these before anything heavy is imported.
+Errors are one line, `error: <option>: <problem>`, with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "quic", "tls", "unixsock-stream", "ws")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse's own errors: one line, exit 2
+        self.exit(2, f"error: {self.prog}: {message}\n")
+
+
+def endpoint(value: str) -> str:
+    proto, _, rest = value.partition("/")
+    if proto not in ENDPOINT_PROTOCOLS or not rest:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
+    return value
+
+
+def namespace(value: str) -> str:
+    from swarm.keys import check_namespace
+
+    try:
+        return check_namespace(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[1]) from None
+
+
+def positive_float(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
+    if not x > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value!r}")
+    return x
+
+
+def positive_int(value: str) -> int:
+    try:
+        x = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {value!r}") from None
+    if x <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value!r}")
+    return x
+
+
+def parser(prog: str, description: str) -> OneLineParser:
+    p = OneLineParser(prog=f"swarm {prog}", description=description)
+    p.add_argument("--connect", type=endpoint, default="tcp/127.0.0.1:7447", help="zenoh router endpoint")
+    p.add_argument("--namespace", type=namespace, default="default", help="the run's keys: swarm/<namespace>/...")
+    return p
+
+
+def add_mode(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: equal to `swarm simulate`; realtime: at the wall-clock rate 1/dt")
+
+
+def agent_main(argv: list[str]) -> int:
+    p = parser("agent", "One robot process: publishes its state, follows its current neighbours, runs the law.")
+    p.add_argument("--robot-id", type=positive_int, required=True, help="this robot's id in the scenario")
+    add_mode(p)
+    p.add_argument("--step-timeout", type=positive_float, default=10.0,
+                   help="give up waiting for a neighbour after this many seconds")
+    a = p.parse_args(argv)
+    from agents.common import install_signal_handlers
+    from agents.robot import main_cli
+
+    install_signal_handlers()
+    return main_cli(endpoint=a.connect, namespace=a.namespace, robot_id=a.robot_id, mode=a.mode,
+                    step_timeout_s=a.step_timeout)
+
+
+def reference_main(argv: list[str]) -> int:
+    p = parser("reference", "System 0: publishes q0(t), v0, omega0 for the informed robots.")
+    add_mode(p)
+    a = p.parse_args(argv)
+    from agents.common import install_signal_handlers
+    from agents.reference import main_cli
+
+    install_signal_handlers()
+    return main_cli(endpoint=a.connect, namespace=a.namespace, mode=a.mode)
+
+
+def topology_main(argv: list[str]) -> int:
+    p = parser("topology", "The switching-topology manager (`swarm topology set --help` for live changes).")
+    p.add_argument("--scenario", required=True, help="the scenario (built-in name or TOML file) whose schedule "
+                                                      "this manager owns")
+    p.add_argument("--horizon-steps", type=positive_int, default=1000,
+                   help="steps of plan handed out per request; a live change takes effect after them")
+    a = p.parse_args(argv)
+    from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
+
+    try:
+        text = scenario_to_toml(load_scenario(a.scenario))
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from agents.common import install_signal_handlers
+    from agents.topology import main_cli
+
+    install_signal_handlers()
+    return main_cli(endpoint=a.connect, namespace=a.namespace, scenario_text=text, horizon_steps=a.horizon_steps)
+
+
+LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main}

@@ -1,0 +1,3 @@
+from swarm.entry import main
+
+main()

@@ -1,0 +1,120 @@
+"""The baseline of the lockstep benchmark: a bare zenoh lockstep exchange with no control work.
+
+N processes on a chain graph, all clients of one router on loopback; each step every process publishes a ~100-byte
+msgpack message and waits for its neighbours' message of the same step. Run as a module for a quick figure:
+
+    python -m swarm.benchmarks.exchange --processes 5 --steps 3000
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import zenoh
+
+from swarm.keys import Keys
+from swarm.transport import free_loopback_endpoint, open_client, open_router
+
+
+def worker(endpoint: str, namespace: str, me: int, n: int, steps: int) -> None:
+    keys = Keys(namespace)
+    nbrs = [i for i in (me - 1, me + 1) if 0 <= i < n]
+    cond = threading.Condition()
+    got: dict[int, set[int]] = {}
+
+    def on(sample: zenoh.Sample) -> None:
+        m = msgpack.unpackb(sample.payload.to_bytes())
+        with cond:
+            got.setdefault(m["k"], set()).add(m["id"])
+            cond.notify_all()
+
+    with open_client(endpoint) as s:
+        subs = [s.declare_subscriber(keys.robot_state(i), zenoh.handlers.Callback(on, indirect=False)) for i in nbrs]
+        pub = s.declare_publisher(keys.robot_state(me), congestion_control=zenoh.CongestionControl.BLOCK)
+        start = threading.Event()
+        go = s.liveliness().declare_subscriber(keys.alive("start"), lambda smp: start.set(), history=True)
+        token = s.liveliness().declare_token(keys.alive("robot", me))
+        if not start.wait(60):
+            raise SystemExit("no start signal")
+        t0 = time.perf_counter()
+        body = {"v": 1, "t": "state", "id": me, "x": [0.1, 0.2, 0.3, 0.4], "p": [1.0, 2.0, 3.0]}
+        for k in range(steps):
+            body["k"] = k
+            pub.put(msgpack.packb(body))
+            with cond:
+                while not got.get(k, set()).issuperset(nbrs):
+                    if not cond.wait(10):
+                        raise SystemExit(f"worker {me}: stuck at step {k}")
+                got.pop(k, None)
+        elapsed = time.perf_counter() - t0
+        s.put(keys.robot_report(me), msgpack.packb({"id": me, "elapsed": elapsed}))
+        del subs, go, token
+
+
+def bare_exchange(processes: int, steps: int) -> float:
+    """Steps per second of the slowest process of a bare lockstep exchange."""
+    endpoint = free_loopback_endpoint()
+    keys = Keys(f"bench-{processes}")
+    elapsed: dict[int, float] = {}
+    alive: set[str] = set()
+    cond = threading.Condition()
+
+    def on_report(sample: zenoh.Sample) -> None:
+        m = msgpack.unpackb(sample.payload.to_bytes())
+        with cond:
+            elapsed[m["id"]] = m["elapsed"]
+            cond.notify_all()
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        with cond:
+            alive.add(str(sample.key_expr))
+            cond.notify_all()
+
+    with open_router([endpoint]) as s:
+        rep = s.declare_subscriber(keys.all_reports, on_report)
+        liv = s.liveliness().declare_subscriber(keys.alive_robots, on_alive, history=True)
+        procs = [
+            subprocess.Popen([sys.executable, "-m", "swarm.benchmarks.exchange", "--worker", str(i), "--processes",
+                              str(processes), "--steps", str(steps), "--connect", endpoint, "--namespace", keys.ns])
+            for i in range(processes)
+        ]
+        try:
+            with cond:
+                if not cond.wait_for(lambda: len(alive) == processes, 60):
+                    raise RuntimeError("bare exchange: workers did not join")
+            token = s.liveliness().declare_token(keys.alive("start"))
+            with cond:
+                if not cond.wait_for(lambda: len(elapsed) == processes, 600):
+                    raise RuntimeError("bare exchange: workers did not finish")
+            del token
+        finally:
+            for p in procs:
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        del rep, liv
+    return steps / max(elapsed.values())
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--processes", type=int, default=5)
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--worker", type=int, default=None)
+    p.add_argument("--connect", default="")
+    p.add_argument("--namespace", default="bench")
+    a = p.parse_args(argv)
+    if a.worker is not None:
+        worker(a.connect, a.namespace, a.worker, a.processes, a.steps)
+        return
+    print(f"{a.processes} processes: {bare_exchange(a.processes, a.steps):,.0f} steps/s")
+
+
+if __name__ == "__main__":
+    main()

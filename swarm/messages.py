@@ -1,0 +1,233 @@
+"""The wire protocol: versioned msgpack maps, built and checked here and nowhere else (no pickle).
+
+Every message is a map with "v" (schema version) and "t" (type). A payload that does not decode, has another
+version or type, or has a field of the wrong shape raises MessageError; receivers count it and drop it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import msgpack
+
+VERSION = 1
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid swarm message of the expected type."""
+
+
+def _pack(obj: dict) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def _unpack(payload: bytes, kind: str) -> dict:
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types for garbage
+        raise MessageError(f"not msgpack: {type(exc).__name__}") from None
+    if not isinstance(obj, dict):
+        raise MessageError(f"expected a map, got {type(obj).__name__}")
+    if obj.get("v") != VERSION:
+        raise MessageError(f"schema version {obj.get('v')!r}, expected {VERSION}")
+    if obj.get("t") != kind:
+        raise MessageError(f"message type {obj.get('t')!r}, expected {kind!r}")
+    return obj
+
+
+def _int(obj: dict, key: str) -> int:
+    v = obj.get(key)
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise MessageError(f"{key}: expected an integer, got {v!r}")
+    return v
+
+
+def _floats(obj: dict, key: str, n: int) -> list[float]:
+    v = obj.get(key)
+    if not isinstance(v, list) or len(v) != n:
+        raise MessageError(f"{key}: expected {n} numbers, got {v!r}")
+    for x in v:
+        if not isinstance(x, float) or not math.isfinite(x):
+            raise MessageError(f"{key}: expected finite floats, got {v!r}")
+    return v
+
+
+# ---- per step -------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState:
+    """Robot `robot_id` at step `step`: what a neighbour needs (zeta1, zhat1, zhat2, and uhat1 of the step before,
+    in swarm.law's N_EXCHANGED order), and the pose (x [m], y [m], theta [rad]) for observers."""
+
+    robot_id: int
+    step: int
+    exchanged: list[float]
+    pose: list[float]
+
+
+def encode_state(robot_id: int, step: int, exchanged, pose) -> bytes:
+    return _pack({"v": VERSION, "t": "state", "id": robot_id, "k": step, "x": list(exchanged), "p": list(pose)})
+
+
+def decode_state(payload: bytes) -> RobotState:
+    o = _unpack(payload, "state")
+    step = _int(o, "k")
+    if step < 0:
+        raise MessageError(f"k: expected a step >= 0, got {step}")
+    return RobotState(_int(o, "id"), step, _floats(o, "x", 4), _floats(o, "p", 3))
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceState:
+    """System 0 at step `step`: q0 = (x0, y0, theta0), (v0, omega0), and z20 of eq. (8) for the scenario's k3
+    (computed once by the reference process with the simulator's own function)."""
+
+    step: int
+    q0: list[float]
+    u0: list[float]
+    z20: float
+
+
+def encode_reference(first_step: int, q0s, u0s, z20s) -> bytes:
+    """Consecutive steps from `first_step` in one message (lockstep sends them in batches, realtime one)."""
+    return _pack({"v": VERSION, "t": "ref", "k": first_step, "q": [list(q) for q in q0s], "u": [list(u) for u in u0s],
+                  "z": [float(z) for z in z20s]})
+
+
+def decode_reference(payload: bytes) -> list[ReferenceState]:
+    o = _unpack(payload, "ref")
+    k = _int(o, "k")
+    q, u, z = o.get("q"), o.get("u"), o.get("z")
+    if not (isinstance(q, list) and isinstance(u, list) and isinstance(z, list)) or not len(q) == len(u) == len(z):
+        raise MessageError("q, u, z: expected lists of the same length")
+    out = []
+    for i in range(len(q)):
+        row = {"q": q[i], "u": u[i], "z": [z[i]]}
+        out.append(ReferenceState(k + i, _floats(row, "q", 3), _floats(row, "u", 2), _floats(row, "z", 1)[0]))
+    return out
+
+
+# ---- samples and reports --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    robot_id: int
+    step: int
+    pose: list[float]  # x [m], y [m], theta [rad]
+    command: list[float]  # v [m/s], omega [rad/s] applied over the step that starts here
+
+
+def encode_sample(robot_id: int, step: int, pose, command) -> bytes:
+    return _pack({"v": VERSION, "t": "sample", "id": robot_id, "k": step, "p": list(pose), "u": list(command)})
+
+
+def decode_sample(payload: bytes) -> Sample:
+    o = _unpack(payload, "sample")
+    return Sample(_int(o, "id"), _int(o, "k"), _floats(o, "p", 3), _floats(o, "u", 2))
+
+
+@dataclass(frozen=True)
+class Report:
+    """A robot's figures at the end of a run."""
+
+    robot_id: int
+    steps: int
+    late_steps: int  # realtime: steps whose work ended after their wall-clock deadline
+    age_bin_s: float  # width of the age histogram's bins
+    age_hist: list[int]  # realtime: how old the neighbour data used was (simulated time), counts per bin
+    dropped: int  # malformed or foreign messages counted and dropped
+    pulls: int  # lockstep: neighbour messages fetched again after a miss
+    peak_rss_mb: float
+    wall_seconds: float
+    pid: int
+
+
+def encode_report(r: Report) -> bytes:
+    return _pack({"v": VERSION, "t": "report", **{k: getattr(r, k) for k in Report.__dataclass_fields__}})
+
+
+def decode_report(payload: bytes) -> Report:
+    o = _unpack(payload, "report")
+    try:
+        return Report(**{k: o[k] for k in Report.__dataclass_fields__})
+    except KeyError as exc:
+        raise MessageError(f"report: missing {exc}") from None
+
+
+# ---- topology ---------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Epoch:
+    """From `start` (inclusive) to `end` (exclusive) steps, the neighbours (id, b_ji) of one robot, in the order
+    the law sums them."""
+
+    start: int
+    end: int
+    neighbours: tuple[tuple[int, float], ...]
+
+
+def encode_plan(robot_id: int, epochs: list[Epoch]) -> bytes:
+    return _pack(
+        {"v": VERSION, "t": "plan", "id": robot_id,
+         "epochs": [[e.start, e.end, [[i, w] for i, w in e.neighbours]] for e in epochs]}
+    )
+
+
+def decode_plan(payload: bytes) -> tuple[int, list[Epoch]]:
+    o = _unpack(payload, "plan")
+    out = []
+    raw = o.get("epochs")
+    if not isinstance(raw, list):
+        raise MessageError("epochs: expected a list")
+    try:
+        for start, end, nbrs in raw:
+            out.append(Epoch(int(start), int(end), tuple((int(i), float(w)) for i, w in nbrs)))
+    except (TypeError, ValueError) as exc:
+        raise MessageError(f"epochs: {exc}") from None
+    return _int(o, "id"), out
+
+
+def encode_graph_epochs(epochs: list[tuple[int, int, str, list]]) -> bytes:
+    """Observers' view: [(start, end, graph name, [[i, j, b], ...]), ...]."""
+    return _pack({"v": VERSION, "t": "graph", "epochs": [list(e) for e in epochs]})
+
+
+def decode_graph_epochs(payload: bytes) -> list[tuple[int, int, str, list]]:
+    o = _unpack(payload, "graph")
+    return [tuple(e) for e in o.get("epochs", [])]
+
+
+def encode_topology_set(*, graph: str | None = None, edges: list | None = None) -> bytes:
+    body = {"v": VERSION, "t": "set"}
+    if graph is not None:
+        body["graph"] = graph
+    if edges is not None:
+        body["edges"] = edges
+    return _pack(body)
+
+
+def decode_topology_set(payload: bytes) -> dict:
+    o = _unpack(payload, "set")
+    if ("graph" in o) == ("edges" in o):
+        raise MessageError("set: give exactly one of 'graph' (a name) or 'edges' (a list of [i, j] or [i, j, w])")
+    return o
+
+
+def encode_topology_event(from_step: int, graph: str, edges: list) -> bytes:
+    return _pack({"v": VERSION, "t": "event", "from": from_step, "graph": graph, "edges": edges})
+
+
+def decode_topology_event(payload: bytes) -> dict:
+    return _unpack(payload, "event")
+
+
+def encode_ack(**fields) -> bytes:
+    return _pack({"v": VERSION, "t": "ack", **fields})
+
+
+def decode_ack(payload: bytes) -> dict:
+    return _unpack(payload, "ack")

@@ -1,0 +1,112 @@
+"""The switching-topology plan (numpy and the standard library only): which graph holds at which step, and each
+robot's neighbour set epoch by epoch. The topology manager process serves this; robots never read the schedule.
+
+A plan handed out is never changed: a live change of graph takes effect from the first step that no robot has
+been told about yet, so every robot switches at the same step and the graph stays symmetric.
+"""
+
+from __future__ import annotations
+
+from swarm.law import Neighbourhood
+from swarm.messages import Epoch
+from swarm.scenario import Graph, Scenario, ScenarioError, check_connected
+
+
+class TopologyPlanner:
+    def __init__(self, scn: Scenario, horizon_steps: int = 1000):
+        self.scn = scn
+        self.horizon = horizon_steps
+        self.graphs: dict[str, Graph] = {g.name: g for g in scn.topology.graphs}
+        self.overrides: list[tuple[int, str]] = []  # (from step, graph name), increasing
+        self.issued_until = 0  # steps below this have been handed out
+        self._nb: dict[str, Neighbourhood] = {}
+
+    def graph_at(self, step: int) -> str:
+        name = self.scn.schedule.graph_at(step)
+        for start, live in self.overrides:
+            if start <= step:
+                name = live
+        return name
+
+    def _boundary_after(self, step: int) -> int | None:
+        nxt = None if self.overrides and self.overrides[-1][0] <= step else self.scn.schedule.next_switch(step)
+        for start, _ in self.overrides:
+            if start > step:
+                nxt = start if nxt is None else min(nxt, start)
+                break
+        return nxt
+
+    def segments(self, k0: int, k1: int) -> list[tuple[int, int, str]]:
+        """(start, end, graph name) covering [k0, k1)."""
+        out = []
+        k = k0
+        while k < k1:
+            nxt = self._boundary_after(k)
+            end = k1 if nxt is None else min(nxt, k1)
+            name = self.graph_at(k)
+            if out and out[-1][2] == name and out[-1][1] == k:
+                out[-1] = (out[-1][0], end, name)
+            else:
+                out.append((k, end, name))
+            k = end
+        return out
+
+    def neighbourhood(self, name: str) -> Neighbourhood:
+        if name not in self._nb:
+            if name in self.scn._edge_arrays:
+                self._nb[name] = self.scn.neighbourhood(name)
+            else:
+                from swarm.graph import neighbourhood
+
+                idx = self.scn.index_of
+                edges = [(idx[i], idx[j], w) for i, j, w in self.graphs[name].edges]
+                self._nb[name] = neighbourhood(len(self.scn.robots), edges)
+        return self._nb[name]
+
+    def neighbours(self, name: str, robot_id: int) -> tuple[tuple[int, float], ...]:
+        nb = self.neighbourhood(name)
+        j = self.scn.index_of[robot_id]
+        lo, hi = nb.indptr[j], nb.indptr[j + 1]
+        ids = self.scn.robot_ids
+        return tuple((ids[int(i)], float(w)) for i, w in zip(nb.src[lo:hi], nb.weight[lo:hi]))
+
+    def plan(self, robot_id: int, from_step: int) -> list[Epoch]:
+        """Epochs of one robot covering [from_step, from_step + horizon); consecutive epochs with the same
+        neighbours are merged."""
+        k1 = from_step + self.horizon
+        out: list[Epoch] = []
+        for start, end, name in self.segments(from_step, k1):
+            nbrs = self.neighbours(name, robot_id)
+            if out and out[-1].neighbours == nbrs:
+                out[-1] = Epoch(out[-1].start, end, nbrs)
+            else:
+                out.append(Epoch(start, end, nbrs))
+        self.issued_until = max(self.issued_until, k1)
+        return out
+
+    def graph_epochs(self, from_step: int) -> list[tuple[int, int, str, list]]:
+        """Observers' view: (start, end, name, [[i, j, b], ...]) over the same horizon (does not fix the plan)."""
+        return [
+            (s, e, n, [[i, j, w] for i, j, w in self.graphs[n].edges])
+            for s, e, n in self.segments(from_step, from_step + self.horizon)
+        ]
+
+    def set_live(self, *, graph: str | None = None, edges: list | None = None) -> tuple[int, str]:
+        """Switch to a scenario graph or to a new edge list from the first step not yet handed out.
+        Returns (from step, graph name). Raises ScenarioError for an unknown graph, bad edges or a disconnected
+        graph, naming the problem."""
+        if graph is not None:
+            if graph not in self.graphs:
+                raise ScenarioError(f"graph: {graph!r} is not defined (defined: {', '.join(self.graphs)})")
+            g = self.graphs[graph]
+        else:
+            from swarm.scenario import _parse_edges
+
+            name = f"live-{len(self.overrides) + 1}"
+            ids = {rid: k for k, rid in enumerate(self.scn.robot_ids)}
+            g = Graph(name=name, edges=_parse_edges(edges, name, ids, self.scn.topology.weight))
+        check_connected(g, self.scn.robots, f"graph {g.name}")
+        self.graphs[g.name] = g
+        start = max(self.issued_until, self.overrides[-1][0] + 1 if self.overrides else 0)
+        self.overrides.append((start, g.name))
+        return start, g.name

@@ -1,0 +1,41 @@
+"""Zenoh sessions for swarm processes: explicit endpoints, multicast scouting off, short leases."""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import zenoh
+
+DEFAULT_ROUTER_PORT = 7447
+LEASE_MS = 1000  # a hung process is noticed within about a lease (default 10 s)
+
+
+def make_config(mode: str, *, listen: list[str] = (), connect: list[str] = (), connect_timeout_ms: int | None = None):
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    if connect_timeout_ms is not None and connect:
+        c.insert_json5("connect/timeout_ms", str(connect_timeout_ms))
+        c.insert_json5("connect/exit_on_failure", "true")
+    return c
+
+
+def open_client(endpoint: str, connect_timeout_ms: int = 5000) -> zenoh.Session:
+    """A client session of the router at `endpoint`; raises zenoh.ZError if it cannot connect in time."""
+    return zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=connect_timeout_ms))
+
+
+def open_router(listen: list[str]) -> zenoh.Session:
+    return zenoh.open(make_config("router", listen=listen))
+
+
+def free_loopback_endpoint() -> str:
+    """A tcp endpoint on 127.0.0.1 with a port the kernel just handed out (free a moment ago)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return f"tcp/127.0.0.1:{port}"
