@@ -121,13 +121,17 @@ def _swarm_command(*args: str) -> list[str]:
 class Launcher:
     def __init__(self, scn: Scenario, *, mode: str, work_dir: Path, connect: str | None = None,
                  external_agents: bool = False, step_timeout_s: float = 10.0, join_timeout_s: float | None = None,
-                 namespace: str | None = None, progress=None, extra_env: dict | None = None):
+                 namespace: str | None = None, progress=None, status=None, extra_env: dict | None = None,
+                 receive_window: float = 0.5):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s
+        self.receive_window = receive_window
         self.join_timeout_s = join_timeout_s if join_timeout_s is not None else 30.0 + 0.5 * len(scn.robots)
         self.keys = Keys(namespace or f"run-{secrets.token_hex(4)}")
         self.progress = progress
+        self.status = status or (lambda line: None)
+        self.reports: list[dict] = []
         self.children: list[Child] = []
         self.env = {**os.environ, **(extra_env or {})}
         self.endpoint = ""
@@ -149,7 +153,8 @@ class Launcher:
         if not self.external_agents:
             for rid in self.scn.robot_ids:
                 self._spawn(f"robot {rid}", ["agent", *common, "--robot-id", str(rid), "--mode", self.mode,
-                                             "--step-timeout", str(self.step_timeout_s)])
+                                             "--step-timeout", str(self.step_timeout_s),
+                                             "--receive-window", str(self.receive_window)])
 
     def _check_children(self, finished_ok: set[str] = frozenset()) -> None:
         for c in self.children:
@@ -195,9 +200,11 @@ class Launcher:
     def _run_in(self, session: zenoh.Session, scenario_file: Path) -> tuple[Trajectory, float, dict]:
         keys, scn = self.keys, self.scn
         collected = Collected(scn)
+        # plain callbacks run on a Python thread of their own: in the embedded router, a callback on zenoh's
+        # network thread would hold up routing for the whole swarm whenever it waits for the GIL
         subs = [
-            session.declare_subscriber(keys.all_samples, zenoh.handlers.Callback(collected.on_sample, indirect=False)),
-            session.declare_subscriber(keys.all_reports, zenoh.handlers.Callback(collected.on_report, indirect=False)),
+            session.declare_subscriber(keys.all_samples, collected.on_sample),
+            session.declare_subscriber(keys.all_reports, collected.on_report),
         ]
         presence = Presence(session, keys)
         launcher_token = session.liveliness().declare_token(keys.alive("launcher"))
@@ -217,6 +224,8 @@ class Launcher:
                 raise LaunchError(f"timed out after {self.join_timeout_s:g} s waiting for {', '.join(names[:10])}"
                                   f"{' ...' if len(names) > 10 else ''} to join")
 
+        self.status(f"{len(wanted)} processes joined in {self.join_timeout_s - (deadline - time.monotonic()):.2f} s; "
+                    f"running {scn.name} ({self.mode}, {len(scn.robots)} robots, namespace {keys.ns})")
         lead_s = 0.3 if self.mode == "realtime" else 0.0
         start_wall = time.time() + lead_s
         start_token = session.liveliness().declare_token(f"{keys.alive('start')}/{int(start_wall * 1e6)}")
@@ -251,6 +260,7 @@ class Launcher:
 
     def _extras(self, collected: Collected) -> dict:
         reports = [collected.reports[r] for r in self.scn.robot_ids]
+        self.reports = [{k: getattr(r, k) for k in msg.Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
         out = {
             "robot_pids": {str(r.robot_id): r.pid for r in reports},
             "max_robot_rss_mb": max(r.peak_rss_mb for r in reports),
@@ -267,7 +277,10 @@ class Launcher:
             out["late_steps"] = late
             out["late_fraction"] = late / total_steps if total_steps else 0.0
             out["neighbour_age_ms"] = {"median": _hist_quantile(hist, bin_s, 0.5) * 1e3,
-                                       "p99": _hist_quantile(hist, bin_s, 0.99) * 1e3}
+                                       "p90": _hist_quantile(hist, bin_s, 0.9) * 1e3,
+                                       "p99": _hist_quantile(hist, bin_s, 0.99) * 1e3,
+                                       "max": float(np.flatnonzero(hist)[-1] * bin_s * 1e3) if hist.any() else 0.0}
+            out["stale_fraction"] = float(hist[1:].sum() / hist.sum()) if hist.sum() else 0.0
         return out
 
 

@@ -44,6 +44,16 @@ def positive_float(value: str) -> float:
     return x
 
 
+def fraction(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
+    if not 0.0 <= x <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {value!r}")
+    return x
+
+
 def positive_int(value: str) -> int:
     try:
         x = int(value)
@@ -72,13 +82,16 @@ def agent_main(argv: list[str]) -> int:
     add_mode(p)
     p.add_argument("--step-timeout", type=positive_float, default=10.0,
                    help="give up waiting for a neighbour after this many seconds")
+    p.add_argument("--receive-window", type=fraction, default=0.5,
+                   help="realtime: how long after its tick, in steps, a step waits for its neighbours' messages "
+                        "before using the latest it has (0 = pure zero-order hold)")
     a = p.parse_args(argv)
     from agents.common import install_signal_handlers
     from agents.robot import main_cli
 
     install_signal_handlers()
     return main_cli(endpoint=a.connect, namespace=a.namespace, robot_id=a.robot_id, mode=a.mode,
-                    step_timeout_s=a.step_timeout)
+                    step_timeout_s=a.step_timeout, receive_window=a.receive_window)
 
 
 def reference_main(argv: list[str]) -> int:

@@ -2,7 +2,8 @@
 robots. It uses the simulator's own reference table, so both see the very same numbers.
 
 lockstep: publishes batches of BATCH steps, a few batches ahead of the slowest informed robot (it follows their
-samples), so robots never wait on it and nothing floods. realtime: publishes at the wall-clock rate 1/dt.
+samples), so robots never wait on it and nothing floods. realtime: paced by the wall clock, publishes each batch
+PREVIEW_S ahead of time (a preview of the planned trajectory).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.reference import OMEGA0, THETA0, V0, X0, Y0, reference_table, z20_series
 
-BATCH = 50  # lockstep: steps per message
+BATCH = 50  # steps per message
+PREVIEW_S = 0.5  # realtime: how long ahead of time each batch goes out
 
 
 class Progress:
@@ -84,13 +86,17 @@ def run_reference(*, endpoint: str, namespace: str, mode: str, join_timeout_s: f
                         progress.cond.wait(0.2)
                 publish(k0, min(k0 + BATCH, scn.steps))
         else:
+            # the reference is a planned trajectory: paced by the wall clock, publish each batch of BATCH steps
+            # PREVIEW_S ahead of time, so an informed robot has q0 of its step when it gets there even if this
+            # process is held up for a while
             time.sleep(max(0.0, start - time.time()))
             wall0 = time.time()
-            for k in range(scn.steps):
-                lag = wall0 + k * scn.dt - time.time()
+            ahead = max(BATCH, int(round(PREVIEW_S / scn.dt)))
+            for k0 in range(0, scn.steps, BATCH):
+                lag = wall0 + (k0 - ahead) * scn.dt - time.time()
                 if lag > 0:
                     time.sleep(lag)
-                publish(k, k + 1)
+                publish(k0, min(k0 + BATCH, scn.steps))
         try:
             presence.wait_for(lambda alive: keys.alive("done") in alive or presence.launcher_gone(), 600.0,
                               "the launcher's done signal")

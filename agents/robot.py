@@ -22,12 +22,15 @@ import zenoh
 from agents.common import Presence, RunAborted, fetch_scenario
 from swarm import messages as msg
 from swarm.keys import Keys
-from swarm.law import N_EXCHANGED, THETA, X, Y, initial_state, law_step_one
+from swarm.law import N_EXCHANGED, THETA, X, Y, ZHAT1, initial_state, law_step_one
 from swarm.scenario import Scenario
 
 LOOKAHEAD_STEPS = 200  # subscribe to a coming neighbour this many steps before the switch
+PREFETCH_STEPS = 500  # ask the topology manager for more plan this many steps before it runs out
 KEEP_SENT = 256  # own messages kept for neighbours that missed one
 AGE_BIN_S = 1e-4
+RECENT_STEPS = 256  # realtime: messages kept per neighbour, so a robot that fell behind still finds step k
+OWN_HISTORY_STEPS = 2000  # realtime: own zhat1 kept, for the zero-order-hold shift
 AGE_BINS = 10_000
 
 
@@ -42,16 +45,20 @@ def peak_rss_mb() -> float:
 
 
 class Neighbours:
-    """The zenoh subscribers of one robot and the messages they deliver, keyed by step."""
+    """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep) and the latest
+    of each neighbour (realtime)."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys):
+    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition, by_step: bool):
         self.session, self.keys = session, keys
         self.subs: dict[int, zenoh.Subscriber] = {}
-        self.cond = threading.Condition()
+        self.cond = cond
+        self.keep_by_step = by_step
         self.by_step: dict[int, dict[int, list[float]]] = {}
         self.latest: dict[int, tuple[int, list[float]]] = {}
+        self.recent: dict[int, dict[int, list[float]]] = {}  # realtime: the last few messages of each neighbour
         self.floor = 0  # messages of steps below this are no longer needed
         self.dropped = 0
+        self.received: dict[int, list[list[int]]] = {}  # robot id -> runs [first, last] of steps heard from it
 
     def _on_state(self, robot_id: int, sample: zenoh.Sample) -> None:
         try:
@@ -66,11 +73,20 @@ class Neighbours:
 
     def store(self, m: msg.RobotState) -> None:
         """Keep one message (caller holds the lock)."""
-        if m.step >= self.floor:
+        runs = self.received.setdefault(m.robot_id, [])
+        if runs and runs[-1][1] + 1 == m.step:
+            runs[-1][1] = m.step
+        elif not runs or m.step > runs[-1][1]:
+            runs.append([m.step, m.step])
+        if self.keep_by_step and m.step >= self.floor:
             self.by_step.setdefault(m.step, {})[m.robot_id] = m.exchanged
         last = self.latest.get(m.robot_id)
         if last is None or m.step > last[0]:
             self.latest[m.robot_id] = (m.step, m.exchanged)
+        if not self.keep_by_step:
+            recent = self.recent.setdefault(m.robot_id, {})
+            recent[m.step] = m.exchanged
+            recent.pop(m.step - RECENT_STEPS, None)
         self.cond.notify_all()
 
     def sync(self, wanted: set[int]) -> None:
@@ -79,6 +95,7 @@ class Neighbours:
             self.subs.pop(rid).undeclare()
             with self.cond:
                 self.latest.pop(rid, None)
+                self.recent.pop(rid, None)
         for rid in sorted(wanted - self.subs.keys()):
             handler = zenoh.handlers.Callback(partial(self._on_state, rid), indirect=False)
             self.subs[rid] = self.session.declare_subscriber(self.keys.robot_state(rid), handler)
@@ -91,8 +108,11 @@ class Neighbours:
 
 
 class ReferenceInbox:
-    def __init__(self, session: zenoh.Session, keys: Keys):
-        self.cond = threading.Condition()
+    """Reference messages (batches of consecutive steps) by step; the caller holds `cond` to read."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition, by_step: bool):
+        self.cond = cond
+        self.keep_by_step = by_step
         self.by_step: dict[int, msg.ReferenceState] = {}
         self.latest: msg.ReferenceState | None = None
         self.floor = 0
@@ -110,39 +130,100 @@ class ReferenceInbox:
             if not batch:
                 self.dropped += 1
                 return
-            for m in batch:
+            for m in batch if self.keep_by_step else ():
                 if m.step >= self.floor:
                     self.by_step[m.step] = m
             if self.latest is None or batch[-1].step > self.latest.step:
                 self.latest = batch[-1]
             self.cond.notify_all()
 
+    def at(self, step: int) -> msg.ReferenceState | None:
+        """Realtime: the reference for `step`, or the newest one before it (zero-order hold); older ones go."""
+        by_step = self.by_step
+        m = by_step.get(step)
+        if m is not None:
+            while self.floor < step:
+                by_step.pop(self.floor, None)
+                self.floor += 1
+            return m
+        for s in range(step - 1, self.floor - 1, -1):
+            if s in by_step:
+                return by_step[s]
+        return None
+
 
 class Plan:
-    """The epochs this robot has been told, fetched from the topology manager ahead of need."""
+    """The epochs this robot has been told, fetched from the topology manager ahead of need. The request for the
+    next part goes out PREFETCH_STEPS before the known plan ends and is answered in the background, so the step
+    loop never waits for the manager unless the answer is late."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, robot_id: int, steps: int, timeout_s: float):
         self.session, self.keys, self.robot_id, self.steps, self.timeout_s = session, keys, robot_id, steps, timeout_s
         self.epochs: list[msg.Epoch] = []
         self.until = 0
+        self.next_check = 0
+        self._lock = threading.Lock()
+        self._arrived: list[msg.Epoch] | None = None
+        self._error: str | None = None
+        self._in_flight: threading.Event | None = None
+
+    def _request(self, from_step: int) -> None:
+        done = threading.Event()
+        self._in_flight = done
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            with self._lock:
+                if reply.ok is not None:
+                    try:
+                        rid, epochs = msg.decode_plan(reply.ok.payload.to_bytes())
+                    except msg.MessageError as exc:
+                        self._error = f"malformed plan: {exc}"
+                        return
+                    if rid == self.robot_id and epochs:
+                        self._arrived = epochs
+                elif reply.err is not None:
+                    self._error = f"topology manager refused the plan: {reply.err.payload.to_string()}"
+
+        selector = f"{self.keys.topology_plan(self.robot_id)}?from={from_step}"
+        self.session.get(selector, zenoh.handlers.Callback(on_reply, done.set), timeout=self.timeout_s)
+
+    def _merge(self) -> bool:
+        with self._lock:
+            epochs, self._arrived = self._arrived, None
+            error = self._error
+        if error:
+            raise RunAborted(error)
+        if not epochs:
+            return False
+        self.epochs = [e for e in self.epochs if e.end <= epochs[0].start] + epochs
+        self.until = epochs[-1].end
+        self._in_flight = None
+        return True
 
     def fetch(self, from_step: int) -> None:
-        selector = f"{self.keys.topology_plan(self.robot_id)}?from={from_step}"
-        for reply in self.session.get(selector, timeout=self.timeout_s):
-            if reply.ok is not None:
-                rid, epochs = msg.decode_plan(reply.ok.payload.to_bytes())
-                if rid == self.robot_id and epochs:
-                    keep = [e for e in self.epochs if e.end <= epochs[0].start]
-                    self.epochs = keep + epochs
-                    self.until = epochs[-1].end
-                    return
-            elif reply.err is not None:
-                raise RunAborted(f"topology manager refused the plan: {reply.err.payload.to_string()}")
-        raise RunAborted(f"no plan from the topology manager for step {from_step} within {self.timeout_s:g} s")
+        """Blocking: the plan from `from_step` on."""
+        self._request(from_step)
+        self._wait()
 
-    def ensure(self, step: int) -> None:
-        if self.until < self.steps and step + LOOKAHEAD_STEPS >= self.until:
-            self.fetch(self.until)
+    def _wait(self) -> None:
+        if not self._in_flight.wait(self.timeout_s) or not self._merge():
+            raise RunAborted(f"no plan from the topology manager for step {self.until} within {self.timeout_s:g} s")
+
+    def ensure(self, step: int) -> bool:
+        """Keep the plan ahead of `step`; True if it changed (the caller then re-syncs its subscriptions)."""
+        if step < self.next_check:
+            return False
+        changed = self._merge()
+        if self.until >= self.steps:
+            self.next_check = self.steps
+            return changed
+        if self._in_flight is None and step + PREFETCH_STEPS >= self.until:
+            self._request(self.until)
+        if step + LOOKAHEAD_STEPS >= self.until:
+            self._wait()
+            changed = True
+        self.next_check = step + 1 if self._in_flight is not None else self.until - PREFETCH_STEPS
+        return changed
 
     def epoch_at(self, step: int) -> msg.Epoch:
         for e in self.epochs:
@@ -155,7 +236,7 @@ class Plan:
         set can change."""
         horizon = step + LOOKAHEAD_STEPS
         ids: set[int] = set()
-        change = self.until - LOOKAHEAD_STEPS if self.until < self.steps else self.steps
+        change = self.until if self.until < self.steps else self.steps
         for e in self.epochs:
             if e.end > step and e.start <= horizon:
                 ids.update(i for i, _ in e.neighbours)
@@ -168,7 +249,7 @@ class Plan:
 
 class RobotAgent:
     def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, robot_id: int, *, mode: str,
-                 step_timeout_s: float, presence: Presence):
+                 step_timeout_s: float, presence: Presence, receive_window: float = 0.5):
         if robot_id not in scn.index_of:
             raise RunAborted(f"--robot-id: {robot_id} is not a robot of scenario {scn.name!r} (ids: "
                              f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
@@ -180,10 +261,14 @@ class RobotAgent:
         self.state: list[float] = initial_state(*scn.initial_poses[:, j : j + 1])[:, 0].tolist()
         self.steps = scn.steps
         self.record = set(scn.record_steps().tolist())
-        self.neighbours = Neighbours(session, keys)
-        self.reference = ReferenceInbox(session, keys) if self.informed > 0 else None
+        cond = threading.Condition()
+        lockstep = mode == "lockstep"
+        self.neighbours = Neighbours(session, keys, cond, by_step=lockstep)
+        self.reference = ReferenceInbox(session, keys, cond, by_step=True) if self.informed > 0 else None
+        self.receive_window_s = receive_window * scn.dt
         self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=step_timeout_s)
         self.sent: dict[int, bytes] = {}
+        self.own_history: dict[int, float] = {}  # realtime: own zhat1 by step
         self.pulls = 0
         self.late_steps = 0
         self.age_hist = np.zeros(AGE_BINS, dtype=np.int64)
@@ -274,37 +359,68 @@ class RobotAgent:
                 inbox.floor = k + 1
         return values, ref
 
-    def _wait_realtime(self, k: int, ids: list[int]) -> tuple[list[list[float]], msg.ReferenceState | None]:
-        """The latest message of each neighbour (zero-order hold); waits only for a neighbour never heard yet."""
-        started = time.monotonic()
-        nb = self.neighbours
-        while True:
-            with nb.cond:
+    def _wait_realtime(self, k: int, ids: list[int], tick_s: float) -> tuple[list[list[float]],
+                                                                          msg.ReferenceState | None]:
+        """The neighbours' data for step k at the wall-clock rate. Step k's messages get until `receive_window`
+        of a step after the tick (or after now, if the step is late) to arrive; a neighbour whose step-k message
+        is not in by then is used from its newest earlier message, step s (zero-order hold). Its zhat1, which
+        ramps with the reference (zhat1 follows theta0 = omega0 t), is shifted by how much this robot's own zhat1
+        moved since s, so that the law sees their disagreement at one instant instead of a ramp times the age
+        (a uniform delay of 1 step left 0.14 m of centroid error in the paper scenario, 0.03 m with the shift).
+        The sliding variables (zeta1, zhat2) are held as they are: shifting them too freezes their chattering
+        and turns a stalled neighbour into a drift (a 20-step stall then cost 0.4 m instead of nothing). Blocks
+        longer only for a neighbour (or the reference) never heard from yet."""
+        # from the tick, or from now when this step is late (after a stall of the machine everyone catches up,
+        # and the window keeps the catching up in step instead of racing ahead on old data)
+        deadline = max(tick_s, time.time()) + self.receive_window_s
+        nb, ref_inbox = self.neighbours, self.reference
+        with nb.cond:
+            while True:
                 missing = [i for i in ids if i not in nb.latest]
-                ready_ref = self.reference is None or self.reference.latest is not None
-                if not missing and ready_ref:
-                    held = [nb.latest[i] for i in ids]
-                    break
-                nb.cond.wait(0.01)
-            self._check_alive()
-            if time.monotonic() - started > self.step_timeout_s:
-                what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
-                raise RunAborted(f"nothing from {what} within {self.step_timeout_s:g} s (step {k})")
-        dt = self.scn.dt
-        for step_i, _ in held:
-            self.age_hist[min(AGE_BINS - 1, int(max(0, k - step_i) * dt / AGE_BIN_S))] += 1
-        ref = None
-        if self.reference is not None:
-            with self.reference.cond:
-                ref = self.reference.latest
-            self.age_hist[min(AGE_BINS - 1, int(max(0, k - ref.step) * dt / AGE_BIN_S))] += 1
-        return [v for _, v in held], ref
+                ref = ref_inbox.at(k) if ref_inbox is not None else None
+                if not missing and (ref_inbox is None or ref is not None):
+                    fresh = all(k in nb.recent.get(i, ()) for i in ids) and (ref is None or ref.step == k)
+                    left = deadline - time.time()
+                    if fresh or left <= 0:
+                        picked = [self._pick(nb, i, k) for i in ids]
+                        break
+                    nb.cond.wait(left)
+                    continue
+                if time.time() - tick_s > self.step_timeout_s:
+                    what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
+                    raise RunAborted(f"nothing from {what} within {self.step_timeout_s:g} s (step {k})")
+                nb.cond.wait(0.05)
+                if self.presence.launcher_gone():
+                    raise RunAborted("the launcher went away")
+        scale = self.scn.dt / AGE_BIN_S
+        own_now = self.state[ZHAT1]
+        values = []
+        for step_i, q in picked:
+            self.age_hist[min(AGE_BINS - 1, int(max(0, k - step_i) * scale))] += 1
+            own_then = self.own_history.get(step_i) if step_i < k else None
+            if own_then is not None:
+                q = list(q)
+                q[ZHAT1] += own_now - own_then
+            values.append(q)
+        if ref is not None:
+            self.age_hist[min(AGE_BINS - 1, int(max(0, k - ref.step) * scale))] += 1
+        return values, ref
+
+    @staticmethod
+    def _pick(nb: Neighbours, robot_id: int, k: int) -> tuple[int, list[float]]:
+        """The message of step k if in, else the newest earlier one, else the newest (caller holds the lock)."""
+        recent = nb.recent.get(robot_id, {})
+        if k in recent:
+            return k, recent[k]
+        for s in range(k - 1, k - RECENT_STEPS, -1):
+            if s in recent:
+                return s, recent[s]
+        return nb.latest[robot_id]
 
     def run(self, start_wall_s: float) -> float:
         """Steps 0..N-1; returns the wall time spent [s]."""
         gains, dt = self.scn.gains, self.scn.dt
         realtime = self.mode == "realtime"
-        wait = self._wait_realtime if realtime else self._wait_lockstep
         if realtime:
             time.sleep(max(0.0, start_wall_s - time.time()))
         started = time.perf_counter()
@@ -317,8 +433,7 @@ class RobotAgent:
                 lag = wall0 + k * dt - time.time()
                 if lag > 0:
                     time.sleep(lag)
-            if k >= self._sync_at:
-                self.plan.ensure(k)
+            if self.plan.ensure(k) or k >= self._sync_at:
                 wanted, self._sync_at = self.plan.wanted(k)
                 self.neighbours.sync(wanted)
             if k >= epoch.end:
@@ -326,11 +441,16 @@ class RobotAgent:
                 ids = [i for i, _ in epoch.neighbours]
                 weights = [w for _, w in epoch.neighbours]
             self._publish(k)
-            values, ref = wait(k, ids)
+            if realtime:
+                self.own_history[k] = self.state[ZHAT1]
+                self.own_history.pop(k - OWN_HISTORY_STEPS, None)
+            values, ref = self._wait_realtime(k, ids, wall0 + k * dt) if realtime else self._wait_lockstep(k, ids)
             if ref is None:
                 theta0 = omega0 = z20 = 0.0
             else:
                 theta0, omega0, z20 = ref.q0[2], ref.u0[1], ref.z20
+                if ref.step != k:  # realtime, the preview ran out: carry theta0 on with omega0
+                    theta0 += (k - ref.step) * dt * omega0
             s = self.state
             pose = (s[X], s[Y], s[THETA])
             self.state, v, w = law_step_one(s, values, weights, self.informed, theta0, omega0, z20, self.px,
@@ -348,15 +468,15 @@ class RobotAgent:
         r = msg.Report(
             robot_id=self.robot_id, steps=self.steps, late_steps=self.late_steps, age_bin_s=AGE_BIN_S,
             age_hist=self.age_hist.tolist() if self.mode == "realtime" else [], dropped=dropped, pulls=self.pulls,
-            peak_rss_mb=peak_rss_mb(), wall_seconds=wall_s,
-            pid=os.getpid(),
+            peak_rss_mb=peak_rss_mb(), wall_seconds=wall_s, pid=os.getpid(),
+            received={str(i): runs for i, runs in self.neighbours.received.items()},
         )
         self.session.put(self.keys.robot_report(self.robot_id), msg.encode_report(r),
                          congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def run_agent(*, endpoint: str, namespace: str, robot_id: int, mode: str, step_timeout_s: float = 10.0,
-              join_timeout_s: float = 60.0) -> None:
+              receive_window: float = 0.5, join_timeout_s: float = 60.0) -> None:
     """The robot process: join, wait for the start, run every step, report, and leave when the run is done."""
     from swarm.transport import open_client
 
@@ -365,7 +485,7 @@ def run_agent(*, endpoint: str, namespace: str, robot_id: int, mode: str, step_t
         presence = Presence(session, keys)
         scn = fetch_scenario(session, keys, presence, join_timeout_s)
         agent = RobotAgent(session, keys, scn, robot_id, mode=mode, step_timeout_s=step_timeout_s,
-                           presence=presence)
+                           presence=presence, receive_window=receive_window)
         agent.prepare()
         token = session.liveliness().declare_token(keys.alive("robot", robot_id))
         start = presence.start_time(join_timeout_s)

@@ -271,6 +271,9 @@ def run(
     namespace: Annotated[Optional[str], typer.Option("--namespace", help="Key namespace (default: a fresh "
                                                      "random one).")] = None,
     step_timeout: StepTimeoutOpt = 10.0,
+    receive_window: Annotated[float, typer.Option("--receive-window", min=0.0, max=1.0, help="realtime: how long "
+                                                  "after its tick (in steps) a step waits for its neighbours' "
+                                                  "messages before using the latest it has.")] = 0.5,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
     import tempfile
@@ -288,7 +291,9 @@ def run(
     work_dir = out if out is not None else Path(tempfile.mkdtemp(prefix="swarm-run-"))
     progress = Progress(scn.steps, f"running ({mode.value})")
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
-                        step_timeout_s=step_timeout, namespace=namespace, progress=progress)
+                        step_timeout_s=step_timeout, namespace=namespace, progress=progress,
+                        receive_window=receive_window,
+                        status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
     except LaunchError as exc:
@@ -301,6 +306,8 @@ def run(
         progress.close()
     metrics = run_metrics(scn, traj, mode=mode.value, wall_seconds=wall, **extras)
     write_out(out, scn, traj, metrics)
+    if out is not None:
+        (out / "reports.json").write_text(json.dumps(launcher.reports, indent=1) + "\n", encoding="utf-8")
     emit(metrics, as_json)
 
 

@@ -143,6 +143,7 @@ class Report:
     peak_rss_mb: float
     wall_seconds: float
     pid: int
+    received: dict  # neighbour id (str) -> [[first step, last step], ...] of the state messages heard from it
 
 
 def encode_report(r: Report) -> bytes:
