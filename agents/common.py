@@ -63,14 +63,17 @@ class Presence:
                     raise RunAborted(f"timed out after {timeout_s:g} s waiting for {what}")
                 self.cond.wait(min(left, 0.5))
 
-    def start_time(self, timeout_s: float) -> float:
-        """Wait for the launcher's start token `alive/start/<wall time in microseconds>`; return that time [s]."""
+    def start(self, timeout_s: float) -> tuple[float, str]:
+        """Wait for the launcher's start token `alive/start/<mode>/<wall time in microseconds>`; return
+        (that time [s], the mode: "lockstep" or "realtime"). The mode is the launcher's to choose."""
         prefix = self.keys.alive("start") + "/"
 
         def found(alive):
             for key in alive:
                 if key.startswith(prefix):
-                    return int(key[len(prefix):]) / 1e6
+                    mode, _, micros = key[len(prefix):].partition("/")
+                    if mode in ("lockstep", "realtime") and micros.isdigit():
+                        return int(micros) / 1e6, mode
             return None
 
         return self.wait_for(found, timeout_s, "the launcher's start signal")

@@ -149,10 +149,10 @@ class Launcher:
     def _start_children(self, scenario_file: Path) -> None:
         common = ["--connect", self.endpoint, "--namespace", self.keys.ns]
         self._spawn("topology", ["topology", *common, "--scenario", str(scenario_file)])
-        self._spawn("reference", ["reference", *common, "--mode", self.mode])
+        self._spawn("reference", ["reference", *common])
         if not self.external_agents:
             for rid in self.scn.robot_ids:
-                self._spawn(f"robot {rid}", ["agent", *common, "--robot-id", str(rid), "--mode", self.mode,
+                self._spawn(f"robot {rid}", ["agent", *common, "--robot-id", str(rid),
                                              "--step-timeout", str(self.step_timeout_s),
                                              "--receive-window", str(self.receive_window)])
 
@@ -182,6 +182,7 @@ class Launcher:
     def run(self) -> tuple[Trajectory, float, dict]:
         from swarm.transport import free_loopback_endpoint, open_client, open_router
 
+        self._launched = time.perf_counter()
         self.work_dir.mkdir(parents=True, exist_ok=True)
         scenario_file = self.work_dir / "scenario.toml"
         scenario_file.write_text(scenario_to_toml(self.scn), encoding="utf-8")
@@ -228,8 +229,9 @@ class Launcher:
                     f"running {scn.name} ({self.mode}, {len(scn.robots)} robots, namespace {keys.ns})")
         lead_s = 0.3 if self.mode == "realtime" else 0.0
         start_wall = time.time() + lead_s
-        start_token = session.liveliness().declare_token(f"{keys.alive('start')}/{int(start_wall * 1e6)}")
+        start_token = session.liveliness().declare_token(f"{keys.alive('start')}/{self.mode}/{int(start_wall * 1e6)}")
         started = time.perf_counter()
+        self.startup_s = started - self._launched
         robot_names = {f"robot {r}" for r in scn.robot_ids}
         reported: set[str] = set()
         while not collected.complete():
@@ -266,6 +268,7 @@ class Launcher:
             "max_robot_rss_mb": max(r.peak_rss_mb for r in reports),
             "dropped_messages": sum(r.dropped for r in reports) + collected.dropped,
             "resent_messages": sum(r.pulls for r in reports),
+            "startup_seconds": self.startup_s,
             "endpoint": self.endpoint,
             "namespace": self.keys.ns,
         }

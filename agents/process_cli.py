@@ -71,15 +71,10 @@ def parser(prog: str, description: str) -> OneLineParser:
     return p
 
 
-def add_mode(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
-                   help="lockstep: equal to `swarm simulate`; realtime: at the wall-clock rate 1/dt")
-
-
 def agent_main(argv: list[str]) -> int:
-    p = parser("agent", "One robot process: publishes its state, follows its current neighbours, runs the law.")
+    p = parser("agent", "One robot process: publishes its state, follows its current neighbours, runs the law. "
+                        "The launcher (`swarm run`) chooses lockstep or realtime.")
     p.add_argument("--robot-id", type=positive_int, required=True, help="this robot's id in the scenario")
-    add_mode(p)
     p.add_argument("--step-timeout", type=positive_float, default=10.0,
                    help="give up waiting for a neighbour after this many seconds")
     p.add_argument("--receive-window", type=fraction, default=0.5,
@@ -90,19 +85,18 @@ def agent_main(argv: list[str]) -> int:
     from agents.robot import main_cli
 
     install_signal_handlers()
-    return main_cli(endpoint=a.connect, namespace=a.namespace, robot_id=a.robot_id, mode=a.mode,
+    return main_cli(endpoint=a.connect, namespace=a.namespace, robot_id=a.robot_id,
                     step_timeout_s=a.step_timeout, receive_window=a.receive_window)
 
 
 def reference_main(argv: list[str]) -> int:
     p = parser("reference", "System 0: publishes q0(t), v0, omega0 for the informed robots.")
-    add_mode(p)
     a = p.parse_args(argv)
     from agents.common import install_signal_handlers
     from agents.reference import main_cli
 
     install_signal_handlers()
-    return main_cli(endpoint=a.connect, namespace=a.namespace, mode=a.mode)
+    return main_cli(endpoint=a.connect, namespace=a.namespace)
 
 
 def topology_main(argv: list[str]) -> int:

@@ -53,7 +53,7 @@ class Progress:
         return min(self.step.values())
 
 
-def run_reference(*, endpoint: str, namespace: str, mode: str, join_timeout_s: float = 60.0,
+def run_reference(*, endpoint: str, namespace: str, join_timeout_s: float = 60.0,
                   step_timeout_s: float = 10.0) -> None:
     from swarm.transport import open_client
 
@@ -65,7 +65,7 @@ def run_reference(*, endpoint: str, namespace: str, mode: str, join_timeout_s: f
         z20 = z20_series(table, scn.gains.k3)
         pub = session.declare_publisher(keys.reference_state, congestion_control=zenoh.CongestionControl.BLOCK)
         informed = [r.id for r in scn.robots if r.informed > 0]
-        progress = Progress(session, keys, informed) if mode == "lockstep" else None
+        progress = Progress(session, keys, informed)
 
         def publish(k0: int, k1: int) -> None:
             rows = table[k0:k1]
@@ -73,7 +73,7 @@ def run_reference(*, endpoint: str, namespace: str, mode: str, join_timeout_s: f
                                          z20[k0:k1].tolist()))
 
         token = session.liveliness().declare_token(keys.alive("reference"))
-        start = presence.start_time(join_timeout_s)
+        start, mode = presence.start(join_timeout_s)
         if mode == "lockstep":
             # stay up to `window` steps ahead of the slowest informed robot, whose progress shows in its samples
             window = 4 * BATCH + 2 * scn.record_every

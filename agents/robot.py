@@ -83,10 +83,9 @@ class Neighbours:
         last = self.latest.get(m.robot_id)
         if last is None or m.step > last[0]:
             self.latest[m.robot_id] = (m.step, m.exchanged)
-        if not self.keep_by_step:
-            recent = self.recent.setdefault(m.robot_id, {})
-            recent[m.step] = m.exchanged
-            recent.pop(m.step - RECENT_STEPS, None)
+        recent = self.recent.setdefault(m.robot_id, {})  # realtime picks from these; cheap in both modes
+        recent[m.step] = m.exchanged
+        recent.pop(m.step - RECENT_STEPS, None)
         self.cond.notify_all()
 
     def sync(self, wanted: set[int]) -> None:
@@ -248,12 +247,13 @@ class Plan:
 
 
 class RobotAgent:
-    def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, robot_id: int, *, mode: str,
+    def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, robot_id: int, *,
                  step_timeout_s: float, presence: Presence, receive_window: float = 0.5):
         if robot_id not in scn.index_of:
             raise RunAborted(f"--robot-id: {robot_id} is not a robot of scenario {scn.name!r} (ids: "
                              f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
-        self.session, self.keys, self.scn, self.robot_id, self.mode = session, keys, scn, robot_id, mode
+        self.session, self.keys, self.scn, self.robot_id = session, keys, scn, robot_id
+        self.mode = "lockstep"  # until the start signal says
         self.step_timeout_s, self.presence = step_timeout_s, presence
         j = scn.index_of[robot_id]
         self.px, self.py = (float(p) for p in scn.offsets[:, j])
@@ -262,8 +262,7 @@ class RobotAgent:
         self.steps = scn.steps
         self.record = set(scn.record_steps().tolist())
         cond = threading.Condition()
-        lockstep = mode == "lockstep"
-        self.neighbours = Neighbours(session, keys, cond, by_step=lockstep)
+        self.neighbours = Neighbours(session, keys, cond, by_step=True)
         self.reference = ReferenceInbox(session, keys, cond, by_step=True) if self.informed > 0 else None
         self.receive_window_s = receive_window * scn.dt
         self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=step_timeout_s)
@@ -417,8 +416,13 @@ class RobotAgent:
                 return s, recent[s]
         return nb.latest[robot_id]
 
-    def run(self, start_wall_s: float) -> float:
-        """Steps 0..N-1; returns the wall time spent [s]."""
+    def run(self, start_wall_s: float, mode: str) -> float:
+        """Steps 0..N-1 in `mode` ("lockstep" or "realtime"); returns the wall time spent [s]."""
+        self.mode = mode
+        if mode == "realtime":
+            with self.neighbours.cond:
+                self.neighbours.keep_by_step = False
+                self.neighbours.by_step.clear()
         gains, dt = self.scn.gains, self.scn.dt
         realtime = self.mode == "realtime"
         if realtime:
@@ -475,7 +479,7 @@ class RobotAgent:
                          congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def run_agent(*, endpoint: str, namespace: str, robot_id: int, mode: str, step_timeout_s: float = 10.0,
+def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float = 10.0,
               receive_window: float = 0.5, join_timeout_s: float = 60.0) -> None:
     """The robot process: join, wait for the start, run every step, report, and leave when the run is done."""
     from swarm.transport import open_client
@@ -484,12 +488,12 @@ def run_agent(*, endpoint: str, namespace: str, robot_id: int, mode: str, step_t
     with open_client(endpoint) as session:
         presence = Presence(session, keys)
         scn = fetch_scenario(session, keys, presence, join_timeout_s)
-        agent = RobotAgent(session, keys, scn, robot_id, mode=mode, step_timeout_s=step_timeout_s,
+        agent = RobotAgent(session, keys, scn, robot_id, step_timeout_s=step_timeout_s,
                            presence=presence, receive_window=receive_window)
         agent.prepare()
         token = session.liveliness().declare_token(keys.alive("robot", robot_id))
-        start = presence.start_time(join_timeout_s)
-        wall = agent.run(start)
+        start, mode = presence.start(join_timeout_s)
+        wall = agent.run(start, mode)
         agent.report(wall)
         # stay until the launcher has everything: a neighbour may still ask for one of our last messages
         try:

@@ -288,6 +288,9 @@ def run(
         raise fail("--external-agents: needs --connect (the router the remote agents join)")
     if namespace is not None:
         _namespace(namespace)
+    from agents.common import install_signal_handlers
+
+    install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
     work_dir = out if out is not None else Path(tempfile.mkdtemp(prefix="swarm-run-"))
     progress = Progress(scn.steps, f"running ({mode.value})")
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,

@@ -18,6 +18,9 @@ def make_config(mode: str, *, listen: list[str] = (), connect: list[str] = (), c
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    # zenoh's shared-memory optimisation maps a 16 MB pool the first time a message over 3 kB passes (here: the
+    # scenario sent to the agents), which would push a robot process from 47 to 65 MB; swarm messages are ~100 B
+    c.insert_json5("transport/shared_memory/enabled", "false")
     if connect_timeout_ms is not None and connect:
         c.insert_json5("connect/timeout_ms", str(connect_timeout_ms))
         c.insert_json5("connect/exit_on_failure", "true")

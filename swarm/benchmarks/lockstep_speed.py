@@ -1,0 +1,61 @@
+"""Benchmark: lockstep `swarm run` against a bare zenoh lockstep exchange, both measured here, now.
+
+    python -m swarm.benchmarks.lockstep_speed [--steps 3000] [--sizes 5 20 50]
+
+For each size N: the bare exchange (N processes on a chain, ~100-byte msgpack per step, no control work, all
+clients of one router on loopback) and a lockstep `swarm run` of N robots on a chain (for N = 5, `paper-fixed`
+itself). Prints steps/s of both, their ratio (target: at least 0.6 for paper-fixed), the robot processes' peak
+memory (target: under 50 MB) and how long the swarm took from launch to its first step (target: under 5 s for 50).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from agents.launcher import Launcher
+from swarm.benchmarks.exchange import bare_exchange
+from swarm.generate import generate_scenario_data
+from swarm.metrics import run_metrics
+from swarm.scenario import load_scenario, parse_scenario_data
+
+
+def chain_scenario(n: int, steps: int):
+    if n == 5:
+        return load_scenario("paper-fixed").with_duration(steps * 0.001)
+    doc = generate_scenario_data(n, duration_s=steps * 0.001)
+    doc["topology"]["graphs"] = {"chain": [[i, i + 1] for i in range(1, n)]}
+    doc["name"] = f"chain-{n}"
+    return parse_scenario_data(doc)
+
+
+def swarm_lockstep(scn) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        launcher = Launcher(scn, mode="lockstep", work_dir=Path(d))
+        traj, wall, extras = launcher.run()
+    return run_metrics(scn, traj, mode="lockstep", wall_seconds=wall, **extras)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 50])
+    p.add_argument("--rounds", type=int, default=3, help="alternating rounds per size; the best of each is shown")
+    a = p.parse_args(argv)
+    print(f"{'robots':>6} {'bare steps/s':>13} {'swarm steps/s':>14} {'ratio':>6} {'robot MB':>9} {'to first step':>14}")
+    for n in a.sizes:
+        steps = a.steps if n <= 5 else max(300, a.steps * 5 // n)
+        rounds = a.rounds if n <= 5 else 1
+        bare, runs = [], []
+        for _ in range(rounds):  # alternate, so that a noisy moment hits both
+            bare.append(bare_exchange(n, steps))
+            runs.append(swarm_lockstep(chain_scenario(n, steps)))
+        best = max(runs, key=lambda m: m["steps_per_second"])
+        print(f"{n:>6} {max(bare):>13,.0f} {best['steps_per_second']:>14,.0f} "
+              f"{best['steps_per_second'] / max(bare):>6.2f} {max(m['max_robot_rss_mb'] for m in runs):>9.1f} "
+              f"{max(m['startup_seconds'] for m in runs):>12.2f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()

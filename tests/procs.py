@@ -1,0 +1,89 @@
+"""Helpers for the multiprocess tests: start `swarm` commands, wait on what they print, find their processes."""
+
+from __future__ import annotations
+
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ENV = {**os.environ, "COLUMNS": "250", "PYTHONUNBUFFERED": "1"}
+
+
+def swarm_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "swarm", *map(str, args)]
+
+
+class Proc:
+    """A `swarm` command in its own process group, its stderr read line by line in the background."""
+
+    def __init__(self, *args: str):
+        self.p = subprocess.Popen(swarm_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  env=ENV, start_new_session=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.err: list[str] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        for line in self.p.stderr:
+            self.err.append(line)
+            self.lines.put(line)
+
+    def wait_for_line(self, needle: str, timeout_s: float = 60.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"no line with {needle!r} within {timeout_s} s; stderr: {''.join(self.err)}")
+            try:
+                line = self.lines.get(timeout=left)
+            except queue.Empty:
+                continue
+            if needle in line:
+                return line
+
+    def finish(self, timeout_s: float = 120.0) -> tuple[int, str, str]:
+        try:
+            out, _ = self.p.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.p.pid, 9)
+            raise
+        self._t.join(timeout=5)
+        return self.p.returncode, out, "".join(self.err)
+
+    def kill_group(self) -> None:
+        try:
+            os.killpg(self.p.pid, 9)
+        except ProcessLookupError:
+            pass
+
+
+def pids_with(text: str) -> list[int]:
+    """Live processes whose command line contains `text` (zombies excluded)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state != "Z" and int(d.name) != os.getpid():
+            out.append(int(d.name))
+    return out
+
+
+def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(interval_s)  # ok-sleep: polling interval of a bounded wait on a condition

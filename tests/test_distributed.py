@@ -1,0 +1,219 @@
+"""The distributed swarm: one OS process per robot over zenoh, against the in-process simulator.
+
+Every test runs real processes on loopback (free ports, multicast scouting off), bounds every wait, and tears the
+process group down; a failing assertion shows the children's output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from conftest import seven_robot_doc
+from procs import Proc, pids_with, wait_until
+from swarm import messages as msg
+from swarm.keys import Keys
+from swarm.scenario import load_scenario, parse_scenario_data, scenario_to_toml
+from swarm.transport import free_loopback_endpoint, open_client
+
+
+
+def run_both(scenario: str, out, duration: float, *extra: str):
+    """`swarm simulate` and `swarm run` of the same scenario; returns (simulated, distributed, metrics)."""
+    sim = Proc("simulate", scenario, "--duration", duration, "--out", out / "sim", "--json")
+    code, _, err = sim.finish()
+    assert code == 0, err
+    run = Proc("run", scenario, "--duration", duration, "--out", out / "run", "--json", *extra)
+    code, stdout, err = run.finish()
+    assert code == 0, err
+    metrics = json.loads(stdout.strip().splitlines()[-1])
+    return np.load(out / "sim" / "trajectory.npz"), np.load(out / "run" / "trajectory.npz"), metrics
+
+
+def assert_same_trajectory(a, b):
+    for key in ("t", "x", "y", "theta", "ref"):
+        assert a[key].shape == b[key].shape, key
+        assert np.abs(a[key] - b[key]).max() <= 1e-9, (key, np.abs(a[key] - b[key]).max())
+
+
+@pytest.fixture(scope="module")
+def switching_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("switching")
+    sim, run, metrics = run_both("paper-switching", out, 3.0)
+    reports = json.loads((out / "run" / "reports.json").read_text())
+    return sim, run, metrics, reports
+
+
+def test_lockstep_paper_switching_equals_simulate(switching_run):
+    sim, run, metrics, _ = switching_run
+    assert_same_trajectory(sim, run)
+    assert metrics["mode"] == "lockstep" and metrics["steps"] == 3000
+    # one process per robot, none of them this one, none still alive
+    pids = [int(p) for p in metrics["robot_pids"].values()]
+    assert len(set(pids)) == 5 and os.getpid() not in pids
+    assert metrics["max_robot_rss_mb"] < 50.0
+    assert metrics["dropped_messages"] == 0
+
+
+def test_topology_switch_changes_the_subscriptions(switching_run):
+    """Robot 1's neighbours: robot 2 in Fig. 2 ([0, 0.5) s of every second), robot 3 in Fig. 7. It subscribes to a
+    coming neighbour 200 steps ahead and unsubscribes when the neighbour leaves, so it hears robot 2 in
+    [0, 500) and again from step 800 (for [1000, 1500)), and never in between."""
+    *_, reports = switching_run
+    heard = {int(k): v for k, v in next(r for r in reports if r["robot_id"] == 1)["received"].items()}
+    assert set(heard) == {2, 3}
+
+    def heard_in(runs, lo, hi):
+        return any(a <= hi and b >= lo for a, b in runs)
+
+    assert heard_in(heard[2], 0, 499) and heard_in(heard[2], 1000, 1499) and heard_in(heard[2], 2000, 2499)
+    assert not heard_in(heard[2], 510, 790) and not heard_in(heard[2], 1510, 1790)
+    assert heard_in(heard[3], 500, 999) and not heard_in(heard[3], 0, 290) and not heard_in(heard[3], 1010, 1290)
+
+
+def test_lockstep_seven_robots_three_graphs_equals_simulate(tmp_path):
+    f = tmp_path / "seven.toml"
+    f.write_text(scenario_to_toml(parse_scenario_data(seven_robot_doc(3.0))))
+    sim, run, metrics = run_both(str(f), tmp_path, 3.0)
+    assert_same_trajectory(sim, run)
+    assert metrics["robots"] == 7 and len(set(metrics["robot_pids"].values())) == 7
+
+
+def test_realtime_paper_fixed_converges(tmp_path):
+    run = Proc("run", "paper-fixed", "--mode", "realtime", "--json", "--out", tmp_path)
+    code, stdout, err = run.finish(timeout_s=180)
+    assert code == 0, err
+    m = json.loads(stdout.strip().splitlines()[-1])
+    assert m["mode"] == "realtime"
+    assert m["wall_seconds"] == pytest.approx(60.0, rel=0.1)  # it ran at the wall-clock rate
+    assert m["final"]["centroid_error"] < 0.1
+    assert m["final"]["heading_error"] < 0.02
+    assert m["final"]["formation_error"] < 0.15
+    assert 0 <= m["late_steps"] <= 5 * 60000
+    assert set(m["neighbour_age_ms"]) >= {"median", "p99"}
+
+
+def _started(*args: str) -> tuple[Proc, str]:
+    ns = f"t{secrets.token_hex(4)}"
+    p = Proc("run", *args, "--namespace", ns)
+    p.wait_for_line("processes joined")
+    return p, ns
+
+
+def test_ctrl_c_stops_every_process(tmp_path):
+    p, ns = _started("paper-fixed", "--out", tmp_path)
+    try:
+        assert len([q for q in pids_with(ns) if q != p.p.pid]) == 7  # topology, reference, 5 robots
+        os.killpg(p.p.pid, signal.SIGINT)  # what a terminal does on Ctrl-C
+        code, _, err = p.finish(timeout_s=5)
+        assert code == 130, err
+        assert "interrupted" in err
+        wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
+    finally:
+        p.kill_group()
+
+
+def test_sigterm_to_the_launcher_alone_stops_its_children(tmp_path):
+    p, ns = _started("paper-fixed", "--out", tmp_path)
+    try:
+        os.kill(p.p.pid, signal.SIGTERM)
+        code, _, err = p.finish(timeout_s=5)
+        assert code != 0
+        wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
+    finally:
+        p.kill_group()
+
+
+def test_a_killed_agent_fails_the_run_fast_with_its_name(tmp_path):
+    p, ns = _started("paper-fixed", "--out", tmp_path)
+    try:
+        (victim,) = [pid for pid in pids_with(ns) if "--robot-id 3 " in _cmdline(pid)]
+        t0 = time.monotonic()
+        os.kill(victim, signal.SIGKILL)
+        code, _, err = p.finish(timeout_s=10)
+        assert time.monotonic() - t0 < 5.0
+        assert code == 1
+        assert f"error: robot 3 (pid {victim}) was killed by signal 9" in err
+        wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
+    finally:
+        p.kill_group()
+
+
+def _cmdline(pid: int) -> str:
+    with open(f"/proc/{pid}/cmdline", "rb") as f:
+        return f.read().replace(b"\0", b" ").decode() + " "
+
+
+@pytest.fixture
+def router():
+    endpoint = free_loopback_endpoint()
+    r = Proc("router", "--listen", endpoint)
+    try:
+        r.wait_for_line("zenoh router listening on")
+        yield endpoint
+    finally:
+        r.kill_group()
+        r.finish(timeout_s=5)
+
+
+def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
+    ns = f"t{secrets.token_hex(4)}"
+    keys = Keys(ns)
+    p = Proc("run", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
+             tmp_path / "run", "--json")
+    try:
+        p.wait_for_line("processes joined")
+        garbage = [
+            b"\x00\xffnot msgpack",
+            msgpack.packb([1, 2, 3]),
+            msgpack.packb({"v": 99, "t": "state", "id": 3, "k": 5, "x": [0.0] * 4, "p": [0.0] * 3}),
+            msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 5, "x": [0.0] * 3, "p": [0.0] * 3}),
+            msg.encode_state(4, 10, [0.0] * 4, [0.0] * 3),  # a valid message of robot 4 on robot 3's key
+        ]
+        with open_client(router) as s:
+            for payload in garbage * 4:
+                s.put(keys.robot_state(3), payload)
+                s.put(keys.robot_sample(2), payload)
+        code, stdout, err = p.finish(timeout_s=60)
+    finally:
+        p.kill_group()
+    assert code == 0, err
+    m = json.loads(stdout.strip().splitlines()[-1])
+    assert m["dropped_messages"] >= 20
+    sim = Proc("simulate", "paper-fixed", "--duration", "4", "--out", tmp_path / "sim")
+    assert sim.finish()[0] == 0
+    assert_same_trajectory(np.load(tmp_path / "sim" / "trajectory.npz"), np.load(tmp_path / "run" / "trajectory.npz"))
+
+
+def test_live_topology_change_and_refusal(tmp_path, router):
+    ns = f"t{secrets.token_hex(4)}"
+    p = Proc("run", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
+             tmp_path, "--json")
+    try:
+        p.wait_for_line("processes joined")
+        bad = Proc("topology", "set", "--connect", router, "--namespace", ns, "--edges", "1-2,3-4,4-5")
+        code, _, err = bad.finish(timeout_s=20)
+        assert code == 2
+        assert err.startswith("error: refused: graph live-1: graph 'live-1' is disconnected (2 components): robots "
+                              "1, 2 are cut off"), err
+        good = Proc("topology", "set", "--connect", router, "--namespace", ns, "--edges", "1-3,3-5,5-2,2-4")
+        code, stdout, err = good.finish(timeout_s=20)
+        assert code == 0, err
+        from_step = int(stdout.split("from step ")[1].split()[0])
+        code, _, err = p.finish(timeout_s=60)
+    finally:
+        p.kill_group()
+    assert code == 0, err
+    assert 0 < from_step < 4000
+    reports = {r["robot_id"]: r for r in json.loads((tmp_path / "reports.json").read_text())}
+    heard = {int(k): v for k, v in reports[1]["received"].items()}
+    # robot 1 had only robot 2 (chain 1-2-3-4-5); from the change on only robot 3 (1-3-5-2-4)
+    assert heard[3][0][0] >= from_step - 210 and heard[3][-1][1] >= 3999  # subscribed 200 steps ahead
+    assert heard[2][-1][1] <= from_step + 1
