@@ -133,7 +133,8 @@ class Launcher:
         self.status = status or (lambda line: None)
         self.reports: list[dict] = []
         self.children: list[Child] = []
-        self.env = {**os.environ, **(extra_env or {})}
+        # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
+        self.env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **(extra_env or {})}
         self.endpoint = ""
 
     # ---- processes ----------------------------------------------------------------------------------------
@@ -186,19 +187,23 @@ class Launcher:
         self.work_dir.mkdir(parents=True, exist_ok=True)
         scenario_file = self.work_dir / "scenario.toml"
         scenario_file.write_text(scenario_to_toml(self.scn), encoding="utf-8")
-        if self.connect:
-            self.endpoint = self.connect
-            session = open_client(self.connect)
-        else:
-            self.endpoint = free_loopback_endpoint()
-            session = open_router([self.endpoint])
         try:
+            if self.connect:
+                self.endpoint = self.connect
+                session = open_client(self.connect)
+                self._start_children(scenario_file)
+            else:
+                # children first: forking is cheaper before this process has a router's threads and memory, and
+                # they import while the router opens (their connect retries until it is up)
+                self.endpoint = free_loopback_endpoint()
+                self._start_children(scenario_file)
+                session = open_router([self.endpoint])
             with session:
-                return self._run_in(session, scenario_file)
+                return self._run_in(session)
         finally:
             self.stop_children()
 
-    def _run_in(self, session: zenoh.Session, scenario_file: Path) -> tuple[Trajectory, float, dict]:
+    def _run_in(self, session: zenoh.Session) -> tuple[Trajectory, float, dict]:
         keys, scn = self.keys, self.scn
         collected = Collected(scn)
         # plain callbacks run on a Python thread of their own: in the embedded router, a callback on zenoh's
@@ -209,7 +214,6 @@ class Launcher:
         ]
         presence = Presence(session, keys)
         launcher_token = session.liveliness().declare_token(keys.alive("launcher"))
-        self._start_children(scenario_file)
 
         wanted = {keys.alive("topology"), keys.alive("reference")} | {keys.alive("robot", r) for r in scn.robot_ids}
         deadline = time.monotonic() + self.join_timeout_s

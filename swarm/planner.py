@@ -7,9 +7,10 @@ been told about yet, so every robot switches at the same step and the graph stay
 
 from __future__ import annotations
 
+from swarm.graph import neighbourhood
 from swarm.law import Neighbourhood
 from swarm.messages import Epoch
-from swarm.scenario import Graph, Scenario, ScenarioError, check_connected
+from swarm.scenario import Graph, Scenario, ScenarioError, check_connected, parse_edges
 
 
 class TopologyPlanner:
@@ -56,8 +57,6 @@ class TopologyPlanner:
             if name in self.scn._edge_arrays:
                 self._nb[name] = self.scn.neighbourhood(name)
             else:
-                from swarm.graph import neighbourhood
-
                 idx = self.scn.index_of
                 edges = [(idx[i], idx[j], w) for i, j, w in self.graphs[name].edges]
                 self._nb[name] = neighbourhood(len(self.scn.robots), edges)
@@ -100,11 +99,9 @@ class TopologyPlanner:
                 raise ScenarioError(f"graph: {graph!r} is not defined (defined: {', '.join(self.graphs)})")
             g = self.graphs[graph]
         else:
-            from swarm.scenario import _parse_edges
-
             name = f"live-{len(self.overrides) + 1}"
             ids = {rid: k for k, rid in enumerate(self.scn.robot_ids)}
-            g = Graph(name=name, edges=_parse_edges(edges, name, ids, self.scn.topology.weight))
+            g = Graph(name=name, edges=parse_edges(edges, name, ids, self.scn.topology.weight))
         check_connected(g, self.scn.robots, f"graph {g.name}")
         self.graphs[g.name] = g
         start = max(self.issued_until, self.overrides[-1][0] + 1 if self.overrides else 0)

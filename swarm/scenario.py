@@ -402,7 +402,7 @@ def _parse_robots(raw: Any) -> tuple[tuple[RobotSpec, ...], tuple[str, ...]]:
     return tuple(robots), notices
 
 
-def _parse_edges(raw: Any, gname: str, ids: dict[int, int], weight: float) -> tuple[tuple[int, int, float], ...]:
+def parse_edges(raw: Any, gname: str, ids: dict[int, int], weight: float) -> tuple[tuple[int, int, float], ...]:
     where = f"topology.graphs.{gname}"
     if not isinstance(raw, list):
         raise ScenarioError(f"{where}: expected a list of edges [i, j] or [i, j, weight], got {raw!r}")
@@ -439,7 +439,7 @@ def _parse_topology(t: dict, robots: tuple[RobotSpec, ...], dt: float) -> Topolo
     if not graphs_raw:
         raise ScenarioError("topology.graphs: missing or empty (define at least one graph, e.g. chain = [[1, 2], [2, 3]])")
     ids = {r.id: k for k, r in enumerate(robots)}
-    graphs = tuple(Graph(name=g, edges=_parse_edges(raw, g, ids, weight)) for g, raw in graphs_raw.items())
+    graphs = tuple(Graph(name=g, edges=parse_edges(raw, g, ids, weight)) for g, raw in graphs_raw.items())
     names = [g.name for g in graphs]
 
     if "schedule" in t:
