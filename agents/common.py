@@ -78,10 +78,6 @@ class Presence:
 
         return self.wait_for(found, timeout_s, "the launcher's start signal")
 
-    def is_set(self, role: str) -> bool:
-        with self.cond:
-            return self.keys.alive(role) in self.alive
-
     def launcher_gone(self) -> bool:
         """The launcher's token went away, or (a client whose router was the launcher) the router has been
         unreachable for ROUTER_GRACE_S: either way nobody will collect this run any more."""

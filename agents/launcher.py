@@ -190,7 +190,10 @@ class Launcher:
         try:
             if self.connect:
                 self.endpoint = self.connect
-                session = open_client(self.connect)
+                try:
+                    session = open_client(self.connect)
+                except zenoh.ZError:
+                    raise LaunchError(f"--connect: no zenoh router answers at {self.connect}") from None
                 self._start_children(scenario_file)
             else:
                 # children first: forking is cheaper before this process has a router's threads and memory, and

@@ -99,21 +99,13 @@ class Neighbours:
             handler = zenoh.handlers.Callback(partial(self._on_state, rid), indirect=False)
             self.subs[rid] = self.session.declare_subscriber(self.keys.robot_state(rid), handler)
 
-    def done_with(self, step: int) -> None:
-        """Forget step `step` (lockstep): later duplicates of it are ignored."""
-        with self.cond:
-            self.floor = step + 1
-            self.by_step.pop(step, None)
-
 
 class ReferenceInbox:
     """Reference messages (batches of consecutive steps) by step; the caller holds `cond` to read."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition, by_step: bool):
+    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition):
         self.cond = cond
-        self.keep_by_step = by_step
         self.by_step: dict[int, msg.ReferenceState] = {}
-        self.latest: msg.ReferenceState | None = None
         self.floor = 0
         self.dropped = 0
         self.sub = session.declare_subscriber(
@@ -129,11 +121,9 @@ class ReferenceInbox:
             if not batch:
                 self.dropped += 1
                 return
-            for m in batch if self.keep_by_step else ():
+            for m in batch:
                 if m.step >= self.floor:
                     self.by_step[m.step] = m
-            if self.latest is None or batch[-1].step > self.latest.step:
-                self.latest = batch[-1]
             self.cond.notify_all()
 
     def at(self, step: int) -> msg.ReferenceState | None:
@@ -263,7 +253,7 @@ class RobotAgent:
         self.record = set(scn.record_steps().tolist())
         cond = threading.Condition()
         self.neighbours = Neighbours(session, keys, cond, by_step=True)
-        self.reference = ReferenceInbox(session, keys, cond, by_step=True) if self.informed > 0 else None
+        self.reference = ReferenceInbox(session, keys, cond) if self.informed > 0 else None
         self.receive_window_s = receive_window * scn.dt
         self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=step_timeout_s)
         self.sent: dict[int, bytes] = {}

@@ -100,7 +100,11 @@ def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: lis
     from swarm.transport import open_client
 
     keys = Keys(namespace)
-    with open_client(endpoint) as session:
+    try:
+        session = open_client(endpoint)
+    except zenoh.ZError:
+        raise RunAborted(f"--connect: no zenoh router answers at {endpoint}") from None
+    with session:
         replies = list(session.get(keys.topology_set, payload=msg.encode_topology_set(graph=graph, edges=edges),
                                    timeout=timeout_s))
     for reply in replies:

@@ -242,10 +242,14 @@ StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="
 
 
 def _endpoint(value: str, option: str) -> str:
-    proto, _, rest = value.partition("/")
-    if proto not in ("tcp", "udp", "quic", "tls", "unixsock-stream", "ws") or not rest:
-        raise fail(f"{option}: {value!r} is not a zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
-    return value
+    from argparse import ArgumentTypeError
+
+    from agents.process_cli import endpoint
+
+    try:
+        return endpoint(value)
+    except ArgumentTypeError as exc:
+        raise fail(f"{option}: {exc}") from None
 
 
 def _namespace(value: str) -> str:

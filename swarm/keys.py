@@ -40,10 +40,6 @@ class Keys:
         return f"{self.root}/robot/{robot_id}/report"
 
     @property
-    def all_states(self) -> str:
-        return f"{self.root}/robot/*/state"
-
-    @property
     def all_samples(self) -> str:
         return f"{self.root}/robot/*/sample"
 

@@ -197,11 +197,6 @@ def encode_graph_epochs(epochs: list[tuple[int, int, str, list]]) -> bytes:
     return _pack({"v": VERSION, "t": "graph", "epochs": [list(e) for e in epochs]})
 
 
-def decode_graph_epochs(payload: bytes) -> list[tuple[int, int, str, list]]:
-    o = _unpack(payload, "graph")
-    return [tuple(e) for e in o.get("epochs", [])]
-
-
 def encode_topology_set(*, graph: str | None = None, edges: list | None = None) -> bytes:
     body = {"v": VERSION, "t": "set"}
     if graph is not None:
@@ -220,10 +215,6 @@ def decode_topology_set(payload: bytes) -> dict:
 
 def encode_topology_event(from_step: int, graph: str, edges: list) -> bytes:
     return _pack({"v": VERSION, "t": "event", "from": from_step, "graph": graph, "edges": edges})
-
-
-def decode_topology_event(payload: bytes) -> dict:
-    return _unpack(payload, "event")
 
 
 def encode_ack(**fields) -> bytes:

@@ -51,12 +51,6 @@ class Topology:
     schedule: tuple[tuple[float, str], ...]  # (start [s], graph name), starts increasing from 0
     period: float | None  # [s]; the schedule repeats with this period
 
-    def graph(self, name: str) -> Graph:
-        for g in self.graphs:
-            if g.name == name:
-                return g
-        raise KeyError(name)
-
 
 @dataclass(frozen=True)
 class Scenario:

@@ -121,3 +121,27 @@ def test_generate_writes_a_valid_large_scenario(tmp_path):
     assert r2.exit_code == 0 and (tmp_path / "b2.toml").read_text() == f.read_text()
     r = swarm("scenario", "generate", "--robots", "0", "--out", str(f))
     assert r.exit_code == 2
+
+
+@pytest.mark.parametrize(
+    "args,code,message",
+    [
+        (["run", "paper-fixed", "--connect", "bogus"], 2, "error: --connect: 'bogus' is not a zenoh endpoint"),
+        (["run", "paper-fixed", "--external-agents"], 2, "error: --external-agents: needs --connect"),
+        (["run", "paper-fixed", "--namespace", "a/b"], 2, "error: --namespace: 'a/b' is not valid"),
+        (["agent", "--robot-id", "0"], 2, "error: swarm agent: argument --robot-id: must be a positive integer"),
+        (["agent"], 2, "error: swarm agent: the following arguments are required: --robot-id"),
+        (["topology", "--connect", "tcp/127.0.0.1:1"], 2, "error: swarm topology: the following arguments are required"),
+        (["topology", "set", "--graph", "fig2", "--edges", "1-2"], 2, "error: --graph/--edges: give exactly one"),
+        (["topology", "set", "--edges", "1:2"], 2, "error: --edges: '1:2' is not an edge"),
+        (["topology", "set", "--connect", "tcp/127.0.0.1:1", "--graph", "fig2"], 1,
+         "error: --connect: no zenoh router answers at tcp/127.0.0.1:1"),
+    ],
+)
+def test_process_commands_reject_bad_input_in_one_line(args, code, message):
+    r = subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True, text=True, timeout=60,
+                       env={**os.environ, **ENV})
+    assert r.returncode == code, r.stderr
+    assert "Traceback" not in r.stderr
+    assert r.stderr.startswith(message), r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
