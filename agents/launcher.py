@@ -33,6 +33,7 @@ from swarm.scenario import Scenario, scenario_to_toml
 from swarm.simulate import Trajectory
 
 TERMINATE_GRACE_S = 1.5
+VIEWER_JOIN_S = 10.0
 
 
 class LaunchError(RuntimeError):
@@ -44,6 +45,7 @@ class Child:
     name: str
     proc: subprocess.Popen
     log_path: Path
+    observer: bool = False  # the viewer: its death is reported, it does not end the run
 
     def tail(self, lines: int = 5) -> str:
         try:
@@ -122,11 +124,13 @@ class Launcher:
     def __init__(self, scn: Scenario, *, mode: str, work_dir: Path, connect: str | None = None,
                  external_agents: bool = False, step_timeout_s: float = 10.0, join_timeout_s: float | None = None,
                  namespace: str | None = None, progress=None, status=None, extra_env: dict | None = None,
-                 receive_window: float = 0.5):
+                 receive_window: float = 0.5, viewer: tuple[str, str | None] | None = None):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s
         self.receive_window = receive_window
+        self.viewer = viewer  # (sink, target) of `swarm viewer`, or None
+        self._observer_gone = False
         self.join_timeout_s = join_timeout_s if join_timeout_s is not None else 30.0 + 0.5 * len(scn.robots)
         self.keys = Keys(namespace or f"run-{secrets.token_hex(4)}")
         self.progress = progress
@@ -138,14 +142,14 @@ class Launcher:
         self.endpoint = ""
 
     # ---- processes ----------------------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str]) -> None:
+    def _spawn(self, name: str, args: list[str], observer: bool = False) -> None:
         log_dir = self.work_dir / "logs"
         log_dir.mkdir(parents=True, exist_ok=True)
         log_path = log_dir / f"{name.replace(' ', '-')}.log"
         with open(log_path, "wb") as log:
             proc = subprocess.Popen(_swarm_command(*args), stdout=log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, env=self.env)
-        self.children.append(Child(name, proc, log_path))
+        self.children.append(Child(name, proc, log_path, observer))
 
     def _start_children(self, scenario_file: Path) -> None:
         common = ["--connect", self.endpoint, "--namespace", self.keys.ns]
@@ -156,10 +160,20 @@ class Launcher:
                 self._spawn(f"robot {rid}", ["agent", *common, "--robot-id", str(rid),
                                              "--step-timeout", str(self.step_timeout_s),
                                              "--receive-window", str(self.receive_window)])
+        if self.viewer is not None:
+            sink, target = self.viewer
+            flag = {"save": ["--save", str(target)], "spawn": ["--spawn"], "serve": ["--serve"],
+                    "connect": ["--connect-viewer"] + ([target] if target else [])}[sink]
+            self._spawn("viewer", ["viewer", *common, *flag], observer=True)
 
     def _check_children(self, finished_ok: set[str] = frozenset()) -> None:
         for c in self.children:
             code = c.proc.poll()
+            if c.observer:
+                if code is not None and not self._observer_gone:
+                    self._observer_gone = True
+                    self.status(f"warning: the {c.name} (pid {c.proc.pid}) exited with code {code}; the run goes on")
+                continue
             if code is not None and not (code == 0 and c.name in finished_ok):
                 why = f"exited with code {code}" if code >= 0 else f"was killed by signal {-code}"
                 tail = c.tail()
@@ -232,6 +246,16 @@ class Launcher:
                 raise LaunchError(f"timed out after {self.join_timeout_s:g} s waiting for {', '.join(names[:10])}"
                                   f"{' ...' if len(names) > 10 else ''} to join")
 
+        if self.viewer is not None:
+            # the viewer is an observer: wait a little for it to subscribe, so the recording has the start, but
+            # never let it hold up the run
+            viewer_deadline = time.monotonic() + VIEWER_JOIN_S
+            with presence.cond:
+                while keys.alive("viewer") not in presence.alive and time.monotonic() < viewer_deadline:
+                    presence.cond.wait(0.1)
+                joined = keys.alive("viewer") in presence.alive
+            if not joined:
+                self.status(f"warning: the viewer did not join within {VIEWER_JOIN_S:g} s; starting without it")
         self.status(f"{len(wanted)} processes joined in {self.join_timeout_s - (deadline - time.monotonic()):.2f} s; "
                     f"running {scn.name} ({self.mode}, {len(scn.robots)} robots, namespace {keys.ns})")
         lead_s = 0.3 if self.mode == "realtime" else 0.0
@@ -261,7 +285,7 @@ class Launcher:
         done_token = session.liveliness().declare_token(keys.alive("done"))
         for c in self.children:
             try:
-                c.proc.wait(timeout=5.0)
+                c.proc.wait(timeout=15.0 if c.observer else 5.0)  # the viewer finishes its recording
             except subprocess.TimeoutExpired:
                 pass
         del subs, launcher_token, start_token, done_token

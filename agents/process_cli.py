@@ -120,4 +120,35 @@ def topology_main(argv: list[str]) -> int:
     return main_cli(endpoint=a.connect, namespace=a.namespace, scenario_text=text, horizon_steps=a.horizon_steps)
 
 
-LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main}
+def viewer_main(argv: list[str]) -> int:
+    p = parser("viewer", "Stream a running swarm to the rerun viewer (an observer: nothing waits for it).")
+    sink = p.add_mutually_exclusive_group()
+    sink.add_argument("--save", metavar="FILE.rrd", help="write a recording (the default: recording.rrd)")
+    sink.add_argument("--spawn", action="store_true", help="start the desktop viewer (needs a display)")
+    sink.add_argument("--connect-viewer", metavar="URL", nargs="?", const="", default=None,
+                      help="a viewer already running (default rerun+http://127.0.0.1:9876/proxy)")
+    sink.add_argument("--serve", action="store_true", help="serve a web viewer and print its URL")
+    a = p.parse_args(argv)
+    if a.spawn:
+        sink_name, target = "spawn", None
+    elif a.connect_viewer is not None:
+        sink_name, target = "connect", a.connect_viewer or None
+    elif a.serve:
+        sink_name, target = "serve", None
+    else:
+        sink_name, target = "save", a.save or "recording.rrd"
+    from agents.common import RunAborted, install_signal_handlers
+    from agents.viewer import run_viewer
+
+    install_signal_handlers()
+    try:
+        return run_viewer(endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target)
+    except KeyboardInterrupt:
+        return 130
+    except RunAborted as exc:
+        print(f"error: viewer: {exc}", file=sys.stderr)
+        return 1
+
+
+LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main,
+                  "viewer": viewer_main}

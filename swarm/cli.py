@@ -125,9 +125,7 @@ def emit(metrics: dict, as_json: bool) -> None:
         typer.echo(summary_table(metrics))
 
 
-def write_out(out: Path | None, scn: Scenario, traj, metrics: dict) -> None:
-    if out is None:
-        return
+def write_out(out: Path, scn: Scenario, traj, metrics: dict) -> None:
     from swarm.artifacts import write_run_folder
 
     try:
@@ -145,23 +143,96 @@ OutOpt = Annotated[
     typer.Option("--out", help="Write metrics.json, scenario.toml and trajectory.npz into this folder.", file_okay=False),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the metrics as one JSON object on the last line.")]
+ViewerOpt = Annotated[Optional[str], typer.Option("--viewer", help="spawn (desktop viewer), connect[=URL] (a running "
+                                                  "viewer), serve (web viewer), save (recording.rrd in the run "
+                                                  "folder), none. Default: spawn with a display, else save.",
+                                                  show_default=False)]
+
+
+def parse_viewer(value: str | None, run_dir: Path) -> tuple[str, str | None] | None:
+    """--viewer MODE -> (sink, target) or None."""
+    import os
+
+    if value is None:
+        value = "spawn" if (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) else "save"
+    mode, _, arg = value.partition("=")
+    if mode == "none" and not arg:
+        return None
+    if mode == "save" and not arg:
+        return "save", str(run_dir / "recording.rrd")
+    if mode in ("spawn", "serve") and not arg:
+        return mode, None
+    if mode == "connect":
+        return "connect", arg or None
+    raise fail(f"--viewer: {value!r} is not a viewer mode (spawn, connect[=URL], serve, save, none)")
+
+
+def run_folder(out: Path | None, scn: Scenario) -> Path:
+    """--out, or runs/<timestamp>-<scenario>/ (git-ignored)."""
+    if out is not None:
+        return out
+    import re
+    from datetime import datetime
+
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "-", scn.name).strip("-") or "run"
+    path = Path("runs") / f"{stamp}-{name}"
+    k = 1
+    while path.exists():
+        k += 1
+        path = Path("runs") / f"{stamp}-{name}-{k}"
+    return path
 
 
 @app.command()
-def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = None, as_json: JsonOpt = False) -> None:
+def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = None, as_json: JsonOpt = False,
+             viewer: ViewerOpt = "none") -> None:
     """Integrate all robots together in this process (the reference for every distributed run)."""
     from swarm.metrics import run_metrics
     from swarm.simulate import simulate as run
 
     scn = load_checked(scenario, duration)
+    folder = run_folder(out, scn)
+    sink = parse_viewer(viewer, folder)
     progress = Progress(scn.steps, "simulating")
     try:
         traj, wall = run(scn, progress=progress)
     finally:
         progress.close()
     metrics = run_metrics(scn, traj, mode="simulate", wall_seconds=wall)
-    write_out(out, scn, traj, metrics)
+    write_out(folder, scn, traj, metrics)
+    if sink is not None:
+        log_simulation(scn, traj, sink)
     emit(metrics, as_json)
+
+
+def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]) -> None:
+    """Stream an in-process run to rerun, sample by sample on the simulated-time timeline."""
+    from agents.viewer import SwarmLogger, log_trajectory, open_recording
+
+    rec, where = open_recording(sink[0], sink[1], scn.name)
+    if where:
+        note("viewer", where)
+    logger = SwarmLogger(rec, scn)
+    graphs = {g.name: g.edges for g in scn.topology.graphs}
+    log_trajectory(logger, traj, scn.record_steps(), lambda k: (scn.schedule.graph_at(k), graphs[scn.schedule.graph_at(k)]))
+    rec.flush()
+    rec.disconnect()
+
+
+@app.command()
+def report(run_dir: Annotated[Path, typer.Argument(help="A run folder (of swarm simulate or swarm run).")]) -> None:
+    """Write the paper's figures (3-6, or 8-11 for a switching graph) and the formation error as PNG files."""
+    from swarm.report import write_report
+
+    if not run_dir.is_dir():
+        raise fail(f"RUN_DIR: {str(run_dir)!r} is not a folder")
+    try:
+        paths = write_report(run_dir)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+    for p in paths:
+        typer.echo(str(p))
 
 
 @scenario_app.command("list")
@@ -278,10 +349,9 @@ def run(
     receive_window: Annotated[float, typer.Option("--receive-window", min=0.0, max=1.0, help="realtime: how long "
                                                   "after its tick (in steps) a step waits for its neighbours' "
                                                   "messages before using the latest it has.")] = 0.5,
+    viewer: ViewerOpt = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
-    import tempfile
-
     from agents.launcher import Launcher, LaunchError
     from swarm.metrics import run_metrics
 
@@ -295,9 +365,11 @@ def run(
     from agents.common import install_signal_handlers
 
     install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
-    work_dir = out if out is not None else Path(tempfile.mkdtemp(prefix="swarm-run-"))
+    work_dir = run_folder(out, scn)
+    sink = parse_viewer(viewer, work_dir.resolve())
     progress = Progress(scn.steps, f"running ({mode.value})")
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
+                        viewer=sink,
                         step_timeout_s=step_timeout, namespace=namespace, progress=progress,
                         receive_window=receive_window,
                         status=lambda line: typer.echo(f"swarm run: {line}", err=True))
@@ -312,9 +384,10 @@ def run(
     finally:
         progress.close()
     metrics = run_metrics(scn, traj, mode=mode.value, wall_seconds=wall, **extras)
-    write_out(out, scn, traj, metrics)
-    if out is not None:
-        (out / "reports.json").write_text(json.dumps(launcher.reports, indent=1) + "\n", encoding="utf-8")
+    write_out(work_dir, scn, traj, metrics)
+    (work_dir / "reports.json").write_text(json.dumps(launcher.reports, indent=1) + "\n", encoding="utf-8")
+    if sink is not None and sink[0] == "save":
+        note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
     emit(metrics, as_json)
 
 
@@ -335,6 +408,14 @@ def reference(ctx: typer.Context) -> None:
     from agents.process_cli import reference_main
 
     raise typer.Exit(reference_main(ctx.args))
+
+
+@app.command(context_settings=_FORWARD)
+def viewer(ctx: typer.Context) -> None:
+    """Stream a running swarm to the rerun viewer (--help for options)."""
+    from agents.process_cli import viewer_main
+
+    raise typer.Exit(viewer_main(ctx.args))
 
 
 @topology_app.callback(invoke_without_command=True, context_settings=_FORWARD)

@@ -1,4 +1,4 @@
-"""The `swarm` console script. The robot-side processes (`agent`, `reference`, `topology` without `set`) are
+"""The `swarm` console script. The swarm-side processes (`agent`, `reference`, `topology` without `set`, `viewer`) are
 dispatched before typer is imported, to keep them light (see agents.process_cli); everything else is the typer
 app in swarm.cli."""
 
@@ -9,7 +9,7 @@ import sys
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] in ("agent", "reference", "topology") and not (argv[0] == "topology" and "set" in argv[1:2]):
+    if argv and argv[0] in ("agent", "reference", "topology", "viewer") and not (argv[0] == "topology" and "set" in argv[1:2]):
         from agents.process_cli import LIGHT_COMMANDS
 
         sys.exit(LIGHT_COMMANDS[argv[0]](argv[1:]))

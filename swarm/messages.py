@@ -223,3 +223,18 @@ def encode_ack(**fields) -> bytes:
 
 def decode_ack(payload: bytes) -> dict:
     return _unpack(payload, "ack")
+
+
+def decode_graph_epochs(payload: bytes) -> list[tuple[int, int, str, list]]:
+    o = _unpack(payload, "graph")
+    epochs = o.get("epochs")
+    if not isinstance(epochs, list):
+        raise MessageError("epochs: expected a list")
+    return [tuple(e) for e in epochs]
+
+
+def decode_topology_event(payload: bytes) -> dict:
+    o = _unpack(payload, "event")
+    if not isinstance(o.get("from"), int) or not isinstance(o.get("graph"), str):
+        raise MessageError("event: expected 'from' (a step) and 'graph' (a name)")
+    return o

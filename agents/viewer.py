@@ -1,0 +1,302 @@
+"""`swarm viewer`: an observer that streams a running swarm to the rerun viewer, and the rerun logging of a swarm
+shared with `swarm simulate --viewer`.
+
+The viewer subscribes like any other observer (robot samples, reference, topology events, liveliness) and logs on
+a simulated-time timeline taken from the messages' step numbers, never the wall clock. Nothing waits for it: its
+callbacks only store, a slow viewer skips samples (it logs the newest complete one and counts the rest), and a
+dead or absent viewer changes nothing. Robot processes never import this module (rerun costs ~60 MB).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+import uuid
+from collections import deque
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+import zenoh
+
+from swarm import messages as msg
+from swarm.metrics import wrap_angle
+from swarm.scenario import Scenario
+
+APP_ID = "swarm"
+TRAIL_SAMPLES = 300  # samples of each robot's trail that are drawn
+PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
+                    [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
+
+
+def blueprint() -> rrb.Blueprint:
+    """The 2D view beside the time series of the paper's figures and the event log."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="robots (Figs. 6 and 11)", origin="/world"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="centroid x vs x0 (Figs. 3, 8)", origin="/plots/centroid_x"),
+                rrb.TimeSeriesView(name="centroid y vs y0 (Figs. 4, 9)", origin="/plots/centroid_y"),
+                rrb.TimeSeriesView(name="theta_i - theta0 (Figs. 5, 10)", origin="/plots/heading"),
+                rrb.TimeSeriesView(name="errors (4)-(7)", origin="/plots/errors"),
+                rrb.TextLogView(name="events", origin="/events"),
+                row_shares=[2, 2, 2, 2, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class SwarmLogger:
+    """Logs frames of a swarm (poses of all robots at one step) to a rerun recording."""
+
+    def __init__(self, rec: rr.RecordingStream, scn: Scenario):
+        self.rec, self.scn = rec, scn
+        self.ids = scn.robot_ids
+        self.offsets = scn.offsets.T  # (m, 2)
+        self.colors = PALETTE[np.arange(len(self.ids)) % len(PALETTE)]
+        self.trails: list[deque] = [deque(maxlen=TRAIL_SAMPLES) for _ in self.ids]
+        self.ref_path: list[list[float]] = []
+        self.centroid_path: list[list[float]] = []
+        self.edges: list[tuple[int, int]] = []
+        self.frames = 0
+        rec.set_log_time_enabled(False)  # deterministic files: only the simulated-time timelines
+        order = np.argsort(np.arctan2(self.offsets[:, 1], self.offsets[:, 0]))
+        self.pattern_order = np.append(order, order[0])
+        for j, rid in enumerate(self.ids):
+            rec.log(f"plots/heading/r{rid}", rr.SeriesLines(names=f"theta_{rid} - theta0", colors=self.colors[j]),
+                    static=True)
+        for path, name in [("plots/centroid_x/centroid", "mean x_i"), ("plots/centroid_x/x0", "x0"),
+                           ("plots/centroid_y/centroid", "mean y_i"), ("plots/centroid_y/y0", "y0"),
+                           ("plots/errors/centroid", "centroid error [m]"), ("plots/errors/heading", "heading error [rad]"),
+                           ("plots/errors/formation", "formation error [m]")]:
+            rec.log(path, rr.SeriesLines(names=name), static=True)
+
+    def _time(self, step: int) -> None:
+        self.rec.set_time("step", sequence=step)
+        self.rec.set_time("sim_time", duration=step * self.scn.dt)
+
+    def set_graph(self, step: int, name: str, edges: list) -> None:
+        """The communication graph from `step` on (robot id pairs)."""
+        self.edges = [(int(e[0]), int(e[1])) for e in edges]
+        self.event(step, f"topology: graph {name!r} from step {step} (t = {step * self.scn.dt:g} s)")
+
+    def event(self, step: int, text: str, level: str = "INFO") -> None:
+        self._time(step)
+        self.rec.log("events", rr.TextLog(text, level=level))
+
+    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None) -> None:
+        """poses (m, 3): x, y, theta of every robot in file order at `step`; ref (3,): x0, y0, theta0 or None."""
+        rec = self.rec
+        self._time(step)
+        xy = poses[:, :2]
+        heading = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+        for j, rid in enumerate(self.ids):
+            self.trails[j].append(xy[j].tolist())
+            rec.log(f"world/robots/r{rid}", rr.Points2D([xy[j]], radii=0.15, colors=[self.colors[j]],
+                                                        labels=[str(rid)]))
+            rec.log(f"world/robots/r{rid}/heading", rr.Arrows2D(origins=[xy[j]], vectors=[0.6 * heading[j]],
+                                                                colors=[self.colors[j]]))
+        rec.log("world/trails", rr.LineStrips2D([list(t) for t in self.trails], colors=self.colors, radii=0.02))
+        index = self.scn.index_of
+        segs = [[xy[index[i]], xy[index[j]]] for i, j in self.edges if i in index and j in index]
+        rec.log("world/graph", rr.LineStrips2D(segs, colors=[[120, 120, 120]], radii=0.03))
+        centroid = xy.mean(axis=0)
+        self.centroid_path.append(centroid.tolist())
+        rec.log("world/centroid", rr.LineStrips2D([self.centroid_path], colors=[[0, 0, 0]], radii=0.03))
+        rec.log("plots/centroid_x/centroid", rr.Scalars(centroid[0]))
+        rec.log("plots/centroid_y/centroid", rr.Scalars(centroid[1]))
+        if ref is not None:
+            self.ref_path.append([float(ref[0]), float(ref[1])])
+            rec.log("world/reference", rr.Points2D([ref[:2]], radii=0.2, colors=[[220, 20, 20]], labels=["q0"]))
+            rec.log("world/reference/path", rr.LineStrips2D([self.ref_path], colors=[[220, 20, 20]], radii=0.02))
+            pattern = ref[:2] + self.offsets[self.pattern_order]  # the desired pattern placed at the reference
+            rec.log("world/pattern", rr.LineStrips2D([pattern], colors=[[230, 30, 30]], radii=0.03))
+            rec.log("plots/centroid_x/x0", rr.Scalars(ref[0]))
+            rec.log("plots/centroid_y/y0", rr.Scalars(ref[1]))
+            dtheta = wrap_angle(poses[:, 2] - ref[2])
+            for j, rid in enumerate(self.ids):
+                rec.log(f"plots/heading/r{rid}", rr.Scalars(dtheta[j]))
+            rel = xy - self.offsets - centroid
+            rec.log("plots/errors/centroid", rr.Scalars(float(np.hypot(*(centroid - ref[:2])))))
+            rec.log("plots/errors/heading", rr.Scalars(float(np.abs(dtheta).max())))
+            rec.log("plots/errors/formation", rr.Scalars(float(np.hypot(rel[:, 0], rel[:, 1]).max())))
+        self.frames += 1
+
+
+def open_recording(sink: str, target: str | None, scn_name: str) -> tuple[rr.RecordingStream, str | None]:
+    """A recording stream on one sink: save (target = .rrd path), spawn, connect (target = URL or None), serve.
+    Returns (stream, a line telling the user where to look, or None)."""
+    rec = rr.RecordingStream(APP_ID, recording_id=f"{scn_name}-{uuid.uuid4().hex[:8]}")
+    bp = blueprint()
+    if sink == "save":
+        rec.save(target, default_blueprint=bp)
+        return rec, f"recording: {target} (open it with: rerun {target})"
+    if sink == "spawn":
+        rec.spawn(default_blueprint=bp)
+        return rec, None
+    if sink == "connect":
+        if target:
+            rec.connect_grpc(target, default_blueprint=bp)
+        else:
+            rec.connect_grpc(default_blueprint=bp)
+        return rec, None
+    if sink == "serve":
+        url = rec.serve_grpc(default_blueprint=bp)
+        rr.serve_web_viewer(open_browser=False, connect_to=url)
+        return rec, f"web viewer: http://127.0.0.1:9090/?url={url}"
+    raise ValueError(f"--viewer: unknown sink {sink!r}")
+
+
+def log_trajectory(logger: SwarmLogger, traj, record_steps: np.ndarray, graph_at) -> None:
+    """Log an in-process run (swarm simulate) sample by sample; `graph_at(step)` -> (name, edges)."""
+    current = None
+    for r, step in enumerate(record_steps):
+        name, edges = graph_at(int(step))
+        if name != current:
+            logger.set_graph(int(step), name, edges)
+            current = name
+        poses = np.stack([traj.x[r], traj.y[r], traj.theta[r]], axis=1)
+        logger.frame(int(step), poses, traj.ref[r])
+
+
+# ---- the live observer process --------------------------------------------------------------------------------
+
+
+class LiveViewer:
+    """Collects samples from the swarm (callbacks only store) and logs complete frames from its own thread."""
+
+    def __init__(self, session: zenoh.Session, keys, scn: Scenario, logger: SwarmLogger):
+        self.session, self.keys, self.scn, self.logger = session, keys, scn, logger
+        self.lock = threading.Lock()
+        self.samples: dict[int, dict[int, list[float]]] = {}
+        self.refs: dict[int, list[float]] = {}
+        self.events: list[tuple[int, str, str]] = []
+        self.skipped = 0
+        self.logged_until = -1
+        self.graph_until = 0  # graph epochs known up to this step
+        self.pending_epochs: list = []  # known epochs not yet applied
+        self.m = len(scn.robots)
+        self.subs = [
+            session.declare_subscriber(keys.all_samples, self._on_sample),
+            session.declare_subscriber(keys.reference_state, self._on_reference),
+            session.declare_subscriber(keys.topology_event, self._on_event),
+            session.liveliness().declare_subscriber(keys.alive_robots, self._on_alive, history=True),
+        ]
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            s = msg.decode_sample(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        with self.lock:
+            if s.step > self.logged_until:
+                self.samples.setdefault(s.step, {})[s.robot_id] = s.pose
+
+    def _on_reference(self, sample: zenoh.Sample) -> None:
+        try:
+            batch = msg.decode_reference(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        with self.lock:
+            for r in batch:
+                if r.step > self.logged_until:
+                    self.refs[r.step] = r.q0
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        try:
+            body = msg.decode_topology_event(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        with self.lock:
+            self.events.append((int(body["from"]), "live change", str(body["graph"])))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        rid = str(sample.key_expr).rsplit("/", 1)[1]
+        joined = sample.kind == zenoh.SampleKind.PUT
+        with self.lock:
+            self.events.append((max(self.logged_until, 0), "robot", f"robot {rid} {'joined' if joined else 'left'}"))
+
+    def _graph_epochs(self, from_step: int) -> list:
+        for reply in self.session.get(f"{self.keys.topology_graph}?from={from_step}", timeout=2.0):
+            if reply.ok is not None:
+                return msg.decode_graph_epochs(reply.ok.payload.to_bytes())
+        return []
+
+    def pump(self) -> int:
+        """Log the newest complete sample (skipping older complete ones if it fell behind); returns frames logged."""
+        with self.lock:
+            complete = sorted(k for k, v in self.samples.items() if len(v) == self.m)
+            if not complete:
+                events, self.events = self.events, []
+                for step, kind, text in events:
+                    self.logger.event(step, text)
+                return 0
+            # keep up: if more than a few are waiting, jump to the newest
+            take = complete if len(complete) <= 4 else complete[-1:]
+            self.skipped += len(complete) - len(take)
+            frames = [(k, self.samples.pop(k), self.refs.get(k)) for k in take]
+            for k in complete:
+                self.samples.pop(k, None)
+            newest = take[-1]
+            for k in [k for k in self.samples if k < newest]:
+                del self.samples[k]
+            for k in [k for k in self.refs if k < newest]:
+                del self.refs[k]
+            self.logged_until = newest
+            events, self.events = self.events, []
+        for step, kind, text in events:
+            self.logger.event(step, text if kind != "live change" else f"topology: live change to {text!r}")
+        index = self.scn.index_of
+        for k, by_robot, q0 in frames:
+            while k >= self.graph_until:
+                epochs = self._graph_epochs(self.graph_until)
+                if not epochs:
+                    break
+                self.pending_epochs += [e for e in epochs if int(e[1]) > self.graph_until]
+                self.graph_until = int(epochs[-1][1])
+            current = None
+            while self.pending_epochs and int(self.pending_epochs[0][0]) <= k:
+                current = self.pending_epochs.pop(0)
+                if int(current[1]) > k:
+                    self.pending_epochs.insert(0, current)
+                    break
+            if current is not None and current is not getattr(self, "_shown", None):
+                self._shown = current
+                self.logger.set_graph(int(current[0]), current[2], current[3])
+            poses = np.zeros((self.m, 3))
+            for rid, pose in by_robot.items():
+                poses[index[rid]] = pose
+            self.logger.frame(k, poses, None if q0 is None else np.asarray(q0))
+        return len(frames)
+
+
+def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, join_timeout_s: float = 60.0) -> int:
+    from agents.common import Presence, fetch_scenario
+    from swarm.keys import Keys
+    from swarm.transport import open_client
+
+    keys = Keys(namespace)
+    with open_client(endpoint) as session:
+        presence = Presence(session, keys)
+        scn = fetch_scenario(session, keys, presence, join_timeout_s)
+        rec, where = open_recording(sink, target, scn.name)
+        if where:
+            print(where, file=sys.stderr, flush=True)
+        logger = SwarmLogger(rec, scn)
+        live = LiveViewer(session, keys, scn, logger)
+        token = session.liveliness().declare_token(keys.alive("viewer"))  # subscribed: the launcher may start
+        try:
+            while not (presence.launcher_gone() or keys.alive("done") in presence.alive):
+                if not live.pump():
+                    time.sleep(0.02)  # ok-sleep: the viewer polls its own buffer; nobody waits for it
+            while live.pump():
+                pass
+        finally:
+            logger.event(max(live.logged_until, 0), f"viewer: logged {logger.frames} samples, skipped {live.skipped}")
+            rec.flush()
+            rec.disconnect()
+            token.undeclare()
+    return 0
