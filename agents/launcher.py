@@ -256,7 +256,7 @@ class Launcher:
                 joined = keys.alive("viewer") in presence.alive
             if not joined:
                 self.status(f"warning: the viewer did not join within {VIEWER_JOIN_S:g} s; starting without it")
-        self.status(f"{len(wanted)} processes joined in {self.join_timeout_s - (deadline - time.monotonic()):.2f} s; "
+        self.status(f"{len(wanted)} processes joined {time.perf_counter() - self._launched:.2f} s after launch; "
                     f"running {scn.name} ({self.mode}, {len(scn.robots)} robots, namespace {keys.ns})")
         lead_s = 0.3 if self.mode == "realtime" else 0.0
         start_wall = time.time() + lead_s
@@ -282,6 +282,7 @@ class Launcher:
             if self.progress is not None:
                 self.progress(max(0, done_steps))
         wall = time.perf_counter() - started
+        self._check_children(finished_ok=reported | {f"robot {r}" for r in scn.robot_ids})  # the viewer, last
         done_token = session.liveliness().declare_token(keys.alive("done"))
         for c in self.children:
             try:

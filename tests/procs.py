@@ -20,18 +20,24 @@ def swarm_cmd(*args: str) -> list[str]:
 class Proc:
     """A `swarm` command in its own process group, its stderr read line by line in the background."""
 
-    def __init__(self, *args: str):
+    def __init__(self, *args: str, cwd=None):
         self.p = subprocess.Popen(swarm_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                  env=ENV, start_new_session=True)
+                                  env=ENV, start_new_session=True, cwd=cwd)
         self.lines: queue.Queue[str] = queue.Queue()
         self.err: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
+        self.out: list[str] = []
+        self._threads = [threading.Thread(target=self._read_err, daemon=True),
+                         threading.Thread(target=self._read_out, daemon=True)]
+        for t in self._threads:
+            t.start()
 
-    def _read(self) -> None:
+    def _read_err(self) -> None:
         for line in self.p.stderr:
             self.err.append(line)
             self.lines.put(line)
+
+    def _read_out(self) -> None:
+        self.out.append(self.p.stdout.read())
 
     def wait_for_line(self, needle: str, timeout_s: float = 60.0) -> str:
         deadline = time.monotonic() + timeout_s
@@ -48,12 +54,13 @@ class Proc:
 
     def finish(self, timeout_s: float = 120.0) -> tuple[int, str, str]:
         try:
-            out, _ = self.p.communicate(timeout=timeout_s)
+            self.p.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             os.killpg(self.p.pid, 9)
             raise
-        self._t.join(timeout=5)
-        return self.p.returncode, out, "".join(self.err)
+        for t in self._threads:
+            t.join(timeout=10)
+        return self.p.returncode, "".join(self.out), "".join(self.err)
 
     def kill_group(self) -> None:
         try:

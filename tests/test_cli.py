@@ -41,8 +41,8 @@ def test_simulate_json_is_the_last_line_and_out_folder(tmp_path):
         assert f["robot_ids"].tolist() == [1, 2, 3, 4, 5]
 
 
-def test_simulate_summary_table():
-    r = swarm("simulate", "paper-fixed", "--duration", "0.5")
+def test_simulate_summary_table(tmp_path):
+    r = swarm("simulate", "paper-fixed", "--duration", "0.5", "--out", str(tmp_path))
     assert r.exit_code == 0, r.output
     assert "paper-fixed [simulate]: 5 robots, 500 steps of 1 ms" in r.stdout
     for key in ("centroid", "heading", "formation"):

@@ -30,7 +30,7 @@ def run_both(scenario: str, out, duration: float, *extra: str):
     sim = Proc("simulate", scenario, "--duration", duration, "--out", out / "sim", "--json")
     code, _, err = sim.finish()
     assert code == 0, err
-    run = Proc("run", scenario, "--duration", duration, "--out", out / "run", "--json", *extra)
+    run = Proc("run", "--viewer", "none", scenario, "--duration", duration, "--out", out / "run", "--json", *extra)
     code, stdout, err = run.finish()
     assert code == 0, err
     metrics = json.loads(stdout.strip().splitlines()[-1])
@@ -87,7 +87,7 @@ def test_lockstep_seven_robots_three_graphs_equals_simulate(tmp_path):
 
 
 def test_realtime_paper_fixed_converges(tmp_path):
-    run = Proc("run", "paper-fixed", "--mode", "realtime", "--json", "--out", tmp_path)
+    run = Proc("run", "--viewer", "none", "paper-fixed", "--mode", "realtime", "--json", "--out", tmp_path)
     code, stdout, err = run.finish(timeout_s=180)
     assert code == 0, err
     m = json.loads(stdout.strip().splitlines()[-1])
@@ -102,7 +102,7 @@ def test_realtime_paper_fixed_converges(tmp_path):
 
 def _started(*args: str) -> tuple[Proc, str]:
     ns = f"t{secrets.token_hex(4)}"
-    p = Proc("run", *args, "--namespace", ns)
+    p = Proc("run", "--viewer", "none", *args, "--namespace", ns)
     p.wait_for_line("processes joined")
     return p, ns
 
@@ -166,7 +166,7 @@ def router():
 def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
     ns = f"t{secrets.token_hex(4)}"
     keys = Keys(ns)
-    p = Proc("run", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
+    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
              tmp_path / "run", "--json")
     try:
         p.wait_for_line("processes joined")
@@ -194,7 +194,7 @@ def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
 
 def test_live_topology_change_and_refusal(tmp_path, router):
     ns = f"t{secrets.token_hex(4)}"
-    p = Proc("run", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
+    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
              tmp_path, "--json")
     try:
         p.wait_for_line("processes joined")
