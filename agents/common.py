@@ -4,6 +4,7 @@ the scenario from the topology manager, and the run's start and done signals."""
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 import time
 
@@ -91,6 +92,24 @@ class Presence:
         if self._router_lost_at is None:
             self._router_lost_at = now
         return now - self._router_lost_at > self.ROUTER_GRACE_S
+
+
+def run_process(name: str, fn, **kwargs) -> int:
+    """Run a swarm process's main function: exit code 0, 130 on Ctrl-C/SIGTERM, or 1 with one line
+    `error: <name>: <why>` when the run was aborted, zenoh failed or the scenario was refused."""
+    from swarm.scenario import ScenarioError
+
+    try:
+        fn(**kwargs)
+    except KeyboardInterrupt:
+        return 130
+    except (RunAborted, ScenarioError) as exc:
+        print(f"error: {name}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    except zenoh.ZError as exc:
+        print(f"error: {name}: zenoh: {exc}", file=sys.stderr, flush=True)
+        return 1
+    return 0
 
 
 def fetch_scenario(session: zenoh.Session, keys: Keys, presence: Presence, timeout_s: float) -> Scenario:

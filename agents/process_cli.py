@@ -34,34 +34,26 @@ def namespace(value: str) -> str:
         raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[1]) from None
 
 
-def positive_float(value: str) -> float:
+def _number(value: str, cast, ok, valid: str):
     try:
-        x = float(value)
+        x = cast(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value!r}")
+        raise argparse.ArgumentTypeError(f"expected {'an integer' if cast is int else 'a number'}, got {value!r}") from None
+    if not ok(x):
+        raise argparse.ArgumentTypeError(f"must be {valid}, got {value!r}")
     return x
+
+
+def positive_float(value: str) -> float:
+    return _number(value, float, lambda x: x > 0, "> 0")
 
 
 def fraction(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
-    if not 0.0 <= x <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {value!r}")
-    return x
+    return _number(value, float, lambda x: 0.0 <= x <= 1.0, "between 0 and 1")
 
 
 def positive_int(value: str) -> int:
-    try:
-        x = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {value!r}") from None
-    if x <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value!r}")
-    return x
+    return _number(value, int, lambda x: x > 0, "a positive integer")
 
 
 def parser(prog: str, description: str) -> OneLineParser:
@@ -81,22 +73,22 @@ def agent_main(argv: list[str]) -> int:
                    help="realtime: how long after its tick, in steps, a step waits for its neighbours' messages "
                         "before using the latest it has (0 = pure zero-order hold)")
     a = p.parse_args(argv)
-    from agents.common import install_signal_handlers
-    from agents.robot import main_cli
+    from agents.common import install_signal_handlers, run_process
+    from agents.robot import run_agent
 
     install_signal_handlers()
-    return main_cli(endpoint=a.connect, namespace=a.namespace, robot_id=a.robot_id,
-                    step_timeout_s=a.step_timeout, receive_window=a.receive_window)
+    return run_process(f"robot {a.robot_id}", run_agent, endpoint=a.connect, namespace=a.namespace,
+                       robot_id=a.robot_id, step_timeout_s=a.step_timeout, receive_window=a.receive_window)
 
 
 def reference_main(argv: list[str]) -> int:
     p = parser("reference", "System 0: publishes q0(t), v0, omega0 for the informed robots.")
     a = p.parse_args(argv)
-    from agents.common import install_signal_handlers
-    from agents.reference import main_cli
+    from agents.common import install_signal_handlers, run_process
+    from agents.reference import run_reference
 
     install_signal_handlers()
-    return main_cli(endpoint=a.connect, namespace=a.namespace)
+    return run_process("reference", run_reference, endpoint=a.connect, namespace=a.namespace)
 
 
 def topology_main(argv: list[str]) -> int:
@@ -113,11 +105,12 @@ def topology_main(argv: list[str]) -> int:
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from agents.common import install_signal_handlers
-    from agents.topology import main_cli
+    from agents.common import install_signal_handlers, run_process
+    from agents.topology import run_topology
 
     install_signal_handlers()
-    return main_cli(endpoint=a.connect, namespace=a.namespace, scenario_text=text, horizon_steps=a.horizon_steps)
+    return run_process("topology", run_topology, endpoint=a.connect, namespace=a.namespace, scenario_text=text,
+                       horizon_steps=a.horizon_steps)
 
 
 def viewer_main(argv: list[str]) -> int:
@@ -137,17 +130,11 @@ def viewer_main(argv: list[str]) -> int:
         sink_name, target = "serve", None
     else:
         sink_name, target = "save", a.save or "recording.rrd"
-    from agents.common import RunAborted, install_signal_handlers
+    from agents.common import install_signal_handlers, run_process
     from agents.viewer import run_viewer
 
     install_signal_handlers()
-    try:
-        return run_viewer(endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target)
-    except KeyboardInterrupt:
-        return 130
-    except RunAborted as exc:
-        print(f"error: viewer: {exc}", file=sys.stderr)
-        return 1
+    return run_process("viewer", run_viewer, endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target)
 
 
 LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main,

@@ -8,7 +8,6 @@ PREVIEW_S ahead of time (a preview of the planned trajectory).
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 
@@ -102,14 +101,3 @@ def run_reference(*, endpoint: str, namespace: str, join_timeout_s: float = 60.0
                               "the launcher's done signal")
         finally:
             token.undeclare()
-
-
-def main_cli(**kwargs) -> int:
-    try:
-        run_reference(**kwargs)
-    except KeyboardInterrupt:
-        return 130
-    except (RunAborted, zenoh.ZError) as exc:
-        print(f"error: reference: {exc}", file=sys.stderr, flush=True)
-        return 1
-    return 0

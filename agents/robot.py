@@ -11,7 +11,6 @@ This module must stay light: no viewer, plotting or CLI imports (a robot process
 from __future__ import annotations
 
 import os
-import sys
 import threading
 import time
 from functools import partial
@@ -491,17 +490,3 @@ def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: f
                               "the launcher's done signal")
         finally:
             token.undeclare()
-
-
-def main_cli(**kwargs) -> int:
-    try:
-        run_agent(**kwargs)
-    except KeyboardInterrupt:
-        return 130
-    except RunAborted as exc:
-        print(f"error: robot {kwargs['robot_id']}: {exc}", file=sys.stderr, flush=True)
-        return 1
-    except zenoh.ZError as exc:
-        print(f"error: robot {kwargs['robot_id']}: zenoh: {exc}", file=sys.stderr, flush=True)
-        return 1
-    return 0

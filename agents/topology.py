@@ -7,7 +7,6 @@ graph that would be disconnected.
 
 from __future__ import annotations
 
-import sys
 import threading
 
 import zenoh
@@ -113,14 +112,3 @@ def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: lis
         if reply.err is not None:
             raise ValueError(reply.err.payload.to_string())
     raise RunAborted(f"no topology manager answered on {keys.topology_set} within {timeout_s:g} s")
-
-
-def main_cli(**kwargs) -> int:
-    try:
-        run_topology(**kwargs)
-    except KeyboardInterrupt:
-        return 130
-    except (RunAborted, zenoh.ZError, ScenarioError) as exc:
-        print(f"error: topology: {exc}", file=sys.stderr, flush=True)
-        return 1
-    return 0

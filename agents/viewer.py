@@ -25,6 +25,12 @@ from swarm.metrics import wrap_angle
 from swarm.scenario import Scenario
 
 APP_ID = "swarm"
+SERVE_GRPC_PORT, SERVE_WEB_PORT = 9876, 9090  # --viewer serve (rerun's defaults)
+
+
+def serve_line() -> str:
+    return (f"web viewer: http://127.0.0.1:{SERVE_WEB_PORT}/?url=rerun%2Bhttp://127.0.0.1:{SERVE_GRPC_PORT}/proxy "
+            f"(for as long as the run lasts)")
 TRAIL_SAMPLES = 300  # samples of each robot's trail that are drawn
 PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
                     [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
@@ -144,9 +150,9 @@ def open_recording(sink: str, target: str | None, scn_name: str) -> tuple[rr.Rec
             rec.connect_grpc(default_blueprint=bp)
         return rec, None
     if sink == "serve":
-        url = rec.serve_grpc(default_blueprint=bp)
-        rr.serve_web_viewer(open_browser=False, connect_to=url)
-        return rec, f"web viewer: http://127.0.0.1:9090/?url={url}"
+        url = rec.serve_grpc(grpc_port=SERVE_GRPC_PORT, default_blueprint=bp)
+        rr.serve_web_viewer(web_port=SERVE_WEB_PORT, open_browser=False, connect_to=url)
+        return rec, serve_line()
     raise ValueError(f"--viewer: unknown sink {sink!r}")
 
 
@@ -286,6 +292,10 @@ def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, 
         if where:
             print(where, file=sys.stderr, flush=True)
         logger = SwarmLogger(rec, scn)
+        from swarm.scenario import reference_warnings
+
+        for w in reference_warnings(scn):
+            logger.event(0, w, level="WARN")
         live = LiveViewer(session, keys, scn, logger)
         token = session.liveliness().declare_token(keys.alive("viewer"))  # subscribed: the launcher may start
         try:

@@ -367,6 +367,7 @@ def run(
     install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
     work_dir = run_folder(out, scn)
     sink = parse_viewer(viewer, work_dir.resolve())
+    _viewer_status(sink)
     progress = Progress(scn.steps, f"running ({mode.value})")
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
                         viewer=sink,
@@ -389,6 +390,13 @@ def run(
     if sink is not None and sink[0] == "save":
         note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
     emit(metrics, as_json)
+
+
+def _viewer_status(sink) -> None:
+    if sink is not None and sink[0] == "serve":
+        from agents.viewer import serve_line
+
+        note("viewer", serve_line())
 
 
 _FORWARD = {"ignore_unknown_options": True, "allow_extra_args": True, "help_option_names": []}

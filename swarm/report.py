@@ -80,7 +80,11 @@ def write_report(run_dir: Path) -> list[Path]:
     px, py = scn.offsets
     order = np.argsort(np.arctan2(py, px))
     order = np.append(order, order[0])
-    for r in np.linspace(0, len(t) - 1, 6).astype(int):  # the formation at several moments (red pentagons)
+    # the formation at several moments (red pentagons): the start, and spread over the last lap of the reference
+    w0 = abs(float(scn.reference.omega0.mean))
+    lap = 2 * np.pi / w0 if w0 > 0 else t[-1]
+    moments = [0.0] + list(np.linspace(max(0.0, t[-1] - lap), t[-1], 6)[:-1])
+    for r in np.searchsorted(t, moments).clip(0, len(t) - 1):
         ax.plot(traj.x[r, order], traj.y[r, order], "-", color="tab:red", lw=1)
         ax.plot(traj.x[r], traj.y[r], ".", color="tab:red")
     ax.set_aspect("equal", adjustable="datalim")

@@ -20,7 +20,7 @@ from conftest import seven_robot_doc
 from procs import Proc, pids_with, wait_until
 from swarm import messages as msg
 from swarm.keys import Keys
-from swarm.scenario import load_scenario, parse_scenario_data, scenario_to_toml
+from swarm.scenario import parse_scenario_data, scenario_to_toml
 from swarm.transport import free_loopback_endpoint, open_client
 
 
