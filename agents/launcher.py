@@ -26,6 +26,7 @@ import numpy as np
 import zenoh
 
 from agents.common import Presence
+from agents.process_cli import DEFAULT_RECEIVE_WINDOW
 from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.reference import THETA0, X0, Y0, reference_table
@@ -124,7 +125,7 @@ class Launcher:
     def __init__(self, scn: Scenario, *, mode: str, work_dir: Path, connect: str | None = None,
                  external_agents: bool = False, step_timeout_s: float = 10.0, join_timeout_s: float | None = None,
                  namespace: str | None = None, progress=None, status=None, extra_env: dict | None = None,
-                 receive_window: float = 0.5, viewer: tuple[str, str | None] | None = None):
+                 receive_window: float = DEFAULT_RECEIVE_WINDOW, viewer: tuple[str, str | None] | None = None):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s

@@ -63,13 +63,16 @@ def parser(prog: str, description: str) -> OneLineParser:
     return p
 
 
+DEFAULT_RECEIVE_WINDOW = 0.9  # realtime, of a step: 0.5 left 15-45 % of neighbour data held, 0.9 about 5 %
+
+
 def agent_main(argv: list[str]) -> int:
     p = parser("agent", "One robot process: publishes its state, follows its current neighbours, runs the law. "
                         "The launcher (`swarm run`) chooses lockstep or realtime.")
     p.add_argument("--robot-id", type=positive_int, required=True, help="this robot's id in the scenario")
     p.add_argument("--step-timeout", type=positive_float, default=10.0,
                    help="give up waiting for a neighbour after this many seconds")
-    p.add_argument("--receive-window", type=fraction, default=0.5,
+    p.add_argument("--receive-window", type=fraction, default=DEFAULT_RECEIVE_WINDOW,
                    help="realtime: how long after its tick, in steps, a step waits for its neighbours' messages "
                         "before using the latest it has (0 = pure zero-order hold)")
     a = p.parse_args(argv)

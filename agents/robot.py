@@ -19,6 +19,7 @@ import numpy as np
 import zenoh
 
 from agents.common import Presence, RunAborted, fetch_scenario
+from agents.process_cli import DEFAULT_RECEIVE_WINDOW
 from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.law import N_EXCHANGED, THETA, X, Y, ZHAT1, initial_state, law_step_one
@@ -237,7 +238,7 @@ class Plan:
 
 class RobotAgent:
     def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, robot_id: int, *,
-                 step_timeout_s: float, presence: Presence, receive_window: float = 0.5):
+                 step_timeout_s: float, presence: Presence, receive_window: float = DEFAULT_RECEIVE_WINDOW):
         if robot_id not in scn.index_of:
             raise RunAborted(f"--robot-id: {robot_id} is not a robot of scenario {scn.name!r} (ids: "
                              f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
@@ -469,7 +470,7 @@ class RobotAgent:
 
 
 def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float = 10.0,
-              receive_window: float = 0.5, join_timeout_s: float = 60.0) -> None:
+              receive_window: float = DEFAULT_RECEIVE_WINDOW, join_timeout_s: float = 60.0) -> None:
     """The robot process: join, wait for the start, run every step, report, and leave when the run is done."""
     from swarm.transport import open_client
 

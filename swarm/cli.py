@@ -348,7 +348,7 @@ def run(
     step_timeout: StepTimeoutOpt = 10.0,
     receive_window: Annotated[float, typer.Option("--receive-window", min=0.0, max=1.0, help="realtime: how long "
                                                   "after its tick (in steps) a step waits for its neighbours' "
-                                                  "messages before using the latest it has.")] = 0.5,
+                                                  "messages before using the latest it has.")] = 0.9,  # = agents.process_cli.DEFAULT_RECEIVE_WINDOW
     viewer: ViewerOpt = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
