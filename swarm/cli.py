@@ -14,6 +14,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from agents.process_cli import DEFAULT_RECEIVE_WINDOW
 from swarm.scenario import (
     Scenario,
     ScenarioError,
@@ -348,7 +349,7 @@ def run(
     step_timeout: StepTimeoutOpt = 10.0,
     receive_window: Annotated[float, typer.Option("--receive-window", min=0.0, max=1.0, help="realtime: how long "
                                                   "after its tick (in steps) a step waits for its neighbours' "
-                                                  "messages before using the latest it has.")] = 0.9,  # = agents.process_cli.DEFAULT_RECEIVE_WINDOW
+                                                  "messages before using the latest it has.")] = DEFAULT_RECEIVE_WINDOW,
     viewer: ViewerOpt = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
