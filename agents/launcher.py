@@ -251,8 +251,10 @@ class Launcher:
             # the viewer is an observer: wait a little for it to subscribe, so the recording has the start, but
             # never let it hold up the run
             viewer_deadline = time.monotonic() + VIEWER_JOIN_S
+            viewer_child = next(c for c in self.children if c.observer)
             with presence.cond:
-                while keys.alive("viewer") not in presence.alive and time.monotonic() < viewer_deadline:
+                while (keys.alive("viewer") not in presence.alive and time.monotonic() < viewer_deadline
+                       and viewer_child.proc.poll() is None):
                     presence.cond.wait(0.1)
                 joined = keys.alive("viewer") in presence.alive
             if not joined:

@@ -146,6 +146,27 @@ def test_a_killed_agent_fails_the_run_fast_with_its_name(tmp_path):
         p.kill_group()
 
 
+def test_a_hung_agent_ends_the_run_within_the_timeout_naming_it(tmp_path):
+    """SIGSTOP: the process is alive but silent. Its neighbours give up after --step-timeout, or its liveliness
+    lease (1 s) runs out first; either way the run fails naming robot 3, and nothing hangs."""
+    p, ns = _started("paper-fixed", "--out", tmp_path, "--step-timeout", "2")
+    try:
+        (victim,) = [pid for pid in pids_with(ns) if "--robot-id 3 " in _cmdline(pid)]
+        os.kill(victim, signal.SIGSTOP)
+        t0 = time.monotonic()
+        code, _, err = p.finish(timeout_s=20)
+        assert time.monotonic() - t0 < 10.0
+        assert code == 1
+        assert "robot 3" in err.splitlines()[-1], err
+        wait_until(lambda: not pids_with(ns), 5.0, "every child to exit")
+    finally:
+        p.kill_group()
+        try:
+            os.kill(victim, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
 def _cmdline(pid: int) -> str:
     with open(f"/proc/{pid}/cmdline", "rb") as f:
         return f.read().replace(b"\0", b" ").decode() + " "
