@@ -3,7 +3,8 @@
 It knows its own state, its pattern offset and gains (from the scenario), and what its current neighbours publish;
 only an informed robot hears the reference. Its neighbour sets come epoch by epoch from the topology manager, and
 it declares and undeclares zenoh subscribers to match. Each step it publishes its state, gathers its neighbours'
-messages, and calls exactly the law the simulator calls (`swarm.law.law_step`), for its own column.
+messages, and evaluates the simulator's own law body for itself (`swarm.law.law_step_one`: the same code as
+`law_step`, on Python floats; the tests check that the two agree bit for bit).
 
 This module must stay light: no viewer, plotting or CLI imports (a robot process stays under 50 MB).
 """
@@ -45,8 +46,8 @@ def peak_rss_mb() -> float:
 
 
 class Neighbours:
-    """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep) and the latest
-    of each neighbour (realtime)."""
+    """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep), and the latest
+    and the last RECENT_STEPS of each neighbour (realtime)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition, by_step: bool):
         self.session, self.keys = session, keys
