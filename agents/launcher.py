@@ -35,6 +35,7 @@ from swarm.simulate import Trajectory
 
 TERMINATE_GRACE_S = 1.5
 VIEWER_JOIN_S = 10.0
+SAMPLES_GRACE_S = 5.0
 
 
 class LaunchError(RuntimeError):
@@ -101,6 +102,16 @@ class Collected:
         with self.lock:
             if r.robot_id in self.scn.index_of:
                 self.reports[r.robot_id] = r
+
+    def missing_summary(self) -> str:
+        with self.lock:
+            holes = np.isnan(self.pose[0])
+        parts = []
+        for col in np.flatnonzero(holes.any(axis=0))[:5]:
+            steps = self.record_steps[holes[:, col]]
+            parts.append(f"robot {self.scn.robot_ids[col]} (steps {', '.join(map(str, steps[:5]))}"
+                         f"{' ...' if len(steps) > 5 else ''})")
+        return "; ".join(parts)
 
     def complete(self) -> bool:
         with self.lock:
@@ -268,11 +279,18 @@ class Launcher:
         self.startup_s = started - self._launched
         robot_names = {f"robot {r}" for r in scn.robot_ids}
         reported: set[str] = set()
+        all_reported_at = None
         while not collected.complete():
             time.sleep(0.05)  # ok-sleep: supervision poll; data arrives by callback
             with collected.lock:
                 reported = {f"robot {r}" for r in collected.reports}
                 done_steps = int(collected.last_step.min())
+            if len(reported) == len(robot_names):
+                # every robot has finished: its samples were sent before its report, so they are due now
+                all_reported_at = all_reported_at or time.monotonic()
+                if time.monotonic() - all_reported_at > SAMPLES_GRACE_S:
+                    raise LaunchError(f"samples never arrived from {collected.missing_summary()} (the robots "
+                                      f"finished {SAMPLES_GRACE_S:g} s ago)")
             self._check_children(finished_ok=reported)
             with presence.cond:
                 gone = [k for k in presence.gone if "/alive/robot/" in k]

@@ -68,3 +68,25 @@ def test_live_change_starts_after_what_was_handed_out():
         p.set_live(graph="fig9")
     with pytest.raises(ScenarioError, match=r"edge \[1, 9\] names robot 9"):
         p.set_live(edges=[[1, 9]])
+
+
+class _Sample:
+    def __init__(self, payload: bytes):
+        self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
+
+
+def test_collector_names_what_is_missing_and_drops_garbage():
+    from agents.launcher import Collected
+
+    scn = load_scenario("paper-fixed").with_duration(0.03)  # record steps 0, 10, 20, 30
+    c = Collected(scn)
+    for rid in scn.robot_ids:
+        for k in (0, 10, 20, 30):
+            if not (rid == 4 and k in (10, 30)):
+                c.on_sample(_Sample(msg.encode_sample(rid, k, [1.0, 2.0, 0.5], [6.0, 0.5])))
+    c.on_sample(_Sample(b"garbage"))
+    c.on_sample(_Sample(msg.encode_sample(99, 0, [0.0] * 3, [0.0] * 2)))  # not a robot of the scenario
+    c.on_sample(_Sample(msg.encode_sample(1, 5, [0.0] * 3, [0.0] * 2)))  # not a record step
+    assert not c.complete()
+    assert c.missing_summary() == "robot 4 (steps 10, 30)"
+    assert c.dropped == 3
