@@ -320,6 +320,8 @@ class RobotAgent:
                 missing = [i for i in ids if i not in got]
                 if not missing:
                     values = [got[i] for i in ids]
+                    nb.floor = k + 1  # later duplicates of step k are ignored
+                    nb.by_step.pop(k, None)
                     break
                 waited = time.monotonic() - started
                 if waited < 0.25:
@@ -465,6 +467,7 @@ class RobotAgent:
             age_hist=self.age_hist.tolist() if self.mode == "realtime" else [], dropped=dropped, pulls=self.pulls,
             peak_rss_mb=peak_rss_mb(), wall_seconds=wall_s, pid=os.getpid(),
             received={str(i): runs for i, runs in self.neighbours.received.items()},
+            held=len(self.neighbours.by_step) + (len(self.reference.by_step) if self.reference else 0),
         )
         self.session.put(self.keys.robot_report(self.robot_id), msg.encode_report(r),
                          congestion_control=zenoh.CongestionControl.BLOCK)

@@ -144,6 +144,7 @@ class Report:
     wall_seconds: float
     pid: int
     received: dict  # neighbour id (str) -> [[first step, last step], ...] of the state messages heard from it
+    held: int  # messages still held at the end (steps not yet consumed): a leak shows here
 
 
 def encode_report(r: Report) -> bytes:

@@ -62,6 +62,12 @@ def test_lockstep_paper_switching_equals_simulate(switching_run):
     assert metrics["dropped_messages"] == 0
 
 
+def test_lockstep_robots_hold_no_consumed_messages(switching_run):
+    """Every step's messages are let go once used (a leak here grew robots by 0.7 kB per step)."""
+    *_, reports = switching_run
+    assert all(r["held"] <= 1 for r in reports), [r["held"] for r in reports]
+
+
 def test_topology_switch_changes_the_subscriptions(switching_run):
     """Robot 1's neighbours: robot 2 in Fig. 2 ([0, 0.5) s of every second), robot 3 in Fig. 7. It subscribes to a
     coming neighbour 200 steps ahead and unsubscribes when the neighbour leaves, so it hears robot 2 in
@@ -98,6 +104,7 @@ def test_realtime_paper_fixed_converges(tmp_path):
     assert m["final"]["formation_error"] < 0.15
     assert 0 <= m["late_steps"] <= 5 * 60000
     assert set(m["neighbour_age_ms"]) >= {"median", "p99"}
+    assert m["max_robot_rss_mb"] < 50.0  # after 60,000 steps
 
 
 def _started(*args: str) -> tuple[Proc, str]:

@@ -1,6 +1,6 @@
 """Benchmark: lockstep `swarm run` against a bare zenoh lockstep exchange, both measured here, now.
 
-    python -m swarm.benchmarks.lockstep_speed [--steps 3000] [--sizes 5 20 50]
+    python -m swarm.benchmarks.lockstep_speed [--steps 6000] [--sizes 5 20 50] [--rounds 3]
 
 For each size N: the bare exchange (N processes on a chain, ~100-byte msgpack per step, no control work, all
 clients of one router on loopback) and a lockstep `swarm run` of N robots on a chain (for N = 5, `paper-fixed`
@@ -39,7 +39,7 @@ def swarm_lockstep(scn) -> dict:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 50])
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds per size; the best of each is shown")
     a = p.parse_args(argv)
