@@ -41,10 +41,6 @@ EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
 
 
-class UsageError(ValueError):
-    """Bad command-line input that is not a scenario field (message names the option)."""
-
-
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     typer.echo(f"error: {message}", err=True)
     return typer.Exit(code)
@@ -353,6 +349,7 @@ def run(
     viewer: ViewerOpt = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
+    from agents.common import install_signal_handlers
     from agents.launcher import Launcher, LaunchError
     from swarm.metrics import run_metrics
 
@@ -363,25 +360,19 @@ def run(
         raise fail("--external-agents: needs --connect (the router the remote agents join)")
     if namespace is not None:
         _namespace(namespace)
-    from agents.common import install_signal_handlers
-
     install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
     work_dir = run_folder(out, scn)
     sink = parse_viewer(viewer, work_dir.resolve())
     _viewer_status(sink)
     progress = Progress(scn.steps, f"running ({mode.value})")
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
-                        viewer=sink,
-                        step_timeout_s=step_timeout, namespace=namespace, progress=progress,
-                        receive_window=receive_window,
-                        status=lambda line: typer.echo(f"swarm run: {line}", err=True))
+                        step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
+                        progress=progress, status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
     except LaunchError as exc:
-        progress.close()
         raise fail(str(exc), EXIT_FAILED) from None
     except KeyboardInterrupt:
-        progress.close()
         raise fail("interrupted; every process of the run was stopped", 130) from None
     finally:
         progress.close()
