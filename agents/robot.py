@@ -16,7 +16,6 @@ import threading
 import time
 from functools import partial
 
-import numpy as np
 import zenoh
 
 from agents.common import Presence, RunAborted, fetch_scenario
@@ -46,8 +45,8 @@ def peak_rss_mb() -> float:
 
 
 class Neighbours:
-    """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep), and the latest
-    and the last RECENT_STEPS of each neighbour (realtime)."""
+    """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep), and the last
+    RECENT_STEPS of each neighbour (realtime)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition, by_step: bool):
         self.session, self.keys = session, keys
@@ -55,8 +54,7 @@ class Neighbours:
         self.cond = cond
         self.keep_by_step = by_step
         self.by_step: dict[int, dict[int, list[float]]] = {}
-        self.latest: dict[int, tuple[int, list[float]]] = {}
-        self.recent: dict[int, dict[int, list[float]]] = {}  # realtime: the last few messages of each neighbour
+        self.recent: dict[int, dict[int, list[float]]] = {}  # the last RECENT_STEPS messages of each neighbour
         self.floor = 0  # messages of steps below this are no longer needed
         self.dropped = 0
         self.received: dict[int, list[list[int]]] = {}  # robot id -> runs [first, last] of steps heard from it
@@ -81,9 +79,6 @@ class Neighbours:
             runs.append([m.step, m.step])
         if self.keep_by_step and m.step >= self.floor:
             self.by_step.setdefault(m.step, {})[m.robot_id] = m.exchanged
-        last = self.latest.get(m.robot_id)
-        if last is None or m.step > last[0]:
-            self.latest[m.robot_id] = (m.step, m.exchanged)
         recent = self.recent.setdefault(m.robot_id, {})  # realtime picks from these; cheap in both modes
         recent[m.step] = m.exchanged
         recent.pop(m.step - RECENT_STEPS, None)
@@ -94,7 +89,6 @@ class Neighbours:
         for rid in list(self.subs.keys() - wanted):
             self.subs.pop(rid).undeclare()
             with self.cond:
-                self.latest.pop(rid, None)
                 self.recent.pop(rid, None)
         for rid in sorted(wanted - self.subs.keys()):
             handler = zenoh.handlers.Callback(partial(self._on_state, rid), indirect=False)
@@ -261,7 +255,7 @@ class RobotAgent:
         self.own_history: dict[int, float] = {}  # realtime: own zhat1 by step
         self.pulls = 0
         self.late_steps = 0
-        self.age_hist = np.zeros(AGE_BINS, dtype=np.int64)
+        self.age_hist = [0] * AGE_BINS
         cc = zenoh.CongestionControl.BLOCK
         self.pub_state = session.declare_publisher(keys.robot_state(robot_id), congestion_control=cc)
         self.pub_sample = session.declare_publisher(keys.robot_sample(robot_id), congestion_control=cc)
@@ -368,7 +362,7 @@ class RobotAgent:
         nb, ref_inbox = self.neighbours, self.reference
         with nb.cond:
             while True:
-                missing = [i for i in ids if i not in nb.latest]
+                missing = [i for i in ids if not nb.recent.get(i)]
                 ref = ref_inbox.at(k) if ref_inbox is not None else None
                 if not missing and (ref_inbox is None or ref is not None):
                     fresh = all(k in nb.recent.get(i, ()) for i in ids) and (ref is None or ref.step == k)
@@ -384,30 +378,35 @@ class RobotAgent:
                 nb.cond.wait(0.05)
                 if self.presence.launcher_gone():
                     raise RunAborted("the launcher went away")
-        scale = self.scn.dt / AGE_BIN_S
         own_now = self.state[ZHAT1]
         values = []
         for step_i, q in picked:
-            self.age_hist[min(AGE_BINS - 1, int(max(0, k - step_i) * scale))] += 1
+            self._count_age(k - step_i)
             own_then = self.own_history.get(step_i) if step_i < k else None
             if own_then is not None:
                 q = list(q)
                 q[ZHAT1] += own_now - own_then
             values.append(q)
         if ref is not None:
-            self.age_hist[min(AGE_BINS - 1, int(max(0, k - ref.step) * scale))] += 1
+            self._count_age(k - ref.step)
         return values, ref
+
+    def _count_age(self, steps: int) -> None:
+        """One more datum used `steps` old, in the age histogram (simulated time)."""
+        self.age_hist[min(AGE_BINS - 1, int(max(0, steps) * self.scn.dt / AGE_BIN_S))] += 1
 
     @staticmethod
     def _pick(nb: Neighbours, robot_id: int, k: int) -> tuple[int, list[float]]:
-        """The message of step k if in, else the newest earlier one, else the newest (caller holds the lock)."""
-        recent = nb.recent.get(robot_id, {})
+        """The message of step k if in, else the newest earlier one, else the newest there is (caller holds the
+        lock)."""
+        recent = nb.recent[robot_id]
         if k in recent:
             return k, recent[k]
         for s in range(k - 1, k - RECENT_STEPS, -1):
             if s in recent:
                 return s, recent[s]
-        return nb.latest[robot_id]
+        s = max(recent)
+        return s, recent[s]
 
     def run(self, start_wall_s: float, mode: str) -> float:
         """Steps 0..N-1 in `mode` ("lockstep" or "realtime"); returns the wall time spent [s]."""
@@ -464,7 +463,7 @@ class RobotAgent:
         dropped = self.neighbours.dropped + (self.reference.dropped if self.reference else 0)
         r = msg.Report(
             robot_id=self.robot_id, steps=self.steps, late_steps=self.late_steps, age_bin_s=AGE_BIN_S,
-            age_hist=self.age_hist.tolist() if self.mode == "realtime" else [], dropped=dropped, pulls=self.pulls,
+            age_hist=self.age_hist if self.mode == "realtime" else [], dropped=dropped, pulls=self.pulls,
             peak_rss_mb=peak_rss_mb(), wall_seconds=wall_s, pid=os.getpid(),
             received={str(i): runs for i, runs in self.neighbours.received.items()},
             held=len(self.neighbours.by_step) + (len(self.reference.by_step) if self.reference else 0),

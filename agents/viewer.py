@@ -183,7 +183,8 @@ class LiveViewer:
         self.skipped = 0
         self.logged_until = -1
         self.graph_until = 0  # graph epochs known up to this step
-        self.pending_epochs: list = []  # known epochs not yet applied
+        self.pending_epochs: list = []  # known epochs that have not ended yet
+        self.shown_epoch = None
         self.m = len(scn.robots)
         self.subs = [
             session.declare_subscriber(keys.all_samples, self._on_sample),
@@ -263,14 +264,11 @@ class LiveViewer:
                     break
                 self.pending_epochs += [e for e in epochs if int(e[1]) > self.graph_until]
                 self.graph_until = int(epochs[-1][1])
-            current = None
-            while self.pending_epochs and int(self.pending_epochs[0][0]) <= k:
-                current = self.pending_epochs.pop(0)
-                if int(current[1]) > k:
-                    self.pending_epochs.insert(0, current)
-                    break
-            if current is not None and current is not getattr(self, "_shown", None):
-                self._shown = current
+            while self.pending_epochs and int(self.pending_epochs[0][1]) <= k:
+                self.pending_epochs.pop(0)
+            current = self.pending_epochs[0] if self.pending_epochs else None
+            if current is not None and int(current[0]) <= k and current is not self.shown_epoch:
+                self.shown_epoch = current
                 self.logger.set_graph(int(current[0]), current[2], current[3])
             poses = np.zeros((self.m, 3))
             for rid, pose in by_robot.items():

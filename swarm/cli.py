@@ -211,8 +211,13 @@ def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]) -> None:
     if where:
         note("viewer", where)
     logger = SwarmLogger(rec, scn)
-    graphs = {g.name: g.edges for g in scn.topology.graphs}
-    log_trajectory(logger, traj, scn.record_steps(), lambda k: (scn.schedule.graph_at(k), graphs[scn.schedule.graph_at(k)]))
+    edges = {g.name: g.edges for g in scn.topology.graphs}
+
+    def graph_at(step: int) -> tuple[str, tuple]:
+        name = scn.schedule.graph_at(step)
+        return name, edges[name]
+
+    log_trajectory(logger, traj, scn.record_steps(), graph_at)
     rec.flush()
     rec.disconnect()
 

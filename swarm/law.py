@@ -26,7 +26,6 @@ import numpy as np
 ZETA1, ZHAT1, ZHAT2, UHAT1_PREV, ZHAT3, X, Y, THETA = range(8)
 N_STATE = 8
 N_EXCHANGED = 4
-STATE_FIELDS = ("zeta1", "zhat1", "zhat2", "uhat1_prev", "zhat3", "x_m", "y_m", "theta_rad")
 
 
 @dataclass(frozen=True)
@@ -52,11 +51,26 @@ class Neighbourhood:
     indptr: np.ndarray  # (n + 1,) int64
     src: np.ndarray  # (E,) int64
     weight: np.ndarray  # (E,) float64, b_ji > 0
-    degree: np.ndarray  # (n,) float64, sum_i b_ji
 
     @property
     def n(self) -> int:
         return len(self.indptr) - 1
+
+    @cached_property
+    def degree(self) -> np.ndarray:
+        """(n,) sum_i b_ji of each robot, added slot by slot like every other neighbour sum."""
+        out = np.zeros(self.n)
+        for rows, _, w in self.slots:
+            if rows is None:
+                out += w
+            else:
+                out[rows] += w
+        return out
+
+    def row(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """Robot j's neighbours (indices into the source) and their weights b_ji, in summing order."""
+        lo, hi = self.indptr[j], self.indptr[j + 1]
+        return self.src[lo:hi], self.weight[lo:hi]
 
     @cached_property
     def slots(self) -> tuple[tuple[np.ndarray | None, np.ndarray, np.ndarray], ...]:
@@ -85,24 +99,14 @@ class Neighbourhood:
         counts = np.bincount(dst, minlength=n)
         indptr = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(counts, out=indptr[1:])
-        return cls(indptr=indptr, src=src, weight=ww, degree=_row_sums(indptr, ww))
+        return cls(indptr=indptr, src=src, weight=ww)
 
     @classmethod
     def single(cls, weights) -> Neighbourhood:
         """One robot whose neighbours are the columns of its stacked neighbour values, in that order."""
         w = np.asarray(weights, dtype=np.float64).reshape(-1)
         indptr = np.array([0, len(w)], dtype=np.int64)
-        return cls(indptr=indptr, src=np.arange(len(w), dtype=np.int64), weight=w, degree=_row_sums(indptr, w))
-
-
-def _row_sums(indptr: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """sum of each CSR row, added left to right (the same order however many rows there are)."""
-    out = np.zeros(len(indptr) - 1)
-    counts = np.diff(indptr)
-    for d in range(int(counts.max()) if len(counts) else 0):
-        rows = np.flatnonzero(counts > d)
-        out[rows] += w[indptr[rows] + d]
-    return out
+        return cls(indptr=indptr, src=np.arange(len(w), dtype=np.int64), weight=w)
 
 
 def neighbour_sums(nb: Neighbourhood, source: np.ndarray) -> np.ndarray:

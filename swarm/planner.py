@@ -7,7 +7,6 @@ been told about yet, so every robot switches at the same step and the graph stay
 
 from __future__ import annotations
 
-from swarm.graph import neighbourhood
 from swarm.law import Neighbourhood
 from swarm.messages import Epoch
 from swarm.scenario import Graph, Scenario, ScenarioError, check_connected, parse_edges
@@ -54,20 +53,8 @@ class TopologyPlanner:
 
     def neighbourhood(self, name: str) -> Neighbourhood:
         if name not in self._nb:
-            if name in self.scn._edge_arrays:
-                self._nb[name] = self.scn.neighbourhood(name)
-            else:
-                idx = self.scn.index_of
-                edges = [(idx[i], idx[j], w) for i, j, w in self.graphs[name].edges]
-                self._nb[name] = neighbourhood(len(self.scn.robots), edges)
+            self._nb[name] = self.scn.neighbourhood_of(self.graphs[name])
         return self._nb[name]
-
-    def neighbours(self, name: str, robot_id: int) -> tuple[tuple[int, float], ...]:
-        nb = self.neighbourhood(name)
-        j = self.scn.index_of[robot_id]
-        lo, hi = nb.indptr[j], nb.indptr[j + 1]
-        ids = self.scn.robot_ids
-        return tuple((ids[int(i)], float(w)) for i, w in zip(nb.src[lo:hi], nb.weight[lo:hi]))
 
     def plan(self, robot_id: int, from_step: int) -> list[Epoch]:
         """Epochs of one robot covering [from_step, from_step + horizon); consecutive epochs with the same
@@ -75,7 +62,7 @@ class TopologyPlanner:
         k1 = from_step + self.horizon
         out: list[Epoch] = []
         for start, end, name in self.segments(from_step, k1):
-            nbrs = self.neighbours(name, robot_id)
+            nbrs = self.scn.neighbours_in(self.neighbourhood(name), robot_id)
             if out and out[-1].neighbours == nbrs:
                 out[-1] = Epoch(out[-1].start, end, nbrs)
             else:

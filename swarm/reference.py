@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.law import reference_z20
+from swarm.law import reference_z20, unicycle_step
 
 # Columns of a reference table (one row per step).
 X0, Y0, THETA0, V0, OMEGA0 = range(5)
@@ -81,11 +81,9 @@ def reference_table(ref: ReferenceSpec, dt_s: float, steps: int) -> np.ndarray:
     out[:, OMEGA0] = ref.omega0.value(t)
     x00, y00, th00 = ref.initial
     if ref.v0.is_constant and ref.omega0.is_constant:
-        v0, w0 = ref.v0.constant_value(), ref.omega0.constant_value()
-        half = 0.5 * w0 * t
-        chord = v0 * t * np.sinc(half / np.pi)  # exact arc from the start, see law.unicycle_step
-        out[:, X0] = x00 + chord * np.cos(th00 + half)
-        out[:, Y0] = y00 + chord * np.sin(th00 + half)
+        # one exact arc from the start to every t_k: the unicycle step of eq. (1) with dt = t_k
+        out[:, X0], out[:, Y0], _ = unicycle_step(x00, y00, th00, ref.v0.constant_value(),
+                                                  ref.omega0.constant_value(), t)
         return out
     # Gauss-Legendre on every step [t_k, t_k + dt], accumulated.
     dx = np.zeros(steps + 1)

@@ -109,26 +109,26 @@ class Scenario:
         )
 
     @cached_property
-    def _edge_arrays(self) -> dict[str, np.ndarray]:
-        idx = self.index_of
-        return {
-            g.name: np.array([(idx[i], idx[j], w) for i, j, w in g.edges], dtype=np.float64).reshape(-1, 3)
-            for g in self.topology.graphs
-        }
-
-    def graph_edges(self, name: str) -> np.ndarray:
-        """(E, 3) float array [i, j, b] of a graph over robot indices (file order)."""
-        return self._edge_arrays[name]
+    def _neighbourhoods(self) -> dict[str, Neighbourhood]:
+        return {g.name: self.neighbourhood_of(g) for g in self.topology.graphs}
 
     def neighbourhood(self, name: str) -> Neighbourhood:
-        return neighbourhood(len(self.robots), self.graph_edges(name))
+        """The CSR neighbour lists of one of the scenario's graphs (built once)."""
+        return self._neighbourhoods[name]
+
+    def neighbourhood_of(self, graph: Graph) -> Neighbourhood:
+        """CSR neighbour lists of any graph over this scenario's robots (indices in file order)."""
+        idx = self.index_of
+        edges = np.array([(idx[i], idx[j], w) for i, j, w in graph.edges], dtype=np.float64).reshape(-1, 3)
+        return neighbourhood(len(self.robots), edges)
+
+    def neighbours_in(self, nb: Neighbourhood, robot_id: int) -> tuple[tuple[int, float], ...]:
+        """(neighbour id, b_ji) of one robot, in the order the law sums them."""
+        src, weight = nb.row(self.index_of[robot_id])
+        return tuple((self.robot_ids[int(i)], float(w)) for i, w in zip(src, weight))
 
     def neighbours_of(self, name: str, robot_id: int) -> tuple[tuple[int, float], ...]:
-        """(neighbour id, b_ji) of one robot in a graph, in file order of the robots."""
-        j = self.index_of[robot_id]
-        nb = self.neighbourhood(name)
-        lo, hi = nb.indptr[j], nb.indptr[j + 1]
-        return tuple((self.robot_ids[int(i)], float(w)) for i, w in zip(nb.src[lo:hi], nb.weight[lo:hi]))
+        return self.neighbours_in(self.neighbourhood(name), robot_id)
 
     def with_duration(self, duration: float | None) -> Scenario:
         if duration is None:

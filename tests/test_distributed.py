@@ -114,25 +114,18 @@ def _started(*args: str) -> tuple[Proc, str]:
     return p, ns
 
 
-def test_ctrl_c_stops_every_process(tmp_path):
+@pytest.mark.parametrize("to_group", [True, False], ids=["ctrl-c to the process group", "sigterm to the launcher"])
+def test_interrupting_the_launcher_stops_every_process(tmp_path, to_group):
     p, ns = _started("paper-fixed", "--out", tmp_path)
     try:
         assert len([q for q in pids_with(ns) if q != p.p.pid]) == 7  # topology, reference, 5 robots
-        os.killpg(p.p.pid, signal.SIGINT)  # what a terminal does on Ctrl-C
+        if to_group:
+            os.killpg(p.p.pid, signal.SIGINT)  # what a terminal does on Ctrl-C
+        else:
+            os.kill(p.p.pid, signal.SIGTERM)  # the launcher alone: it must stop its children itself
         code, _, err = p.finish(timeout_s=5)
         assert code == 130, err
-        assert "interrupted" in err
-        wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
-    finally:
-        p.kill_group()
-
-
-def test_sigterm_to_the_launcher_alone_stops_its_children(tmp_path):
-    p, ns = _started("paper-fixed", "--out", tmp_path)
-    try:
-        os.kill(p.p.pid, signal.SIGTERM)
-        code, _, err = p.finish(timeout_s=5)
-        assert code != 0
+        assert "error: interrupted; every process of the run was stopped" in err
         wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
     finally:
         p.kill_group()
