@@ -257,10 +257,8 @@ def scenario_show(name: Annotated[str, typer.Argument(help="A built-in scenario 
 @scenario_app.command("check")
 def scenario_check(scenario: ScenarioArg) -> None:
     """Validate a scenario; print what it holds and the reference bounds of Remark 2 and Assumption 1."""
-    from swarm.reference import reference_bounds
-
     scn = load_checked(scenario)
-    b = reference_bounds(scn.reference, scn.dt, scn.steps, scn.gains.k3)
+    b = scn.reference_bounds
     informed = sum(1 for r in scn.robots if r.informed > 0)
     sched = scn.topology.schedule
     period = f", repeating every {scn.topology.period:g} s" if scn.topology.period else ""

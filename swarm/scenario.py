@@ -19,7 +19,7 @@ import numpy as np
 
 from swarm.graph import components, neighbourhood
 from swarm.law import Gains, Neighbourhood
-from swarm.reference import ReferenceSpec, Signal, reference_bounds
+from swarm.reference import ReferenceBounds, ReferenceSpec, Signal, reference_bounds
 
 DEFAULT_RECORD_INTERVAL_S = 0.01
 DEFAULT_WEIGHT = 2.0
@@ -129,6 +129,11 @@ class Scenario:
 
     def neighbours_of(self, name: str, robot_id: int) -> tuple[tuple[int, float], ...]:
         return self.neighbours_in(self.neighbourhood(name), robot_id)
+
+    @cached_property
+    def reference_bounds(self) -> ReferenceBounds:
+        """What Remark 2 and Assumption 1 ask of this run's reference (computed once)."""
+        return reference_bounds(self.reference, self.dt, self.steps, self.gains.k3)
 
     def with_duration(self, duration: float | None) -> Scenario:
         if duration is None:
@@ -498,7 +503,7 @@ def check_connected(graph: Graph, robots: tuple[RobotSpec, ...], where: str) -> 
 
 def reference_warnings(scn: Scenario) -> list[str]:
     """Assumption 1 and Remark 2 checked from the reference over the run, with the numbers."""
-    b = reference_bounds(scn.reference, scn.dt, scn.steps, scn.gains.k3)
+    b = scn.reference_bounds
     out = []
     if b.min_excitation <= 1e-6 * max(b.excitation_window_s, 1e-9):
         out.append(
