@@ -36,6 +36,7 @@ from swarm.simulate import Trajectory
 TERMINATE_GRACE_S = 1.5
 VIEWER_JOIN_S = 10.0
 SAMPLES_GRACE_S = 5.0
+SUPERVISE_POLL_S = 0.05  # how often the launcher looks at its children
 
 
 class LaunchError(RuntimeError):
@@ -281,7 +282,7 @@ class Launcher:
         reported: set[str] = set()
         all_reported_at = None
         while not collected.complete():
-            time.sleep(0.05)  # ok-sleep: supervision poll; data arrives by callback
+            time.sleep(SUPERVISE_POLL_S)  # ok-sleep: supervision poll; data arrives by callback
             with collected.lock:
                 reported = {f"robot {r}" for r in collected.reports}
                 done_steps = int(collected.last_step.min())

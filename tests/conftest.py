@@ -49,3 +49,32 @@ def seven_robot_doc(duration=2.0):
 @pytest.fixture
 def seven_doc():
     return seven_robot_doc()
+
+
+# The suite's realtime scenario: paper-fixed at 100 Hz with a boundary layer.
+#
+# Realtime runs assert the wall-clock pace, so they must run where every machine of our kind keeps it with room
+# to spare. At dt = 10 ms five robots use about 0.4 of this machine's 2 cores (18.8 CPU-s for a 40 s run, the
+# launcher's router included); a machine twice as slow uses about 0.8, still more than twice the headroom, and a
+# stall of the VM (50-100 ms) is caught up within a few steps. At the paper's dt = 1 ms the same swarm needs 1.5
+# cores here and more than 2 on a machine half as fast, which then runs at 0.7-0.8 of real time: that is a
+# benchmark (swarm.benchmarks), not a test. With exact sign() dt = 10 ms chatters (formation error 0.3 m after
+# 60 s); boundary_layer = 0.1 settles (simulate: 0.014 m / 0.0018 rad / 0.0085 m at 30 s, settled from 22 s).
+REALTIME_BOUNDS = {"centroid_error": 0.1, "heading_error": 0.02, "formation_error": 0.15}  # m, rad, m
+
+
+def realtime_doc(duration=40.0):
+    doc = copy.deepcopy(tomllib.loads(builtin_text("paper-fixed")))
+    doc.update(name="paper-fixed-100hz", dt=0.01, duration=duration)
+    doc["gains"]["boundary_layer"] = 0.1
+    return doc
+
+
+@pytest.fixture
+def realtime_scenario(tmp_path):
+    """The suite's realtime scenario as a TOML file."""
+    from swarm.scenario import parse_scenario_data, scenario_to_toml
+
+    f = tmp_path / "paper-fixed-100hz.toml"
+    f.write_text(scenario_to_toml(parse_scenario_data(realtime_doc())))
+    return f

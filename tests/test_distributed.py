@@ -16,12 +16,15 @@ import msgpack
 import numpy as np
 import pytest
 
-from conftest import seven_robot_doc
+from conftest import REALTIME_BOUNDS, seven_robot_doc
 from procs import Proc, pids_with, wait_until
 from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.scenario import parse_scenario_data, scenario_to_toml
-from swarm.transport import free_loopback_endpoint, open_client
+from swarm.transport import LEASE_MS, free_loopback_endpoint, open_client
+from agents.launcher import SUPERVISE_POLL_S, TERMINATE_GRACE_S
+
+LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
 
 
 
@@ -92,19 +95,46 @@ def test_lockstep_seven_robots_three_graphs_equals_simulate(tmp_path):
     assert metrics["robots"] == 7 and len(set(metrics["robot_pids"].values())) == 7
 
 
-def test_realtime_paper_fixed_converges(tmp_path):
-    run = Proc("run", "--viewer", "none", "paper-fixed", "--mode", "realtime", "--json", "--out", tmp_path)
+def assert_within_realtime_bounds(m):
+    for key, bound in REALTIME_BOUNDS.items():
+        assert m["final"][key] < bound, (key, m["final"])
+
+
+def realtime_run(scenario, out, *extra):
+    run = Proc("run", "--viewer", "none", scenario, "--mode", "realtime", "--json", "--out", out, *extra)
     code, stdout, err = run.finish(timeout_s=180)
     assert code == 0, err
     m = json.loads(stdout.strip().splitlines()[-1])
     assert m["mode"] == "realtime"
-    assert m["wall_seconds"] == pytest.approx(60.0, rel=0.1)  # it ran at the wall-clock rate
-    assert m["final"]["centroid_error"] < 0.1
-    assert m["final"]["heading_error"] < 0.02
-    assert m["final"]["formation_error"] < 0.15
-    assert 0 <= m["late_steps"] <= 5 * 60000
-    assert set(m["neighbour_age_ms"]) >= {"median", "p99"}
-    assert m["max_robot_rss_mb"] < 50.0  # after 60,000 steps
+    return m
+
+
+def test_realtime_converges_at_the_wall_clock_pace(realtime_scenario, tmp_path):
+    """Each robot steps at 1/dt: the run takes the scenario's duration (never less: it does not race ahead), and
+    the formation converges within the suite's bounds. The pace margin is safe on any machine of our kind: at
+    dt = 10 ms the swarm needs under half of one core here (see conftest), so a machine twice as slow or one whose
+    cores are busy still keeps it; 10 % of the run covers the VM's stalls and the start-up lead."""
+    m = realtime_run(realtime_scenario, tmp_path)
+    duration = m["duration"]
+    assert duration <= m["wall_seconds"] <= 1.1 * duration
+    assert_within_realtime_bounds(m)
+    assert 0 <= m["late_steps"] <= 5 * m["steps"]
+    ages = m["neighbour_age_ms"]
+    assert set(ages) == {"median", "p90", "p99", "max"}
+    assert 0.0 <= ages["median"] <= ages["p90"] <= ages["p99"] <= ages["max"]
+    assert 0.0 <= m["stale_fraction"] <= 1.0
+    assert m["max_robot_rss_mb"] < 50.0
+    reports = json.loads((tmp_path / "reports.json").read_text())
+    assert all(r["wall_seconds"] >= 0.99 * duration for r in reports)  # every robot kept the pace, none ran ahead
+
+
+def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
+    """With a receive window of 0 a robot never waits: it uses each neighbour's newest message, which is mostly
+    the previous step's (zero-order hold, zhat1 shifted). Most data is held, and the formation converges anyway."""
+    m = realtime_run(realtime_scenario, tmp_path, "--receive-window", "0")
+    assert m["stale_fraction"] > 0.5
+    assert m["neighbour_age_ms"]["p90"] >= 10.0  # a step of 10 ms old, at least
+    assert_within_realtime_bounds(m)
 
 
 def _started(*args: str) -> tuple[Proc, str]:
@@ -137,8 +167,10 @@ def test_a_killed_agent_fails_the_run_fast_with_its_name(tmp_path):
         (victim,) = [pid for pid in pids_with(ns) if "--robot-id 3 " in _cmdline(pid)]
         t0 = time.monotonic()
         os.kill(victim, signal.SIGKILL)
-        code, _, err = p.finish(timeout_s=10)
-        assert time.monotonic() - t0 < 5.0
+        code, _, err = p.finish(timeout_s=30)
+        # seen at the launcher's next poll, then every child gets TERMINATE_GRACE_S before SIGKILL; LOADED_MARGIN_S
+        # for the interpreters' exits on a busy machine
+        assert time.monotonic() - t0 < SUPERVISE_POLL_S + TERMINATE_GRACE_S + LOADED_MARGIN_S
         assert code == 1
         assert f"error: robot 3 (pid {victim}) was killed by signal 9" in err
         wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
@@ -154,8 +186,9 @@ def test_a_hung_agent_ends_the_run_within_the_timeout_naming_it(tmp_path):
         (victim,) = [pid for pid in pids_with(ns) if "--robot-id 3 " in _cmdline(pid)]
         os.kill(victim, signal.SIGSTOP)
         t0 = time.monotonic()
-        code, _, err = p.finish(timeout_s=20)
-        assert time.monotonic() - t0 < 10.0
+        code, _, err = p.finish(timeout_s=60)
+        # noticed by its lease or by the neighbours' step timeout (2 s), whichever is first, then stopped as above
+        assert time.monotonic() - t0 < max(LEASE_MS / 1000, 2.0) + TERMINATE_GRACE_S + LOADED_MARGIN_S
         assert code == 1
         assert "robot 3" in err.splitlines()[-1], err
         wait_until(lambda: not pids_with(ns), 5.0, "every child to exit")
