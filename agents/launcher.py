@@ -6,74 +6,65 @@ of them on liveliness, gives the start signal, records every robot's samples, an
 has them all. With `connect`, it joins an existing router instead (and with `external_agents`, waits for robots
 started elsewhere, e.g. on other hosts).
 
-Any child that dies ends the run at once with its name; Ctrl-C or SIGTERM stops every child within a couple of
-seconds.
+It supervises what it started (agents.supervisor): a child that exits with an error, is killed or hangs is started
+again with the same role and id and resumes where the run stands (`on_failure="restart"`, at most `max_restarts`
+times each), or ends the run with one error line naming it (`on_failure="fail"`). Ctrl-C or SIGTERM stops every
+child within a couple of seconds. The launcher is the one process whose death ends the run.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import secrets
-import signal
-import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
-from agents.common import Presence
-from agents.process_cli import DEFAULT_RECEIVE_WINDOW
+from agents.defaults import (MAX_RESTARTS, RECEIVE_WINDOW, SAMPLES_GRACE_S, STEP_TIMEOUT_S, SUPERVISE_POLL_S,
+                             VIEWER_JOIN_S)
+from agents.process import Presence
+from agents.robot import peak_rss_mb
+from agents.supervisor import Failure, Fault, LockstepCheckpoints, RealtimeCheckpoints, Supervisor
 from swarm import messages as msg
-from swarm.keys import Keys
+from swarm.keys import Keys, range_selector
+from swarm.law import initial_state
 from swarm.reference import THETA0, X0, Y0, reference_table
 from swarm.scenario import Scenario, scenario_to_toml
 from swarm.simulate import Trajectory
 
-TERMINATE_GRACE_S = 1.5
-VIEWER_JOIN_S = 10.0
-SAMPLES_GRACE_S = 5.0
-SUPERVISE_POLL_S = 0.05  # how often the launcher looks at its children
+HOLE_CHECK_S = 0.5  # how often the launcher looks for samples it missed (lost while the router was away)
 
 
 class LaunchError(RuntimeError):
     """The distributed run failed; the message names the process and what happened."""
 
 
-@dataclass
-class Child:
-    name: str
-    proc: subprocess.Popen
-    log_path: Path
-    observer: bool = False  # the viewer: its death is reported, it does not end the run
-
-    def tail(self, lines: int = 5) -> str:
-        try:
-            text = self.log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return " | ".join(text[-lines:])
-
-
-@dataclass
 class Collected:
-    """Samples and reports as they arrive (written from zenoh callbacks)."""
+    """Samples, checkpoints and reports as they arrive (written from zenoh callbacks)."""
 
-    scn: Scenario
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def __post_init__(self):
-        self.record_steps = self.scn.record_steps()
+    def __init__(self, scn: Scenario, *, mode: str = "lockstep", checkpoints: bool = True):
+        self.scn = scn
+        self.lock = threading.Lock()
+        self.record_steps = scn.record_steps()
         self.row = {int(k): r for r, k in enumerate(self.record_steps)}
-        m = len(self.scn.robots)
+        m = len(scn.robots)
         self.pose = np.full((3, len(self.record_steps), m), np.nan)
         self.filled = 0
         self.last_step = np.full(m, -1)
         self.reports: dict[int, msg.Report] = {}
         self.dropped = 0
+        self.on_step = None  # called with each sample's step, outside the lock (fault injection)
+        self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
+        self.checkpoints = None
+        if checkpoints:
+            initial = initial_state(*scn.initial_poses)
+            states = {rid: initial[:, j].tolist() for j, rid in enumerate(scn.robot_ids)}
+            self.checkpoints = (RealtimeCheckpoints if mode == "realtime" else LockstepCheckpoints)(states)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -83,15 +74,24 @@ class Collected:
                 self.dropped += 1
             return
         col = self.scn.index_of.get(s.robot_id)
-        row = self.row.get(s.step)
-        with self.lock:
-            if col is None or row is None:
+        if col is None or s.step > self.scn.steps:
+            with self.lock:
                 self.dropped += 1
-                return
-            if np.isnan(self.pose[0, row, col]):
-                self.filled += 1
-            self.pose[:, row, col] = s.pose
+            return
+        row = self.row.get(s.step)  # None: a checkpoint step that is not a record step
+        with self.lock:
+            if row is not None:
+                if np.isnan(self.pose[0, row, col]):
+                    self.filled += 1
+                self.pose[:, row, col] = s.pose
             self.last_step[col] = max(self.last_step[col], s.step)
+            if self.checkpoints is not None:
+                self.checkpoints.add(s.robot_id, s.step, s.full_state(), s.incarnation)
+            watch = self.watches.get(s.robot_id)
+            if watch is not None and watch[2] is None and s.incarnation >= watch[0] and s.step > watch[1]:
+                self.watches[s.robot_id] = (watch[0], watch[1], time.monotonic())
+        if self.on_step is not None:
+            self.on_step(s.step)
 
     def on_report(self, sample: zenoh.Sample) -> None:
         try:
@@ -103,6 +103,22 @@ class Collected:
         with self.lock:
             if r.robot_id in self.scn.index_of:
                 self.reports[r.robot_id] = r
+
+    def swarm_step(self) -> int:
+        """The furthest step any robot has reported a sample for."""
+        return int(self.last_step.max())
+
+    def holes(self, margin_steps: int) -> list[tuple[int, int, int]]:
+        """(robot id, first, last + 1) ranges of record steps missing below each robot's newest sample."""
+        out = []
+        with self.lock:
+            missing = np.isnan(self.pose[0])
+            last = self.last_step.copy()
+        for col in np.flatnonzero(missing.any(axis=0)):
+            steps = self.record_steps[missing[:, col] & (self.record_steps < last[col] - margin_steps)]
+            if len(steps):
+                out.append((self.scn.robot_ids[col], int(steps[0]), int(steps[-1]) + 1))
+        return out
 
     def missing_summary(self) -> str:
         with self.lock:
@@ -135,76 +151,168 @@ def _swarm_command(*args: str) -> list[str]:
 
 class Launcher:
     def __init__(self, scn: Scenario, *, mode: str, work_dir: Path, connect: str | None = None,
-                 external_agents: bool = False, step_timeout_s: float = 10.0, join_timeout_s: float | None = None,
-                 namespace: str | None = None, progress=None, status=None, extra_env: dict | None = None,
-                 receive_window: float = DEFAULT_RECEIVE_WINDOW, viewer: tuple[str, str | None] | None = None):
+                 external_agents: bool = False, step_timeout_s: float = STEP_TIMEOUT_S,
+                 join_timeout_s: float | None = None, namespace: str | None = None, progress=None, status=None,
+                 extra_env: dict | None = None, receive_window: float = RECEIVE_WINDOW,
+                 viewer: tuple[str, str | None] | None = None, on_failure: str = "restart",
+                 max_restarts: int = MAX_RESTARTS, faults: list[Fault] = ()):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s
         self.receive_window = receive_window
         self.viewer = viewer  # (sink, target) of `swarm viewer`, or None
+        self.on_failure, self.max_restarts = on_failure, max_restarts
+        self.faults = sorted(faults, key=lambda f: f.at_s)
         self._observer_gone = False
         self.join_timeout_s = join_timeout_s if join_timeout_s is not None else 30.0 + 0.5 * len(scn.robots)
         self.keys = Keys(namespace or f"run-{secrets.token_hex(4)}")
         self.progress = progress
         self.status = status or (lambda line: None)
         self.reports: list[dict] = []
-        self.children: list[Child] = []
+        self.restarts: list[msg.Restart] = []
         # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
-        self.env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **(extra_env or {})}
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **(extra_env or {})}
+        self.supervisor = Supervisor(work_dir / "logs", env)
         self.endpoint = ""
+        self.started = False
+        self.planner_state: dict | None = None
+        self.collected = Collected(scn, mode=mode, checkpoints=on_failure == "restart")
+        self.collected.on_step = self._fire_faults
+        self._fault_lock = threading.Lock()
+        self._pending_faults = list(self.faults)
+        self._restarted_at: dict[int, float] = {}  # index in self.restarts -> when, until resumed
+        self._remote_gone: dict[int, float] = {}  # remote robot -> since when its token is gone
 
     # ---- processes ----------------------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str], observer: bool = False) -> None:
-        log_dir = self.work_dir / "logs"
-        log_dir.mkdir(parents=True, exist_ok=True)
-        log_path = log_dir / f"{name.replace(' ', '-')}.log"
-        with open(log_path, "wb") as log:
-            proc = subprocess.Popen(_swarm_command(*args), stdout=log, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL, env=self.env)
-        self.children.append(Child(name, proc, log_path, observer))
-
     def _start_children(self, scenario_file: Path) -> None:
-        common = ["--connect", self.endpoint, "--namespace", self.keys.ns]
-        self._spawn("topology", ["topology", *common, "--scenario", str(scenario_file)])
-        self._spawn("reference", ["reference", *common])
+        common = ["--connect", self.endpoint, "--namespace", self.keys.ns, "--step-timeout", str(self.step_timeout_s)]
+        sup, keys = self.supervisor, self.keys
+        sup.spawn("topology", _swarm_command("topology", *common, "--scenario", str(scenario_file)),
+                  keys.alive("topology"))
+        sup.spawn("reference", _swarm_command("reference", *common), keys.alive("reference"))
         if not self.external_agents:
             for rid in self.scn.robot_ids:
-                self._spawn(f"robot {rid}", ["agent", *common, "--robot-id", str(rid),
-                                             "--step-timeout", str(self.step_timeout_s),
-                                             "--receive-window", str(self.receive_window)])
+                sup.spawn(f"robot {rid}", _swarm_command("agent", *common, "--robot-id", str(rid),
+                                                         "--receive-window", str(self.receive_window)),
+                          keys.alive("robot", rid))
         if self.viewer is not None:
             sink, target = self.viewer
             flag = {"save": ["--save", str(target)], "spawn": ["--spawn"], "serve": ["--serve"],
                     "connect": ["--connect-viewer"] + ([target] if target else [])}[sink]
-            self._spawn("viewer", ["viewer", *common, *flag], observer=True)
+            sup.spawn("viewer", _swarm_command("viewer", "--connect", self.endpoint, "--namespace", keys.ns, *flag),
+                      keys.alive("viewer"), observer=True)
 
-    def _check_children(self, finished_ok: set[str] = frozenset()) -> None:
-        for c in self.children:
-            code = c.proc.poll()
-            if c.observer:
-                if code is not None and not self._observer_gone:
-                    self._observer_gone = True
-                    self.status(f"warning: the {c.name} (pid {c.proc.pid}) exited with code {code}; the run goes on")
-                continue
-            if code is not None and not (code == 0 and c.name in finished_ok):
-                why = f"exited with code {code}" if code >= 0 else f"was killed by signal {-code}"
-                tail = c.tail()
-                raise LaunchError(f"{c.name} (pid {c.proc.pid}) {why}" + (f": {tail}" if tail else ""))
+    def _watch_observer(self) -> None:
+        c = self.supervisor.children.get("viewer")
+        if c is not None and not self._observer_gone and c.proc.poll() is not None:
+            self._observer_gone = True
+            self.status(f"warning: the viewer (pid {c.proc.pid}) exited with code {c.proc.returncode}; the run goes on")
 
     def stop_children(self) -> None:
-        """SIGTERM everyone, then SIGKILL whoever is still there after the grace period."""
-        for c in self.children:
-            if c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + TERMINATE_GRACE_S
-        for c in self.children:
-            left = deadline - time.monotonic()
-            try:
-                c.proc.wait(timeout=max(0.0, left))
-            except subprocess.TimeoutExpired:
+        self.supervisor.stop_all()
+
+    # ---- faults and failures ------------------------------------------------------------------------------
+    def _fire_faults(self, step: int) -> None:
+        """From the sample callback: send each injected fault whose time the swarm has reached."""
+        if not self._pending_faults:
+            return
+        with self._fault_lock:
+            due = [f for f in self._pending_faults if step * self.scn.dt >= f.at_s - 1e-9]
+            self._pending_faults = [f for f in self._pending_faults if f not in due]
+        for f in due:
+            self.supervisor.signal(f.process, f.signal)
+
+    def _at_step(self, name: str) -> int:
+        if name.startswith("robot "):
+            return int(self.collected.last_step[self.scn.index_of[int(name.split()[1])]])
+        return self.collected.swarm_step()
+
+    def _handle(self, failure: Failure, now: float, session: zenoh.Session) -> None:
+        c, cause = failure.child, failure.cause
+        pid = c.proc.pid
+        if cause == "hung":
+            why = "hung (its liveliness token went away while the process was still there)"
+        elif c.proc.returncode >= 0:
+            why = f"exited with code {c.proc.returncode}"
+        else:
+            why = f"was killed by signal {-c.proc.returncode}"
+        record = msg.Restart(process=c.name, pid=pid, new_pid=None, cause=cause, at_step=self._at_step(c.name),
+                             detected_after_s=now - failure.symptom_at, resumed_after_s=None)
+        if self.on_failure == "fail" or c.restarts >= self.max_restarts:
+            self.restarts.append(record)
+            if cause == "hung":
                 c.proc.kill()
-                c.proc.wait(timeout=2.0)
+            tail = c.tail()
+            limit = f" (restarted {c.restarts} times already: --max-restarts {self.max_restarts})" if (
+                self.on_failure == "restart") else ""
+            raise LaunchError(f"{c.name} (pid {pid}) {why}{limit}" + (f": {tail}" if tail else ""))
+        if c.name.startswith("robot "):
+            rid = int(c.name.split()[1])
+            with self.collected.lock:  # resumed once its new incarnation reports a step past where it had got
+                self.collected.watches[rid] = (self.collected.checkpoints.incarnation[rid] + 1, record.at_step, None)
+        new_pid = self.supervisor.restart(c)
+        record = dataclasses.replace(record, new_pid=new_pid)
+        self.restarts.append(record)
+        self._restarted_at[len(self.restarts) - 1] = now
+        session.put(self.keys.supervisor_event, msg.encode_restart(record))
+        self.status(f"restart: {c.name} (pid {pid} -> {new_pid}) {cause} at step {record.at_step}, detected after "
+                    f"{record.detected_after_s:.2f} s ({c.restarts} of {self.max_restarts})")
+
+    def _resolve_restarts(self, now: float) -> None:
+        """Fill in resumed_after_s: a robot works again once its new incarnation has a sample past the step it
+        had got to; the reference and the topology manager once their token is back."""
+        for i, at in list(self._restarted_at.items()):
+            r = self.restarts[i]
+            seen = None
+            if r.process.startswith("robot "):
+                watch = self.collected.watches.get(int(r.process.split()[1]))
+                seen = watch[2] if watch is not None else None
+            elif self.supervisor.children[r.process].token_seen:
+                seen = now
+            if seen is not None:
+                self.restarts[i] = dataclasses.replace(r, resumed_after_s=max(0.0, seen - at))
+                del self._restarted_at[i]
+
+    # ---- what the children ask of the launcher -------------------------------------------------------------
+    def _on_resume(self, query: zenoh.Query) -> None:
+        with query:
+            parsed = self.keys.parse_resume(str(query.key_expr))
+            if parsed is None:
+                query.reply_err(f"no such process: {query.key_expr}")
+                return
+            role, rid = parsed
+            c = self.collected
+            with c.lock:
+                started = self.started
+                if started and c.checkpoints is None:
+                    query.reply_err("this run does not restart processes (--on-failure fail)")
+                    return
+                if role == "robot":
+                    if rid not in self.scn.index_of:
+                        query.reply_err(f"robot {rid} is not a robot of scenario {self.scn.name!r}")
+                        return
+                    if started:
+                        step, state, inc = c.checkpoints.resume(rid)
+                        answer = msg.Resume(True, inc, step, list(state), c.swarm_step())
+                    else:
+                        answer = msg.Resume(False)
+                elif role == "reference":
+                    answer = msg.Resume(started, step=c.checkpoints.floor if started else 0,
+                                        swarm_step=c.swarm_step())
+                else:
+                    answer = msg.Resume(started, planner=self.planner_state)
+            query.reply(str(query.key_expr), msg.encode_resume(answer))
+
+    def _on_planner_state(self, sample: zenoh.Sample) -> None:
+        try:
+            state = msg.decode_planner_state(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        with self.collected.lock:
+            old = self.planner_state
+            if old is None or (len(state["overrides"]), state["issued_until"]) >= (len(old["overrides"]),
+                                                                                   old["issued_until"]):
+                self.planner_state = state
 
     # ---- the run ------------------------------------------------------------------------------------------
     def run(self) -> tuple[Trajectory, float, dict]:
@@ -221,29 +329,32 @@ class Launcher:
                     session = open_client(self.connect)
                 except zenoh.ZError:
                     raise LaunchError(f"--connect: no zenoh router answers at {self.connect}") from None
-                self._start_children(scenario_file)
-            else:
-                # children first: forking is cheaper before this process has a router's threads and memory, and
-                # they import while the router opens (their connect retries until it is up)
-                self.endpoint = free_loopback_endpoint()
-                self._start_children(scenario_file)
-                session = open_router([self.endpoint])
-            with session:
-                return self._run_in(session)
+                with session:
+                    return self._run_in(session, lambda: self._start_children(scenario_file), embedded=False)
+            # children first: forking is cheaper before this process has a router's threads and memory, and they
+            # import while the router opens (their connect retries until it is up)
+            self.endpoint = free_loopback_endpoint()
+            self._start_children(scenario_file)
+            with open_router([self.endpoint]) as session:
+                return self._run_in(session, lambda: None, embedded=True)
         finally:
             self.stop_children()
 
-    def _run_in(self, session: zenoh.Session) -> tuple[Trajectory, float, dict]:
-        keys, scn = self.keys, self.scn
-        collected = Collected(scn)
-        # plain callbacks run on a Python thread of their own: in the embedded router, a callback on zenoh's
-        # network thread would hold up routing for the whole swarm whenever it waits for the GIL
-        subs = [
+    def _run_in(self, session: zenoh.Session, start_children, *, embedded: bool) -> tuple[Trajectory, float, dict]:
+        keys, scn, collected = self.keys, self.scn, self.collected
+        # what the children ask and tell the launcher first, then its token (they wait for it before asking).
+        # Plain callbacks run on a Python thread of their own: in the embedded router, a callback on zenoh's network
+        # thread would hold up routing for the whole swarm whenever it waits for the GIL
+        decls = [
+            session.declare_queryable(keys.all_resume, self._on_resume),
+            session.declare_subscriber(keys.topology_state, self._on_planner_state),
             session.declare_subscriber(keys.all_samples, collected.on_sample),
             session.declare_subscriber(keys.all_reports, collected.on_report),
         ]
-        presence = Presence(session, keys)
-        launcher_token = session.liveliness().declare_token(keys.alive("launcher"))
+        presence = Presence(session, keys, router_timeout_s=self.step_timeout_s)
+        launcher_token = session.liveliness().declare_token(keys.launcher_token(embedded))
+        start_children()
+        self._link = _Link(session, embedded, self.endpoint, self.step_timeout_s)
 
         wanted = {keys.alive("topology"), keys.alive("reference")} | {keys.alive("robot", r) for r in scn.robot_ids}
         deadline = time.monotonic() + self.join_timeout_s
@@ -253,7 +364,7 @@ class Launcher:
                 if not missing:
                     break
                 presence.cond.wait(0.1)
-            self._check_children()
+            self._supervise(session, presence)
             if time.monotonic() > deadline:
                 names = sorted(k.split("/alive/")[1] for k in missing)
                 raise LaunchError(f"timed out after {self.join_timeout_s:g} s waiting for {', '.join(names[:10])}"
@@ -263,7 +374,7 @@ class Launcher:
             # the viewer is an observer: wait a little for it to subscribe, so the recording has the start, but
             # never let it hold up the run
             viewer_deadline = time.monotonic() + VIEWER_JOIN_S
-            viewer_child = next(c for c in self.children if c.observer)
+            viewer_child = self.supervisor.children["viewer"]
             with presence.cond:
                 while (keys.alive("viewer") not in presence.alive and time.monotonic() < viewer_deadline
                        and viewer_child.proc.poll() is None):
@@ -274,45 +385,84 @@ class Launcher:
         self.status(f"{len(wanted)} processes joined {time.perf_counter() - self._launched:.2f} s after launch; "
                     f"running {scn.name} ({self.mode}, {len(scn.robots)} robots, namespace {keys.ns})")
         lead_s = 0.3 if self.mode == "realtime" else 0.0
-        start_wall = time.time() + lead_s
-        start_token = session.liveliness().declare_token(f"{keys.alive('start')}/{self.mode}/{int(start_wall * 1e6)}")
+        with collected.lock:
+            self.started = True
+            start_token = session.liveliness().declare_token(keys.start_token(self.mode, time.time() + lead_s))
         started = time.perf_counter()
         self.startup_s = started - self._launched
-        robot_names = {f"robot {r}" for r in scn.robot_ids}
-        reported: set[str] = set()
         all_reported_at = None
+        next_hole_check = time.monotonic() + HOLE_CHECK_S
         while not collected.complete():
-            time.sleep(SUPERVISE_POLL_S)  # ok-sleep: supervision poll; data arrives by callback
+            with presence.cond:
+                presence.cond.wait(SUPERVISE_POLL_S)  # ok-sleep: supervision poll; data arrives by callback
             with collected.lock:
-                reported = {f"robot {r}" for r in collected.reports}
+                reported = set(collected.reports)
                 done_steps = int(collected.last_step.min())
-            if len(reported) == len(robot_names):
+            for rid in reported:
+                child = self.supervisor.children.get(f"robot {rid}")
+                if child is not None:
+                    child.finished = True
+            if len(reported) == len(scn.robots):
                 # every robot has finished: its samples were sent before its report, so they are due now
                 all_reported_at = all_reported_at or time.monotonic()
                 if time.monotonic() - all_reported_at > SAMPLES_GRACE_S:
                     raise LaunchError(f"samples never arrived from {collected.missing_summary()} (the robots "
                                       f"finished {SAMPLES_GRACE_S:g} s ago)")
-            self._check_children(finished_ok=reported)
-            with presence.cond:
-                gone = [k for k in presence.gone if "/alive/robot/" in k]
-            for key in gone:
-                rid = int(key.rsplit("/", 1)[1])
-                if f"robot {rid}" not in reported and f"robot {rid}" in robot_names:
-                    self._check_children(finished_ok=reported)
-                    raise LaunchError(f"robot {rid} left the swarm before the end of the run (its liveliness token "
-                                      f"disappeared at about step {int(collected.last_step[scn.index_of[rid]])})")
+            self._supervise(session, presence, reported)
+            if time.monotonic() > next_hole_check:
+                self._fetch_missed_samples(session)
+                next_hole_check = time.monotonic() + HOLE_CHECK_S
             if self.progress is not None:
                 self.progress(max(0, done_steps))
         wall = time.perf_counter() - started
-        self._check_children(finished_ok=reported | {f"robot {r}" for r in scn.robot_ids})  # the viewer, last
+        self._resolve_restarts(time.monotonic())
+        self._watch_observer()
         done_token = session.liveliness().declare_token(keys.alive("done"))
-        for c in self.children:
+        for c in self.supervisor.children.values():
             try:
                 c.proc.wait(timeout=15.0 if c.observer else 5.0)  # the viewer finishes its recording
-            except subprocess.TimeoutExpired:
+            except Exception:
                 pass
-        del subs, launcher_token, start_token, done_token
+        del decls, launcher_token, start_token, done_token
         return collected.trajectory(), wall, self._extras(collected)
+
+    def _supervise(self, session: zenoh.Session, presence: Presence, reported: set[int] = frozenset()) -> None:
+        """One look at everything that can fail: this launcher's router link, its children, remote robots."""
+        now = time.monotonic()
+        self._link.check(now)
+        with presence.cond:
+            alive = set(presence.alive)
+            gone = set(presence.gone)
+        for failure in self.supervisor.failures(alive, now, self._link.ok_since):
+            self._handle(failure, now, session)
+        self._resolve_restarts(now)
+        self._watch_observer()
+        if self.external_agents and self.started:
+            self._watch_remote_robots(alive, gone, reported, now)
+
+    def _watch_remote_robots(self, alive, gone, reported, now) -> None:
+        """Robots started elsewhere cannot be restarted from here: one whose token is gone must come back by
+        itself (a restart on its host, a link that returns) within --step-timeout, or the run ends."""
+        for rid in self.scn.robot_ids:
+            key = self.keys.alive("robot", rid)
+            if key in alive or rid in reported or key not in gone or self._link.ok_since is None:
+                self._remote_gone.pop(rid, None)
+                continue
+            since = self._remote_gone.setdefault(rid, now)
+            if self.on_failure == "fail" or now - since > self.step_timeout_s:
+                extra = "" if self.on_failure == "fail" else f" and did not come back within {self.step_timeout_s:g} s"
+                raise LaunchError(f"robot {rid} left the swarm before the end of the run{extra} (its liveliness "
+                                  f"token disappeared at about step {int(self.collected.last_step[self.scn.index_of[rid]])})")
+
+    def _fetch_missed_samples(self, session: zenoh.Session) -> None:
+        """Samples lost on the way (the router was away for a moment) are asked again from their robot."""
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                self.collected.on_sample(reply.ok)
+
+        for rid, lo, hi in self.collected.holes(margin_steps=2 * self.scn.record_every):
+            session.get(range_selector(self.keys.robot_sample(rid), lo, hi), on_reply, timeout=1.0,
+                        consolidation=zenoh.ConsolidationMode.NONE)
 
     def _extras(self, collected: Collected) -> dict:
         reports = [collected.reports[r] for r in self.scn.robot_ids]
@@ -320,9 +470,12 @@ class Launcher:
         out = {
             "robot_pids": {str(r.robot_id): r.pid for r in reports},
             "max_robot_rss_mb": max(r.peak_rss_mb for r in reports),
+            "launcher_peak_rss_mb": peak_rss_mb(),
             "dropped_messages": sum(r.dropped for r in reports) + collected.dropped,
             "resent_messages": sum(r.pulls for r in reports),
             "startup_seconds": self.startup_s,
+            "restarts": [dataclasses.asdict(r) for r in self.restarts],
+            "checkpoints_held": collected.checkpoints.held if collected.checkpoints is not None else 0,
             "endpoint": self.endpoint,
             "namespace": self.keys.ns,
         }
@@ -339,6 +492,30 @@ class Launcher:
                                        "max": float(np.flatnonzero(hist)[-1] * bin_s * 1e3) if hist.any() else 0.0}
             out["stale_fraction"] = float(hist[1:].sum() / hist.sum()) if hist.sum() else 0.0
         return out
+
+
+class _Link:
+    """The launcher's own link to its router (a client of an external one): down longer than the step timeout
+    ends the run with one line naming the endpoint."""
+
+    def __init__(self, session: zenoh.Session, embedded: bool, endpoint: str, timeout_s: float):
+        self.session, self.embedded, self.endpoint, self.timeout_s = session, embedded, endpoint, timeout_s
+        self.ok_since: float | None = float("-inf") if embedded else time.monotonic()
+        self.lost_at: float | None = None
+
+    def check(self, now: float) -> None:
+        if self.embedded:
+            return
+        if self.session.info.routers_zid():
+            if self.ok_since is None:
+                self.ok_since = now
+            self.lost_at = None
+            return
+        self.ok_since = None
+        self.lost_at = self.lost_at or now
+        if now - self.lost_at > self.timeout_s:
+            raise LaunchError(f"the zenoh router at {self.endpoint} has not answered for {self.timeout_s:g} s "
+                              f"(--step-timeout); every process of the run was stopped")
 
 
 def _hist_quantile(hist: np.ndarray, bin_s: float, q: float) -> float:

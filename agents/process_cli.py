@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from agents.defaults import RECEIVE_WINDOW, STEP_TIMEOUT_S
+
 ENDPOINT_PROTOCOLS = ("tcp", "udp", "quic", "tls", "unixsock-stream", "ws")
 
 
@@ -56,27 +58,25 @@ def positive_int(value: str) -> int:
     return _number(value, int, lambda x: x > 0, "a positive integer")
 
 
-def parser(prog: str, description: str) -> OneLineParser:
+def parser(prog: str, description: str, step_timeout: bool = True) -> OneLineParser:
     p = OneLineParser(prog=f"swarm {prog}", description=description)
     p.add_argument("--connect", type=endpoint, default="tcp/127.0.0.1:7447", help="zenoh router endpoint")
     p.add_argument("--namespace", type=namespace, default="default", help="the run's keys: swarm/<namespace>/...")
+    if step_timeout:
+        p.add_argument("--step-timeout", type=positive_float, default=STEP_TIMEOUT_S,
+                       help="give up on a neighbour, the reference or the router after this many seconds")
     return p
-
-
-DEFAULT_RECEIVE_WINDOW = 0.9  # realtime, of a step: 0.5 left 15-45 % of neighbour data held, 0.9 about 5 %
 
 
 def agent_main(argv: list[str]) -> int:
     p = parser("agent", "One robot process: publishes its state, follows its current neighbours, runs the law. "
                         "The launcher (`swarm run`) chooses lockstep or realtime.")
     p.add_argument("--robot-id", type=positive_int, required=True, help="this robot's id in the scenario")
-    p.add_argument("--step-timeout", type=positive_float, default=10.0,
-                   help="give up waiting for a neighbour after this many seconds")
-    p.add_argument("--receive-window", type=fraction, default=DEFAULT_RECEIVE_WINDOW,
+    p.add_argument("--receive-window", type=fraction, default=RECEIVE_WINDOW,
                    help="realtime: how long after its tick, in steps, a step waits for its neighbours' messages "
                         "before using the latest it has (0 = pure zero-order hold)")
     a = p.parse_args(argv)
-    from agents.common import install_signal_handlers, run_process
+    from agents.process import install_signal_handlers, run_process
     from agents.robot import run_agent
 
     install_signal_handlers()
@@ -87,11 +87,12 @@ def agent_main(argv: list[str]) -> int:
 def reference_main(argv: list[str]) -> int:
     p = parser("reference", "System 0: publishes q0(t), v0, omega0 for the informed robots.")
     a = p.parse_args(argv)
-    from agents.common import install_signal_handlers, run_process
+    from agents.process import install_signal_handlers, run_process
     from agents.reference import run_reference
 
     install_signal_handlers()
-    return run_process("reference", run_reference, endpoint=a.connect, namespace=a.namespace)
+    return run_process("reference", run_reference, endpoint=a.connect, namespace=a.namespace,
+                       step_timeout_s=a.step_timeout)
 
 
 def topology_main(argv: list[str]) -> int:
@@ -108,16 +109,17 @@ def topology_main(argv: list[str]) -> int:
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from agents.common import install_signal_handlers, run_process
+    from agents.process import install_signal_handlers, run_process
     from agents.topology import run_topology
 
     install_signal_handlers()
     return run_process("topology", run_topology, endpoint=a.connect, namespace=a.namespace, scenario_text=text,
-                       horizon_steps=a.horizon_steps)
+                       horizon_steps=a.horizon_steps, step_timeout_s=a.step_timeout)
 
 
 def viewer_main(argv: list[str]) -> int:
-    p = parser("viewer", "Stream a running swarm to the rerun viewer (an observer: nothing waits for it).")
+    p = parser("viewer", "Stream a running swarm to the rerun viewer (an observer: nothing waits for it).",
+               step_timeout=False)
     sink = p.add_mutually_exclusive_group()
     sink.add_argument("--save", metavar="FILE.rrd", help="write a recording (the default: recording.rrd)")
     sink.add_argument("--spawn", action="store_true", help="start the desktop viewer (needs a display)")
@@ -133,7 +135,7 @@ def viewer_main(argv: list[str]) -> int:
         sink_name, target = "serve", None
     else:
         sink_name, target = "save", a.save or "recording.rrd"
-    from agents.common import install_signal_handlers, run_process
+    from agents.process import install_signal_handlers, run_process
     from agents.viewer import run_viewer
 
     install_signal_handlers()

@@ -1,5 +1,7 @@
 """`swarm reference`: system 0, eq. (2), publishing q0(t_k), v0, omega0 (and z20) step by step for the informed
-robots. It uses the simulator's own reference table, so both see the very same numbers.
+robots. It uses the simulator's own reference table, so both see the very same numbers, and it has no other
+state: any step can be served again (a queryable, `?from=;to=`), and a restarted reference simply carries on
+from where the launcher says the robots stand.
 
 lockstep: publishes batches of BATCH steps, a few batches ahead of the slowest informed robot (it follows their
 samples), so robots never wait on it and nothing floods. realtime: paced by the wall clock, publishes each batch
@@ -13,21 +15,22 @@ import time
 
 import zenoh
 
-from agents.common import Presence, RunAborted, fetch_scenario
+from agents.process import Context, Role, RunAborted, Start, run_role
 from swarm import messages as msg
-from swarm.keys import Keys
+from swarm.keys import step_range
 from swarm.reference import OMEGA0, THETA0, V0, X0, Y0, reference_table, z20_series
 
 BATCH = 50  # steps per message
 PREVIEW_S = 0.5  # realtime: how long ahead of time each batch goes out
+MAX_REPLY_STEPS = 1000  # steps served by one query
 
 
 class Progress:
-    """How far each informed robot has got, from its samples (one every record_interval)."""
+    """How far each informed robot has got, from its samples (at every checkpoint step)."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, ids: list[int]):
+    def __init__(self, session: zenoh.Session, keys, ids: list[int], floor: int):
         self.cond = threading.Condition()
-        self.step = {i: -1 for i in ids}
+        self.step = {i: floor for i in ids}
         self.subs = [
             session.declare_subscriber(keys.robot_sample(i), zenoh.handlers.Callback(self._make(i), indirect=False))
             for i in ids
@@ -52,52 +55,67 @@ class Progress:
         return min(self.step.values())
 
 
-def run_reference(*, endpoint: str, namespace: str, join_timeout_s: float = 60.0,
-                  step_timeout_s: float = 10.0) -> None:
-    from swarm.transport import open_client
+class ReferenceProcess(Role):
+    serves = True  # robots that re-run steps (after a restart) fetch them again until the end
 
-    keys = Keys(namespace)
-    with open_client(endpoint) as session:
-        presence = Presence(session, keys)
-        scn = fetch_scenario(session, keys, presence, join_timeout_s)
-        table = reference_table(scn.reference, scn.dt, scn.steps)
-        z20 = z20_series(table, scn.gains.k3)
-        pub = session.declare_publisher(keys.reference_state, congestion_control=zenoh.CongestionControl.BLOCK)
+    def __init__(self, ctx: Context):
+        self.name, self.token_key = "reference", ctx.keys.alive("reference")
+        self.session, self.keys, self.scn, self.presence = ctx.session, ctx.keys, ctx.scn, ctx.presence
+        self.step_timeout_s = ctx.step_timeout_s
+        scn = self.scn
+        self.table = reference_table(scn.reference, scn.dt, scn.steps)
+        self.z20 = z20_series(self.table, scn.gains.k3)
+        self.resume = ctx.resume
+        self.pub = ctx.session.declare_publisher(self.keys.reference_state,
+                                                 congestion_control=zenoh.CongestionControl.BLOCK)
+        self.queryable = ctx.session.declare_queryable(self.keys.reference_state, self._on_query)
         informed = [r.id for r in scn.robots if r.informed > 0]
-        progress = Progress(session, keys, informed)
+        self.progress = Progress(ctx.session, self.keys, informed, ctx.resume.step if ctx.resume.started else -1)
 
-        def publish(k0: int, k1: int) -> None:
-            rows = table[k0:k1]
-            pub.put(msg.encode_reference(k0, rows[:, [X0, Y0, THETA0]].tolist(), rows[:, [V0, OMEGA0]].tolist(),
-                                         z20[k0:k1].tolist()))
+    def _batch(self, k0: int, k1: int) -> bytes:
+        rows = self.table[k0:k1]
+        return msg.encode_reference(k0, rows[:, [X0, Y0, THETA0]].tolist(), rows[:, [V0, OMEGA0]].tolist(),
+                                    self.z20[k0:k1].tolist())
 
-        token = session.liveliness().declare_token(keys.alive("reference"))
-        start, mode = presence.start(join_timeout_s)
-        if mode == "lockstep":
-            # stay up to `window` steps ahead of the slowest informed robot, whose progress shows in its samples
+    def _on_query(self, query: zenoh.Query) -> None:
+        with query:
+            rng = step_range(query.parameters)
+            if rng is None or rng[0] >= self.scn.steps:
+                query.reply_err(f"expected ?from=<step>;to=<step> within the run's {self.scn.steps} steps")
+                return
+            lo = rng[0]
+            query.reply(self.keys.reference_state, self._batch(lo, min(rng[1], self.scn.steps, lo + MAX_REPLY_STEPS)))
+
+    def run(self, start: Start) -> None:
+        scn = self.scn
+        if start.mode == "lockstep":
+            # stay up to `window` steps ahead of the slowest informed robot, whose progress shows in its samples;
+            # a restarted reference carries on from the step every robot has checkpointed
+            first = (self.resume.step // BATCH) * BATCH if self.resume.started else 0
             window = 4 * BATCH + 2 * scn.record_every
-            for k0 in range(0, scn.steps, BATCH):
-                deadline = time.monotonic() + step_timeout_s
+            progress = self.progress
+            for k0 in range(first, scn.steps, BATCH):
+                deadline = time.monotonic() + self.step_timeout_s
                 with progress.cond:
                     while k0 + BATCH > progress.slowest() + window:
-                        if time.monotonic() > deadline or presence.launcher_gone():
+                        if time.monotonic() > deadline or self.presence.launcher_gone():
                             raise RunAborted(f"the informed robots did not get past step {progress.slowest()}")
                         progress.cond.wait(0.2)
-                publish(k0, min(k0 + BATCH, scn.steps))
+                self.pub.put(self._batch(k0, min(k0 + BATCH, scn.steps)))
         else:
             # the reference is a planned trajectory: paced by the wall clock, publish each batch of BATCH steps
             # PREVIEW_S ahead of time, so an informed robot has q0 of its step when it gets there even if this
-            # process is held up for a while
-            time.sleep(max(0.0, start - time.time()))
-            wall0 = time.time()
+            # process is held up for a while; a restarted reference starts from the current step
             ahead = max(BATCH, int(round(PREVIEW_S / scn.dt)))
-            for k0 in range(0, scn.steps, BATCH):
-                lag = wall0 + (k0 - ahead) * scn.dt - time.time()
+            now_step = int((time.time() - start.wall_s) / scn.dt) if self.resume.started else 0
+            first = (max(0, now_step) // BATCH) * BATCH
+            for k0 in range(first, scn.steps, BATCH):
+                lag = start.wall_s + (k0 - ahead) * scn.dt - time.time()
                 if lag > 0:
                     time.sleep(lag)
-                publish(k0, min(k0 + BATCH, scn.steps))
-        try:
-            presence.wait_for(lambda alive: keys.alive("done") in alive or presence.launcher_gone(), 600.0,
-                              "the launcher's done signal")
-        finally:
-            token.undeclare()
+                self.pub.put(self._batch(k0, min(k0 + BATCH, scn.steps)))
+
+
+def run_reference(*, endpoint: str, namespace: str, step_timeout_s: float) -> None:
+    run_role(ReferenceProcess, endpoint=endpoint, namespace=namespace, role="reference",
+             step_timeout_s=step_timeout_s)

@@ -6,6 +6,11 @@ it declares and undeclares zenoh subscribers to match. Each step it publishes it
 messages, and evaluates the simulator's own law body for itself (`swarm.law.law_step_one`: the same code as
 `law_step`, on Python floats; the tests check that the two agree bit for bit).
 
+How a step waits for its inputs is chosen once, as an object: `Lockstep` (every step-k input, fetched again from
+its sender if it went missing) or `Realtime` (the wall-clock rate, late data held). A robot is written to be
+restarted: it resumes from where the launcher says the run stands (`swarm.messages.Resume`), re-reading from its
+neighbours and the reference whatever it must to redo the steps it lost.
+
 This module must stay light: no viewer, plotting or CLI imports (a robot process stays under 50 MB).
 """
 
@@ -18,20 +23,21 @@ from functools import partial
 
 import zenoh
 
-from agents.common import Presence, RunAborted, fetch_scenario
-from agents.process_cli import DEFAULT_RECEIVE_WINDOW
+from agents.defaults import (CHECKPOINT_MAX_STEPS, KEEP_SAMPLES, PULL_AFTER_S, QUERY_TIMEOUT_S, RECEIVE_WINDOW,
+                             keep_sent_steps)
+from agents.process import Context, Role, RunAborted, Start, replies, run_role
 from swarm import messages as msg
-from swarm.keys import Keys
-from swarm.law import N_EXCHANGED, THETA, X, Y, ZHAT1, initial_state, law_step_one
-from swarm.scenario import Scenario
+from swarm.keys import Keys, range_selector, step_range
+from swarm.law import N_EXCHANGED, THETA, X, Y, ZHAT1, ZHAT3, initial_state, law_step_one
+from swarm.planner import Epoch
 
 LOOKAHEAD_STEPS = 200  # subscribe to a coming neighbour this many steps before the switch
 PREFETCH_STEPS = 500  # ask the topology manager for more plan this many steps before it runs out
-KEEP_SENT = 256  # own messages kept for neighbours that missed one
 AGE_BIN_S = 1e-4
 RECENT_STEPS = 256  # realtime: messages kept per neighbour, so a robot that fell behind still finds step k
 OWN_HISTORY_STEPS = 2000  # realtime: own zhat1 kept, for the zero-order-hold shift
 AGE_BINS = 10_000
+REFERENCE_PULL_STEPS = 500  # steps of reference asked for at once when some are missing
 
 
 def peak_rss_mb() -> float:
@@ -45,32 +51,35 @@ def peak_rss_mb() -> float:
 
 
 class Neighbours:
-    """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep), and the last
-    RECENT_STEPS of each neighbour (realtime)."""
+    """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep), the last
+    RECENT_STEPS of each neighbour (realtime), and the newest message of each (what a restarted neighbour asks
+    back)."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition, by_step: bool):
+    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition):
         self.session, self.keys = session, keys
         self.subs: dict[int, zenoh.Subscriber] = {}
         self.cond = cond
-        self.keep_by_step = by_step
+        self.keep_by_step = True
         self.by_step: dict[int, dict[int, list[float]]] = {}
-        self.recent: dict[int, dict[int, list[float]]] = {}  # the last RECENT_STEPS messages of each neighbour
+        self.recent: dict[int, dict[int, list[float]]] = {}
+        self.newest: dict[int, tuple[int, bytes]] = {}  # robot id -> (step, payload)
         self.floor = 0  # messages of steps below this are no longer needed
         self.dropped = 0
         self.received: dict[int, list[list[int]]] = {}  # robot id -> runs [first, last] of steps heard from it
 
     def _on_state(self, robot_id: int, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            m = msg.decode_state(sample.payload.to_bytes())
+            m = msg.decode_state(payload)
         except msg.MessageError:
             m = None
         with self.cond:
             if m is None or m.robot_id != robot_id:
                 self.dropped += 1
                 return
-            self.store(m)
+            self.store(m, payload)
 
-    def store(self, m: msg.RobotState) -> None:
+    def store(self, m: msg.RobotState, payload: bytes) -> None:
         """Keep one message (caller holds the lock)."""
         runs = self.received.setdefault(m.robot_id, [])
         if runs and runs[-1][1] + 1 == m.step:
@@ -82,7 +91,20 @@ class Neighbours:
         recent = self.recent.setdefault(m.robot_id, {})  # realtime picks from these; cheap in both modes
         recent[m.step] = m.exchanged
         recent.pop(m.step - RECENT_STEPS, None)
+        if m.robot_id not in self.newest or m.step > self.newest[m.robot_id][0]:
+            self.newest[m.robot_id] = (m.step, payload)
         self.cond.notify_all()
+
+    def pull(self, robot_id: int, lo: int, hi: int) -> None:
+        """Ask robot `robot_id` again for its messages of steps [lo, hi) (those it still holds)."""
+        for payload in replies(self.session, range_selector(self.keys.robot_state(robot_id), lo, hi)):
+            try:
+                m = msg.decode_state(payload)
+            except msg.MessageError:
+                continue
+            if m.robot_id == robot_id and lo <= m.step < hi:
+                with self.cond:
+                    self.store(m, payload)
 
     def sync(self, wanted: set[int]) -> None:
         """Declare subscribers for robots newly wanted, undeclare those no longer wanted."""
@@ -90,6 +112,7 @@ class Neighbours:
             self.subs.pop(rid).undeclare()
             with self.cond:
                 self.recent.pop(rid, None)
+                self.newest.pop(rid, None)
         for rid in sorted(wanted - self.subs.keys()):
             handler = zenoh.handlers.Callback(partial(self._on_state, rid), indirect=False)
             self.subs[rid] = self.session.declare_subscriber(self.keys.robot_state(rid), handler)
@@ -99,17 +122,19 @@ class ReferenceInbox:
     """Reference messages (batches of consecutive steps) by step; the caller holds `cond` to read."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition):
+        self.session, self.keys = session, keys
         self.cond = cond
         self.by_step: dict[int, msg.ReferenceState] = {}
         self.floor = 0
         self.dropped = 0
-        self.sub = session.declare_subscriber(
-            keys.reference_state, zenoh.handlers.Callback(self._on, indirect=False)
-        )
+        self.sub = session.declare_subscriber(keys.reference_state, zenoh.handlers.Callback(self._on, indirect=False))
 
     def _on(self, sample: zenoh.Sample) -> None:
+        self._store(sample.payload.to_bytes())
+
+    def _store(self, payload: bytes) -> None:
         try:
-            batch = msg.decode_reference(sample.payload.to_bytes())
+            batch = msg.decode_reference(payload)
         except msg.MessageError:
             batch = None
         with self.cond:
@@ -120,6 +145,16 @@ class ReferenceInbox:
                 if m.step >= self.floor:
                     self.by_step[m.step] = m
             self.cond.notify_all()
+
+    def pull(self, lo: int, hi: int) -> None:
+        """Ask the reference again for steps [lo, hi)."""
+        for payload in replies(self.session, range_selector(self.keys.reference_state, lo, hi)):
+            self._store(payload)
+
+    def take(self, step: int) -> msg.ReferenceState:
+        """Lockstep: the reference of `step`, which is in; earlier ones go (caller holds the lock)."""
+        self.floor = step + 1
+        return self.by_step.pop(step)
 
     def at(self, step: int) -> msg.ReferenceState | None:
         """Realtime: the reference for `step`, or the newest one before it (zero-order hold); older ones go."""
@@ -139,21 +174,23 @@ class ReferenceInbox:
 class Plan:
     """The epochs this robot has been told, fetched from the topology manager ahead of need. The request for the
     next part goes out PREFETCH_STEPS before the known plan ends and is answered in the background, so the step
-    loop never waits for the manager unless the answer is late."""
+    loop never waits for the manager unless the answer is late; an answer that does not come (the manager is
+    restarting, the router is back from a restart) is asked for again until `timeout_s`."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, robot_id: int, steps: int, timeout_s: float):
         self.session, self.keys, self.robot_id, self.steps, self.timeout_s = session, keys, robot_id, steps, timeout_s
-        self.epochs: list[msg.Epoch] = []
+        self.epochs: list[Epoch] = []
         self.until = 0
         self.next_check = 0
         self._lock = threading.Lock()
-        self._arrived: list[msg.Epoch] | None = None
+        self._arrived: list[Epoch] | None = None
         self._error: str | None = None
         self._in_flight: threading.Event | None = None
+        self._asked_from = 0
 
     def _request(self, from_step: int) -> None:
         done = threading.Event()
-        self._in_flight = done
+        self._in_flight, self._asked_from = done, from_step
 
         def on_reply(reply: zenoh.Reply) -> None:
             with self._lock:
@@ -169,15 +206,19 @@ class Plan:
                     self._error = f"topology manager refused the plan: {reply.err.payload.to_string()}"
 
         selector = f"{self.keys.topology_plan(self.robot_id)}?from={from_step}"
-        self.session.get(selector, zenoh.handlers.Callback(on_reply, done.set), timeout=self.timeout_s)
+        self.session.get(selector, zenoh.handlers.Callback(on_reply, done.set), timeout=QUERY_TIMEOUT_S)
 
     def _merge(self) -> bool:
+        """Take an answer that came in; True if there was one. A request that ended unanswered is forgotten, so
+        that it is made again."""
         with self._lock:
             epochs, self._arrived = self._arrived, None
             error = self._error
         if error:
             raise RunAborted(error)
         if not epochs:
+            if self._in_flight is not None and self._in_flight.is_set():
+                self._in_flight = None
             return False
         self.epochs = [e for e in self.epochs if e.end <= epochs[0].start] + epochs
         self.until = epochs[-1].end
@@ -190,8 +231,16 @@ class Plan:
         self._wait()
 
     def _wait(self) -> None:
-        if not self._in_flight.wait(self.timeout_s) or not self._merge():
-            raise RunAborted(f"no plan from the topology manager for step {self.until} within {self.timeout_s:g} s")
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            if self._in_flight is None:
+                self._request(self._asked_from)
+            self._in_flight.wait(max(0.0, min(2 * QUERY_TIMEOUT_S, deadline - time.monotonic())))
+            if self._merge():
+                return
+            if time.monotonic() > deadline:
+                raise RunAborted(f"no plan from the topology manager for step {self._asked_from} within "
+                                 f"{self.timeout_s:g} s")
 
     def ensure(self, step: int) -> bool:
         """Keep the plan ahead of `step`; True if it changed (the caller then re-syncs its subscriptions)."""
@@ -209,7 +258,7 @@ class Plan:
         self.next_check = step + 1 if self._in_flight is not None else self.until - PREFETCH_STEPS
         return changed
 
-    def epoch_at(self, step: int) -> msg.Epoch:
+    def epoch_at(self, step: int) -> Epoch:
         for e in self.epochs:
             if e.start <= step < e.end:
                 return e
@@ -230,136 +279,119 @@ class Plan:
         return ids, max(change, step + 1)
 
 
+# ---- how a step waits for its inputs: one object per mode ------------------------------------------------------
 
-class RobotAgent:
-    def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, robot_id: int, *,
-                 step_timeout_s: float, presence: Presence, receive_window: float = DEFAULT_RECEIVE_WINDOW):
-        if robot_id not in scn.index_of:
-            raise RunAborted(f"--robot-id: {robot_id} is not a robot of scenario {scn.name!r} (ids: "
-                             f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
-        self.session, self.keys, self.scn, self.robot_id = session, keys, scn, robot_id
-        self.mode = "lockstep"  # until the start signal says
-        self.step_timeout_s, self.presence = step_timeout_s, presence
-        j = scn.index_of[robot_id]
-        self.px, self.py = (float(p) for p in scn.offsets[:, j])
-        self.informed = float(scn.informed[j])
-        self.state: list[float] = initial_state(*scn.initial_poses[:, j : j + 1])[:, 0].tolist()
-        self.steps = scn.steps
-        self.record = set(scn.record_steps().tolist())
-        cond = threading.Condition()
-        self.neighbours = Neighbours(session, keys, cond, by_step=True)
-        self.reference = ReferenceInbox(session, keys, cond) if self.informed > 0 else None
-        self.receive_window_s = receive_window * scn.dt
-        self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=step_timeout_s)
-        self.sent: dict[int, bytes] = {}
-        self.own_history: dict[int, float] = {}  # realtime: own zhat1 by step
-        self.pulls = 0
-        self.late_steps = 0
-        self.age_hist = [0] * AGE_BINS
-        cc = zenoh.CongestionControl.BLOCK
-        self.pub_state = session.declare_publisher(keys.robot_state(robot_id), congestion_control=cc)
-        self.pub_sample = session.declare_publisher(keys.robot_sample(robot_id), congestion_control=cc)
-        self.queryable = session.declare_queryable(keys.robot_state(robot_id), self._on_query)
 
-    # ---- a neighbour that missed one of our messages asks again -------------------------------------------
-    def _on_query(self, query: zenoh.Query) -> None:
-        with query:
-            try:
-                step = int(query.parameters.get("k"))
-            except (TypeError, ValueError):
-                query.reply_err("expected ?k=<step>")
-                return
-            payload = self.sent.get(step)
-            if payload is not None:
-                query.reply(self.keys.robot_state(self.robot_id), payload)
+class Lockstep:
+    """Step k + 1 starts only when the step-k messages of every step-k neighbour (and the reference, for an
+    informed robot) are in. A message still missing after PULL_AFTER_S is fetched from its sender's queryable
+    (a put right after a remote declare can be lost), and at once while a restarted robot re-runs steps the swarm
+    has already done (`agent.catch_up_until`). The result is `swarm simulate`'s, bit for bit."""
 
-    def _pull(self, robot_id: int, step: int) -> None:
-        self.pulls += 1
-        for reply in self.session.get(f"{self.keys.robot_state(robot_id)}?k={step}", timeout=1.0):
-            if reply.ok is not None:
-                try:
-                    m = msg.decode_state(reply.ok.payload.to_bytes())
-                except msg.MessageError:
-                    continue
-                if m.robot_id == robot_id and m.step == step:
-                    with self.neighbours.cond:
-                        self.neighbours.store(m)
+    mode = "lockstep"
 
-    def prepare(self) -> None:
-        """Everything a robot must have before the start signal: its plan and its first subscriptions."""
-        self.plan.fetch(0)
-        wanted, self._sync_at = self.plan.wanted(0)
-        self.neighbours.sync(wanted)
+    def __init__(self, agent: RobotAgent):
+        self.agent = agent
+        agent.neighbours.keep_by_step = True
 
-    # ---- one step -----------------------------------------------------------------------------------------
-    def _publish(self, k: int) -> None:
-        s = self.state
-        payload = msg.encode_state(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]))
-        self.sent[k] = payload
-        self.sent.pop(k - KEEP_SENT, None)
-        self.pub_state.put(payload)
+    def first_step(self, resume_step: int) -> int:
+        return resume_step
 
-    def _check_alive(self) -> None:
-        if self.presence.launcher_gone():
-            raise RunAborted("the launcher went away")
+    def before(self, k: int) -> None:
+        pass
 
-    def _wait_lockstep(self, k: int, ids: list[int]) -> tuple[list[list[float]], msg.ReferenceState | None]:
-        """Block until the step-k messages of `ids` (and of the reference, if informed) are in."""
+    def after(self, k: int) -> None:
+        pass
+
+    def gather(self, k: int, ids: list[int]) -> tuple[list[list[float]], msg.ReferenceState | None]:
+        a = self.agent
+        nb, ref = a.neighbours, a.reference
         started = time.monotonic()
-        pulled = False
-        nb = self.neighbours
+        pulled_at = None
+        catching_up = k < a.catch_up_until
         while True:
             with nb.cond:
                 got = nb.by_step.get(k, {})
                 missing = [i for i in ids if i not in got]
-                if not missing:
+                ref_missing = ref is not None and k not in ref.by_step
+                if not missing and not ref_missing:
                     values = [got[i] for i in ids]
                     nb.floor = k + 1  # later duplicates of step k are ignored
                     nb.by_step.pop(k, None)
-                    break
+                    return values, (ref.take(k) if ref is not None else None)
                 waited = time.monotonic() - started
-                if waited < 0.25:
-                    nb.cond.wait(0.25 - waited)
+                if waited < PULL_AFTER_S and not catching_up:
+                    nb.cond.wait(PULL_AFTER_S - waited)
                     continue
-            self._check_alive()
-            if waited > self.step_timeout_s:
-                raise RunAborted(f"no step-{k} message from robot {', '.join(map(str, missing))} within "
-                                 f"{self.step_timeout_s:g} s")
-            if not pulled or waited > 1.0:
+            if waited > a.step_timeout_s:
+                what = [f"robot {', '.join(map(str, missing))}"] if missing else []
+                what += ["the reference"] if ref_missing else []
+                raise RunAborted(f"no step-{k} message from {' and '.join(what)} within {a.step_timeout_s:g} s")
+            a.check_launcher()
+            if pulled_at is None or time.monotonic() - pulled_at > 1.0:
+                hi = max(k + 1, min(a.catch_up_until + 1, k + a.keep_sent)) if catching_up else k + 1
                 for i in missing:
-                    self._pull(i, k)
-                pulled = True
+                    a.pulls += 1
+                    nb.pull(i, k, hi)
+                if ref_missing:
+                    ref.pull(k, k + REFERENCE_PULL_STEPS)
+                pulled_at = time.monotonic()
+                catching_up = False  # what could be fetched in one go has been: wait for the rest as usual
+                continue
             with nb.cond:
                 nb.cond.wait(0.2)
-        ref = None
-        if self.reference is not None:
-            inbox = self.reference
-            with inbox.cond:
-                while k not in inbox.by_step:
-                    if time.monotonic() - started > self.step_timeout_s:
-                        raise RunAborted(f"no step-{k} reference message within {self.step_timeout_s:g} s")
-                    inbox.cond.wait(0.2)
-                    if self.presence.launcher_gone():
-                        raise RunAborted("the launcher went away")
-                ref = inbox.by_step.pop(k)
-                inbox.floor = k + 1
-        return values, ref
 
-    def _wait_realtime(self, k: int, ids: list[int], tick_s: float) -> tuple[list[list[float]],
-                                                                          msg.ReferenceState | None]:
-        """The neighbours' data for step k at the wall-clock rate. Step k's messages get until `receive_window`
-        of a step after the tick (or after now, if the step is late) to arrive; a neighbour whose step-k message
-        is not in by then is used from its newest earlier message, step s (zero-order hold). Its zhat1, which
-        ramps with the reference (zhat1 follows theta0 = omega0 t), is shifted by how much this robot's own zhat1
-        moved since s, so that the law sees their disagreement at one instant instead of a ramp times the age
-        (a uniform delay of 1 step left 0.14 m of centroid error in the paper scenario, 0.03 m with the shift).
-        The sliding variables (zeta1, zhat2) are held as they are: shifting them too freezes their chattering
-        and turns a stalled neighbour into a drift (a 20-step stall then cost 0.4 m instead of nothing). Blocks
-        longer only for a neighbour (or the reference) never heard from yet."""
+
+class Realtime:
+    """Each robot steps at the wall-clock rate 1/dt, with the latest data of each neighbour (zero-order hold).
+
+    Step k's messages get until `receive_window` of a step after the tick (or after now, if the step is late) to
+    arrive; a neighbour whose step-k message is not in by then is used from its newest earlier message, step s.
+    Its zhat1, which ramps with the reference (zhat1 follows theta0 = omega0 t), is shifted by how much this
+    robot's own zhat1 moved since s, so that the law sees their disagreement at one instant instead of a ramp
+    times the age (a uniform delay of 1 step left 0.14 m of centroid error in the paper scenario, 0.03 m with the
+    shift). The sliding variables (zeta1, zhat2) are held as they are: shifting them too freezes their chattering
+    and turns a stalled neighbour into a drift (a 20-step stall then cost 0.4 m instead of nothing). Blocks
+    longer only for a neighbour (or the reference) never heard from yet."""
+
+    mode = "realtime"
+
+    def __init__(self, agent: RobotAgent, start_wall_s: float, receive_window: float):
+        self.agent = agent
+        self.wall0 = start_wall_s
+        self.dt = agent.scn.dt
+        self.window_s = receive_window * agent.scn.dt
+        self.own_history: dict[int, float] = {}  # own zhat1 by step
+        self.late_steps = 0
+        self.age_hist = [0] * AGE_BINS
+        with agent.neighbours.cond:
+            agent.neighbours.keep_by_step = False
+            agent.neighbours.by_step.clear()
+
+    def first_step(self, resume_step: int) -> int:
+        """A restarted robot rejoins at the current wall-clock step (the run went on without it)."""
+        if not self.agent.resumed:
+            return resume_step
+        return max(resume_step, int((time.time() - self.wall0) / self.dt) + 1)
+
+    def before(self, k: int) -> None:
+        lag = self.wall0 + k * self.dt - time.time()
+        if lag > 0:
+            time.sleep(lag)
+        self.own_history[k] = self.agent.state[ZHAT1]
+        self.own_history.pop(k - OWN_HISTORY_STEPS, None)
+
+    def after(self, k: int) -> None:
+        if time.time() > self.wall0 + (k + 1) * self.dt:
+            self.late_steps += 1
+
+    def gather(self, k: int, ids: list[int]) -> tuple[list[list[float]], msg.ReferenceState | None]:
+        a = self.agent
+        tick_s = self.wall0 + k * self.dt
         # from the tick, or from now when this step is late (after a stall of the machine everyone catches up,
         # and the window keeps the catching up in step instead of racing ahead on old data)
-        deadline = max(tick_s, time.time()) + self.receive_window_s
-        nb, ref_inbox = self.neighbours, self.reference
+        deadline = max(tick_s, time.time()) + self.window_s
+        nb, ref_inbox = a.neighbours, a.reference
         with nb.cond:
             while True:
                 missing = [i for i in ids if not nb.recent.get(i)]
@@ -372,13 +404,13 @@ class RobotAgent:
                         break
                     nb.cond.wait(left)
                     continue
-                if time.time() - tick_s > self.step_timeout_s:
+                if time.time() - tick_s > a.step_timeout_s:
                     what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
-                    raise RunAborted(f"nothing from {what} within {self.step_timeout_s:g} s (step {k})")
+                    raise RunAborted(f"nothing from {what} within {a.step_timeout_s:g} s (step {k})")
                 nb.cond.wait(0.05)
-                if self.presence.launcher_gone():
+                if a.presence.launcher_gone():
                     raise RunAborted("the launcher went away")
-        own_now = self.state[ZHAT1]
+        own_now = a.state[ZHAT1]
         values = []
         for step_i, q in picked:
             self._count_age(k - step_i)
@@ -393,7 +425,7 @@ class RobotAgent:
 
     def _count_age(self, steps: int) -> None:
         """One more datum used `steps` old, in the age histogram (simulated time)."""
-        self.age_hist[min(AGE_BINS - 1, int(max(0, steps) * self.scn.dt / AGE_BIN_S))] += 1
+        self.age_hist[min(AGE_BINS - 1, int(max(0, steps) * self.dt / AGE_BIN_S))] += 1
 
     @staticmethod
     def _pick(nb: Neighbours, robot_id: int, k: int) -> tuple[int, list[float]]:
@@ -408,63 +440,183 @@ class RobotAgent:
         s = max(recent)
         return s, recent[s]
 
-    def run(self, start_wall_s: float, mode: str) -> float:
-        """Steps 0..N-1 in `mode` ("lockstep" or "realtime"); returns the wall time spent [s]."""
-        self.mode = mode
-        if mode == "realtime":
+
+# ---- the robot -------------------------------------------------------------------------------------------------
+
+
+class RobotAgent(Role):
+    def __init__(self, ctx: Context, robot_id: int, *, receive_window: float = RECEIVE_WINDOW):
+        scn, keys, session = ctx.scn, ctx.keys, ctx.session
+        if robot_id not in scn.index_of:
+            raise RunAborted(f"--robot-id: {robot_id} is not a robot of scenario {scn.name!r} (ids: "
+                             f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
+        self.name, self.token_key = f"robot {robot_id}", keys.alive("robot", robot_id)
+        self.session, self.keys, self.scn, self.robot_id = session, keys, scn, robot_id
+        self.presence, self.step_timeout_s = ctx.presence, ctx.step_timeout_s
+        self.receive_window = receive_window
+        j = scn.index_of[robot_id]
+        self.px, self.py = (float(p) for p in scn.offsets[:, j])
+        self.informed = float(scn.informed[j])
+        self.steps = scn.steps
+        self.record_every = scn.record_every
+        resume = ctx.resume
+        self.resumed = resume.started
+        self.incarnation = resume.incarnation
+        self.checkpoint_step = resume.step if resume.started else 0  # the launcher's checkpoint we resume from
+        self.k0 = self.checkpoint_step
+        self.state: list[float] = (list(resume.state) if resume.started and resume.state is not None
+                                   else initial_state(*scn.initial_poses[:, j:j + 1])[:, 0].tolist())
+        # the steps a restarted robot re-runs with inputs fetched at once: up to the furthest step any robot had
+        # reported, plus what its neighbours may have published since (less than a checkpoint interval and one
+        # step per robot of the graph ahead of that)
+        self.catch_up_until = (resume.swarm_step + self.record_every + len(scn.robots) + 1) if resume.started else 0
+        self.keep_sent = keep_sent_steps(len(scn.robots), min(self.record_every, CHECKPOINT_MAX_STEPS))
+        cond = threading.Condition()
+        self.neighbours = Neighbours(session, keys, cond)
+        self.reference = ReferenceInbox(session, keys, cond) if self.informed > 0 else None
+        self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=ctx.step_timeout_s)
+        self.sent: dict[int, bytes] = {}
+        self.samples_sent: dict[int, bytes] = {}
+        self.pulls = 0
+        self.first_step = self.k0
+        self.sync: Lockstep | Realtime | None = None
+        cc = zenoh.CongestionControl.BLOCK
+        self.pub_state = session.declare_publisher(keys.robot_state(robot_id), congestion_control=cc)
+        self.pub_sample = session.declare_publisher(keys.robot_sample(robot_id), congestion_control=cc)
+        self.queryables = [
+            session.declare_queryable(keys.robot_state(robot_id), partial(self._on_range, self.sent)),
+            session.declare_queryable(keys.robot_sample(robot_id), partial(self._on_range, self.samples_sent)),
+            session.declare_queryable(keys.heard_by(robot_id), self._on_heard),
+        ]
+
+    # ---- what others ask of this robot ------------------------------------------------------------------------
+    def _on_range(self, held: dict[int, bytes], query: zenoh.Query) -> None:
+        """Messages again, for `?from=;to=`: a neighbour that missed some, or the launcher missing samples."""
+        with query:
+            rng = step_range(query.parameters)
+            if rng is None:
+                query.reply_err("expected ?from=<step>;to=<step>")
+                return
+            key = str(query.key_expr)
+            for step in range(*rng):
+                payload = held.get(step)
+                if payload is not None:
+                    query.reply(key, payload)
+
+    def _on_heard(self, query: zenoh.Query) -> None:
+        """The newest message this robot holds from robot <j> (a restarted robot takes its state back)."""
+        with query:
+            rid = self.keys.heard_robot_id(str(query.key_expr))
             with self.neighbours.cond:
-                self.neighbours.keep_by_step = False
-                self.neighbours.by_step.clear()
+                newest = self.neighbours.newest.get(rid)
+            if newest is not None:
+                query.reply(self.keys.heard_of(rid, self.robot_id), newest[1])
+
+    def check_launcher(self) -> None:
+        if self.presence.launcher_gone():
+            raise RunAborted("the launcher went away")
+
+    # ---- the skeleton's steps ---------------------------------------------------------------------------------
+    def prepare(self) -> None:
+        """Everything a robot must have before its presence token: its plan and its first subscriptions."""
+        self.neighbours.floor = self.k0
+        if self.reference is not None:
+            self.reference.floor = self.k0
+        self._follow_plan_from(self.k0)
+
+    def _follow_plan_from(self, k: int) -> None:
+        self.plan.fetch(k)
+        wanted, self._sync_at = self.plan.wanted(k)
+        self.neighbours.sync(wanted)
+
+    def _rejoin_state(self) -> None:
+        """Realtime restart: take the newest state any neighbour heard from this robot, if it is newer than the
+        launcher's checkpoint (the neighbours have been holding that message meanwhile)."""
+        best = None
+        for payload in replies(self.session, self.keys.heard_of(self.robot_id)):
+            try:
+                m = msg.decode_state(payload)
+            except msg.MessageError:
+                continue
+            if m.robot_id == self.robot_id and m.step > self.k0 and (best is None or m.step > best.step):
+                best = m
+        if best is not None:
+            self.k0, self.state = best.step, best.full_state()
+
+    def run(self, start: Start) -> None:
+        """Steps from where this robot starts (0, or where it resumes) to the end, in the launcher's mode."""
+        self.sync = sync = (Lockstep(self) if start.mode == "lockstep"
+                            else Realtime(self, start.wall_s, self.receive_window))
+        if self.resumed and start.mode == "realtime":
+            self._rejoin_state()
+        k = self.first_step = sync.first_step(self.k0)
+        if k > self.k0:  # realtime rejoin: the robot stood still while it was down
+            self._publish_gap_samples(self.checkpoint_step, k)
+            self._follow_plan_from(k)
+            if self.reference is not None:
+                self.reference.pull(k, k + REFERENCE_PULL_STEPS)
         gains, dt = self.scn.gains, self.scn.dt
-        realtime = self.mode == "realtime"
-        if realtime:
-            time.sleep(max(0.0, start_wall_s - time.time()))
-        started = time.perf_counter()
-        wall0 = time.time()
-        epoch = self.plan.epoch_at(0)
-        ids = [i for i, _ in epoch.neighbours]
-        weights = [w for _, w in epoch.neighbours]
-        for k in range(self.steps):
-            if realtime:
-                lag = wall0 + k * dt - time.time()
-                if lag > 0:
-                    time.sleep(lag)
+        epoch, ids, weights = None, [], []
+        self._started = time.perf_counter()
+        for k in range(k, self.steps):
+            sync.before(k)
             if self.plan.ensure(k) or k >= self._sync_at:
                 wanted, self._sync_at = self.plan.wanted(k)
                 self.neighbours.sync(wanted)
-            if k >= epoch.end:
+            if epoch is None or k >= epoch.end:
                 epoch = self.plan.epoch_at(k)
                 ids = [i for i, _ in epoch.neighbours]
                 weights = [w for _, w in epoch.neighbours]
-            self._publish(k)
-            if realtime:
-                self.own_history[k] = self.state[ZHAT1]
-                self.own_history.pop(k - OWN_HISTORY_STEPS, None)
-            values, ref = self._wait_realtime(k, ids, wall0 + k * dt) if realtime else self._wait_lockstep(k, ids)
+            self._publish_state(k)
+            values, ref = sync.gather(k, ids)
             if ref is None:
                 theta0 = omega0 = z20 = 0.0
             else:
                 theta0, omega0, z20 = ref.q0[2], ref.u0[1], ref.z20
                 if ref.step != k:  # realtime, the preview ran out: carry theta0 on with omega0
                     theta0 += (k - ref.step) * dt * omega0
-            s = self.state
-            pose = (s[X], s[Y], s[THETA])
-            self.state, v, w = law_step_one(s, values, weights, self.informed, theta0, omega0, z20, self.px,
+            before = self.state
+            self.state, v, w = law_step_one(before, values, weights, self.informed, theta0, omega0, z20, self.px,
                                             self.py, gains, dt)
-            if k in self.record:
-                self.pub_sample.put(msg.encode_sample(self.robot_id, k, pose, (v, w)))
-            if realtime and time.time() > wall0 + (k + 1) * dt:
-                self.late_steps += 1
-        s = self.state
-        self.pub_sample.put(msg.encode_sample(self.robot_id, self.steps, (s[X], s[Y], s[THETA]), (0.0, 0.0)))
-        return time.perf_counter() - started
+            if self._is_checkpoint(k):
+                self._publish_sample(k, before, (v, w))
+            sync.after(k)
+        self._publish_sample(self.steps, self.state, (0.0, 0.0))
+        self.wall_s = time.perf_counter() - self._started
 
-    def report(self, wall_s: float) -> None:
+    def _is_checkpoint(self, k: int) -> bool:
+        return k % self.record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0
+
+    def _publish_state(self, k: int) -> None:
+        s = self.state
+        payload = msg.encode_state(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]), s[ZHAT3])
+        self.sent[k] = payload
+        self.sent.pop(k - self.keep_sent, None)
+        self.pub_state.put(payload)
+
+    def _publish_sample(self, k: int, state: list[float], command) -> None:
+        payload = msg.encode_sample(self.robot_id, k, (state[X], state[Y], state[THETA]), command,
+                                    state[:ZHAT3 + 1], self.incarnation)
+        self.samples_sent[k] = payload
+        if len(self.samples_sent) > KEEP_SAMPLES:
+            del self.samples_sent[next(iter(self.samples_sent))]
+        self.pub_sample.put(payload)
+
+    def _publish_gap_samples(self, after_step: int, until_step: int) -> None:
+        """Checkpoint samples for the steps the robot missed while it was down: it stood where it is now."""
+        for k in range(after_step + 1, min(until_step, self.steps + 1)):
+            if self._is_checkpoint(k):
+                self._publish_sample(k, self.state, (0.0, 0.0))
+
+    def report(self) -> None:
+        sync = self.sync
+        realtime = isinstance(sync, Realtime)
         dropped = self.neighbours.dropped + (self.reference.dropped if self.reference else 0)
         r = msg.Report(
-            robot_id=self.robot_id, steps=self.steps, late_steps=self.late_steps, age_bin_s=AGE_BIN_S,
-            age_hist=self.age_hist if self.mode == "realtime" else [], dropped=dropped, pulls=self.pulls,
-            peak_rss_mb=peak_rss_mb(), wall_seconds=wall_s, pid=os.getpid(),
+            robot_id=self.robot_id, steps=self.steps - self.first_step, first_step=self.first_step,
+            incarnation=self.incarnation, late_steps=sync.late_steps if realtime else 0, age_bin_s=AGE_BIN_S,
+            age_hist=sync.age_hist if realtime else [], dropped=dropped, pulls=self.pulls,
+            peak_rss_mb=peak_rss_mb(), wall_seconds=getattr(self, "wall_s", 0.0), pid=os.getpid(),
             received={str(i): runs for i, runs in self.neighbours.received.items()},
             held=len(self.neighbours.by_step) + (len(self.reference.by_step) if self.reference else 0),
         )
@@ -472,25 +624,8 @@ class RobotAgent:
                          congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float = 10.0,
-              receive_window: float = DEFAULT_RECEIVE_WINDOW, join_timeout_s: float = 60.0) -> None:
-    """The robot process: join, wait for the start, run every step, report, and leave when the run is done."""
-    from swarm.transport import open_client
-
-    keys = Keys(namespace)
-    with open_client(endpoint) as session:
-        presence = Presence(session, keys)
-        scn = fetch_scenario(session, keys, presence, join_timeout_s)
-        agent = RobotAgent(session, keys, scn, robot_id, step_timeout_s=step_timeout_s,
-                           presence=presence, receive_window=receive_window)
-        agent.prepare()
-        token = session.liveliness().declare_token(keys.alive("robot", robot_id))
-        start, mode = presence.start(join_timeout_s)
-        wall = agent.run(start, mode)
-        agent.report(wall)
-        # stay until the launcher has everything: a neighbour may still ask for one of our last messages
-        try:
-            presence.wait_for(lambda alive: keys.alive("done") in alive or presence.launcher_gone(), 60.0,
-                              "the launcher's done signal")
-        finally:
-            token.undeclare()
+def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float,
+              receive_window: float = RECEIVE_WINDOW) -> None:
+    """The robot process: the skeleton of agents.process with a RobotAgent."""
+    run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window), endpoint=endpoint,
+             namespace=namespace, role="robot", robot_id=robot_id, step_timeout_s=step_timeout_s)

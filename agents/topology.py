@@ -3,6 +3,10 @@ request for its neighbour sets (and weights) epoch by epoch, ahead of need, so r
 subscribers before a switch and no message of a new neighbour is lost. It also serves the resolved scenario to
 agents, the graph epochs to observers, and accepts live changes on `swarm/<ns>/topology/set`, refusing a
 graph that would be disconnected.
+
+Its state (how far plans were handed out, the live changes) goes to the launcher on every change, before the
+answer that changed it, so a restarted manager takes it back and hands out exactly the plans its predecessor
+would have.
 """
 
 from __future__ import annotations
@@ -11,27 +15,39 @@ import threading
 
 import zenoh
 
-from agents.common import Presence, RunAborted
+from agents.process import Context, Role, RunAborted, Start, run_role
 from swarm import messages as msg
-from swarm.keys import Keys
 from swarm.planner import TopologyPlanner
-from swarm.scenario import ScenarioError, parse_scenario_text, scenario_to_toml
+from swarm.scenario import ScenarioError, scenario_to_toml
+
+STATE_REPUBLISH_S = 1.0  # the state again, now and then, for a launcher that missed it (its router restarted)
 
 
-class TopologyManager:
-    def __init__(self, session: zenoh.Session, keys: Keys, scenario_text: str, horizon_steps: int):
-        self.session, self.keys = session, keys
-        self.scn = parse_scenario_text(scenario_text)
+class TopologyManager(Role):
+    serves = True
+
+    def __init__(self, ctx: Context, horizon_steps: int):
+        self.name, self.token_key = "topology", ctx.keys.alive("topology")
+        self.session, self.keys, self.presence = ctx.session, ctx.keys, ctx.presence
+        self.scn = ctx.scn
         self.text = scenario_to_toml(self.scn)
         self.planner = TopologyPlanner(self.scn, horizon_steps)
+        if ctx.resume.planner is not None:
+            self.planner.restore(ctx.resume.planner)
         self.lock = threading.Lock()
-        self.events = session.declare_publisher(keys.topology_event)
+        self.events = ctx.session.declare_publisher(ctx.keys.topology_event)
+        self.state_pub = ctx.session.declare_publisher(ctx.keys.topology_state,
+                                                       congestion_control=zenoh.CongestionControl.BLOCK)
         self.queryables = [
-            session.declare_queryable(keys.all_plans, self._on_plan),
-            session.declare_queryable(keys.topology_graph, self._on_graph),
-            session.declare_queryable(keys.topology_set, self._on_set),
-            session.declare_queryable(keys.scenario, self._on_scenario),
+            ctx.session.declare_queryable(ctx.keys.all_plans, self._on_plan),
+            ctx.session.declare_queryable(ctx.keys.topology_graph, self._on_graph),
+            ctx.session.declare_queryable(ctx.keys.topology_set, self._on_set),
+            ctx.session.declare_queryable(ctx.keys.scenario, self._on_scenario),
         ]
+
+    def _publish_state(self) -> None:
+        """Caller holds the lock."""
+        self.state_pub.put(msg.encode_planner_state(self.planner.state()))
 
     @staticmethod
     def _from(query: zenoh.Query) -> int:
@@ -42,14 +58,16 @@ class TopologyManager:
 
     def _on_plan(self, query: zenoh.Query) -> None:
         with query:
-            tail = str(query.key_expr).rsplit("/", 1)[1]
-            rid = int(tail) if tail.isdigit() else None
+            rid = self.keys.plan_robot_id(str(query.key_expr))
             k = self._from(query)
             if rid not in self.scn.index_of or k < 0:
                 query.reply_err(f"no plan for {query.selector} (robot ids: {', '.join(map(str, self.scn.robot_ids[:20]))})")
                 return
             with self.lock:
+                before = self.planner.issued_until
                 epochs = self.planner.plan(rid, k)
+                if self.planner.issued_until != before:
+                    self._publish_state()
             query.reply(self.keys.topology_plan(rid), msg.encode_plan(rid, epochs))
 
     def _on_graph(self, query: zenoh.Query) -> None:
@@ -69,6 +87,7 @@ class TopologyManager:
                 with self.lock:
                     start, name = self.planner.set_live(graph=body.get("graph"), edges=body.get("edges"))
                     edges = [list(e) for e in self.planner.graphs[name].edges]
+                    self._publish_state()
             except (msg.MessageError, ScenarioError) as exc:
                 query.reply_err(str(exc))
                 return
@@ -76,26 +95,26 @@ class TopologyManager:
             query.reply(self.keys.topology_set, msg.encode_ack(graph=name, from_step=start,
                                                                 from_time=start * self.scn.dt))
 
+    def run(self, start: Start) -> None:
+        """Serve (from the callbacks) until the done signal or the launcher is gone."""
+        p = self.presence
+        while not p.done() and not p.launcher_gone():
+            with p.cond:
+                p.cond.wait(STATE_REPUBLISH_S)
+            with self.lock:
+                self._publish_state()
 
-def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = 1000) -> None:
-    from swarm.transport import open_client
 
-    keys = Keys(namespace)
-    with open_client(endpoint) as session:
-        presence = Presence(session, keys)
-        manager = TopologyManager(session, keys, scenario_text, horizon_steps)
-        token = session.liveliness().declare_token(keys.alive("topology"))
-        try:
-            presence.wait_for(lambda alive: keys.alive("done") in alive or presence.launcher_gone(), 1e9,
-                              "the end of the run")
-        finally:
-            token.undeclare()
-            del manager
+def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = 1000,
+                 step_timeout_s: float) -> None:
+    run_role(lambda ctx: TopologyManager(ctx, horizon_steps), endpoint=endpoint, namespace=namespace,
+             role="topology", scenario_text=scenario_text, step_timeout_s=step_timeout_s)
 
 
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,
                  timeout_s: float = 5.0) -> dict:
     """Ask a running topology manager for a live change. Returns its ack; raises ValueError with its refusal."""
+    from swarm.keys import Keys
     from swarm.transport import open_client
 
     keys = Keys(namespace)
@@ -104,9 +123,9 @@ def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: lis
     except zenoh.ZError:
         raise RunAborted(f"--connect: no zenoh router answers at {endpoint}") from None
     with session:
-        replies = list(session.get(keys.topology_set, payload=msg.encode_topology_set(graph=graph, edges=edges),
+        answers = list(session.get(keys.topology_set, payload=msg.encode_topology_set(graph=graph, edges=edges),
                                    timeout=timeout_s))
-    for reply in replies:
+    for reply in answers:
         if reply.ok is not None:
             return msg.decode_ack(reply.ok.payload.to_bytes())
         if reply.err is not None:

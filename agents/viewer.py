@@ -20,9 +20,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 import zenoh
 
+from agents.process import Context, Role, run_role
 from swarm import messages as msg
-from swarm.metrics import wrap_angle
-from swarm.scenario import Scenario
+from swarm.metrics import error_series, wrap_angle
+from swarm.scenario import Scenario, reference_warnings
 
 APP_ID = "swarm"
 SERVE_GRPC_PORT, SERVE_WEB_PORT = 9876, 9090  # --viewer serve (rerun's defaults)
@@ -125,10 +126,10 @@ class SwarmLogger:
             dtheta = wrap_angle(poses[:, 2] - ref[2])
             for j, rid in enumerate(self.ids):
                 rec.log(f"plots/heading/r{rid}", rr.Scalars(dtheta[j]))
-            rel = xy - self.offsets - centroid
-            rec.log("plots/errors/centroid", rr.Scalars(float(np.hypot(*(centroid - ref[:2])))))
-            rec.log("plots/errors/heading", rr.Scalars(float(np.abs(dtheta).max())))
-            rec.log("plots/errors/formation", rr.Scalars(float(np.hypot(rel[:, 0], rel[:, 1]).max())))
+            err = error_series(poses[None, :, 0], poses[None, :, 1], poses[None, :, 2], ref[None, :3],
+                               self.offsets[:, 0], self.offsets[:, 1])
+            for name in ("centroid", "heading", "formation"):
+                rec.log(f"plots/errors/{name}", rr.Scalars(float(err[name][0])))
         self.frames += 1
 
 
@@ -190,6 +191,7 @@ class LiveViewer:
             session.declare_subscriber(keys.all_samples, self._on_sample),
             session.declare_subscriber(keys.reference_state, self._on_reference),
             session.declare_subscriber(keys.topology_event, self._on_event),
+            session.declare_subscriber(keys.supervisor_event, self._on_restart),
             session.liveliness().declare_subscriber(keys.alive_robots, self._on_alive, history=True),
         ]
 
@@ -198,6 +200,8 @@ class LiveViewer:
             s = msg.decode_sample(sample.payload.to_bytes())
         except msg.MessageError:
             return
+        if s.step % self.scn.record_every and s.step != self.scn.steps:
+            return  # a checkpoint between record steps: not a frame
         with self.lock:
             if s.step > self.logged_until:
                 self.samples.setdefault(s.step, {})[s.robot_id] = s.pose
@@ -220,11 +224,22 @@ class LiveViewer:
         with self.lock:
             self.events.append((int(body["from"]), "live change", str(body["graph"])))
 
+    def _on_restart(self, sample: zenoh.Sample) -> None:
+        try:
+            r = msg.decode_restart(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        text = f"restart: {r.process} {r.cause} at step {r.at_step} (pid {r.pid} -> {r.new_pid})"
+        with self.lock:
+            self.events.append((max(self.logged_until, 0), "restart", text))
+
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        rid = str(sample.key_expr).rsplit("/", 1)[1]
+        role = self.keys.alive_role(str(sample.key_expr))
+        if role is None or role[0] != "robot":
+            return
         joined = sample.kind == zenoh.SampleKind.PUT
         with self.lock:
-            self.events.append((max(self.logged_until, 0), "robot", f"robot {rid} {'joined' if joined else 'left'}"))
+            self.events.append((max(self.logged_until, 0), "robot", f"robot {role[1]} {'joined' if joined else 'left'}"))
 
     def _graph_epochs(self, from_step: int) -> list:
         for reply in self.session.get(f"{self.keys.topology_graph}?from={from_step}", timeout=2.0):
@@ -255,7 +270,8 @@ class LiveViewer:
             self.logged_until = newest
             events, self.events = self.events, []
         for step, kind, text in events:
-            self.logger.event(step, text if kind != "live change" else f"topology: live change to {text!r}")
+            self.logger.event(step, text if kind != "live change" else f"topology: live change to {text!r}",
+                              level="WARN" if kind == "restart" else "INFO")
         index = self.scn.index_of
         for k, by_robot, q0 in frames:
             while k >= self.graph_until:
@@ -277,34 +293,34 @@ class LiveViewer:
         return len(frames)
 
 
-def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, join_timeout_s: float = 60.0) -> int:
-    from agents.common import Presence, fetch_scenario
-    from swarm.keys import Keys
-    from swarm.transport import open_client
+class ViewerProcess(Role):
+    """The observer process: logs what it sees until the done signal (nothing waits for it, it is not restarted)."""
 
-    keys = Keys(namespace)
-    with open_client(endpoint) as session:
-        presence = Presence(session, keys)
-        scn = fetch_scenario(session, keys, presence, join_timeout_s)
-        rec, where = open_recording(sink, target, scn.name)
+    def __init__(self, ctx: Context, sink: str, target: str | None):
+        self.name, self.token_key = "viewer", ctx.keys.alive("viewer")
+        self.presence = ctx.presence
+        self.rec, where = open_recording(sink, target, ctx.scn.name)
         if where:
             print(where, file=sys.stderr, flush=True)
-        logger = SwarmLogger(rec, scn)
-        from swarm.scenario import reference_warnings
+        self.logger = SwarmLogger(self.rec, ctx.scn)
+        for w in reference_warnings(ctx.scn):
+            self.logger.event(0, w, level="WARN")
+        self.live = LiveViewer(ctx.session, ctx.keys, ctx.scn, self.logger)
 
-        for w in reference_warnings(scn):
-            logger.event(0, w, level="WARN")
-        live = LiveViewer(session, keys, scn, logger)
-        token = session.liveliness().declare_token(keys.alive("viewer"))  # subscribed: the launcher may start
-        try:
-            while not (presence.launcher_gone() or keys.alive("done") in presence.alive):
-                if not live.pump():
-                    time.sleep(0.02)  # ok-sleep: the viewer polls its own buffer; nobody waits for it
-            while live.pump():
-                pass
-        finally:
-            logger.event(max(live.logged_until, 0), f"viewer: logged {logger.frames} samples, skipped {live.skipped}")
-            rec.flush()
-            rec.disconnect()
-            token.undeclare()
-    return 0
+    def run(self, start) -> None:
+        p, live = self.presence, self.live
+        while not (p.launcher_gone() or p.done()):
+            if not live.pump():
+                time.sleep(0.02)  # ok-sleep: the viewer polls its own buffer; nobody waits for it
+        while live.pump():
+            pass
+
+    def close(self) -> None:
+        self.logger.event(max(self.live.logged_until, 0),
+                          f"viewer: logged {self.logger.frames} samples, skipped {self.live.skipped}")
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None) -> None:
+    run_role(lambda ctx: ViewerProcess(ctx, sink, target), endpoint=endpoint, namespace=namespace, role="viewer")

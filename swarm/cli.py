@@ -14,7 +14,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from agents.process_cli import DEFAULT_RECEIVE_WINDOW
+from agents.defaults import MAX_RESTARTS, RECEIVE_WINDOW, STEP_TIMEOUT_S
 from swarm.scenario import (
     Scenario,
     ScenarioError,
@@ -112,6 +112,10 @@ def summary_table(metrics: dict) -> str:
         final = m["final"][f"{key}_error"]
         settle = f"{_fmt_time(m['settling_time'][key])} ({SETTLING_THRESHOLDS[key]:g} {unit})"
         rows.append(f"  {key:<10}{final:>10.4g} {unit:<3}{settle:>22}")
+    for r in m.get("restarts", []):
+        resumed = "not resumed" if r["resumed_after_s"] is None else f"resumed after {r['resumed_after_s']:.2f} s"
+        rows.append(f"  restart: {r['process']} (pid {r['pid']} -> {r['new_pid']}) {r['cause']} at step "
+                    f"{r['at_step']}, detected after {r['detected_after_s']:.2f} s, {resumed}")
     return "\n".join(rows)
 
 
@@ -304,6 +308,11 @@ class Mode(str, Enum):
     realtime = "realtime"
 
 
+class OnFailure(str, Enum):
+    restart = "restart"
+    fail = "fail"
+
+
 ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
                                        "realtime: each robot at the wall-clock rate 1/dt.", case_sensitive=False)]
 ConnectOpt = Annotated[str, typer.Option("--connect", help="Zenoh router endpoint, e.g. tcp/192.168.1.10:7447.")]
@@ -345,18 +354,37 @@ def run(
                                                   "`swarm agent` processes started elsewhere (needs --connect).")] = False,
     namespace: Annotated[Optional[str], typer.Option("--namespace", help="Key namespace (default: a fresh "
                                                      "random one).")] = None,
-    step_timeout: StepTimeoutOpt = 10.0,
+    step_timeout: StepTimeoutOpt = STEP_TIMEOUT_S,
     receive_window: Annotated[float, typer.Option("--receive-window", min=0.0, max=1.0, help="realtime: how long "
                                                   "after its tick (in steps) a step waits for its neighbours' "
-                                                  "messages before using the latest it has.")] = DEFAULT_RECEIVE_WINDOW,
+                                                  "messages before using the latest it has.")] = RECEIVE_WINDOW,
     viewer: ViewerOpt = None,
+    on_failure: Annotated[OnFailure, typer.Option("--on-failure", help="restart: a robot, the reference or the "
+                                                  "topology manager that dies or hangs is started again and "
+                                                  "resumes where the run stands; fail: the run ends with an error "
+                                                  "naming it.", case_sensitive=False)] = OnFailure.restart,
+    max_restarts: Annotated[int, typer.Option("--max-restarts", min=0, help="Restarts allowed per process; one "
+                                              "more failure ends the run.")] = MAX_RESTARTS,
+    fault: Annotated[Optional[list[str]], typer.Option("--fault", help="Inject a fault, ACTION:PROCESS@T "
+                                                       "(repeatable): kill, stop or term robot-N, reference or "
+                                                       "topology when the swarm reaches T simulated seconds.",
+                                                       show_default=False)] = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
-    from agents.common import install_signal_handlers
     from agents.launcher import Launcher, LaunchError
+    from agents.process import install_signal_handlers
+    from agents.supervisor import parse_fault
     from swarm.metrics import run_metrics
 
     scn = load_checked(scenario, duration)
+    faults = []
+    for text in fault or []:
+        try:
+            faults.append(parse_fault(text, scn.robot_ids, scn.duration))
+        except ValueError as exc:
+            raise fail(str(exc)) from None
+    if external_agents and any(f.process.startswith("robot ") for f in faults):
+        raise fail("--fault: robots started elsewhere (--external-agents) cannot be faulted from here")
     if connect is not None:
         _endpoint(connect, "--connect")
     if external_agents and connect is None:
@@ -370,6 +398,7 @@ def run(
     progress = Progress(scn.steps, f"running ({mode.value})")
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
                         step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
+                        on_failure=on_failure.value, max_restarts=max_restarts, faults=faults,
                         progress=progress, status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
@@ -458,7 +487,7 @@ def topology_set(
                                                  "comma-separated.")] = None,
 ) -> None:
     """Change the communication graph of a running swarm (refused if it would be disconnected)."""
-    from agents.common import RunAborted
+    from agents.process import RunAborted
     from agents.topology import set_topology
 
     if (graph is None) == (edges is None):
@@ -482,7 +511,7 @@ def router(
     """A zenoh router for multi-host swarms (robots and launcher connect to it with --connect)."""
     import threading
 
-    from agents.common import install_signal_handlers
+    from agents.process import install_signal_handlers
     from swarm.transport import open_router
 
     endpoints = [_endpoint(e, "--listen") for e in listen]
@@ -494,16 +523,12 @@ def router(
             typer.echo(f"zenoh router listening on {', '.join(endpoints)}", err=True)
             threading.Event().wait()
     except zenoh.ZError as exc:
-        raise fail(f"--listen: {exc}", EXIT_FAILED) from None
+        from agents.process import zenoh_error_line
+
+        raise fail(f"--listen: {zenoh_error_line(exc)}", EXIT_FAILED) from None
     except KeyboardInterrupt:
         pass
 
 
-def main() -> None:
-    from swarm.entry import main as entry_main
-
-    entry_main()
-
-
 if __name__ == "__main__":
-    main()
+    app(prog_name="swarm")

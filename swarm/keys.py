@@ -1,15 +1,22 @@
-"""Every zenoh key expression of a swarm, built in one place. A run lives under `swarm/<namespace>/`.
+"""Every zenoh key expression of a swarm, built and parsed in this one place. A run lives under `swarm/<namespace>/`.
 
-    swarm/<ns>/robot/<id>/state      each step: what the neighbours need (see swarm.messages.RobotState)
-    swarm/<ns>/robot/<id>/sample     every record_interval: the pose, for the launcher and observers
-    swarm/<ns>/robot/<id>/report     once, at the end: timing and memory figures
-    swarm/<ns>/reference/state       each step: q0, v0, omega0 (system 0)
-    swarm/<ns>/topology/plan/<id>    queryable: a robot's neighbour sets, epoch by epoch (?from=<step>)
-    swarm/<ns>/topology/graph        queryable: the graph epochs as edge lists (?from=<step>), for observers
-    swarm/<ns>/topology/set          queryable: a live topology change (payload: swarm.messages.TopologySet)
-    swarm/<ns>/topology/event        a publication per accepted live change
-    swarm/<ns>/scenario              queryable: the resolved scenario TOML, for agents started without a file
-    swarm/<ns>/alive/<role>[/<id>]   liveliness tokens: robot/<id>, reference, topology, launcher, start, done
+    swarm/<ns>/robot/<id>/state         each step: what the neighbours need (see swarm.messages.RobotState);
+                                        queryable: messages again (?from=<step>;to=<step>)
+    swarm/<ns>/robot/<id>/sample        at checkpoint steps: pose and complete state, for the launcher and
+                                        observers; queryable: samples again (?from=;to=)
+    swarm/<ns>/robot/<id>/report        once, at the end: timing and memory figures
+    swarm/<ns>/robot/<id>/heard/<j>     queryable: the newest message robot <id> holds from robot <j>
+    swarm/<ns>/reference/state          batches of steps: q0, v0, omega0 (system 0); queryable (?from=;to=)
+    swarm/<ns>/topology/plan/<id>       queryable: a robot's neighbour sets, epoch by epoch (?from=<step>)
+    swarm/<ns>/topology/graph           queryable: the graph epochs as edge lists (?from=<step>), for observers
+    swarm/<ns>/topology/set             queryable: a live topology change (payload: swarm.messages.TopologySet)
+    swarm/<ns>/topology/event           a publication per accepted live change
+    swarm/<ns>/topology/state           the planner's state, kept by the launcher for a restarted manager
+    swarm/<ns>/scenario                 queryable: the resolved scenario TOML, for agents started without a file
+    swarm/<ns>/supervisor/resume/<role>[/<id>]   queryable (the launcher): where a (re)started process resumes
+    swarm/<ns>/supervisor/event         the launcher's record of each failure and restart
+    swarm/<ns>/alive/<role>[/<id>]      liveliness tokens: robot/<id>, reference, topology, viewer,
+                                        launcher/<router|client>, start/<mode>/<wall time in µs>, done
 """
 
 from __future__ import annotations
@@ -17,6 +24,8 @@ from __future__ import annotations
 import re
 
 _NAMESPACE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+MODES = ("lockstep", "realtime")
+ROLES = ("robot", "reference", "topology")  # the supervised processes; robots carry an id
 
 
 def check_namespace(namespace: str) -> str:
@@ -30,6 +39,7 @@ class Keys:
         self.ns = check_namespace(namespace)
         self.root = f"swarm/{namespace}"
 
+    # ---- robots ---------------------------------------------------------------------------------------------
     def robot_state(self, robot_id: int) -> str:
         return f"{self.root}/robot/{robot_id}/state"
 
@@ -39,6 +49,13 @@ class Keys:
     def robot_report(self, robot_id: int) -> str:
         return f"{self.root}/robot/{robot_id}/report"
 
+    def heard_by(self, holder_id: int) -> str:
+        """What robot `holder_id` answers: the newest message it holds from any robot."""
+        return f"{self.root}/robot/{holder_id}/heard/*"
+
+    def heard_of(self, robot_id: int, holder_id: int | str = "*") -> str:
+        return f"{self.root}/robot/{holder_id}/heard/{robot_id}"
+
     @property
     def all_samples(self) -> str:
         return f"{self.root}/robot/*/sample"
@@ -47,6 +64,7 @@ class Keys:
     def all_reports(self) -> str:
         return f"{self.root}/robot/*/report"
 
+    # ---- reference and topology -------------------------------------------------------------------------------
     @property
     def reference_state(self) -> str:
         return f"{self.root}/reference/state"
@@ -71,11 +89,35 @@ class Keys:
         return f"{self.root}/topology/event"
 
     @property
+    def topology_state(self) -> str:
+        return f"{self.root}/topology/state"
+
+    @property
     def scenario(self) -> str:
         return f"{self.root}/scenario"
 
+    # ---- supervision ------------------------------------------------------------------------------------------
+    def resume(self, role: str, robot_id: int | None = None) -> str:
+        return f"{self.root}/supervisor/resume/{role}" + ("" if robot_id is None else f"/{robot_id}")
+
+    @property
+    def all_resume(self) -> str:
+        return f"{self.root}/supervisor/resume/**"
+
+    @property
+    def supervisor_event(self) -> str:
+        return f"{self.root}/supervisor/event"
+
+    # ---- liveliness -------------------------------------------------------------------------------------------
     def alive(self, role: str, robot_id: int | None = None) -> str:
         return f"{self.root}/alive/{role}" + ("" if robot_id is None else f"/{robot_id}")
+
+    def launcher_token(self, embedded_router: bool) -> str:
+        """The launcher's token says whether its process is the router (then losing the router is losing it)."""
+        return self.alive("launcher") + ("/router" if embedded_router else "/client")
+
+    def start_token(self, mode: str, wall_s: float) -> str:
+        return f"{self.alive('start')}/{mode}/{int(wall_s * 1e6)}"
 
     @property
     def alive_robots(self) -> str:
@@ -85,6 +127,52 @@ class Keys:
     def alive_all(self) -> str:
         return f"{self.root}/alive/**"
 
+    # ---- parsing ----------------------------------------------------------------------------------------------
+    def _tail(self, key: str, section: str) -> list[str] | None:
+        prefix = f"{self.root}/{section}/"
+        return key[len(prefix):].split("/") if key.startswith(prefix) else None
+
+    def alive_role(self, key: str) -> tuple[str, int | None] | None:
+        """`.../alive/robot/3` -> ("robot", 3); `.../alive/reference` -> ("reference", None); else None."""
+        parts = self._tail(key, "alive")
+        if not parts:
+            return None
+        if parts[0] == "robot":
+            return ("robot", int(parts[1])) if len(parts) == 2 and parts[1].isdigit() else None
+        return (parts[0], None) if len(parts) == 1 else None
+
+    def parse_start(self, key: str) -> tuple[str, float] | None:
+        """A start token -> (mode, wall time [s]), or None."""
+        parts = self._tail(key, "alive")
+        if parts and len(parts) == 3 and parts[0] == "start" and parts[1] in MODES and parts[2].isdigit():
+            return parts[1], int(parts[2]) / 1e6
+        return None
+
+    def parse_launcher(self, key: str) -> bool | None:
+        """A launcher token -> True if the launcher is the router, False if a client of one; else None."""
+        parts = self._tail(key, "alive")
+        if parts and len(parts) == 2 and parts[0] == "launcher" and parts[1] in ("router", "client"):
+            return parts[1] == "router"
+        return None
+
+    def parse_resume(self, key: str) -> tuple[str, int | None] | None:
+        """`.../supervisor/resume/robot/3` -> ("robot", 3); `.../resume/topology` -> ("topology", None)."""
+        parts = self._tail(key, "supervisor/resume")
+        if not parts or parts[0] not in ROLES:
+            return None
+        if parts[0] == "robot":
+            return ("robot", int(parts[1])) if len(parts) == 2 and parts[1].isdigit() else None
+        return (parts[0], None) if len(parts) == 1 else None
+
+    def plan_robot_id(self, key: str) -> int | None:
+        parts = self._tail(key, "topology/plan")
+        return int(parts[0]) if parts and len(parts) == 1 and parts[0].isdigit() else None
+
+    def heard_robot_id(self, key: str) -> int | None:
+        """The robot asked about in a `robot/<holder>/heard/<id>` query, or None."""
+        parts = self._tail(key, "robot")
+        return int(parts[2]) if parts and len(parts) == 3 and parts[1] == "heard" and parts[2].isdigit() else None
+
 
 def robot_id_of(key: str) -> int | None:
     """The robot id in a `.../robot/<id>/...` key, or None."""
@@ -93,3 +181,17 @@ def robot_id_of(key: str) -> int | None:
         return int(parts[parts.index("robot") + 1])
     except (ValueError, IndexError):
         return None
+
+
+def step_range(parameters, default_span: int = 1) -> tuple[int, int] | None:
+    """`?from=<a>;to=<b>` (b exclusive; `to` defaults to a + default_span) of a query, or None if malformed."""
+    try:
+        lo = int(parameters.get("from"))
+        hi = int(parameters.get("to")) if parameters.get("to") is not None else lo + default_span
+    except (TypeError, ValueError):
+        return None
+    return (lo, hi) if 0 <= lo < hi else None
+
+
+def range_selector(key: str, lo: int, hi: int) -> str:
+    return f"{key}?from={lo};to={hi}"

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import msgpack
 
+from swarm.planner import Epoch
+
 VERSION = 1
 
 
@@ -43,6 +45,13 @@ def _int(obj: dict, key: str) -> int:
     return v
 
 
+def _float(obj: dict, key: str) -> float:
+    v = obj.get(key)
+    if not isinstance(v, float) or not math.isfinite(v):
+        raise MessageError(f"{key}: expected a finite float, got {v!r}")
+    return v
+
+
 def _floats(obj: dict, key: str, n: int) -> list[float]:
     v = obj.get(key)
     if not isinstance(v, list) or len(v) != n:
@@ -59,16 +68,23 @@ def _floats(obj: dict, key: str, n: int) -> list[float]:
 @dataclass(frozen=True, slots=True)
 class RobotState:
     """Robot `robot_id` at step `step`: what a neighbour needs (zeta1, zhat1, zhat2, and uhat1 of the step before,
-    in swarm.law's N_EXCHANGED order), and the pose (x [m], y [m], theta [rad]) for observers."""
+    in swarm.law's N_EXCHANGED order), the pose (x [m], y [m], theta [rad]) for observers, and zhat3, so that
+    the message holds the robot's complete state (a restarted robot can take it back from a neighbour)."""
 
     robot_id: int
     step: int
     exchanged: list[float]
     pose: list[float]
+    zhat3: float
+
+    def full_state(self) -> list[float]:
+        """The state in swarm.law's row order: the exchanged rows, zhat3, then x, y, theta."""
+        return [*self.exchanged, self.zhat3, *self.pose]
 
 
-def encode_state(robot_id: int, step: int, exchanged, pose) -> bytes:
-    return _pack({"v": VERSION, "t": "state", "id": robot_id, "k": step, "x": list(exchanged), "p": list(pose)})
+def encode_state(robot_id: int, step: int, exchanged, pose, zhat3: float) -> bytes:
+    return _pack({"v": VERSION, "t": "state", "id": robot_id, "k": step, "x": list(exchanged), "p": list(pose),
+                  "z": float(zhat3)})
 
 
 def decode_state(payload: bytes) -> RobotState:
@@ -76,7 +92,7 @@ def decode_state(payload: bytes) -> RobotState:
     step = _int(o, "k")
     if step < 0:
         raise MessageError(f"k: expected a step >= 0, got {step}")
-    return RobotState(_int(o, "id"), step, _floats(o, "x", 4), _floats(o, "p", 3))
+    return RobotState(_int(o, "id"), step, _floats(o, "x", 4), _floats(o, "p", 3), _float(o, "z"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,19 +130,34 @@ def decode_reference(payload: bytes) -> list[ReferenceState]:
 
 @dataclass(frozen=True, slots=True)
 class Sample:
+    """Robot `robot_id` at a checkpoint step (every record step, and at least every CHECKPOINT_MAX_STEPS): its
+    pose and command for the trajectory, and the rest of its state, so that the launcher holds a checkpoint from
+    which a restarted robot resumes exactly. `incarnation` counts the robot's restarts (the launcher ignores what
+    an earlier, dead incarnation still had in flight)."""
+
     robot_id: int
     step: int
     pose: list[float]  # x [m], y [m], theta [rad]
     command: list[float]  # v [m/s], omega [rad/s] applied over the step that starts here
+    rest: list[float]  # zeta1, zhat1, zhat2, uhat1 of the step before, zhat3: swarm.law rows 0-4
+    incarnation: int = 0
+
+    def full_state(self) -> list[float]:
+        """The state in swarm.law's row order (rows 0-4, then x, y, theta)."""
+        return [*self.rest, *self.pose]
 
 
-def encode_sample(robot_id: int, step: int, pose, command) -> bytes:
-    return _pack({"v": VERSION, "t": "sample", "id": robot_id, "k": step, "p": list(pose), "u": list(command)})
+def encode_sample(robot_id: int, step: int, pose, command, rest, incarnation: int = 0) -> bytes:
+    return _pack({"v": VERSION, "t": "sample", "id": robot_id, "k": step, "p": list(pose), "u": list(command),
+                  "s": list(rest), "n": incarnation})
 
 
 def decode_sample(payload: bytes) -> Sample:
     o = _unpack(payload, "sample")
-    return Sample(_int(o, "id"), _int(o, "k"), _floats(o, "p", 3), _floats(o, "u", 2))
+    step, n = _int(o, "k"), _int(o, "n")
+    if step < 0 or n < 0:
+        raise MessageError(f"k, n: expected a step and an incarnation >= 0, got {step}, {n}")
+    return Sample(_int(o, "id"), step, _floats(o, "p", 3), _floats(o, "u", 2), _floats(o, "s", 5), n)
 
 
 @dataclass(frozen=True)
@@ -134,7 +165,9 @@ class Report:
     """A robot's figures at the end of a run."""
 
     robot_id: int
-    steps: int
+    steps: int  # steps this incarnation ran
+    first_step: int  # the step it started (or resumed) from
+    incarnation: int  # 0 for a robot that was never restarted
     late_steps: int  # realtime: steps whose work ended after their wall-clock deadline
     age_bin_s: float  # width of the age histogram's bins
     age_hist: list[int]  # realtime: how old the neighbour data used was (simulated time), counts per bin
@@ -160,16 +193,6 @@ def decode_report(payload: bytes) -> Report:
 
 
 # ---- topology ---------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Epoch:
-    """From `start` (inclusive) to `end` (exclusive) steps, the neighbours (id, b_ji) of one robot, in the order
-    the law sums them."""
-
-    start: int
-    end: int
-    neighbours: tuple[tuple[int, float], ...]
 
 
 def encode_plan(robot_id: int, epochs: list[Epoch]) -> bytes:
@@ -239,3 +262,83 @@ def decode_topology_event(payload: bytes) -> dict:
     if not isinstance(o.get("from"), int) or not isinstance(o.get("graph"), str):
         raise MessageError("event: expected 'from' (a step) and 'graph' (a name)")
     return o
+
+
+# ---- supervision ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Resume:
+    """The launcher's answer to a process that (re)joins a run: where it stands.
+
+    A robot of a run that has not started begins at step 0 from its initial state. Once the run is under way, a
+    robot resumes from `step` with its complete `state` there (lockstep: the newest step at which every robot has
+    a checkpoint, so that its neighbours still hold every message it must re-read; realtime: its own newest
+    checkpoint), and re-runs the steps up to `swarm_step`, the furthest any robot had reported. The reference
+    resumes publishing from `step`; the topology manager takes over `planner` (swarm.planner.TopologyPlanner.state).
+    """
+
+    started: bool
+    incarnation: int = 0
+    step: int = 0
+    state: list[float] | None = None
+    swarm_step: int = 0
+    planner: dict | None = None
+
+
+def encode_resume(r: Resume) -> bytes:
+    return _pack({"v": VERSION, "t": "resume", "started": r.started, "n": r.incarnation, "k": r.step,
+                  "s": r.state, "swarm": r.swarm_step, "planner": r.planner})
+
+
+def decode_resume(payload: bytes) -> Resume:
+    o = _unpack(payload, "resume")
+    state = o.get("s")
+    if state is not None:
+        state = _floats(o, "s", 8)
+    planner = o.get("planner")
+    if planner is not None:
+        planner = decode_planner_state(planner)
+    return Resume(started=bool(o.get("started")), incarnation=_int(o, "n"), step=_int(o, "k"), state=state,
+                  swarm_step=_int(o, "swarm"), planner=planner)
+
+
+def encode_planner_state(state: dict) -> bytes:
+    return _pack({"v": VERSION, "t": "planner", **state})
+
+
+def decode_planner_state(obj) -> dict:
+    """A planner state, from a payload or from the map inside a resume message."""
+    o = _unpack(obj, "planner") if isinstance(obj, (bytes, bytearray)) else obj
+    if not isinstance(o, dict) or not isinstance(o.get("issued_until"), int) or not isinstance(o.get("overrides"), list):
+        raise MessageError("planner: expected issued_until (a step) and overrides (a list)")
+    for entry in o["overrides"]:
+        if not (isinstance(entry, list) and len(entry) == 3 and isinstance(entry[0], int) and isinstance(entry[1], str)
+                and isinstance(entry[2], list)):
+            raise MessageError(f"planner.overrides: expected [start, graph name, edges], got {entry!r}")
+    return {"issued_until": o["issued_until"], "overrides": o["overrides"]}
+
+
+@dataclass(frozen=True)
+class Restart:
+    """One failure of a supervised process and what the launcher did about it (metrics.json's `restarts`)."""
+
+    process: str  # "robot 3", "reference", "topology"
+    pid: int
+    new_pid: int | None  # None when it was not restarted (the run ended with an error)
+    cause: str  # "killed by signal 9", "exited with 1", "hung"
+    at_step: int  # how far the process (a robot: its last checkpoint) or the swarm had got
+    detected_after_s: float  # from the failure (the injected fault, or the first symptom) to its detection
+    resumed_after_s: float | None  # from the detection to the process working again (None: not yet)
+
+
+def encode_restart(r: Restart) -> bytes:
+    return _pack({"v": VERSION, "t": "restart", **{k: getattr(r, k) for k in Restart.__dataclass_fields__}})
+
+
+def decode_restart(payload: bytes) -> Restart:
+    o = _unpack(payload, "restart")
+    try:
+        return Restart(**{k: o[k] for k in Restart.__dataclass_fields__})
+    except KeyError as exc:
+        raise MessageError(f"restart: missing {exc}") from None

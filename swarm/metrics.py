@@ -15,17 +15,22 @@ def wrap_angle(a):
     return a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
 
 
-def errors(scn: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
-    """centroid_error (6)-(7), heading_error (5) and formation_error (4) at every sample."""
-    px, py = scn.offsets
-    cx, cy = traj.x.mean(axis=1), traj.y.mean(axis=1)
-    centroid = np.hypot(cx - traj.ref[:, 0], cy - traj.ref[:, 1])
-    heading = np.abs(wrap_angle(traj.theta - traj.ref[:, 2:3])).max(axis=1)
-    # mean_i (x_i - p_ix) = mean_i x_i since the offsets are centred
-    ex = traj.x - px - cx[:, None]
-    ey = traj.y - py - cy[:, None]
-    formation = np.hypot(ex, ey).max(axis=1)
+def error_series(x, y, theta, ref, px, py) -> dict[str, np.ndarray]:
+    """The errors of (4)-(7) at every sample: x, y, theta (n, m) [m, m, rad], ref (n, 3) = x0, y0, theta0, and the
+    pattern offsets px, py (m,), centred. Also what the viewer logs frame by frame (n = 1)."""
+    x, y, theta, ref = (np.asarray(a, dtype=np.float64) for a in (x, y, theta, ref))
+    cx, cy = x.mean(axis=1), y.mean(axis=1)
+    centroid = np.hypot(cx - ref[:, 0], cy - ref[:, 1])  # (6)-(7)
+    heading = np.abs(wrap_angle(theta - ref[:, 2:3])).max(axis=1)  # (5)
+    # (4): mean_i (x_i - p_ix) = mean_i x_i since the offsets are centred
+    formation = np.hypot(x - px - cx[:, None], y - py - cy[:, None]).max(axis=1)
     return {"centroid": centroid, "heading": heading, "formation": formation}
+
+
+def errors(scn: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
+    """centroid_error (6)-(7), heading_error (5) and formation_error (4) at every sample of a run."""
+    px, py = scn.offsets
+    return error_series(traj.x, traj.y, traj.theta, traj.ref, px, py)
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:

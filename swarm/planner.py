@@ -7,9 +7,20 @@ been told about yet, so every robot switches at the same step and the graph stay
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from swarm.law import Neighbourhood
-from swarm.messages import Epoch
 from swarm.scenario import Graph, Scenario, ScenarioError, check_connected, parse_edges
+
+
+@dataclass(frozen=True)
+class Epoch:
+    """From `start` (inclusive) to `end` (exclusive) steps, the neighbours (id, b_ji) of one robot, in the order
+    the law sums them."""
+
+    start: int
+    end: int
+    neighbours: tuple[tuple[int, float], ...]
 
 
 class TopologyPlanner:
@@ -94,3 +105,22 @@ class TopologyPlanner:
         start = max(self.issued_until, self.overrides[-1][0] + 1 if self.overrides else 0)
         self.overrides.append((start, g.name))
         return start, g.name
+
+    def state(self) -> dict:
+        """What a restarted manager needs to hand out exactly the same plans: how far plans were handed out, and
+        the live changes with their edges (plain data, for the wire)."""
+        return {"issued_until": self.issued_until,
+                "overrides": [[start, name, [list(e) for e in self.graphs[name].edges]]
+                              for start, name in self.overrides]}
+
+    def restore(self, state: dict) -> None:
+        """Take over a former manager's state (see `state`). Raises ScenarioError if it does not fit the scenario."""
+        ids = {rid: k for k, rid in enumerate(self.scn.robot_ids)}
+        overrides = []
+        for start, name, edges in state["overrides"]:
+            g = Graph(name=name, edges=parse_edges(edges, name, ids, self.scn.topology.weight))
+            check_connected(g, self.scn.robots, f"graph {name}")
+            self.graphs[name] = g
+            overrides.append((int(start), name))
+        self.overrides = overrides
+        self.issued_until = max(self.issued_until, int(state["issued_until"]))

@@ -22,7 +22,7 @@ from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from swarm.transport import LEASE_MS, free_loopback_endpoint, open_client
-from agents.launcher import SUPERVISE_POLL_S, TERMINATE_GRACE_S
+from agents.defaults import HANG_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
 
@@ -161,8 +161,8 @@ def test_interrupting_the_launcher_stops_every_process(tmp_path, to_group):
         p.kill_group()
 
 
-def test_a_killed_agent_fails_the_run_fast_with_its_name(tmp_path):
-    p, ns = _started("paper-fixed", "--out", tmp_path)
+def test_with_on_failure_fail_a_killed_agent_fails_the_run_fast_with_its_name(tmp_path):
+    p, ns = _started("paper-fixed", "--out", tmp_path, "--on-failure", "fail")
     try:
         (victim,) = [pid for pid in pids_with(ns) if "--robot-id 3 " in _cmdline(pid)]
         t0 = time.monotonic()
@@ -178,17 +178,19 @@ def test_a_killed_agent_fails_the_run_fast_with_its_name(tmp_path):
         p.kill_group()
 
 
-def test_a_hung_agent_ends_the_run_within_the_timeout_naming_it(tmp_path):
-    """SIGSTOP: the process is alive but silent. Its neighbours give up after --step-timeout, or its liveliness
-    lease (1 s) runs out first; either way the run fails naming robot 3, and nothing hangs."""
-    p, ns = _started("paper-fixed", "--out", tmp_path, "--step-timeout", "2")
+def test_with_on_failure_fail_a_hung_agent_ends_the_run_naming_it(tmp_path):
+    """SIGSTOP: the process is alive but silent. Its liveliness lease (1 s) runs out and the launcher calls it
+    hung, or its neighbours give up after --step-timeout first; either way the run fails naming robot 3, and
+    nothing hangs."""
+    p, ns = _started("paper-fixed", "--out", tmp_path, "--step-timeout", "2", "--on-failure", "fail")
     try:
         (victim,) = [pid for pid in pids_with(ns) if "--robot-id 3 " in _cmdline(pid)]
         os.kill(victim, signal.SIGSTOP)
         t0 = time.monotonic()
         code, _, err = p.finish(timeout_s=60)
-        # noticed by its lease or by the neighbours' step timeout (2 s), whichever is first, then stopped as above
-        assert time.monotonic() - t0 < max(LEASE_MS / 1000, 2.0) + TERMINATE_GRACE_S + LOADED_MARGIN_S
+        # noticed by its lease (+ the hang grace) or by the neighbours' step timeout (2 s), whichever is first, then
+        # stopped as above
+        assert time.monotonic() - t0 < max(LEASE_MS / 1000 + HANG_GRACE_S, 2.0) + TERMINATE_GRACE_S + LOADED_MARGIN_S
         assert code == 1
         assert "robot 3" in err.splitlines()[-1], err
         wait_until(lambda: not pids_with(ns), 5.0, "every child to exit")
@@ -228,8 +230,8 @@ def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
             b"\x00\xffnot msgpack",
             msgpack.packb([1, 2, 3]),
             msgpack.packb({"v": 99, "t": "state", "id": 3, "k": 5, "x": [0.0] * 4, "p": [0.0] * 3}),
-            msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 5, "x": [0.0] * 3, "p": [0.0] * 3}),
-            msg.encode_state(4, 10, [0.0] * 4, [0.0] * 3),  # a valid message of robot 4 on robot 3's key
+            msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 5, "x": [0.0] * 3, "p": [0.0] * 3, "z": 0.0}),
+            msg.encode_state(4, 10, [0.0] * 4, [0.0] * 3, 0.0),  # a valid message of robot 4 on robot 3's key
         ]
         with open_client(router) as s:
             for payload in garbage * 4:

@@ -1,0 +1,270 @@
+"""The skeleton every swarm process runs, written once: open a session, join, fetch the scenario, ask the launcher
+where to resume, prepare, declare its presence, wait for the start, run, report, wait for the done signal.
+
+A process is a `Role` (robot, reference, topology manager, viewer) that fills in prepare, run and report; the
+waits between them are bounded here, by the named defaults of `agents.defaults`. A supervised process (robot,
+reference, topology manager) is written to be restarted: it always asks the launcher where the run stands
+(`Resume`), so a restart is the ordinary path, not a special one.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import zenoh
+
+from agents.defaults import (DONE_TIMEOUT_S, JOIN_TIMEOUT_S, LAUNCHER_GRACE_S, QUERY_TIMEOUT_S, START_TIMEOUT_S,
+                             STEP_TIMEOUT_S)
+from swarm import messages as msg
+from swarm.keys import ROLES, Keys
+from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
+
+
+class RunAborted(RuntimeError):
+    """The run ended under this process: the launcher went away, or a deadline passed (message says which)."""
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM behaves like Ctrl-C, so `with zenoh.open(...)` blocks unwind and sessions close (no exit hang)."""
+
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _raise)
+
+
+@dataclass(frozen=True)
+class Start:
+    wall_s: float  # when step 0 starts (realtime), wall-clock seconds since the epoch
+    mode: str  # "lockstep" or "realtime": the launcher's to choose
+
+
+class Presence:
+    """Liveliness tokens under `alive/` seen by this session (history included): the start and done signals, and
+    whether the launcher is still there.
+
+    A token can vanish without its process dying: when this session's router restarts, every token goes and
+    comes back once the session has reconnected. So the launcher counts as gone only when its token has been
+    absent for LAUNCHER_GRACE_S while this session has a router, or when the router itself has been unreachable
+    for `router_timeout_s` (LAUNCHER_GRACE_S if the launcher is the router)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, *, router_timeout_s: float = STEP_TIMEOUT_S):
+        self.session, self.keys = session, keys
+        self.router_timeout_s = router_timeout_s
+        self.alive: set[str] = set()
+        self.gone: set[str] = set()
+        self.cond = threading.Condition()
+        self.launcher_is_router: bool | None = None  # None until a launcher token was seen
+        self._router_lost_at: float | None = None
+        self._launcher_absent_at: float | None = None
+        self._sub = session.liveliness().declare_subscriber(keys.alive_all, self._on, history=True)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self.cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(key)
+                self.gone.discard(key)
+                kind = self.keys.parse_launcher(key)
+                if kind is not None:
+                    self.launcher_is_router = kind
+            else:
+                self.alive.discard(key)
+                self.gone.add(key)
+            self.cond.notify_all()
+
+    def wait_for(self, predicate, timeout_s: float | None, what: str, *, check_launcher: bool = False):
+        """Wait until predicate(alive set) is truthy; return its value. Raises RunAborted after timeout_s (None:
+        no deadline), or, with check_launcher, as soon as the launcher is gone."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            with self.cond:
+                value = predicate(self.alive)
+                if value:
+                    return value
+                self.cond.wait(0.25)
+            if check_launcher and self.launcher_gone():
+                raise RunAborted(f"the launcher went away while waiting for {what}")
+            if deadline is not None and time.monotonic() > deadline:
+                raise RunAborted(f"timed out after {timeout_s:g} s waiting for {what}")
+
+    def start(self, timeout_s: float) -> Start:
+        """Wait for the launcher's start token; at once if the run is already under way (a restart)."""
+
+        def found(alive):
+            for key in alive:
+                parsed = self.keys.parse_start(key)
+                if parsed is not None:
+                    return Start(wall_s=parsed[1], mode=parsed[0])
+            return None
+
+        return self.wait_for(found, timeout_s, "the launcher's start signal", check_launcher=True)
+
+    def done(self) -> bool:
+        with self.cond:
+            return self.keys.alive("done") in self.alive
+
+    def wait_done(self, timeout_s: float | None) -> None:
+        """Until the done signal, or the launcher is gone; at most timeout_s (None: while the launcher lives)."""
+        try:
+            self.wait_for(lambda alive: self.keys.alive("done") in alive, timeout_s, "the launcher's done signal",
+                          check_launcher=True)
+        except RunAborted:
+            if timeout_s is not None and not self.launcher_gone():
+                raise
+            # the launcher is gone: nobody will collect anything more, so this process is finished
+
+    def launcher_present(self) -> bool:
+        with self.cond:
+            return self.launcher_is_router is not None and any(
+                self.keys.parse_launcher(k) is not None for k in self.alive)
+
+    def launcher_gone(self) -> bool:
+        """The launcher is gone for good (see the class docstring): nobody will collect this run any more."""
+        now = time.monotonic()
+        if not self.session.info.routers_zid():
+            self._launcher_absent_at = None
+            if self._router_lost_at is None:
+                self._router_lost_at = now
+            limit = LAUNCHER_GRACE_S if self.launcher_is_router else self.router_timeout_s
+            return now - self._router_lost_at > limit
+        self._router_lost_at = None
+        if self.launcher_is_router is None or self.launcher_present():
+            self._launcher_absent_at = None
+            return False
+        if self._launcher_absent_at is None:
+            self._launcher_absent_at = now
+        return now - self._launcher_absent_at > LAUNCHER_GRACE_S
+
+    def router_unreachable_s(self) -> float:
+        """How long this session has had no router (0 while it has one); updated by launcher_gone()."""
+        return 0.0 if self._router_lost_at is None else time.monotonic() - self._router_lost_at
+
+
+def replies(session: zenoh.Session, selector: str, timeout_s: float = QUERY_TIMEOUT_S, payload=None) -> list[bytes]:
+    """The payloads of the successful replies to one get, every one of them (zenoh would otherwise keep only the
+    latest reply per key: a range of steps comes back as many replies on one key)."""
+    kwargs = {} if payload is None else {"payload": payload}
+    return [r.ok.payload.to_bytes()
+            for r in session.get(selector, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE, **kwargs)
+            if r.ok is not None]
+
+
+def fetch_scenario(session: zenoh.Session, keys: Keys, presence: Presence, timeout_s: float) -> Scenario:
+    """The resolved scenario, as served by the topology manager."""
+    presence.wait_for(lambda alive: keys.alive("topology") in alive, timeout_s, "the topology manager")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for payload in replies(session, keys.scenario):
+            return parse_scenario_text(payload.decode("utf-8"), source=keys.scenario)
+    raise RunAborted(f"the topology manager did not answer on {keys.scenario}")
+
+
+def ask_resume(session: zenoh.Session, keys: Keys, presence: Presence, role: str, robot_id: int | None,
+               timeout_s: float) -> msg.Resume:
+    """Where this process starts: asked of the launcher, which answers every process of its run (a fresh start
+    before the run begins, the step and state to resume from after)."""
+    presence.wait_for(lambda alive: presence.launcher_present(), timeout_s, "the launcher")
+    deadline = time.monotonic() + timeout_s
+    key = keys.resume(role, robot_id)
+    while time.monotonic() < deadline:
+        for payload in replies(session, key):
+            try:
+                return msg.decode_resume(payload)
+            except msg.MessageError as exc:
+                raise RunAborted(f"malformed answer on {key}: {exc}") from None
+    raise RunAborted(f"the launcher did not answer on {key} within {timeout_s:g} s")
+
+
+@dataclass
+class Context:
+    """What the skeleton hands to a role: the session, the run's keys and presence, the scenario, and where to
+    resume."""
+
+    session: zenoh.Session
+    keys: Keys
+    presence: Presence
+    scn: Scenario
+    resume: msg.Resume
+    step_timeout_s: float
+
+
+class Role:
+    """One kind of swarm process. `serves` roles (topology manager, reference) answer the others' queries until
+    the done signal; the others wait for it at most DONE_TIMEOUT_S after their report."""
+
+    name: str = "process"
+    token_key: str = ""
+    serves: bool = False
+
+    def prepare(self) -> None:
+        """Everything needed before the presence token: declarations, plan, subscriptions."""
+
+    def run(self, start: Start) -> None:
+        """The run itself."""
+
+    def report(self) -> None:
+        """What it tells the launcher at the end."""
+
+    def close(self) -> None:
+        """Last words, however the process ends (the viewer finishes its recording)."""
+
+
+def run_role(make_role: Callable[[Context], Role], *, endpoint: str, namespace: str, role: str,
+             robot_id: int | None = None, scenario_text: str | None = None,
+             step_timeout_s: float = STEP_TIMEOUT_S) -> None:
+    """The skeleton. `role` is the supervised role this process plays ("robot", "reference", "topology") or
+    another name (the viewer, which is not supervised and does not resume). The topology manager passes the
+    scenario it serves; every other process fetches it."""
+    from swarm.transport import open_client
+
+    keys = Keys(namespace)
+    with open_client(endpoint) as session:
+        presence = Presence(session, keys, router_timeout_s=step_timeout_s)
+        scn = (parse_scenario_text(scenario_text) if scenario_text is not None
+               else fetch_scenario(session, keys, presence, JOIN_TIMEOUT_S))
+        resume = (ask_resume(session, keys, presence, role, robot_id, JOIN_TIMEOUT_S) if role in ROLES
+                  else msg.Resume(started=False))
+        proc = make_role(Context(session, keys, presence, scn, resume, step_timeout_s))
+        try:
+            proc.prepare()
+            token = session.liveliness().declare_token(proc.token_key)
+            try:
+                start = presence.start(START_TIMEOUT_S)
+                proc.run(start)
+                proc.report()
+                presence.wait_done(None if proc.serves else DONE_TIMEOUT_S)
+            finally:
+                token.undeclare()
+        finally:
+            proc.close()
+
+
+def run_process(name: str, fn, **kwargs) -> int:
+    """Run a swarm process's main function: exit code 0, 130 on Ctrl-C/SIGTERM, or 1 with one line
+    `error: <name>: <why>` when the run was aborted, zenoh failed or the scenario was refused."""
+    try:
+        fn(**kwargs)
+    except KeyboardInterrupt:
+        return 130
+    except (RunAborted, ScenarioError) as exc:
+        print(f"error: {name}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    except zenoh.ZError as exc:
+        print(f"error: {name}: {zenoh_error_line(exc)}", file=sys.stderr, flush=True)
+        return 1
+    return 0
+
+
+def zenoh_error_line(exc: Exception) -> str:
+    """zenoh's error text without the Rust source location it appends (`... at /root/.cargo/...rs:12.`)."""
+    text = str(exc).strip()
+    cut = text.find(" at /")
+    if cut > 0:
+        text = text[:cut]
+    return f"zenoh: {text}"

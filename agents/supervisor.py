@@ -1,0 +1,267 @@
+"""Supervision of a swarm's processes (the launcher's part): the robots' checkpoints, injected faults, and the
+children themselves: started, watched (exit, kill, hang), restarted with the same role and id.
+
+The model is an Erlang/OTP supervisor: the launcher owns its children, restarts a dead one with the same identity
+and escalates (ends the run with one error line) past `max_restarts`. A child's state lives where it survives the
+child: a robot's complete state reaches the launcher at every checkpoint step (in its samples), the topology
+manager's planner state on every change; the reference has none (its table is a function of the scenario).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from agents.defaults import HANG_GRACE_S, LINK_GRACE_S, TERMINATE_GRACE_S
+
+# ---- checkpoints -------------------------------------------------------------------------------------------------
+
+
+class LockstepCheckpoints:
+    """The robots' checkpoints as the launcher receives them, and the step a restarted robot resumes from.
+
+    A restarted robot resumes from `complete`, the newest step at which every robot has a checkpoint (a
+    consistent snapshot, as in Flink), and re-reads the messages it needs to redo the steps after it from its
+    neighbours, which keep their last messages. Resuming there is what keeps a run with restarts exactly equal to
+    one without: two neighbours restarted around the same time resume from the same step, so each can re-read
+    the other's messages from there. To keep it so, a restart forgets the robot's checkpoints after that step
+    (its new incarnation earns them again) and ignores what an older incarnation still had in flight. Only steps
+    from `complete` on are kept: a handful in a healthy run."""
+
+    def __init__(self, initial: dict[int, list[float]]):
+        self.ids = tuple(initial)
+        self.by_step: dict[int, dict[int, list[float]]] = {0: dict(initial)}
+        self.latest = {rid: 0 for rid in self.ids}
+        self.incarnation = {rid: 0 for rid in self.ids}
+        self.complete = 0
+
+    def add(self, robot_id: int, step: int, state: list[float], incarnation: int) -> None:
+        if self.incarnation.get(robot_id, -1) > incarnation or step < self.complete:
+            return
+        at = self.by_step.setdefault(step, {})
+        at[robot_id] = state
+        self.latest[robot_id] = max(self.latest[robot_id], step)
+        if step > self.complete and len(at) == len(self.ids):
+            self.complete = step
+            for s in [s for s in self.by_step if s < step]:
+                del self.by_step[s]
+
+    def resume(self, robot_id: int) -> tuple[int, list[float], int]:
+        """(step, state, incarnation) for a restart of `robot_id`."""
+        self.incarnation[robot_id] += 1
+        step = self.complete
+        for s, states in self.by_step.items():
+            if s > step:
+                states.pop(robot_id, None)
+        self.latest[robot_id] = step
+        return step, self.by_step[step][robot_id], self.incarnation[robot_id]
+
+    @property
+    def floor(self) -> int:
+        """No robot needs anything from before this step to resume (the reference restarts from here)."""
+        return self.complete
+
+    @property
+    def held(self) -> int:
+        return sum(len(v) for v in self.by_step.values())
+
+
+class RealtimeCheckpoints:
+    """Realtime needs no consistent snapshot: a restarted robot rejoins at the current wall-clock step from its
+    own newest checkpoint (or from the newer message its neighbours hold, see agents.robot). One per robot."""
+
+    def __init__(self, initial: dict[int, list[float]]):
+        self.newest = {rid: (0, state) for rid, state in initial.items()}
+        self.incarnation = {rid: 0 for rid in initial}
+
+    def add(self, robot_id: int, step: int, state: list[float], incarnation: int) -> None:
+        if self.incarnation.get(robot_id, -1) > incarnation:
+            return
+        if step >= self.newest[robot_id][0]:
+            self.newest[robot_id] = (step, state)
+
+    def resume(self, robot_id: int) -> tuple[int, list[float], int]:
+        self.incarnation[robot_id] += 1
+        step, state = self.newest[robot_id]
+        return step, state, self.incarnation[robot_id]
+
+    @property
+    def floor(self) -> int:
+        return 0  # the realtime reference restarts from the wall clock
+
+    @property
+    def held(self) -> int:
+        return len(self.newest)
+
+
+# ---- injected faults ------------------------------------------------------------------------------------------------
+
+FAULT_SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "term": signal.SIGTERM}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """`--fault ACTION:PROCESS@T`: send ACTION's signal to PROCESS when the swarm reaches T simulated seconds."""
+
+    action: str  # kill | stop | term
+    process: str  # the child's name: "robot 3", "reference", "topology"
+    at_s: float
+
+    @property
+    def signal(self) -> signal.Signals:
+        return FAULT_SIGNALS[self.action]
+
+
+def parse_fault(text: str, robot_ids, duration_s: float) -> Fault:
+    """ACTION:PROCESS@T -> Fault; raises ValueError with a one-line message naming the part that is wrong."""
+    form = f"--fault: {text!r} is not ACTION:PROCESS@T (e.g. kill:robot-3@20)"
+    action, sep, rest = text.partition(":")
+    process, sep2, at = rest.partition("@")
+    if not (sep and sep2):
+        raise ValueError(form)
+    if action not in FAULT_SIGNALS:
+        raise ValueError(f"--fault: {text!r}: action {action!r} is not one of {', '.join(FAULT_SIGNALS)}")
+    ids = list(robot_ids)
+    shown = ", ".join(map(str, ids[:10])) + (", ..." if len(ids) > 10 else "")
+    name = None
+    if process in ("reference", "topology"):
+        name = process
+    elif process.startswith("robot-") and process[6:].isdigit() and int(process[6:]) in ids:
+        name = f"robot {int(process[6:])}"
+    if name is None:
+        raise ValueError(f"--fault: {text!r}: process {process!r} is not robot-N (N one of {shown}), reference or "
+                         f"topology")
+    try:
+        at_s = float(at)
+    except ValueError:
+        at_s = math.nan
+    if not (math.isfinite(at_s) and 0.0 <= at_s < duration_s):
+        raise ValueError(f"--fault: {text!r}: time {at!r} is not a number of simulated seconds in [0, "
+                         f"{duration_s:g})")
+    return Fault(action, name, at_s)
+
+
+# ---- children --------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Child:
+    """One supervised process (or the viewer, an observer that is watched but never restarted)."""
+
+    name: str  # "robot 3", "reference", "topology", "viewer"
+    command: list[str]
+    log_path: Path
+    token: str | None  # its liveliness token: gone while the process lives = hung
+    observer: bool = False
+    env: dict = field(default_factory=dict)
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    finished: bool = False  # a robot that has sent its report may exit (0) at the end
+    token_seen: bool = False  # its token appeared since this incarnation started
+    token_lost_at: float | None = None
+    fault_at: float | None = None  # when an injected fault hit this incarnation
+    dead: list[subprocess.Popen] = field(default_factory=list)  # earlier incarnations, reaped at the end
+
+    def start(self) -> None:
+        with open(self.log_path, "ab") as log:
+            if self.restarts:
+                log.write(f"--- restart {self.restarts} ---\n".encode())
+                log.flush()
+            self.proc = subprocess.Popen(self.command, stdout=log, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, env=self.env)
+        self.token_seen, self.token_lost_at, self.fault_at, self.finished = False, None, None, False
+
+    def tail(self, lines: int = 5) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(text[-lines:])
+
+
+@dataclass(frozen=True)
+class Failure:
+    child: Child
+    cause: str  # "killed by signal 9", "exited with 1", "hung"
+    symptom_at: float  # monotonic time of the injected fault, or of the first sign of it
+
+
+class Supervisor:
+    """Starts children, tells which have failed, restarts them."""
+
+    def __init__(self, log_dir: Path, env: dict):
+        self.log_dir, self.env = log_dir, env
+        self.children: dict[str, Child] = {}
+
+    def spawn(self, name: str, command: list[str], token: str | None, observer: bool = False) -> Child:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        c = Child(name, command, self.log_dir / f"{name.replace(' ', '-')}.log", token, observer, self.env)
+        c.start()
+        self.children[name] = c
+        return c
+
+    def failures(self, alive: set[str], now: float, link_ok_since: float | None) -> list[Failure]:
+        """Children that exited (but robots done with their work), were killed, or hang: their token has been
+        gone HANG_GRACE_S while the process lives, judged only once this launcher's own router link has been up
+        for LINK_GRACE_S (a router restart takes every token away for a moment)."""
+        out = []
+        for c in self.children.values():
+            if c.observer:
+                continue
+            code = c.proc.poll()
+            if code is not None:
+                if code == 0 and c.finished:
+                    continue
+                cause = f"exited with {code}" if code >= 0 else f"killed by signal {-code}"
+                out.append(Failure(c, cause, c.fault_at if c.fault_at is not None else now))
+                continue
+            if c.token is None:
+                continue
+            if c.token in alive:
+                c.token_seen, c.token_lost_at = True, None
+            elif c.token_seen:
+                if c.token_lost_at is None:
+                    c.token_lost_at = now
+                if (link_ok_since is not None and now - link_ok_since > LINK_GRACE_S
+                        and now - c.token_lost_at > HANG_GRACE_S):
+                    out.append(Failure(c, "hung", c.fault_at if c.fault_at is not None else c.token_lost_at))
+        return out
+
+    def restart(self, c: Child) -> int:
+        """Start a failed child again (same command: it asks the launcher where to resume); returns its pid."""
+        old = c.proc
+        if old.poll() is None:  # hung: it must go before its successor takes its identity
+            old.kill()
+            old.wait(timeout=5.0)
+        c.dead.append(old)
+        c.restarts += 1
+        c.start()
+        return c.proc.pid
+
+    def signal(self, name: str, sig: int) -> None:
+        c = self.children[name]
+        c.fault_at = time.monotonic()
+        try:
+            os.kill(c.proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop_all(self) -> None:
+        """SIGTERM everyone (SIGCONT for a stopped one), then SIGKILL whoever is still there after the grace."""
+        procs = [p for c in self.children.values() for p in (c.proc, *c.dead) if p is not None]
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                p.send_signal(signal.SIGCONT)
+        deadline = time.monotonic() + TERMINATE_GRACE_S
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=2.0)
