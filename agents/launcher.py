@@ -223,9 +223,10 @@ class Launcher:
             self.supervisor.signal(f.process, f.signal)
 
     def _at_step(self, name: str) -> int:
+        """A robot: its newest checkpoint (where it resumes from at the latest); others: how far the swarm got."""
         if name.startswith("robot "):
-            return int(self.collected.last_step[self.scn.index_of[int(name.split()[1])]])
-        return self.collected.swarm_step()
+            return max(0, int(self.collected.last_step[self.scn.index_of[int(name.split()[1])]]))
+        return max(0, self.collected.swarm_step())
 
     def _handle(self, failure: Failure, now: float, session: zenoh.Session) -> None:
         c, cause = failure.child, failure.cause

@@ -1,6 +1,7 @@
 """The `swarm` console script. The swarm-side processes (`agent`, `reference`, `topology` without `set`, `viewer`) are
 dispatched before typer is imported, to keep them light (see agents.process_cli); everything else is the typer
-app in swarm.cli."""
+app in swarm.cli. A usage error of the typer app (an unknown option, a value out of range) ends, like every other
+bad input, with one line `error: ...` and exit code 2, not typer's framed panel."""
 
 from __future__ import annotations
 
@@ -15,7 +16,20 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(LIGHT_COMMANDS[argv[0]](argv[1:]))
     from swarm.cli import app
 
-    app(args=argv, prog_name="swarm")
+    try:
+        from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer >= 0.29 vendors click
+    except ImportError:  # pragma: no cover - an older typer on plain click
+        from click.exceptions import ClickException, NoArgsIsHelpError
+
+    try:
+        code = app(args=argv, prog_name="swarm", standalone_mode=False)
+    except NoArgsIsHelpError as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except ClickException as exc:
+        print(f"error: {exc.format_message().replace('Value error, ', '')}", file=sys.stderr)
+        sys.exit(exc.exit_code)
+    sys.exit(code or 0)
 
 
 if __name__ == "__main__":

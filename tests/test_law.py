@@ -175,10 +175,49 @@ def test_law_agrees_with_a_plain_transcription_of_the_equations(seed):
 
 
 def test_numeric_core_imports_only_numpy_and_the_standard_library():
+    """The core (the planner included) imports neither zenoh, msgpack nor the wire protocol."""
     code = (
-        "import sys; import swarm.law, swarm.graph, swarm.reference, swarm.scenario, swarm.simulate, swarm.metrics;"
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('zenoh', 'rerun', 'typer', 'msgpack', 'click', 'rich')];"
+        "import sys; import swarm.law, swarm.graph, swarm.reference, swarm.scenario, swarm.simulate, swarm.metrics,"
+        " swarm.planner;"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('zenoh', 'rerun', 'typer', 'msgpack', 'click', 'rich',"
+        " 'agents') or m in ('swarm.messages', 'swarm.keys', 'swarm.transport')];"
         "print(bad)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_no_import_cycles_between_the_project_modules():
+    """Every import of a swarm or agents module, at any level of a file (a function's too), as a graph: no cycles,
+    so each layer can be read (and loaded) without the ones above it."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    modules = {".".join(p.relative_to(root).with_suffix("").parts): p
+               for pkg in ("swarm", "agents") for p in (root / pkg).rglob("*.py")}
+    modules = {name.removesuffix(".__init__"): p for name, p in modules.items()}
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                deps.add(node.module)
+                deps.update(f"{node.module}.{a.name}" for a in node.names)
+        graph[name] = {d for d in deps if d in modules and d != name and not name.startswith(d + ".")}
+
+    seen: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(n: str, path: list[str]) -> None:
+        seen[n] = 1
+        for d in sorted(graph[n]):
+            assert seen.get(d) != 1, f"import cycle: {' -> '.join(path[path.index(d):] + [d]) if d in path else d}"
+            if d not in seen:
+                visit(d, path + [d])
+        seen[n] = 2
+
+    for n in sorted(graph):
+        if n not in seen:
+            visit(n, [n])

@@ -32,7 +32,9 @@ def rows_and_texts(path):
 
 
 def test_saved_recording_of_a_distributed_run(tmp_path):
-    run = Proc("run", "paper-switching", "--duration", "1", "--viewer", "save", "--out", tmp_path, "--json")
+    """Every sample (or its skipping) and every event, a restart included (robot 2 is killed half-way)."""
+    run = Proc("run", "paper-switching", "--duration", "1", "--viewer", "save", "--out", tmp_path, "--json",
+               "--fault", "kill:robot-2@0.5")
     code, _, err = run.finish()
     assert code == 0, err
     assert f"recording: {tmp_path.resolve() / 'recording.rrd'}" in err
@@ -51,7 +53,10 @@ def test_saved_recording_of_a_distributed_run(tmp_path):
         assert rows[f"/plots/{series}"] >= logged - 1, series
     assert "topology: graph 'fig2' from step 0 (t = 0 s)" in texts
     assert "topology: graph 'fig7' from step 500 (t = 0.5 s)" in texts
-    assert sum(t.endswith(" joined") for t in texts) == 5
+    assert sum(t.endswith(" joined") for t in texts) == 6  # five, and robot 2 again
+    assert "robot 2 left" in texts
+    (restart,) = [t for t in texts if t.startswith("restart: ")]
+    assert restart.startswith("restart: robot 2 killed by signal 9 at step ")
 
 
 def test_simulate_recording_has_every_sample(tmp_path):
