@@ -3,7 +3,9 @@ import tomllib
 
 import pytest
 
+from procs import start_router
 from swarm.scenario import builtin_text
+from swarm.transport import free_loopback_endpoint
 
 
 @pytest.fixture
@@ -78,3 +80,14 @@ def realtime_scenario(tmp_path):
     f = tmp_path / "paper-fixed-100hz.toml"
     f.write_text(scenario_to_toml(parse_scenario_data(realtime_doc())))
     return f
+
+
+@pytest.fixture
+def router():
+    """An external `swarm router` on a free loopback port, for runs with --connect; stopped afterwards."""
+    r = start_router(free_loopback_endpoint())
+    try:
+        yield r.endpoint
+    finally:
+        r.kill_group()
+        r.finish(timeout_s=5)

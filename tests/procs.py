@@ -94,3 +94,11 @@ def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.05)
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         time.sleep(interval_s)  # ok-sleep: polling interval of a bounded wait on a condition
+
+
+def start_router(endpoint: str) -> Proc:
+    """`swarm router` on `endpoint`, once it says it listens."""
+    r = Proc("router", "--listen", endpoint)
+    r.endpoint = endpoint
+    r.wait_for_line("zenoh router listening on")
+    return r

@@ -21,7 +21,7 @@ from procs import Proc, pids_with, wait_until
 from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.scenario import parse_scenario_data, scenario_to_toml
-from swarm.transport import LEASE_MS, free_loopback_endpoint, open_client
+from swarm.transport import LEASE_MS, open_client
 from agents.defaults import HANG_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
@@ -205,18 +205,6 @@ def test_with_on_failure_fail_a_hung_agent_ends_the_run_naming_it(tmp_path):
 def _cmdline(pid: int) -> str:
     with open(f"/proc/{pid}/cmdline", "rb") as f:
         return f.read().replace(b"\0", b" ").decode() + " "
-
-
-@pytest.fixture
-def router():
-    endpoint = free_loopback_endpoint()
-    r = Proc("router", "--listen", endpoint)
-    try:
-        r.wait_for_line("zenoh router listening on")
-        yield endpoint
-    finally:
-        r.kill_group()
-        r.finish(timeout_s=5)
 
 
 def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):

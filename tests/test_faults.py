@@ -8,19 +8,17 @@ test knows exactly what happened and when; the tests then check the trajectory a
 
 from __future__ import annotations
 
+import contextlib
 import json
-import os
 import random
 import secrets
-import signal
 import threading
+from types import SimpleNamespace
 
 import numpy as np
-import pytest
 
 from agents.defaults import HANG_GRACE_S, LINK_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
-from conftest import REALTIME_BOUNDS
-from procs import Proc, pids_with, wait_until
+from procs import Proc, pids_with, start_router, wait_until
 from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.scenario import load_scenario, parse_scenario_text, scenario_to_toml
@@ -90,18 +88,6 @@ def test_a_hung_robot_is_found_by_its_lease_killed_and_restarted(tmp_path):
     (r,) = assert_restarted(m, "robot 3", ["hung"])
     # its lease, then the hang grace, seen at the next poll: not its exit (it never exits by itself)
     assert LEASE_MS / 1000 * 0.8 < r["detected_after_s"] < LEASE_MS / 1000 + HANG_GRACE_S + SUPERVISE_POLL_S + LOADED_MARGIN_S
-
-
-@pytest.fixture
-def router():
-    endpoint = free_loopback_endpoint()
-    r = Proc("router", "--listen", endpoint)
-    try:
-        r.wait_for_line("zenoh router listening on")
-        yield endpoint
-    finally:
-        r.kill_group()
-        r.finish(timeout_s=5)
 
 
 def test_reference_and_topology_manager_killed_a_live_change_holds(tmp_path, router):
@@ -184,59 +170,53 @@ class StepWatch:
         self.session.close()
 
 
-def _external_router(endpoint: str) -> Proc:
-    r = Proc("router", "--listen", endpoint)
-    r.wait_for_line("zenoh router listening on")
-    return r
+@contextlib.contextmanager
+def swarm_on_a_router(out, duration: float, *extra: str):
+    """An external `swarm router`, a lockstep run connected to it and a StepWatch; all stopped afterwards.
+    `h.routers[-1]` is the router now; a test kills it with `h.kill_router()` and may start another."""
+    h = SimpleNamespace(endpoint=free_loopback_endpoint(), ns=f"t{secrets.token_hex(4)}", watch=None)
+    h.routers = [start_router(h.endpoint)]
+    h.run = Proc("run", "--viewer", "none", "paper-fixed", "--duration", duration, "--connect", h.endpoint,
+                 "--namespace", h.ns, "--out", out, *extra)
+
+    def kill_router():
+        h.routers[-1].kill_group()
+        h.routers[-1].finish(timeout_s=5)
+
+    h.kill_router = kill_router
+    try:
+        h.run.wait_for_line("processes joined")
+        h.watch = StepWatch(h.endpoint, h.ns)
+        yield h
+    finally:
+        if h.watch is not None:
+            h.watch.close()
+        h.run.kill_group()
+        for r in h.routers:
+            r.kill_group()
 
 
 def test_an_external_router_restarted_within_2_s_loses_nothing(tmp_path):
     """Kill the router mid-run and start it again on the same endpoint: every client reconnects by itself
     (connect retry every 0.1-0.5 s), what was lost meanwhile is fetched again, and lockstep equals simulate."""
-    endpoint, ns = free_loopback_endpoint(), f"t{secrets.token_hex(4)}"
-    r = _external_router(endpoint)
-    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "6", "--connect", endpoint, "--namespace", ns,
-             "--out", tmp_path / "run", "--json")
-    watch = None
-    try:
-        p.wait_for_line("processes joined")
-        watch = StepWatch(endpoint, ns)
-        watch.wait_past(1500, 60)
-        r.kill_group()
-        r.finish(timeout_s=5)
-        r = _external_router(endpoint)  # back within 2 s: a Python process start
-        code, stdout, err = p.finish(timeout_s=120)
+    with swarm_on_a_router(tmp_path / "run", 6, "--json") as h:
+        h.watch.wait_past(1500, 60)
+        h.kill_router()
+        h.routers.append(start_router(h.endpoint))  # back within 2 s: a Python process start
+        code, stdout, err = h.run.finish(timeout_s=120)
         assert code == 0, err
-    finally:
-        if watch is not None:
-            watch.close()
-        p.kill_group()
-        r.kill_group()
     m = json.loads(stdout.strip().splitlines()[-1])
     assert m["restarts"] == []  # nobody died: everyone waited for the router
     assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 6.0), np.load(tmp_path / "run" / "trajectory.npz"))
 
 
 def test_an_external_router_that_does_not_come_back_ends_the_run_naming_it(tmp_path):
-    endpoint, ns = free_loopback_endpoint(), f"t{secrets.token_hex(4)}"
-    r = _external_router(endpoint)
-    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "30", "--connect", endpoint, "--namespace", ns,
-             "--out", tmp_path, "--step-timeout", "2")
-    watch = None
-    try:
-        p.wait_for_line("processes joined")
-        watch = StepWatch(endpoint, ns)
-        watch.wait_past(500, 60)
-        r.kill_group()
-        r.finish(timeout_s=5)
-        code, _, err = p.finish(timeout_s=2 + TERMINATE_GRACE_S + LINK_GRACE_S + LOADED_MARGIN_S + 10)
+    with swarm_on_a_router(tmp_path, 30, "--step-timeout", "2") as h:
+        h.watch.wait_past(500, 60)
+        h.kill_router()
+        code, _, err = h.run.finish(timeout_s=2 + TERMINATE_GRACE_S + LINK_GRACE_S + LOADED_MARGIN_S + 10)
         assert code == 1, err
-        assert err.strip().splitlines()[-1] == (f"error: the zenoh router at {endpoint} has not answered for 2 s "
+        assert err.strip().splitlines()[-1] == (f"error: the zenoh router at {h.endpoint} has not answered for 2 s "
                                                 f"(--step-timeout); every process of the run was stopped"), err
         assert "Traceback" not in err
-        wait_until(lambda: not pids_with(ns), 2 + TERMINATE_GRACE_S + LOADED_MARGIN_S, "every process to stop")
-    finally:
-        if watch is not None:
-            watch.close()
-        p.kill_group()
-        r.kill_group()
+        wait_until(lambda: not pids_with(h.ns), 2 + TERMINATE_GRACE_S + LOADED_MARGIN_S, "every process to stop")
