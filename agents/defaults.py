@@ -12,16 +12,21 @@ START_TIMEOUT_S = 300.0  # joined, wait for the launcher's start signal
 DONE_TIMEOUT_S = 60.0  # finished its own steps, wait for the launcher's done signal (the others may still run)
 LAUNCHER_GRACE_S = 3.0  # the launcher's token may vanish this long (a router restart) before the others stop
 QUERY_TIMEOUT_S = 1.0  # one zenoh get; a lost answer is asked again until the caller's own deadline
+SET_TIMEOUT_S = 5.0  # `swarm topology set` waits this long for the manager's answer
 
 # ---- each step (robots) ----------------------------------------------------------------------------------------
 STEP_TIMEOUT_S = 10.0  # --step-timeout: give up on a neighbour, the reference or the router after this
 RECEIVE_WINDOW = 0.9  # --receive-window, realtime, of a step: 0.5 left 15-45 % of neighbour data held, 0.9 ~5 %
 PULL_AFTER_S = 0.25  # lockstep: a message missing this long is fetched again from its sender's queryable
+REPULL_EVERY_S = 1.0  # ... and again this often while it is still missing
 KEEP_SAMPLES = 512  # samples a robot keeps, so that the launcher can fetch any it missed (a router outage)
 
 # ---- supervision (the launcher) --------------------------------------------------------------------------------
 SUPERVISE_POLL_S = 0.05  # how often the launcher looks at its children
 TERMINATE_GRACE_S = 1.5  # SIGTERM, then SIGKILL after this
+KILL_WAIT_S = 5.0  # a SIGKILLed child is gone within this (the kernel reaps it)
+EXIT_WAIT_S = 5.0  # after the done signal, each child gets this long to exit by itself (then it is stopped)
+VIEWER_EXIT_WAIT_S = 15.0  # ... the viewer longer: it finishes writing its recording
 HANG_GRACE_S = 0.5  # a child whose token has been gone this long while its process lives is hung (after its lease)
 LINK_GRACE_S = 3.0  # after the launcher's own router link comes back, tokens get this long to reappear
 MAX_RESTARTS = 3  # --max-restarts, per process

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agents.defaults import (MAX_RESTARTS, RECEIVE_WINDOW, SAMPLES_GRACE_S, STEP_TIMEOUT_S, SUPERVISE_POLL_S,
-                             VIEWER_JOIN_S)
+from agents.defaults import (EXIT_WAIT_S, MAX_RESTARTS, QUERY_TIMEOUT_S, RECEIVE_WINDOW, SAMPLES_GRACE_S,
+                             STEP_TIMEOUT_S, SUPERVISE_POLL_S, VIEWER_EXIT_WAIT_S, VIEWER_JOIN_S)
 from agents.process import Presence
 from agents.robot import peak_rss_mb
 from agents.supervisor import Failure, Fault, LockstepCheckpoints, RealtimeCheckpoints, Supervisor
@@ -421,7 +421,7 @@ class Launcher:
         done_token = session.liveliness().declare_token(keys.alive("done"))
         for c in self.supervisor.children.values():
             try:
-                c.proc.wait(timeout=15.0 if c.observer else 5.0)  # the viewer finishes its recording
+                c.proc.wait(timeout=VIEWER_EXIT_WAIT_S if c.observer else EXIT_WAIT_S)
             except Exception:
                 pass
         del decls, launcher_token, start_token, done_token
@@ -462,7 +462,7 @@ class Launcher:
                 self.collected.on_sample(reply.ok)
 
         for rid, lo, hi in self.collected.holes(margin_steps=2 * self.scn.record_every):
-            session.get(range_selector(self.keys.robot_sample(rid), lo, hi), on_reply, timeout=1.0,
+            session.get(range_selector(self.keys.robot_sample(rid), lo, hi), on_reply, timeout=QUERY_TIMEOUT_S,
                         consolidation=zenoh.ConsolidationMode.NONE)
 
     def _extras(self, collected: Collected) -> dict:

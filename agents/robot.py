@@ -24,7 +24,7 @@ from functools import partial
 import zenoh
 
 from agents.defaults import (CHECKPOINT_MAX_STEPS, KEEP_SAMPLES, PULL_AFTER_S, QUERY_TIMEOUT_S, RECEIVE_WINDOW,
-                             keep_sent_steps)
+                             REPULL_EVERY_S, keep_sent_steps)
 from agents.process import Context, Role, RunAborted, Start, replies, run_role
 from swarm import messages as msg
 from swarm.keys import Keys, range_selector, step_range
@@ -328,7 +328,7 @@ class Lockstep:
                 what += ["the reference"] if ref_missing else []
                 raise RunAborted(f"no step-{k} message from {' and '.join(what)} within {a.step_timeout_s:g} s")
             a.check_launcher()
-            if pulled_at is None or time.monotonic() - pulled_at > 1.0:
+            if pulled_at is None or time.monotonic() - pulled_at > REPULL_EVERY_S:
                 hi = max(k + 1, min(a.catch_up_until + 1, k + a.keep_sent)) if catching_up else k + 1
                 for i in missing:
                     a.pulls += 1

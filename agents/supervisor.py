@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from agents.defaults import HANG_GRACE_S, LINK_GRACE_S, TERMINATE_GRACE_S
+from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LINK_GRACE_S, TERMINATE_GRACE_S
 
 # ---- checkpoints -------------------------------------------------------------------------------------------------
 
@@ -237,7 +237,7 @@ class Supervisor:
         old = c.proc
         if old.poll() is None:  # hung: it must go before its successor takes its identity
             old.kill()
-            old.wait(timeout=5.0)
+            old.wait(timeout=KILL_WAIT_S)
         c.dead.append(old)
         c.restarts += 1
         c.start()
@@ -264,4 +264,4 @@ class Supervisor:
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
-                p.wait(timeout=2.0)
+                p.wait(timeout=KILL_WAIT_S)

@@ -15,6 +15,7 @@ import threading
 
 import zenoh
 
+from agents.defaults import SET_TIMEOUT_S
 from agents.process import Context, Role, RunAborted, Start, run_role
 from swarm import messages as msg
 from swarm.planner import TopologyPlanner
@@ -112,7 +113,7 @@ def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_s
 
 
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,
-                 timeout_s: float = 5.0) -> dict:
+                 timeout_s: float = SET_TIMEOUT_S) -> dict:
     """Ask a running topology manager for a live change. Returns its ack; raises ValueError with its refusal."""
     from swarm.keys import Keys
     from swarm.transport import open_client

@@ -20,7 +20,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 import zenoh
 
-from agents.process import Context, Role, run_role
+from agents.process import Context, Role, replies, run_role
 from swarm import messages as msg
 from swarm.metrics import error_series, wrap_angle
 from swarm.scenario import Scenario, reference_warnings
@@ -242,9 +242,8 @@ class LiveViewer:
             self.events.append((max(self.logged_until, 0), "robot", f"robot {role[1]} {'joined' if joined else 'left'}"))
 
     def _graph_epochs(self, from_step: int) -> list:
-        for reply in self.session.get(f"{self.keys.topology_graph}?from={from_step}", timeout=2.0):
-            if reply.ok is not None:
-                return msg.decode_graph_epochs(reply.ok.payload.to_bytes())
+        for payload in replies(self.session, f"{self.keys.topology_graph}?from={from_step}"):
+            return msg.decode_graph_epochs(payload)
         return []
 
     def pump(self) -> int:

@@ -22,7 +22,7 @@ from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from swarm.transport import LEASE_MS, open_client
-from agents.defaults import HANG_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
+from agents.defaults import HANG_GRACE_S, LAUNCHER_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
 
@@ -157,6 +157,22 @@ def test_interrupting_the_launcher_stops_every_process(tmp_path, to_group):
         assert code == 130, err
         assert "error: interrupted; every process of the run was stopped" in err
         wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
+    finally:
+        p.kill_group()
+
+
+@pytest.mark.parametrize("external", [False, True], ids=["embedded router", "external router"])
+def test_a_killed_launcher_leaves_nothing_behind(tmp_path, request, external):
+    """The launcher is the one process whose death ends the run. SIGKILLed, it can stop no one: its children see
+    its token (or its router) gone and stop by themselves within LAUNCHER_GRACE_S."""
+    extra = ["--connect", request.getfixturevalue("router")] if external else []
+    p, ns = _started("paper-fixed", "--out", tmp_path, *extra)
+    try:
+        assert len([q for q in pids_with(ns) if q != p.p.pid]) == 7
+        os.kill(p.p.pid, signal.SIGKILL)
+        p.finish(timeout_s=10)
+        wait_until(lambda: not pids_with(ns), LAUNCHER_GRACE_S + TERMINATE_GRACE_S + LOADED_MARGIN_S,
+                   "every child to stop by itself")
     finally:
         p.kill_group()
 
