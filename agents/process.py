@@ -30,12 +30,15 @@ class RunAborted(RuntimeError):
 
 
 def install_signal_handlers() -> None:
-    """SIGTERM behaves like Ctrl-C, so `with zenoh.open(...)` blocks unwind and sessions close (no exit hang)."""
+    """SIGTERM behaves like Ctrl-C, so `with zenoh.open(...)` blocks unwind and sessions close (no exit hang).
+    SIGINT is installed too: a process started from a shell's background job inherits SIGINT ignored (POSIX), and
+    Python keeps an inherited ignore, so Ctrl-C to the run's process group would not stop it."""
 
     def _raise(signum, frame):
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _raise)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @dataclass(frozen=True)

@@ -253,9 +253,11 @@ def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
 
 
 def test_live_topology_change_and_refusal(tmp_path, router):
+    """A live change takes effect from the first step not yet handed out. The run is long (10 s simulated, 7-15 s
+    of wall time here) so that `swarm topology set`, a process that takes 1-3 s to start, always acts in it."""
     ns = f"t{secrets.token_hex(4)}"
-    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
-             tmp_path, "--json")
+    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "10", "--connect", router, "--namespace", ns,
+             "--out", tmp_path, "--json")
     try:
         p.wait_for_line("processes joined")
         bad = Proc("topology", "set", "--connect", router, "--namespace", ns, "--edges", "1-2,3-4,4-5")
@@ -271,9 +273,9 @@ def test_live_topology_change_and_refusal(tmp_path, router):
     finally:
         p.kill_group()
     assert code == 0, err
-    assert 0 < from_step < 4000
+    assert 0 < from_step < 10000
     reports = {r["robot_id"]: r for r in json.loads((tmp_path / "reports.json").read_text())}
     heard = {int(k): v for k, v in reports[1]["received"].items()}
     # robot 1 had only robot 2 (chain 1-2-3-4-5); from the change on only robot 3 (1-3-5-2-4)
-    assert heard[3][0][0] >= from_step - 210 and heard[3][-1][1] >= 3999  # subscribed 200 steps ahead
+    assert heard[3][0][0] >= from_step - 210 and heard[3][-1][1] >= 9999  # subscribed 200 steps ahead
     assert heard[2][-1][1] <= from_step + 1

@@ -95,8 +95,8 @@ def test_reference_and_topology_manager_killed_a_live_change_holds(tmp_path, rou
     launcher keeps the planner's state); the reference, killed too, carries on from the robots' checkpoint. The
     run equals `swarm simulate` of the scenario with the live change written into its schedule."""
     ns = f"t{secrets.token_hex(4)}"
-    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "8", "--connect", router, "--namespace", ns,
-             "--out", tmp_path / "run", "--json", "--fault", "kill:reference@1.5", "--fault", "kill:topology@6.0")
+    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "12", "--connect", router, "--namespace", ns,
+             "--out", tmp_path / "run", "--json", "--fault", "kill:reference@1.5", "--fault", "kill:topology@9.0")
     try:
         p.wait_for_line("processes joined")
         code, stdout, err = Proc("topology", "set", "--connect", router, "--namespace", ns, "--edges",
@@ -110,14 +110,14 @@ def test_reference_and_topology_manager_killed_a_live_change_holds(tmp_path, rou
     m = json.loads(stdout.strip().splitlines()[-1])
     assert_restarted(m, "reference", ["killed by signal 9"])
     (topo,) = assert_restarted(m, "topology", ["killed by signal 9"])
-    assert from_step < 6000 - 1000  # the change was in the plan (of 1000 steps) before the kill
-    scn = load_scenario("paper-fixed").with_duration(8.0)
+    assert from_step < 9000 - 1000  # the change was in the plan (of 1000 steps) before the kill
+    scn = load_scenario("paper-fixed").with_duration(12.0)
     doc = scenario_to_toml(scn).replace('schedule = [[0.0, "fig2"]]',
                                         f'schedule = [[0.0, "fig2"], [{from_step * scn.dt!r}, "live"]]')
     doc += "live = [[1, 3, 2.0], [3, 5, 2.0], [5, 2, 2.0], [2, 4, 2.0]]\n"
     replay = tmp_path / "with-live-change.toml"
     replay.write_text(scenario_to_toml(parse_scenario_text(doc)))
-    assert_same_trajectory(simulate_to(tmp_path / "sim", str(replay), 8.0), np.load(tmp_path / "run" / "trajectory.npz"))
+    assert_same_trajectory(simulate_to(tmp_path / "sim", str(replay), 12.0), np.load(tmp_path / "run" / "trajectory.npz"))
 
 
 def test_restarts_run_out_one_error_line_and_every_process_stopped(tmp_path):
