@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import secrets
+import socket
 import sys
 import threading
 import time
@@ -25,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agents.defaults import (EXIT_WAIT_S, MAX_RESTARTS, QUERY_TIMEOUT_S, RECEIVE_WINDOW, SAMPLES_GRACE_S,
+from agents.absent import Absentees, DropRefused
+from agents.defaults import (CHECKPOINT_MAX_STEPS, EXIT_WAIT_S, MAX_RESTARTS, QUERY_TIMEOUT_S, RECEIVE_WINDOW, SAMPLES_GRACE_S,
                              STEP_TIMEOUT_S, SUPERVISE_POLL_S, VIEWER_EXIT_WAIT_S, VIEWER_JOIN_S)
 from agents.process import Presence
 from agents.robot import peak_rss_mb
@@ -34,6 +36,7 @@ from swarm import messages as msg
 from swarm.keys import Keys, range_selector
 from swarm.law import initial_state
 from swarm.reference import THETA0, X0, Y0, reference_table
+from swarm.planner import TopologyPlanner
 from swarm.scenario import Scenario, scenario_to_toml
 from swarm.simulate import Trajectory
 
@@ -56,7 +59,9 @@ class Collected:
         self.pose = np.full((3, len(self.record_steps), m), np.nan)
         self.filled = 0
         self.last_step = np.full(m, -1)
+        self.last_active = np.ones(m, dtype=bool)  # the newest sample had the robot in the team
         self.reports: dict[int, msg.Report] = {}
+        self.excused: set[int] = set()  # robots gone for good: no report expected
         self.dropped = 0
         self.on_step = None  # called with each sample's step, outside the lock (fault injection)
         self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
@@ -67,8 +72,12 @@ class Collected:
             self.checkpoints = (RealtimeCheckpoints if mode == "realtime" else LockstepCheckpoints)(states)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
+        self.take(sample.payload.to_bytes())
+
+    def take(self, payload: bytes) -> None:
+        """One sample message: into the trajectory, the checkpoints, the watches."""
         try:
-            s = msg.decode_sample(sample.payload.to_bytes())
+            s = msg.decode_sample(payload)
         except msg.MessageError:
             with self.lock:
                 self.dropped += 1
@@ -80,11 +89,15 @@ class Collected:
             return
         row = self.row.get(s.step)  # None: a checkpoint step that is not a record step
         with self.lock:
+            if self.checkpoints is not None and s.incarnation < self.checkpoints.incarnation[s.robot_id]:
+                return  # what a dead incarnation still had in flight: its successor sends it again
             if row is not None:
                 if np.isnan(self.pose[0, row, col]):
                     self.filled += 1
                 self.pose[:, row, col] = s.pose
-            self.last_step[col] = max(self.last_step[col], s.step)
+            if s.step >= self.last_step[col]:
+                self.last_step[col] = s.step
+                self.last_active[col] = s.active
             if self.checkpoints is not None:
                 self.checkpoints.add(s.robot_id, s.step, s.full_state(), s.incarnation)
             watch = self.watches.get(s.robot_id)
@@ -130,11 +143,19 @@ class Collected:
                          f"{' ...' if len(steps) > 5 else ''})")
         return "; ".join(parts)
 
+    def team_step(self) -> int:
+        """The step the team has reached: the slowest robot in it (every robot's newest sample if none is)."""
+        with self.lock:
+            on = self.last_step[self.last_active]
+            return int(on.min() if len(on) else self.last_step.max())
+
     def complete(self) -> bool:
         with self.lock:
-            return self.filled == self.pose[0].size and len(self.reports) == len(self.scn.robots)
+            expected = set(self.scn.robot_ids) - self.excused
+            return self.filled == self.pose[0].size and expected <= set(self.reports)
 
-    def trajectory(self) -> Trajectory:
+    def trajectory(self, scn: Scenario | None = None) -> Trajectory:
+        """The run's samples; `scn` (what happened, with the team as it was) says who was active when."""
         table = reference_table(self.scn.reference, self.scn.dt, self.scn.steps)[self.record_steps]
         return Trajectory(
             t=self.record_steps * self.scn.dt,
@@ -142,6 +163,7 @@ class Collected:
             y=self.pose[1].copy(),
             theta=self.pose[2].copy(),
             ref=table[:, [X0, Y0, THETA0]].copy(),
+            active=(scn or self.scn).membership.mask(self.record_steps),
         )
 
 
@@ -155,13 +177,18 @@ class Launcher:
                  join_timeout_s: float | None = None, namespace: str | None = None, progress=None, status=None,
                  extra_env: dict | None = None, receive_window: float = RECEIVE_WINDOW,
                  viewer: tuple[str, str | None] | None = None, on_failure: str = "restart",
-                 max_restarts: int = MAX_RESTARTS, faults: list[Fault] = ()):
+                 max_restarts: int = MAX_RESTARTS, faults: list[Fault] = (), when_exhausted: str = "fail",
+                 repair: str = "chain"):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s
         self.receive_window = receive_window
         self.viewer = viewer  # (sink, target) of `swarm viewer`, or None
         self.on_failure, self.max_restarts = on_failure, max_restarts
+        self.when_exhausted, self.repair = when_exhausted, repair
+        self.final_scenario = scn  # what happened (membership and graph changes), once the run is over
+        self.membership: list[dict] = []
+        self.absent: Absentees | None = None
         self.faults = sorted(faults, key=lambda f: f.at_s)
         self._observer_gone = False
         self.join_timeout_s = join_timeout_s if join_timeout_s is not None else 30.0 + 0.5 * len(scn.robots)
@@ -176,12 +203,14 @@ class Launcher:
         self.endpoint = ""
         self.started = False
         self.planner_state: dict | None = None
-        self.collected = Collected(scn, mode=mode, checkpoints=on_failure == "restart")
+        self.collected = Collected(scn, mode=mode, checkpoints=on_failure != "fail")
         self.collected.on_step = self._fire_faults
         self._fault_lock = threading.Lock()
         self._pending_faults = list(self.faults)
         self._restarted_at: dict[int, float] = {}  # index in self.restarts -> when, until resumed
         self._remote_gone: dict[int, float] = {}  # remote robot -> since when its token is gone
+        self._leaving: dict[int, int] = {}  # lost robot running once more (lockstep) -> the step it is out from
+        self._presence: Presence | None = None
 
     # ---- processes ----------------------------------------------------------------------------------------
     def _start_children(self, scenario_file: Path) -> None:
@@ -192,9 +221,7 @@ class Launcher:
         sup.spawn("reference", _swarm_command("reference", *common), keys.alive("reference"))
         if not self.external_agents:
             for rid in self.scn.robot_ids:
-                sup.spawn(f"robot {rid}", _swarm_command("agent", *common, "--robot-id", str(rid),
-                                                         "--receive-window", str(self.receive_window)),
-                          keys.alive("robot", rid))
+                self._spawn_robot(rid)
         if self.viewer is not None:
             sink, target = self.viewer
             flag = {"save": ["--save", str(target)], "spawn": ["--spawn"], "serve": ["--serve"],
@@ -239,14 +266,23 @@ class Launcher:
             why = f"was killed by signal {-c.proc.returncode}"
         record = msg.Restart(process=c.name, pid=pid, new_pid=None, cause=cause, at_step=self._at_step(c.name),
                              detected_after_s=now - failure.symptom_at, resumed_after_s=None)
-        if self.on_failure == "fail" or c.restarts >= self.max_restarts:
+        robot = c.name.startswith("robot ")
+        exhausted = c.restarts >= self.max_restarts
+        if robot and not c.leaving and (self.on_failure == "drop" or (self.on_failure == "restart" and exhausted
+                                                                      and self.when_exhausted == "drop")):
+            self._lose(int(c.name.split()[1]), f"{c.name} (pid {pid}) {why}", record, child=c, session=session)
+            return
+        if self.on_failure == "fail" or exhausted:
             self.restarts.append(record)
             if cause == "hung":
                 c.proc.kill()
             tail = c.tail()
             limit = f" (restarted {c.restarts} times already: --max-restarts {self.max_restarts})" if (
-                self.on_failure == "restart") else ""
+                self.on_failure != "fail") else ""
             raise LaunchError(f"{c.name} (pid {pid}) {why}{limit}" + (f": {tail}" if tail else ""))
+        self._restart(c, record, now, session)
+
+    def _restart(self, c, record: msg.Restart, now: float, session: zenoh.Session) -> None:
         if c.name.startswith("robot "):
             rid = int(c.name.split()[1])
             with self.collected.lock:  # resumed once its new incarnation reports a step past where it had got
@@ -256,8 +292,51 @@ class Launcher:
         self.restarts.append(record)
         self._restarted_at[len(self.restarts) - 1] = now
         session.put(self.keys.supervisor_event, msg.encode_restart(record))
-        self.status(f"restart: {c.name} (pid {pid} -> {new_pid}) {cause} at step {record.at_step}, detected after "
-                    f"{record.detected_after_s:.2f} s ({c.restarts} of {self.max_restarts})")
+        self.status(f"restart: {c.name} (pid {record.pid} -> {new_pid}) {record.cause} at step {record.at_step}, "
+                    f"detected after {record.detected_after_s:.2f} s ({c.restarts} of {self.max_restarts})")
+
+    def _lose(self, rid: int, why: str, record: msg.Restart | None, *, child=None, session=None) -> None:
+        """A robot gone for good: out of the team (agents.absent). In lockstep it runs once more until it is out
+        (its own process restarted, or, for a robot started elsewhere, one started here); in realtime it is out
+        from a moment later and the launcher stands in for its samples."""
+        c = self.collected
+        with c.lock:
+            col = self.scn.index_of[rid]
+            active, checkpoint = bool(c.last_active[col]), c.checkpoints.newest(rid)
+            incarnation = c.checkpoints.incarnation[rid]
+
+        def run_until_out() -> None:
+            local = child if child is not None else self._spawn_robot(rid)
+            local.leaving = True
+            if child is not None:
+                self._restart(child, record, time.monotonic(), session)
+
+        if self.mode != "lockstep":
+            if child is not None:
+                child.dropped = True
+                if child.proc.poll() is None:
+                    child.proc.kill()
+            if record is not None:
+                self.restarts.append(record)
+            with c.lock:
+                c.excused.add(rid)
+        try:
+            answer = self.absent.lose(rid, active=active, checkpoint=checkpoint, incarnation=incarnation,
+                                      run_until_out=run_until_out)
+        except DropRefused as exc:
+            raise LaunchError(f"{why}; it cannot be taken out of the team: {exc}") from None
+        if self.mode == "lockstep" and answer["from_step"] < self.scn.steps:
+            self._leaving[rid] = answer["from_step"]
+        edges = answer.get("edges_added") or []
+        repaired = f"; repaired with {', '.join(f'{a}-{b}' for a, b, *_ in edges)}" if edges else ""
+        self.status(f"lost: {why}; out of the team from step {answer['from_step']}{repaired}")
+
+    def _spawn_robot(self, rid: int):
+        """A robot process here, for a robot started elsewhere that is gone (it runs until the team lets it go)."""
+        common = ["--connect", self.endpoint, "--namespace", self.keys.ns, "--step-timeout", str(self.step_timeout_s)]
+        return self.supervisor.spawn(f"robot {rid}", _swarm_command("agent", *common, "--robot-id", str(rid),
+                                                                    "--receive-window", str(self.receive_window)),
+                                     self.keys.alive("robot", rid))
 
     def _resolve_restarts(self, now: float) -> None:
         """Fill in resumed_after_s: a robot works again once its new incarnation has a sample past the step it
@@ -292,7 +371,20 @@ class Launcher:
                     if rid not in self.scn.index_of:
                         query.reply_err(f"robot {rid} is not a robot of scenario {self.scn.name!r}")
                         return
-                    if started:
+                    if rid in self._leaving and not self._is_child(f"robot {rid}", query):
+                        return  # lost, its last run not over: a new process for it is answered once it is out
+                    if self._presence is not None and self.keys.alive("robot", rid) in self._presence.alive:
+                        query.reply_err(f"robot {rid} is running already (another process holds its token)")
+                        return
+                    standing = self.absent.standing.get(rid) if self.absent is not None else None
+                    if started and standing is not None and standing.until is None:
+                        # out of the team for good: it may join again (it asks the topology manager next)
+                        _, _, inc = c.checkpoints.resume(rid)
+                        standing.incarnation = inc  # the stand-in goes on, as this incarnation, until it joins
+                        c.excused.discard(rid)
+                        answer = msg.Resume(True, inc, standing.from_step, list(standing.state), c.swarm_step(),
+                                            absent=True)
+                    elif started:
                         step, state, inc = c.checkpoints.resume(rid)
                         answer = msg.Resume(True, inc, step, list(state), c.swarm_step())
                     else:
@@ -304,6 +396,15 @@ class Launcher:
                     answer = msg.Resume(started, planner=self.planner_state)
             query.reply(str(query.key_expr), msg.encode_resume(answer))
 
+    def _is_child(self, name: str, query: zenoh.Query) -> bool:
+        """Whether the query comes from the process this launcher runs as `name`."""
+        try:
+            host, pid = msg.decode_asker(query.payload.to_bytes() if query.payload is not None else b"")
+        except msg.MessageError:
+            return False
+        child = self.supervisor.children.get(name)
+        return child is not None and host == socket.gethostname() and child.proc.pid == pid
+
     def _on_planner_state(self, sample: zenoh.Sample) -> None:
         try:
             state = msg.decode_planner_state(sample.payload.to_bytes())
@@ -311,9 +412,13 @@ class Launcher:
             return
         with self.collected.lock:
             old = self.planner_state
-            if old is None or (len(state["overrides"]), state["issued_until"]) >= (len(old["overrides"]),
-                                                                                   old["issued_until"]):
+            rank = lambda st: (len(st["changes"]), len(st["overrides"]), st["issued_until"])  # noqa: E731
+            if old is None or rank(state) >= rank(old):
                 self.planner_state = state
+                if self.absent is not None:
+                    for step, rid, kind, _ in state["changes"]:
+                        if kind == "joined":
+                            self.absent.joined(rid, step)
 
     # ---- the run ------------------------------------------------------------------------------------------
     def run(self) -> tuple[Trajectory, float, dict]:
@@ -352,12 +457,19 @@ class Launcher:
             session.declare_subscriber(keys.all_samples, collected.on_sample),
             session.declare_subscriber(keys.all_reports, collected.on_report),
         ]
-        presence = Presence(session, keys, router_timeout_s=self.step_timeout_s)
+        presence = self._presence = Presence(session, keys, router_timeout_s=self.step_timeout_s)
+        record_every = scn.record_every
+        self.absent = Absentees(session, keys, scn, mode=self.mode, repair=self.repair,
+                                checkpoint_every=lambda k: k % record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0
+                                or k == scn.steps, record=collected.take)
         launcher_token = session.liveliness().declare_token(keys.launcher_token(embedded))
         start_children()
         self._link = _Link(session, embedded, self.endpoint, self.step_timeout_s)
 
-        wanted = {keys.alive("topology"), keys.alive("reference")} | {keys.alive("robot", r) for r in scn.robot_ids}
+        # robots started elsewhere that the schedule brings in later need not be there at the start
+        at_start = scn.membership.active_at(0)
+        waited_for = [r for r, a in zip(scn.robot_ids, at_start) if a or not self.external_agents]
+        wanted = {keys.alive("topology"), keys.alive("reference")} | {keys.alive("robot", r) for r in waited_for}
         deadline = time.monotonic() + self.join_timeout_s
         while True:
             with presence.cond:
@@ -386,9 +498,17 @@ class Launcher:
         self.status(f"{len(wanted)} processes joined {time.perf_counter() - self._launched:.2f} s after launch; "
                     f"running {scn.name} ({self.mode}, {len(scn.robots)} robots, namespace {keys.ns})")
         lead_s = 0.3 if self.mode == "realtime" else 0.0
+        self.absent.start_wall_s = time.time() + lead_s
+        if self.external_agents:
+            with presence.cond:
+                missing = [r for r in scn.robot_ids if keys.alive("robot", r) not in presence.alive]
+            initial = initial_state(*scn.initial_poses)
+            for rid in missing:  # not there yet: stood in for, out of the team, until it comes
+                self.absent.stand_in(rid, 0, initial[:, scn.index_of[rid]].tolist(), 0)
+                collected.excused.add(rid)
         with collected.lock:
             self.started = True
-            start_token = session.liveliness().declare_token(keys.start_token(self.mode, time.time() + lead_s))
+            start_token = session.liveliness().declare_token(keys.start_token(self.mode, self.absent.start_wall_s))
         started = time.perf_counter()
         self.startup_s = started - self._launched
         all_reported_at = None
@@ -410,6 +530,7 @@ class Launcher:
                     raise LaunchError(f"samples never arrived from {collected.missing_summary()} (the robots "
                                       f"finished {SAMPLES_GRACE_S:g} s ago)")
             self._supervise(session, presence, reported)
+            self._keep_the_team(session)
             if time.monotonic() > next_hole_check:
                 self._fetch_missed_samples(session)
                 next_hole_check = time.monotonic() + HOLE_CHECK_S
@@ -417,6 +538,7 @@ class Launcher:
                 self.progress(max(0, done_steps))
         wall = time.perf_counter() - started
         self._resolve_restarts(time.monotonic())
+        self._record_what_happened()
         self._watch_observer()
         done_token = session.liveliness().declare_token(keys.alive("done"))
         for c in self.supervisor.children.values():
@@ -425,7 +547,46 @@ class Launcher:
             except Exception:
                 pass
         del decls, launcher_token, start_token, done_token
-        return collected.trajectory(), wall, self._extras(collected)
+        return collected.trajectory(self.final_scenario), wall, self._extras(collected)
+
+    def _keep_the_team(self, session: zenoh.Session) -> None:
+        """Each supervision tick: the team's progress for robots out of it, a lost robot that has run until it
+        is out (it is stopped, and stood in for), the absent robots' samples, and an absent robot that its
+        schedule is about to bring in (it never came: lost from then)."""
+        c = self.collected
+        for rid, out_from in list(self._leaving.items()):
+            with c.lock:
+                col = self.scn.index_of[rid]
+                gone = c.last_step[col] >= out_from and not c.last_active[col]
+                if gone:
+                    step, state = c.checkpoints.newest(rid)
+                    incarnation = c.checkpoints.incarnation[rid]
+                    c.excused.add(rid)
+            if gone:
+                child = self.supervisor.children[f"robot {rid}"]
+                child.dropped = True
+                child.proc.terminate()
+                self.absent.stand_in(rid, step + 1, state, incarnation)
+                del self._leaving[rid]
+        team = self.collected.team_step()
+        session.put(self.keys.supervisor_progress, msg.encode_progress(team))
+        try:
+            for answer in self.absent.take_out_if_due(team):
+                self.status(f"lost: robot {answer['robot']} never came; out of the team from step "
+                            f"{answer['from_step']}")
+        except DropRefused as exc:
+            raise LaunchError(f"a robot the schedule brings in never came and cannot be taken out: {exc}") from None
+        self.absent.publish_up_to(self.collected.swarm_step() + 2 * self.scn.record_every)
+
+    def _record_what_happened(self) -> None:
+        """The run as it happened: the scenario with its membership and graph changes (swarm simulate replays
+        it), and the membership changes for metrics.json."""
+        if self.planner_state is None:
+            return
+        planner = TopologyPlanner(self.scn)
+        planner.restore(self.planner_state)
+        self.final_scenario = planner.as_scenario()
+        self.membership = planner.membership_records()
 
     def _supervise(self, session: zenoh.Session, presence: Presence, reported: set[int] = frozenset()) -> None:
         """One look at everything that can fail: this launcher's router link, its children, remote robots."""
@@ -446,12 +607,18 @@ class Launcher:
         itself (a restart on its host, a link that returns) within --step-timeout, or the run ends."""
         for rid in self.scn.robot_ids:
             key = self.keys.alive("robot", rid)
+            if rid in self.collected.excused:
+                continue
             if key in alive or rid in reported or key not in gone or self._link.ok_since is None:
                 self._remote_gone.pop(rid, None)
                 continue
             since = self._remote_gone.setdefault(rid, now)
             if self.on_failure == "fail" or now - since > self.step_timeout_s:
                 extra = "" if self.on_failure == "fail" else f" and did not come back within {self.step_timeout_s:g} s"
+                if self.on_failure == "drop" or (self.on_failure == "restart" and self.when_exhausted == "drop"):
+                    self._remote_gone.pop(rid, None)
+                    self._lose(rid, f"robot {rid} left the swarm{extra}", None)
+                    continue
                 raise LaunchError(f"robot {rid} left the swarm before the end of the run{extra} (its liveliness "
                                   f"token disappeared at about step {int(self.collected.last_step[self.scn.index_of[rid]])})")
 
@@ -466,7 +633,7 @@ class Launcher:
                         consolidation=zenoh.ConsolidationMode.NONE)
 
     def _extras(self, collected: Collected) -> dict:
-        reports = [collected.reports[r] for r in self.scn.robot_ids]
+        reports = [collected.reports[r] for r in self.scn.robot_ids if r in collected.reports]
         self.reports = [{k: getattr(r, k) for k in msg.Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
         out = {
             "robot_pids": {str(r.robot_id): r.pid for r in reports},
@@ -476,6 +643,7 @@ class Launcher:
             "resent_messages": sum(r.pulls for r in reports),
             "startup_seconds": self.startup_s,
             "restarts": [dataclasses.asdict(r) for r in self.restarts],
+            "membership": self.membership,
             "checkpoints_held": collected.checkpoints.held if collected.checkpoints is not None else 0,
             "endpoint": self.endpoint,
             "namespace": self.keys.ns,

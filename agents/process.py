@@ -9,7 +9,9 @@ reference, topology manager) is written to be restarted: it always asks the laun
 
 from __future__ import annotations
 
+import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -175,8 +177,9 @@ def ask_resume(session: zenoh.Session, keys: Keys, presence: Presence, role: str
     presence.wait_for(lambda alive: presence.launcher_present(), timeout_s, "the launcher")
     deadline = time.monotonic() + timeout_s
     key = keys.resume(role, robot_id)
+    me = msg.encode_asker(socket.gethostname(), os.getpid())  # the launcher tells its own children from others
     while time.monotonic() < deadline:
-        for payload in replies(session, key):
+        for payload in replies(session, key, payload=me):
             try:
                 return msg.decode_resume(payload)
             except msg.MessageError as exc:

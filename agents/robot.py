@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from dataclasses import replace
 from functools import partial
 
 import zenoh
@@ -29,6 +30,7 @@ from agents.process import Context, Role, RunAborted, Start, replies, run_role
 from swarm import messages as msg
 from swarm.keys import Keys, range_selector, step_range
 from swarm.law import N_EXCHANGED, THETA, X, Y, ZHAT1, ZHAT3, initial_state, law_step_one
+from swarm.membership import SEEDED_ROWS, seed
 from swarm.planner import Epoch
 
 LOOKAHEAD_STEPS = 200  # subscribe to a coming neighbour this many steps before the switch
@@ -86,10 +88,11 @@ class Neighbours:
             runs[-1][1] = m.step
         elif not runs or m.step > runs[-1][1]:
             runs.append([m.step, m.step])
+        values = [*m.exchanged, m.zhat3]  # what the law uses, and zhat3 for a joiner's seed (SEEDED_ROWS)
         if self.keep_by_step and m.step >= self.floor:
-            self.by_step.setdefault(m.step, {})[m.robot_id] = m.exchanged
+            self.by_step.setdefault(m.step, {})[m.robot_id] = values
         recent = self.recent.setdefault(m.robot_id, {})  # realtime picks from these; cheap in both modes
-        recent[m.step] = m.exchanged
+        recent[m.step] = values
         recent.pop(m.step - RECENT_STEPS, None)
         if m.robot_id not in self.newest or m.step > self.newest[m.robot_id][0]:
             self.newest[m.robot_id] = (m.step, payload)
@@ -177,8 +180,10 @@ class Plan:
     loop never waits for the manager unless the answer is late; an answer that does not come (the manager is
     restarting, the router is back from a restart) is asked for again until `timeout_s`."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, robot_id: int, steps: int, timeout_s: float):
+    def __init__(self, session: zenoh.Session, keys: Keys, robot_id: int, steps: int, timeout_s: float,
+                 check=lambda: None):
         self.session, self.keys, self.robot_id, self.steps, self.timeout_s = session, keys, robot_id, steps, timeout_s
+        self.check = check  # raises RunAborted when the run is over under this robot (the launcher went away)
         self.epochs: list[Epoch] = []
         self.until = 0
         self.next_check = 0
@@ -187,6 +192,17 @@ class Plan:
         self._error: str | None = None
         self._in_flight: threading.Event | None = None
         self._asked_from = 0
+        self._revised_from: int | None = None  # a runtime membership change reaches into the plan from here
+
+    def revise(self, step: int) -> None:
+        """The plan may have changed from `step` on (called from the membership subscriber)."""
+        with self._lock:
+            self._revised_from = step if self._revised_from is None else min(self._revised_from, step)
+
+    def take_revision(self) -> int | None:
+        with self._lock:
+            step, self._revised_from = self._revised_from, None
+        return step
 
     def _request(self, from_step: int) -> None:
         done = threading.Event()
@@ -220,7 +236,8 @@ class Plan:
             if self._in_flight is not None and self._in_flight.is_set():
                 self._in_flight = None
             return False
-        self.epochs = [e for e in self.epochs if e.end <= epochs[0].start] + epochs
+        first = epochs[0].start  # what came before it stays as it was (an epoch running into it is cut there)
+        self.epochs = [e if e.end <= first else replace(e, end=first) for e in self.epochs if e.start < first] + epochs
         self.until = epochs[-1].end
         self._in_flight = None
         return True
@@ -238,6 +255,7 @@ class Plan:
             self._in_flight.wait(max(0.0, min(2 * QUERY_TIMEOUT_S, deadline - time.monotonic())))
             if self._merge():
                 return
+            self.check()
             if time.monotonic() > deadline:
                 raise RunAborted(f"no plan from the topology manager for step {self._asked_from} within "
                                  f"{self.timeout_s:g} s")
@@ -279,6 +297,36 @@ class Plan:
         return ids, max(change, step + 1)
 
 
+class TeamProgress:
+    """The step the team has reached, as the launcher publishes it (a robot out of the team keeps pace)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self.cond = threading.Condition()
+        self.step = -1
+        self.sub = session.declare_subscriber(keys.supervisor_progress,
+                                              zenoh.handlers.Callback(self._on, indirect=False))
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        try:
+            step = msg.decode_progress(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        with self.cond:
+            if step > self.step:
+                self.step = step
+                self.cond.notify_all()
+
+    def wait_for(self, step: int, agent: RobotAgent) -> None:
+        deadline = time.monotonic() + agent.step_timeout_s
+        with self.cond:
+            while self.step < step:
+                if time.monotonic() > deadline:
+                    raise RunAborted(f"the team did not reach step {step} within {agent.step_timeout_s:g} s")
+                self.cond.wait(0.2)
+                if agent.presence.launcher_gone():
+                    raise RunAborted("the launcher went away")
+
+
 # ---- how a step waits for its inputs: one object per mode ------------------------------------------------------
 
 
@@ -300,12 +348,25 @@ class Lockstep:
     def before(self, k: int) -> None:
         pass
 
+    def idle(self, k: int) -> None:
+        """Out of the team, a robot keeps pace with it instead of running ahead (its plan requests would push
+        live changes and joins far into the future)."""
+        self.agent.progress.wait_for(k - 2 * self.agent.record_every, self.agent)
+
     def after(self, k: int) -> None:
         pass
 
-    def gather(self, k: int, ids: list[int]) -> tuple[list[list[float]], msg.ReferenceState | None]:
+    def seed_values(self, k: int, ids: list[int]) -> list[list[float]]:
+        return self.gather(k, ids, consume=False, reference=False)[0]
+
+    def gather(self, k: int, ids: list[int], *, consume: bool = True,
+               reference: bool = True) -> tuple[list[list[float]], msg.ReferenceState | None]:
+        """The step-k messages of `ids` (and the reference's, if informed and asked); with consume=False they
+        stay for the step's own gather (a joiner first reads its seed). In lockstep no membership change reaches
+        into a plan already handed out (agents.absent), so what a step waits for does not change under it."""
         a = self.agent
-        nb, ref = a.neighbours, a.reference
+        nb = a.neighbours
+        ref = a.reference if reference else None
         started = time.monotonic()
         pulled_at = None
         catching_up = k < a.catch_up_until
@@ -316,6 +377,8 @@ class Lockstep:
                 ref_missing = ref is not None and k not in ref.by_step
                 if not missing and not ref_missing:
                     values = [got[i] for i in ids]
+                    if not consume:
+                        return values, None
                     nb.floor = k + 1  # later duplicates of step k are ignored
                     nb.by_step.pop(k, None)
                     return values, (ref.take(k) if ref is not None else None)
@@ -384,6 +447,20 @@ class Realtime:
     def after(self, k: int) -> None:
         if time.time() > self.wall0 + (k + 1) * self.dt:
             self.late_steps += 1
+
+    def idle(self, k: int) -> None:
+        pass  # the wall clock paces it
+
+    def seed_values(self, k: int, ids: list[int]) -> list[list[float]]:
+        """A joiner's seed in realtime: its neighbours' newest messages (it does not wait for step k's)."""
+        nb = self.agent.neighbours
+        deadline = time.time() + self.agent.step_timeout_s
+        with nb.cond:
+            while any(not nb.recent.get(i) for i in ids):
+                if time.time() > deadline:
+                    raise RunAborted(f"nothing from robot {', '.join(map(str, ids))} to join with")
+                nb.cond.wait(0.05)
+            return [nb.recent[i][max(nb.recent[i])] for i in ids]
 
     def gather(self, k: int, ids: list[int]) -> tuple[list[list[float]], msg.ReferenceState | None]:
         a = self.agent
@@ -455,7 +532,8 @@ class RobotAgent(Role):
         self.presence, self.step_timeout_s = ctx.presence, ctx.step_timeout_s
         self.receive_window = receive_window
         j = scn.index_of[robot_id]
-        self.px, self.py = (float(p) for p in scn.offsets[:, j])
+        self.offset = tuple(float(p) for p in scn.offsets[:, j])  # the scenario's; shifted with the team (Epoch)
+        self.px, self.py = self.offset
         self.informed = float(scn.informed[j])
         self.steps = scn.steps
         self.record_every = scn.record_every
@@ -474,7 +552,10 @@ class RobotAgent(Role):
         cond = threading.Condition()
         self.neighbours = Neighbours(session, keys, cond)
         self.reference = ReferenceInbox(session, keys, cond) if self.informed > 0 else None
-        self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=ctx.step_timeout_s)
+        self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=ctx.step_timeout_s,
+                         check=self.check_launcher)
+        self.progress = TeamProgress(session, keys)
+        self.absent = resume.absent
         self.sent: dict[int, bytes] = {}
         self.samples_sent: dict[int, bytes] = {}
         self.pulls = 0
@@ -488,6 +569,17 @@ class RobotAgent(Role):
             session.declare_queryable(keys.robot_sample(robot_id), partial(self._on_range, self.samples_sent)),
             session.declare_queryable(keys.heard_by(robot_id), self._on_heard),
         ]
+        self.membership = session.declare_subscriber(keys.topology_membership,
+                                                     zenoh.handlers.Callback(self._on_membership, indirect=False))
+
+    def _on_membership(self, sample: zenoh.Sample) -> None:
+        try:
+            change = msg.decode_membership(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        self.plan.revise(change.step)
+        with self.neighbours.cond:
+            self.neighbours.cond.notify_all()  # a step waiting for a lost neighbour looks again
 
     # ---- what others ask of this robot ------------------------------------------------------------------------
     def _on_range(self, held: dict[int, bytes], query: zenoh.Query) -> None:
@@ -518,16 +610,32 @@ class RobotAgent(Role):
 
     # ---- the skeleton's steps ---------------------------------------------------------------------------------
     def prepare(self) -> None:
-        """Everything a robot must have before its presence token: its plan and its first subscriptions."""
+        """Everything a robot must have before its presence token: its plan and its first subscriptions. A
+        robot out of the team for good (lost) first asks the topology manager to join it again."""
+        if self.absent:
+            self.k0 = self.checkpoint_step = self._ask_to_join()
+            self.catch_up_until = 0
         self.neighbours.floor = self.k0
         if self.reference is not None:
             self.reference.floor = self.k0
         self._follow_plan_from(self.k0)
 
-    def _follow_plan_from(self, k: int) -> None:
+    def _follow_plan_from(self, k: int, now: int | None = None) -> None:
+        """The plan from step k on, and the subscriptions it asks for at step `now` (default k)."""
         self.plan.fetch(k)
-        wanted, self._sync_at = self.plan.wanted(k)
+        wanted, self._sync_at = self.plan.wanted(k if now is None else now)
         self.neighbours.sync(wanted)
+
+    def _ask_to_join(self) -> int:
+        deadline = time.monotonic() + self.step_timeout_s
+        while time.monotonic() < deadline:
+            for reply in self.session.get(self.keys.topology_membership, timeout=QUERY_TIMEOUT_S,
+                                          payload=msg.encode_membership_request(join=self.robot_id)):
+                if reply.ok is not None:
+                    return msg.decode_ack(reply.ok.payload.to_bytes())["from_step"]
+                if reply.err is not None:
+                    raise RunAborted(f"cannot join: {reply.err.payload.to_string()}")
+        raise RunAborted(f"no topology manager answered on {self.keys.topology_membership}")
 
     def _rejoin_state(self) -> None:
         """Realtime restart: take the newest state any neighbour heard from this robot, if it is newer than the
@@ -547,7 +655,7 @@ class RobotAgent(Role):
         """Steps from where this robot starts (0, or where it resumes) to the end, in the launcher's mode."""
         self.sync = sync = (Lockstep(self) if start.mode == "lockstep"
                             else Realtime(self, start.wall_s, self.receive_window))
-        if self.resumed and start.mode == "realtime":
+        if self.resumed and not self.absent and start.mode == "realtime":
             self._rejoin_state()
         k = self.first_step = sync.first_step(self.k0)
         if k > self.k0:  # realtime rejoin: the robot stood still while it was down
@@ -556,19 +664,27 @@ class RobotAgent(Role):
             if self.reference is not None:
                 self.reference.pull(k, k + REFERENCE_PULL_STEPS)
         gains, dt = self.scn.gains, self.scn.dt
-        epoch, ids, weights = None, [], []
+        self._epoch = None
         self._started = time.perf_counter()
         for k in range(k, self.steps):
             sync.before(k)
+            revised = self.plan.take_revision()
+            if revised is not None and revised < self.plan.until:  # realtime: a loss reached into the plan
+                self._follow_plan_from(max(k, revised), k)
+                self._epoch = None
             if self.plan.ensure(k) or k >= self._sync_at:
                 wanted, self._sync_at = self.plan.wanted(k)
                 self.neighbours.sync(wanted)
-            if epoch is None or k >= epoch.end:
-                epoch = self.plan.epoch_at(k)
-                ids = [i for i, _ in epoch.neighbours]
-                weights = [w for _, w in epoch.neighbours]
+            epoch = self._epoch_at(k)
+            if not epoch.active:  # out of the team: frozen where it left, no messages
+                sync.idle(k)
+                if self._is_checkpoint(k):
+                    self._publish_sample(k, self.state, (0.0, 0.0), active=False)
+                continue
+            if epoch.seed is not None and k == epoch.start:  # it joins: estimates from its neighbours'
+                self.state[:SEEDED_ROWS] = seed(sync.seed_values(k, list(epoch.seed)) if epoch.seed else [])
             self._publish_state(k)
-            values, ref = sync.gather(k, ids)
+            values, ref = sync.gather(k, self._ids)
             if ref is None:
                 theta0 = omega0 = z20 = 0.0
             else:
@@ -576,13 +692,23 @@ class RobotAgent(Role):
                 if ref.step != k:  # realtime, the preview ran out: carry theta0 on with omega0
                     theta0 += (k - ref.step) * dt * omega0
             before = self.state
-            self.state, v, w = law_step_one(before, values, weights, self.informed, theta0, omega0, z20, self.px,
-                                            self.py, gains, dt)
+            self.state, v, w = law_step_one(before, values, self._weights, self.informed, theta0, omega0, z20,
+                                            self.px, self.py, gains, dt)
             if self._is_checkpoint(k):
                 self._publish_sample(k, before, (v, w))
             sync.after(k)
         self._publish_sample(self.steps, self.state, (0.0, 0.0))
         self.wall_s = time.perf_counter() - self._started
+
+    def _epoch_at(self, k: int) -> Epoch:
+        """This robot's part at step k (cached for the epoch): neighbours, weights, pattern offset in use."""
+        e = self._epoch
+        if e is None or not e.start <= k < e.end:
+            e = self._epoch = self.plan.epoch_at(k)
+            self._ids = [i for i, _ in e.neighbours]
+            self._weights = [w for _, w in e.neighbours]
+            self.px, self.py = self.offset[0] - e.shift[0], self.offset[1] - e.shift[1]
+        return e
 
     def _is_checkpoint(self, k: int) -> bool:
         return k % self.record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0
@@ -594,9 +720,9 @@ class RobotAgent(Role):
         self.sent.pop(k - self.keep_sent, None)
         self.pub_state.put(payload)
 
-    def _publish_sample(self, k: int, state: list[float], command) -> None:
+    def _publish_sample(self, k: int, state: list[float], command, active: bool = True) -> None:
         payload = msg.encode_sample(self.robot_id, k, (state[X], state[Y], state[THETA]), command,
-                                    state[:ZHAT3 + 1], self.incarnation)
+                                    state[:ZHAT3 + 1], self.incarnation, active)
         self.samples_sent[k] = payload
         if len(self.samples_sent) > KEEP_SAMPLES:
             del self.samples_sent[next(iter(self.samples_sent))]
@@ -606,7 +732,7 @@ class RobotAgent(Role):
         """Checkpoint samples for the steps the robot missed while it was down: it stood where it is now."""
         for k in range(after_step + 1, min(until_step, self.steps + 1)):
             if self._is_checkpoint(k):
-                self._publish_sample(k, self.state, (0.0, 0.0))
+                self._publish_sample(k, self.state, (0.0, 0.0), active=False)
 
     def report(self) -> None:
         sync = self.sync

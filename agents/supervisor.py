@@ -61,6 +61,10 @@ class LockstepCheckpoints:
         self.latest[robot_id] = step
         return step, self.by_step[step][robot_id], self.incarnation[robot_id]
 
+    def newest(self, robot_id: int) -> tuple[int, list[float]]:
+        step = self.latest[robot_id]
+        return step, self.by_step[step][robot_id]
+
     @property
     def floor(self) -> int:
         """No robot needs anything from before this step to resume (the reference restarts from here)."""
@@ -76,19 +80,22 @@ class RealtimeCheckpoints:
     own newest checkpoint (or from the newer message its neighbours hold, see agents.robot). One per robot."""
 
     def __init__(self, initial: dict[int, list[float]]):
-        self.newest = {rid: (0, state) for rid, state in initial.items()}
+        self._newest = {rid: (0, state) for rid, state in initial.items()}
         self.incarnation = {rid: 0 for rid in initial}
 
     def add(self, robot_id: int, step: int, state: list[float], incarnation: int) -> None:
         if self.incarnation.get(robot_id, -1) > incarnation:
             return
-        if step >= self.newest[robot_id][0]:
-            self.newest[robot_id] = (step, state)
+        if step >= self._newest[robot_id][0]:
+            self._newest[robot_id] = (step, state)
 
     def resume(self, robot_id: int) -> tuple[int, list[float], int]:
         self.incarnation[robot_id] += 1
-        step, state = self.newest[robot_id]
+        step, state = self._newest[robot_id]
         return step, state, self.incarnation[robot_id]
+
+    def newest(self, robot_id: int) -> tuple[int, list[float]]:
+        return self._newest[robot_id]
 
     @property
     def floor(self) -> int:
@@ -96,7 +103,7 @@ class RealtimeCheckpoints:
 
     @property
     def held(self) -> int:
-        return len(self.newest)
+        return len(self._newest)
 
 
 # ---- injected faults ------------------------------------------------------------------------------------------------
@@ -162,6 +169,8 @@ class Child:
     proc: subprocess.Popen | None = None
     restarts: int = 0
     finished: bool = False  # a robot that has sent its report may exit (0) at the end
+    dropped: bool = False  # lost for good (--on-failure drop, realtime): no longer watched
+    leaving: bool = False  # lost, running once more until the team lets it go (lockstep)
     token_seen: bool = False  # its token appeared since this incarnation started
     token_lost_at: float | None = None
     fault_at: float | None = None  # when an injected fault hit this incarnation
@@ -211,11 +220,11 @@ class Supervisor:
         for LINK_GRACE_S (a router restart takes every token away for a moment)."""
         out = []
         for c in self.children.values():
-            if c.observer:
+            if c.observer or c.dropped:
                 continue
             code = c.proc.poll()
             if code is not None:
-                if code == 0 and c.finished:
+                if c.finished:  # its report is in: whatever happens to it now changes nothing
                     continue
                 cause = f"exited with {code}" if code >= 0 else f"killed by signal {-code}"
                 out.append(Failure(c, cause, c.fault_at if c.fault_at is not None else now))

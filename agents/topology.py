@@ -37,6 +37,8 @@ class TopologyManager(Role):
             self.planner.restore(ctx.resume.planner)
         self.lock = threading.Lock()
         self.events = ctx.session.declare_publisher(ctx.keys.topology_event)
+        self.membership = ctx.session.declare_publisher(ctx.keys.topology_membership,
+                                                        congestion_control=zenoh.CongestionControl.BLOCK)
         self.state_pub = ctx.session.declare_publisher(ctx.keys.topology_state,
                                                        congestion_control=zenoh.CongestionControl.BLOCK)
         self.queryables = [
@@ -44,6 +46,7 @@ class TopologyManager(Role):
             ctx.session.declare_queryable(ctx.keys.topology_graph, self._on_graph),
             ctx.session.declare_queryable(ctx.keys.topology_set, self._on_set),
             ctx.session.declare_queryable(ctx.keys.scenario, self._on_scenario),
+            ctx.session.declare_queryable(ctx.keys.topology_membership, self._on_membership),
         ]
 
     def _publish_state(self) -> None:
@@ -95,6 +98,30 @@ class TopologyManager(Role):
             self.events.put(msg.encode_topology_event(start, name, edges))
             query.reply(self.keys.topology_set, msg.encode_ack(graph=name, from_step=start,
                                                                 from_time=start * self.scn.dt))
+
+    def _on_membership(self, query: zenoh.Query) -> None:
+        """A robot lost for good (asked by the launcher, from the first step it never sent) or joining (asked by
+        the robot, from the first step not yet handed out). The state goes to the launcher, then the change to
+        every robot (they revise their plans from its step), then the answer."""
+        with query:
+            try:
+                body = msg.decode_membership_request(query.payload.to_bytes() if query.payload is not None else b"")
+                with self.lock:
+                    if body.get("drop") is not None:
+                        rid = body["drop"]
+                        step, added = self.planner.drop(rid, body.get("from"), body.get("repair") or "chain")
+                        change = msg.MembershipChange(step, rid, "lost", added)
+                    else:
+                        rid = body["join"]
+                        change = msg.MembershipChange(self.planner.join(rid), rid, "joined", [])
+                    self._publish_state()
+            except (msg.MessageError, ScenarioError) as exc:
+                query.reply_err(str(exc))
+                return
+            self.membership.put(msg.encode_membership(change))
+            query.reply(self.keys.topology_membership,
+                        msg.encode_ack(robot=change.robot, change=change.change, from_step=change.step,
+                                       edges_added=change.edges_added))
 
     def run(self, start: Start) -> None:
         """Serve (from the callbacks) until the done signal or the launcher is gone."""

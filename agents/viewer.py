@@ -22,6 +22,7 @@ import zenoh
 
 from agents.process import Context, Role, replies, run_role
 from swarm import messages as msg
+from swarm.membership import shifted_offsets
 from swarm.metrics import error_series, wrap_angle
 from swarm.scenario import Scenario, reference_warnings
 
@@ -32,6 +33,7 @@ SERVE_GRPC_PORT, SERVE_WEB_PORT = 9876, 9090  # --viewer serve (rerun's defaults
 def serve_line() -> str:
     return (f"web viewer: http://127.0.0.1:{SERVE_WEB_PORT}/?url=rerun%2Bhttp://127.0.0.1:{SERVE_GRPC_PORT}/proxy "
             f"(for as long as the run lasts)")
+GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
 TRAIL_SAMPLES = 300  # samples of each robot's trail that are drawn
 PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
                     [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
@@ -94,23 +96,26 @@ class SwarmLogger:
         self._time(step)
         self.rec.log("events", rr.TextLog(text, level=level))
 
-    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None) -> None:
-        """poses (m, 3): x, y, theta of every robot in file order at `step`; ref (3,): x0, y0, theta0 or None."""
+    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None, active=None) -> None:
+        """poses (m, 3): x, y, theta of every robot in file order at `step`; ref (3,): x0, y0, theta0 or None;
+        `active` (m,) bool: who is in the team (the others are drawn grey where they were left), None: all."""
         rec = self.rec
         self._time(step)
+        on = np.ones(len(self.ids), dtype=bool) if active is None else np.asarray(active, dtype=bool)
         xy = poses[:, :2]
         heading = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
         for j, rid in enumerate(self.ids):
             self.trails[j].append(xy[j].tolist())
-            rec.log(f"world/robots/r{rid}", rr.Points2D([xy[j]], radii=0.15, colors=[self.colors[j]],
-                                                        labels=[str(rid)]))
+            color = self.colors[j] if on[j] else GREY
+            rec.log(f"world/robots/r{rid}", rr.Points2D([xy[j]], radii=0.15, colors=[color],
+                                                        labels=[str(rid) if on[j] else f"{rid} (out)"]))
             rec.log(f"world/robots/r{rid}/heading", rr.Arrows2D(origins=[xy[j]], vectors=[0.6 * heading[j]],
-                                                                colors=[self.colors[j]]))
+                                                                colors=[color]))
         rec.log("world/trails", rr.LineStrips2D([list(t) for t in self.trails], colors=self.colors, radii=0.02))
         index = self.scn.index_of
         segs = [[xy[index[i]], xy[index[j]]] for i, j in self.edges if i in index and j in index]
         rec.log("world/graph", rr.LineStrips2D(segs, colors=[[120, 120, 120]], radii=0.03))
-        centroid = xy.mean(axis=0)
+        centroid = xy[on].mean(axis=0)  # the team's
         self.centroid_path.append(centroid.tolist())
         rec.log("world/centroid", rr.LineStrips2D([self.centroid_path], colors=[[0, 0, 0]], radii=0.03))
         rec.log("plots/centroid_x/centroid", rr.Scalars(centroid[0]))
@@ -119,7 +124,9 @@ class SwarmLogger:
             self.ref_path.append([float(ref[0]), float(ref[1])])
             rec.log("world/reference", rr.Points2D([ref[:2]], radii=0.2, colors=[[220, 20, 20]], labels=["q0"]))
             rec.log("world/reference/path", rr.LineStrips2D([self.ref_path], colors=[[220, 20, 20]], radii=0.02))
-            pattern = ref[:2] + self.offsets[self.pattern_order]  # the desired pattern placed at the reference
+            offsets = shifted_offsets(self.scn.offsets, on).T  # the pattern of the robots present
+            ring = [j for j in self.pattern_order[:-1] if on[j]]
+            pattern = ref[:2] + offsets[ring + ring[:1]]  # the desired pattern placed at the reference
             rec.log("world/pattern", rr.LineStrips2D([pattern], colors=[[230, 30, 30]], radii=0.03))
             rec.log("plots/centroid_x/x0", rr.Scalars(ref[0]))
             rec.log("plots/centroid_y/y0", rr.Scalars(ref[1]))
@@ -127,7 +134,7 @@ class SwarmLogger:
             for j, rid in enumerate(self.ids):
                 rec.log(f"plots/heading/r{rid}", rr.Scalars(dtheta[j]))
             err = error_series(poses[None, :, 0], poses[None, :, 1], poses[None, :, 2], ref[None, :3],
-                               self.offsets[:, 0], self.offsets[:, 1])
+                               offsets[:, 0], offsets[:, 1], on[None, :])
             for name in ("centroid", "heading", "formation"):
                 rec.log(f"plots/errors/{name}", rr.Scalars(float(err[name][0])))
         self.frames += 1
@@ -158,15 +165,16 @@ def open_recording(sink: str, target: str | None, scn_name: str) -> tuple[rr.Rec
 
 
 def log_trajectory(logger: SwarmLogger, traj, record_steps: np.ndarray, graph_at) -> None:
-    """Log an in-process run (swarm simulate) sample by sample; `graph_at(step)` -> (name, edges)."""
+    """Log an in-process run (swarm simulate) sample by sample; `graph_at(step)` -> (name, edges) of the graph
+    in use (over the robots in the team)."""
     current = None
     for r, step in enumerate(record_steps):
         name, edges = graph_at(int(step))
-        if name != current:
+        if (name, edges) != current:
             logger.set_graph(int(step), name, edges)
-            current = name
+            current = (name, edges)
         poses = np.stack([traj.x[r], traj.y[r], traj.theta[r]], axis=1)
-        logger.frame(int(step), poses, traj.ref[r])
+        logger.frame(int(step), poses, traj.ref[r], None if traj.active is None else traj.active[r])
 
 
 # ---- the live observer process --------------------------------------------------------------------------------
@@ -186,12 +194,14 @@ class LiveViewer:
         self.graph_until = 0  # graph epochs known up to this step
         self.pending_epochs: list = []  # known epochs that have not ended yet
         self.shown_epoch = None
+        self.replan_from: int | None = None  # a membership change: the graph epochs from here are asked again
         self.m = len(scn.robots)
         self.subs = [
             session.declare_subscriber(keys.all_samples, self._on_sample),
             session.declare_subscriber(keys.reference_state, self._on_reference),
             session.declare_subscriber(keys.topology_event, self._on_event),
             session.declare_subscriber(keys.supervisor_event, self._on_restart),
+            session.declare_subscriber(keys.topology_membership, self._on_membership),
             session.liveliness().declare_subscriber(keys.alive_robots, self._on_alive, history=True),
         ]
 
@@ -204,7 +214,7 @@ class LiveViewer:
             return  # a checkpoint between record steps: not a frame
         with self.lock:
             if s.step > self.logged_until:
-                self.samples.setdefault(s.step, {})[s.robot_id] = s.pose
+                self.samples.setdefault(s.step, {})[s.robot_id] = (s.pose, s.active)
 
     def _on_reference(self, sample: zenoh.Sample) -> None:
         try:
@@ -232,6 +242,17 @@ class LiveViewer:
         text = f"restart: {r.process} {r.cause} at step {r.at_step} (pid {r.pid} -> {r.new_pid})"
         with self.lock:
             self.events.append((max(self.logged_until, 0), "restart", text))
+
+    def _on_membership(self, sample: zenoh.Sample) -> None:
+        try:
+            c = msg.decode_membership(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        edges = f"; repaired with {', '.join(f'{e[0]}-{e[1]}' for e in c.edges_added)}" if c.edges_added else ""
+        with self.lock:
+            self.events.append((max(self.logged_until, 0), "team", f"team: robot {c.robot} {c.change} from step "
+                                                                   f"{c.step} (t = {c.step * self.scn.dt:g} s){edges}"))
+            self.replan_from = c.step if self.replan_from is None else min(self.replan_from, c.step)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = self.keys.alive_role(str(sample.key_expr))
@@ -272,6 +293,11 @@ class LiveViewer:
             self.logger.event(step, text if kind != "live change" else f"topology: live change to {text!r}",
                               level="WARN" if kind == "restart" else "INFO")
         index = self.scn.index_of
+        with self.lock:
+            replan, self.replan_from = self.replan_from, None
+        if replan is not None and replan < self.graph_until:
+            self.graph_until = max(replan, self.logged_until + 1 if not frames else frames[0][0])
+            self.pending_epochs = [e for e in self.pending_epochs if int(e[0]) < self.graph_until]
         for k, by_robot, q0 in frames:
             while k >= self.graph_until:
                 epochs = self._graph_epochs(self.graph_until)
@@ -286,9 +312,11 @@ class LiveViewer:
                 self.shown_epoch = current
                 self.logger.set_graph(int(current[0]), current[2], current[3])
             poses = np.zeros((self.m, 3))
-            for rid, pose in by_robot.items():
+            active = np.ones(self.m, dtype=bool)
+            for rid, (pose, on) in by_robot.items():
                 poses[index[rid]] = pose
-            self.logger.frame(k, poses, None if q0 is None else np.asarray(q0))
+                active[index[rid]] = on
+            self.logger.frame(k, poses, None if q0 is None else np.asarray(q0), active)
         return len(frames)
 
 

@@ -23,9 +23,11 @@ def write_run_folder(out_dir: Path, scn: Scenario, traj: Trajectory, metrics: di
         theta=traj.theta,
         ref=traj.ref,
         robot_ids=np.array(scn.robot_ids, dtype=np.int64),
+        active=traj.active if traj.active is not None else np.ones(traj.x.shape, dtype=bool),
     )
 
 
 def load_trajectory(path: Path) -> Trajectory:
     with np.load(path) as f:
-        return Trajectory(t=f["t"], x=f["x"], y=f["y"], theta=f["theta"], ref=f["ref"])
+        return Trajectory(t=f["t"], x=f["x"], y=f["y"], theta=f["theta"], ref=f["ref"],
+                          active=f["active"] if "active" in f else None)

@@ -113,9 +113,15 @@ def summary_table(metrics: dict) -> str:
         settle = f"{_fmt_time(m['settling_time'][key])} ({SETTLING_THRESHOLDS[key]:g} {unit})"
         rows.append(f"  {key:<10}{final:>10.4g} {unit:<3}{settle:>22}")
     for r in m.get("restarts", []):
+        if r["new_pid"] is None:
+            rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")
+            continue
         resumed = "not resumed" if r["resumed_after_s"] is None else f"resumed after {r['resumed_after_s']:.2f} s"
         rows.append(f"  restart: {r['process']} (pid {r['pid']} -> {r['new_pid']}) {r['cause']} at step "
                     f"{r['at_step']}, detected after {r['detected_after_s']:.2f} s, {resumed}")
+    for c in m.get("membership", []):
+        edges = f" (edges {', '.join(f'{a}-{b}' for a, b in c['edges_added'])})" if c["edges_added"] else ""
+        rows.append(f"  team: robot {c['robot']} {c['change']} at step {c['step']}{edges}")
     return "\n".join(rows)
 
 
@@ -215,11 +221,11 @@ def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]) -> None:
     if where:
         note("viewer", where)
     logger = SwarmLogger(rec, scn)
-    edges = {g.name: g.edges for g in scn.topology.graphs}
+    graphs = {g.name: g for g in scn.topology.graphs}
 
     def graph_at(step: int) -> tuple[str, tuple]:
         name = scn.schedule.graph_at(step)
-        return name, edges[name]
+        return name, scn.restricted(graphs[name], scn.membership.active_at(step)).edges
 
     log_trajectory(logger, traj, scn.record_steps(), graph_at)
     rec.flush()
@@ -311,6 +317,17 @@ class Mode(str, Enum):
 class OnFailure(str, Enum):
     restart = "restart"
     fail = "fail"
+    drop = "drop"
+
+
+class WhenExhausted(str, Enum):
+    fail = "fail"
+    drop = "drop"
+
+
+class Repair(str, Enum):
+    chain = "chain"
+    none = "none"
 
 
 ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
@@ -361,8 +378,15 @@ def run(
     viewer: ViewerOpt = None,
     on_failure: Annotated[OnFailure, typer.Option("--on-failure", help="restart: a robot, the reference or the "
                                                   "topology manager that dies or hangs is started again and "
-                                                  "resumes where the run stands; fail: the run ends with an error "
-                                                  "naming it.", case_sensitive=False)] = OnFailure.restart,
+                                                  "resumes where the run stands; drop: a robot that fails leaves "
+                                                  "the team for good (the others are restarted); fail: the run "
+                                                  "ends with an error naming it.", case_sensitive=False)] = OnFailure.restart,
+    when_exhausted: Annotated[WhenExhausted, typer.Option("--when-exhausted", help="A robot whose restarts ran out: "
+                                                          "fail (end the run) or drop (it leaves the team).",
+                                                          case_sensitive=False)] = WhenExhausted.fail,
+    repair: Annotated[Repair, typer.Option("--repair", help="A graph that a lost robot would cut: chain (join its "
+                                           "former neighbours in id order) or none (the loss ends the run).",
+                                           case_sensitive=False)] = Repair.chain,
     max_restarts: Annotated[int, typer.Option("--max-restarts", min=0, help="Restarts allowed per process; one "
                                               "more failure ends the run.")] = MAX_RESTARTS,
     fault: Annotated[Optional[list[str]], typer.Option("--fault", help="Inject a fault, ACTION:PROCESS@T "
@@ -399,6 +423,7 @@ def run(
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
                         step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
                         on_failure=on_failure.value, max_restarts=max_restarts, faults=faults,
+                        when_exhausted=when_exhausted.value, repair=repair.value,
                         progress=progress, status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
@@ -408,6 +433,7 @@ def run(
         raise fail("interrupted; every process of the run was stopped", 130) from None
     finally:
         progress.close()
+    scn = launcher.final_scenario  # as it happened: the team's changes and live graph changes included
     metrics = run_metrics(scn, traj, mode=mode.value, wall_seconds=wall, **extras)
     write_out(work_dir, scn, traj, metrics)
     (work_dir / "reports.json").write_text(json.dumps(launcher.reports, indent=1) + "\n", encoding="utf-8")

@@ -12,9 +12,11 @@
     swarm/<ns>/topology/set             queryable: a live topology change (payload: swarm.messages.TopologySet)
     swarm/<ns>/topology/event           a publication per accepted live change
     swarm/<ns>/topology/state           the planner's state, kept by the launcher for a restarted manager
+    swarm/<ns>/topology/membership      queryable: lose or join a robot at run time; and a publication per change
     swarm/<ns>/scenario                 queryable: the resolved scenario TOML, for agents started without a file
     swarm/<ns>/supervisor/resume/<role>[/<id>]   queryable (the launcher): where a (re)started process resumes
     swarm/<ns>/supervisor/event         the launcher's record of each failure and restart
+    swarm/<ns>/supervisor/progress      the step the team has reached, for robots out of it (they keep pace)
     swarm/<ns>/alive/<role>[/<id>]      liveliness tokens: robot/<id>, reference, topology, viewer,
                                         launcher/<router|client>, start/<mode>/<wall time in µs>, done
 """
@@ -93,6 +95,10 @@ class Keys:
         return f"{self.root}/topology/state"
 
     @property
+    def topology_membership(self) -> str:
+        return f"{self.root}/topology/membership"
+
+    @property
     def scenario(self) -> str:
         return f"{self.root}/scenario"
 
@@ -107,6 +113,10 @@ class Keys:
     @property
     def supervisor_event(self) -> str:
         return f"{self.root}/supervisor/event"
+
+    @property
+    def supervisor_progress(self) -> str:
+        return f"{self.root}/supervisor/progress"
 
     # ---- liveliness -------------------------------------------------------------------------------------------
     def alive(self, role: str, robot_id: int | None = None) -> str:

@@ -141,15 +141,16 @@ class Sample:
     command: list[float]  # v [m/s], omega [rad/s] applied over the step that starts here
     rest: list[float]  # zeta1, zhat1, zhat2, uhat1 of the step before, zhat3: swarm.law rows 0-4
     incarnation: int = 0
+    active: bool = True  # in the team at this step (else its state is frozen where it left)
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order (rows 0-4, then x, y, theta)."""
         return [*self.rest, *self.pose]
 
 
-def encode_sample(robot_id: int, step: int, pose, command, rest, incarnation: int = 0) -> bytes:
+def encode_sample(robot_id: int, step: int, pose, command, rest, incarnation: int = 0, active: bool = True) -> bytes:
     return _pack({"v": VERSION, "t": "sample", "id": robot_id, "k": step, "p": list(pose), "u": list(command),
-                  "s": list(rest), "n": incarnation})
+                  "s": list(rest), "n": incarnation, "a": bool(active)})
 
 
 def decode_sample(payload: bytes) -> Sample:
@@ -157,7 +158,8 @@ def decode_sample(payload: bytes) -> Sample:
     step, n = _int(o, "k"), _int(o, "n")
     if step < 0 or n < 0:
         raise MessageError(f"k, n: expected a step and an incarnation >= 0, got {step}, {n}")
-    return Sample(_int(o, "id"), step, _floats(o, "p", 3), _floats(o, "u", 2), _floats(o, "s", 5), n)
+    return Sample(_int(o, "id"), step, _floats(o, "p", 3), _floats(o, "u", 2), _floats(o, "s", 5), n,
+                  bool(o.get("a", True)))
 
 
 @dataclass(frozen=True)
@@ -196,9 +198,11 @@ def decode_report(payload: bytes) -> Report:
 
 
 def encode_plan(robot_id: int, epochs: list[Epoch]) -> bytes:
+    """Each epoch as [start, end, [[neighbour, b_ji]...], active, [shift x, shift y], seed ids or None]."""
     return _pack(
         {"v": VERSION, "t": "plan", "id": robot_id,
-         "epochs": [[e.start, e.end, [[i, w] for i, w in e.neighbours]] for e in epochs]}
+         "epochs": [[e.start, e.end, [[i, w] for i, w in e.neighbours], e.active, list(e.shift),
+                     None if e.seed is None else list(e.seed)] for e in epochs]}
     )
 
 
@@ -209,15 +213,16 @@ def decode_plan(payload: bytes) -> tuple[int, list[Epoch]]:
     if not isinstance(raw, list):
         raise MessageError("epochs: expected a list")
     try:
-        for start, end, nbrs in raw:
-            out.append(Epoch(int(start), int(end), tuple((int(i), float(w)) for i, w in nbrs)))
+        for start, end, nbrs, active, (sx, sy), seed in raw:
+            out.append(Epoch(int(start), int(end), tuple((int(i), float(w)) for i, w in nbrs), bool(active),
+                             (float(sx), float(sy)), None if seed is None else tuple(int(i) for i in seed)))
     except (TypeError, ValueError) as exc:
         raise MessageError(f"epochs: {exc}") from None
     return _int(o, "id"), out
 
 
-def encode_graph_epochs(epochs: list[tuple[int, int, str, list]]) -> bytes:
-    """Observers' view: [(start, end, graph name, [[i, j, b], ...]), ...]."""
+def encode_graph_epochs(epochs: list[tuple[int, int, str, list, list]]) -> bytes:
+    """Observers' view: [(start, end, graph name, [[i, j, b], ...], active robot ids), ...]."""
     return _pack({"v": VERSION, "t": "graph", "epochs": [list(e) for e in epochs]})
 
 
@@ -284,11 +289,12 @@ class Resume:
     state: list[float] | None = None
     swarm_step: int = 0
     planner: dict | None = None
+    absent: bool = False  # a robot out of the team for good (lost): it may join again (see the topology manager)
 
 
 def encode_resume(r: Resume) -> bytes:
     return _pack({"v": VERSION, "t": "resume", "started": r.started, "n": r.incarnation, "k": r.step,
-                  "s": r.state, "swarm": r.swarm_step, "planner": r.planner})
+                  "s": r.state, "swarm": r.swarm_step, "planner": r.planner, "absent": r.absent})
 
 
 def decode_resume(payload: bytes) -> Resume:
@@ -300,7 +306,7 @@ def decode_resume(payload: bytes) -> Resume:
     if planner is not None:
         planner = decode_planner_state(planner)
     return Resume(started=bool(o.get("started")), incarnation=_int(o, "n"), step=_int(o, "k"), state=state,
-                  swarm_step=_int(o, "swarm"), planner=planner)
+                  swarm_step=_int(o, "swarm"), planner=planner, absent=bool(o.get("absent", False)))
 
 
 def encode_planner_state(state: dict) -> bytes:
@@ -312,11 +318,16 @@ def decode_planner_state(obj) -> dict:
     o = _unpack(obj, "planner") if isinstance(obj, (bytes, bytearray)) else obj
     if not isinstance(o, dict) or not isinstance(o.get("issued_until"), int) or not isinstance(o.get("overrides"), list):
         raise MessageError("planner: expected issued_until (a step) and overrides (a list)")
+    changes = o.get("changes", [])
+    if not isinstance(changes, list) or not all(
+            isinstance(c, list) and len(c) == 4 and isinstance(c[0], int) and isinstance(c[1], int)
+            and c[2] in ("lost", "joined") and isinstance(c[3], str) for c in changes):
+        raise MessageError(f"planner.changes: expected [[step, robot, lost | joined, repair]...], got {changes!r}")
     for entry in o["overrides"]:
         if not (isinstance(entry, list) and len(entry) == 3 and isinstance(entry[0], int) and isinstance(entry[1], str)
                 and isinstance(entry[2], list)):
             raise MessageError(f"planner.overrides: expected [start, graph name, edges], got {entry!r}")
-    return {"issued_until": o["issued_until"], "overrides": o["overrides"]}
+    return {"issued_until": o["issued_until"], "overrides": o["overrides"], "changes": changes}
 
 
 @dataclass(frozen=True)
@@ -342,3 +353,64 @@ def decode_restart(payload: bytes) -> Restart:
         return Restart(**{k: o[k] for k in Restart.__dataclass_fields__})
     except KeyError as exc:
         raise MessageError(f"restart: missing {exc}") from None
+
+
+@dataclass(frozen=True)
+class MembershipChange:
+    """A runtime change of the team, published by the topology manager: robots revise their plans from `step`,
+    observers show it. `change` is "lost" or "joined"; `edges_added` the repair edges (lost, repair chain)."""
+
+    step: int
+    robot: int
+    change: str
+    edges_added: list
+
+
+def encode_membership(m: MembershipChange) -> bytes:
+    return _pack({"v": VERSION, "t": "member", "k": m.step, "id": m.robot, "change": m.change,
+                  "edges_added": m.edges_added})
+
+
+def decode_membership(payload: bytes) -> MembershipChange:
+    o = _unpack(payload, "member")
+    if o.get("change") not in ("lost", "joined") or not isinstance(o.get("edges_added"), list):
+        raise MessageError("member: expected change (lost | joined) and edges_added (a list)")
+    return MembershipChange(_int(o, "k"), _int(o, "id"), o["change"], o["edges_added"])
+
+
+def encode_membership_request(*, drop: int | None = None, join: int | None = None, from_step: int | None = None,
+                              repair: str = "chain") -> bytes:
+    """To the topology manager: lose robot `drop` from `from_step` (the launcher, for a robot gone for good; None:
+    the first step not yet handed out), or let robot `join` join (the robot itself, started against a running
+    swarm)."""
+    return _pack({"v": VERSION, "t": "member?", "drop": drop, "join": join, "from": from_step, "repair": repair})
+
+
+def decode_membership_request(payload: bytes) -> dict:
+    o = _unpack(payload, "member?")
+    if (o.get("drop") is None) == (o.get("join") is None):
+        raise MessageError("member?: give exactly one of drop (a robot id) or join (a robot id)")
+    for key in ("drop", "join", "from"):
+        if o.get(key) is not None and (not isinstance(o[key], int) or isinstance(o[key], bool) or o[key] < 0):
+            raise MessageError(f"member?.{key}: expected a non-negative integer, got {o[key]!r}")
+    return o
+
+
+def encode_progress(step: int) -> bytes:
+    return _pack({"v": VERSION, "t": "progress", "k": step})
+
+
+def decode_progress(payload: bytes) -> int:
+    return _int(_unpack(payload, "progress"), "k")
+
+
+def encode_asker(host: str, pid: int) -> bytes:
+    """Who asks the launcher where to resume: its host name and process id."""
+    return _pack({"v": VERSION, "t": "asker", "host": host, "pid": pid})
+
+
+def decode_asker(payload: bytes) -> tuple[str, int]:
+    o = _unpack(payload, "asker")
+    if not isinstance(o.get("host"), str):
+        raise MessageError("asker: expected host (a name)")
+    return o["host"], _int(o, "pid")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm.membership import shifted_offsets
 from swarm.scenario import Scenario
 from swarm.simulate import Trajectory
 
@@ -15,38 +16,60 @@ def wrap_angle(a):
     return a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
 
 
-def error_series(x, y, theta, ref, px, py) -> dict[str, np.ndarray]:
-    """The errors of (4)-(7) at every sample: x, y, theta (n, m) [m, m, rad], ref (n, 3) = x0, y0, theta0, and the
-    pattern offsets px, py (m,), centred. Also what the viewer logs frame by frame (n = 1)."""
+def error_series(x, y, theta, ref, px, py, active=None) -> dict[str, np.ndarray]:
+    """The errors of (4)-(7) at every sample, over the robots in the team: x, y, theta (n, m) [m, m, rad], ref
+    (n, 3) = x0, y0, theta0, the pattern offsets px, py in use ((m,) or (n, m), centred over the active robots),
+    `active` (n, m) bool or None for everyone. Also what the viewer logs frame by frame (n = 1)."""
     x, y, theta, ref = (np.asarray(a, dtype=np.float64) for a in (x, y, theta, ref))
-    cx, cy = x.mean(axis=1), y.mean(axis=1)
+    on = np.ones(x.shape, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    count = on.sum(axis=1)
+    cx = np.where(on, x, 0.0).sum(axis=1) / count
+    cy = np.where(on, y, 0.0).sum(axis=1) / count
     centroid = np.hypot(cx - ref[:, 0], cy - ref[:, 1])  # (6)-(7)
-    heading = np.abs(wrap_angle(theta - ref[:, 2:3])).max(axis=1)  # (5)
-    # (4): mean_i (x_i - p_ix) = mean_i x_i since the offsets are centred
-    formation = np.hypot(x - px - cx[:, None], y - py - cy[:, None]).max(axis=1)
+    heading = np.where(on, np.abs(wrap_angle(theta - ref[:, 2:3])), 0.0).max(axis=1)  # (5)
+    # (4): mean over the team of (x_i - p_ix) = its centroid, since the offsets in use are centred over it
+    formation = np.where(on, np.hypot(x - px - cx[:, None], y - py - cy[:, None]), 0.0).max(axis=1)
     return {"centroid": centroid, "heading": heading, "formation": formation}
 
 
+def team(scn: Scenario, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(active (n, m), px (n, m), py (n, m)) at every sample: who is in the team and the offsets it uses."""
+    steps = np.rint(traj.t / scn.dt).astype(np.int64)
+    active = scn.membership.mask(steps)
+    px = np.empty(active.shape)
+    py = np.empty(active.shape)
+    for row in np.unique(active, axis=0):
+        rows = (active == row).all(axis=1)
+        px[rows], py[rows] = shifted_offsets(scn.offsets, row)
+    return active, px, py
+
+
 def errors(scn: Scenario, traj: Trajectory) -> dict[str, np.ndarray]:
-    """centroid_error (6)-(7), heading_error (5) and formation_error (4) at every sample of a run."""
-    px, py = scn.offsets
-    return error_series(traj.x, traj.y, traj.theta, traj.ref, px, py)
+    """centroid_error (6)-(7), heading_error (5) and formation_error (4) at every sample of a run, over the
+    robots active at that sample."""
+    active, px, py = team(scn, traj)
+    return error_series(traj.x, traj.y, traj.theta, traj.ref, px, py, None if active.all() else active)
 
 
-def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
-    """The earliest sample time after which `err` stays within `threshold`; None if it never settles."""
+def settling_time(t: np.ndarray, err: np.ndarray, threshold: float, since: float = 0.0) -> float | None:
+    """How long after `since` (the last membership change; 0 without one) the error comes to stay within
+    `threshold`: the earliest sample time from `since` on after which it stays, minus `since`; None if it never
+    settles."""
+    keep = t >= since - 1e-12
+    t, err = t[keep], err[keep]
     above = np.flatnonzero(~(err <= threshold))
     if len(above) == 0:
-        return float(t[0])
+        return float(t[0] - since)
     if above[-1] == len(err) - 1:
         return None
-    return float(t[above[-1] + 1])
+    return float(t[above[-1] + 1] - since)
 
 
 def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: float, **extra) -> dict:
     """The metrics object of `swarm simulate --json` and `swarm run --json` (extra keys are appended)."""
     err = errors(scn, traj)
     steps = scn.steps
+    since = scn.membership.last_change() * scn.dt
     rate = steps / wall_seconds if wall_seconds > 0 else None
     out = {
         "scenario": scn.name,
@@ -59,7 +82,9 @@ def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: flo
         "steps_per_second": rate,
         "robot_steps_per_second": None if rate is None else rate * len(scn.robots),
         "final": {f"{k}_error": float(v[-1]) for k, v in err.items()},
-        "settling_time": {k: settling_time(traj.t, err[k], SETTLING_THRESHOLDS[k]) for k in err},
+        "settling_time": {k: settling_time(traj.t, err[k], SETTLING_THRESHOLDS[k], since) for k in err},
     }
+    if not scn.membership.always_all:
+        out["last_membership_change_s"] = since
     out.update(extra)
     return out

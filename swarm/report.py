@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.artifacts import load_trajectory
-from swarm.metrics import errors, wrap_angle
+from swarm.metrics import errors, team, wrap_angle
 from swarm.scenario import ScenarioError, load_scenario
 
 SIZE_IN, DPI = (6.4, 4.8), 100  # 640 x 480 px
@@ -44,7 +44,10 @@ def write_report(run_dir: Path) -> list[Path]:
     switching = len(set(scn.schedule.names)) > 1
     names = figure_names(switching)
     t, ids = traj.t, scn.robot_ids
-    cx, cy = traj.x.mean(axis=1), traj.y.mean(axis=1)
+    active, _, _ = team(scn, traj)  # the centroid is the team's, a lost robot no longer counts
+    count = active.sum(axis=1)
+    cx = np.where(active, traj.x, 0.0).sum(axis=1) / count
+    cy = np.where(active, traj.y, 0.0).sum(axis=1) / count
     written = []
 
     def save(fig, key):
@@ -65,7 +68,7 @@ def write_report(run_dir: Path) -> list[Path]:
         save(fig, key)
 
     fig, ax = plt.subplots(figsize=SIZE_IN)
-    dtheta = wrap_angle(traj.theta - traj.ref[:, 2:3])
+    dtheta = np.where(active, wrap_angle(traj.theta - traj.ref[:, 2:3]), np.nan)  # gaps while out of the team
     for j, rid in enumerate(ids):
         ax.plot(t, dtheta[:, j], label=fr"$\theta_{{{rid}}} - \theta_0$")
     ax.set_xlabel("t [s]")
@@ -79,14 +82,15 @@ def write_report(run_dir: Path) -> list[Path]:
     ax.plot(cx, cy, "--", color="tab:blue", label="centroid")
     px, py = scn.offsets
     order = np.argsort(np.arctan2(py, px))
-    order = np.append(order, order[0])
     # the formation at several moments (red pentagons): the start, and spread over the last lap of the reference
     w0 = abs(float(scn.reference.omega0.mean))
     lap = 2 * np.pi / w0 if w0 > 0 else t[-1]
     moments = [0.0] + list(np.linspace(max(0.0, t[-1] - lap), t[-1], 6)[:-1])
     for r in np.searchsorted(t, moments).clip(0, len(t) - 1):
-        ax.plot(traj.x[r, order], traj.y[r, order], "-", color="tab:red", lw=1)
-        ax.plot(traj.x[r], traj.y[r], ".", color="tab:red")
+        ring = [j for j in order if active[r, j]]  # the team at that moment
+        ring.append(ring[0])
+        ax.plot(traj.x[r, ring], traj.y[r, ring], "-", color="tab:red", lw=1)
+        ax.plot(traj.x[r, ring], traj.y[r, ring], ".", color="tab:red")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

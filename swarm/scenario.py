@@ -19,6 +19,7 @@ import numpy as np
 
 from swarm.graph import components, neighbourhood
 from swarm.law import Gains, Neighbourhood
+from swarm.membership import Membership, shift
 from swarm.reference import ReferenceBounds, ReferenceSpec, Signal, reference_bounds
 
 DEFAULT_RECORD_INTERVAL_S = 0.01
@@ -36,6 +37,7 @@ class RobotSpec:
     offset: tuple[float, float]  # (p_jx, p_jy) [m] of the pattern, centred
     initial: tuple[float, float, float]  # x [m], y [m], theta [rad] at t = 0
     informed: float = 0.0  # a_j; 0 = does not hear the reference
+    active: tuple[tuple[float, float], ...] | None = None  # [t_start, t_end) [s] intervals; None = the whole run
 
 
 @dataclass(frozen=True)
@@ -130,17 +132,64 @@ class Scenario:
     def neighbours_of(self, name: str, robot_id: int) -> tuple[tuple[int, float], ...]:
         return self.neighbours_in(self.neighbourhood(name), robot_id)
 
+    # ---- membership ----------------------------------------------------------------------------------------
+    @cached_property
+    def membership(self) -> Membership:
+        """Who is active when, in steps (robots without `active` are active for the whole run)."""
+        steps = self.steps
+        return Membership(tuple(((0, steps),) if r.active is None else
+                                tuple((steps_of(a, self.dt, f"robots[{k}].active"),
+                                       steps_of(b, self.dt, f"robots[{k}].active")) for a, b in r.active)
+                                for k, r in enumerate(self.robots)), steps)
+
+    def restricted(self, graph: Graph, active) -> Graph:
+        """The graph over the active robots only (an inactive robot has no edges)."""
+        if all(active):
+            return graph
+        on = {rid for rid, a in zip(self.robot_ids, active) if a}
+        return Graph(graph.name, tuple(e for e in graph.edges if e[0] in on and e[1] in on))
+
+    def neighbourhood_for(self, name: str, active) -> Neighbourhood:
+        """The CSR neighbour lists of a scenario graph restricted to an active set (built once per pair)."""
+        active = tuple(bool(a) for a in active)
+        if all(active):
+            return self.neighbourhood(name)
+        key = (name, active)
+        cache = self.__dict__.setdefault("_restricted_nb", {})
+        if key not in cache:
+            graph = next(g for g in self.topology.graphs if g.name == name)
+            cache[key] = self.neighbourhood_of(self.restricted(graph, active))
+        return cache[key]
+
+    def epochs(self):
+        """(start step, end step, graph name, active set) over the run: graph and team constant within each."""
+        steps, sched, members = self.steps, self.schedule, self.membership
+        k = 0
+        while k < steps:
+            ends = [x for x in (sched.next_switch(k), members.next_change(k)) if x is not None]
+            end = min([steps, *ends])
+            yield k, end, sched.graph_at(k), members.active_at(k)
+            k = end
+
     @cached_property
     def reference_bounds(self) -> ReferenceBounds:
         """What Remark 2 and Assumption 1 ask of this run's reference (computed once)."""
         return reference_bounds(self.reference, self.dt, self.steps, self.gains.k3)
 
     def with_duration(self, duration: float | None) -> Scenario:
+        """The same scenario run for `duration` seconds (active intervals cut at the new end)."""
         if duration is None:
             return self
         duration = _positive(duration, "--duration")
         steps_of(duration, self.dt, "--duration")
-        return replace(self, duration=duration)
+        robots = tuple(r if r.active is None else replace(r, active=_clip(r.active, duration)) for r in self.robots)
+        out = replace(self, duration=duration, robots=robots)
+        check_membership(out)
+        return out
+
+
+def _clip(intervals, duration: float) -> tuple[tuple[float, float], ...]:
+    return tuple((a, min(b, duration)) for a, b in intervals if a < duration)
 
 
 @dataclass(frozen=True)
@@ -299,7 +348,7 @@ def _robot_id(v: Any, name: str) -> int:
 _TOP = ("name", "duration", "dt", "record_interval", "gains", "reference", "robots", "topology")
 _GAINS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
 _REFERENCE = ("v0", "omega0", "initial")
-_ROBOT = ("id", "offset", "initial", "informed")
+_ROBOT = ("id", "offset", "initial", "informed", "active")
 _TOPOLOGY = ("weight", "schedule", "period", "graphs")
 
 
@@ -329,7 +378,10 @@ def parse_scenario_data(data: dict) -> Scenario:
             "robots: no informed robot (set informed = a_j > 0 on at least one robot: Lemma 4 needs the reference "
             "to reach at least one robot)"
         )
-    return Scenario(
+    for k, r in enumerate(robots):
+        if r.active is not None:
+            _check_intervals(r.active, f"robots[{k}].active", duration, dt)
+    scn = Scenario(
         name=name,
         duration=duration,
         dt=dt,
@@ -340,6 +392,63 @@ def parse_scenario_data(data: dict) -> Scenario:
         topology=topology,
         notices=notices,
     )
+    check_membership(scn)
+    return replace(scn, notices=notices + membership_notices(scn))
+
+
+def _parse_active(v: Any, name: str) -> tuple[tuple[float, float], ...]:
+    if not isinstance(v, list):
+        raise ScenarioError(f"{name}: expected a list of [t_start_s, t_end_s] intervals ([] for never), got {v!r}")
+    return tuple(_vector(iv, f"{name}[{k}]", ("t_start_s", "t_end_s")) for k, iv in enumerate(v))
+
+
+def _check_intervals(intervals, name: str, duration: float, dt: float) -> None:
+    """Inside the run, whole steps, each non-empty, sorted and apart."""
+    prev_end = None
+    for k, (a, b) in enumerate(intervals):
+        where = f"{name}[{k}]"
+        if not 0.0 <= a < b <= duration:
+            raise ScenarioError(f"{where}: [{a!r}, {b!r}] is not an interval inside the run (0 <= t_start < t_end "
+                                f"<= duration = {duration!r} s)")
+        steps_of(a, dt, f"{where}[0]")
+        steps_of(b, dt, f"{where}[1]")
+        if prev_end is not None and a <= prev_end:
+            raise ScenarioError(f"{where}: [{a!r}, {b!r}] starts at or before the end of the previous interval "
+                                f"({prev_end!r} s): intervals must be sorted and apart")
+        prev_end = b
+
+
+def check_membership(scn: Scenario) -> None:
+    """At every time at least one informed robot is active, and the graph in use restricted to the active robots
+    is connected (Theorem 2 over the robots present). Raises ScenarioError naming the time and the robots."""
+    if scn.membership.always_all:
+        return
+    checked: set = set()
+    graphs = {g.name: g for g in scn.topology.graphs}
+    for start, _, name, active in scn.epochs():
+        t = f"t = {start * scn.dt:g} s"
+        if not any(a and r.informed > 0 for a, r in zip(active, scn.robots)):
+            raise ScenarioError(f"robots.active: at {t} no informed robot is active (Lemma 4 needs the reference "
+                                f"to reach at least one robot present)")
+        if (name, active) in checked:
+            continue
+        checked.add((name, active))
+        present = tuple(r for a, r in zip(active, scn.robots) if a)
+        check_connected(scn.restricted(graphs[name], active), present,
+                        f"robots.active: at {t}, with robots {_id_list({r.id: 0 for r in present})} active")
+
+
+def membership_notices(scn: Scenario) -> tuple[str, ...]:
+    """What the pattern does at each membership change: every active robot's offset shifted by the same vector."""
+    out = []
+    members = scn.membership
+    for k in members.change_steps():
+        active = members.active_at(k)
+        cx, cy = shift(scn.offsets, active)
+        ids = [rid for rid, a in zip(scn.robot_ids, active) if a]
+        out.append(f"robots.active: from t = {k * scn.dt:g} s the active robots are {_id_list({i: 0 for i in ids})}; "
+                   f"their offsets are shifted by ({-cx + 0.0:.6g}, {-cy + 0.0:.6g}) m so that they sum to zero")
+    return tuple(out)
 
 
 def _parse_gains(g: dict) -> Gains:
@@ -384,6 +493,7 @@ def _parse_robots(raw: Any) -> tuple[tuple[RobotSpec, ...], tuple[str, ...]]:
                 offset=_vector(r["offset"], f"{where}.offset", ("p_x_m", "p_y_m")),
                 initial=_vector(r["initial"], f"{where}.initial", ("x_m", "y_m", "theta_rad")),
                 informed=_nonnegative(r.get("informed", 0.0), f"{where}.informed"),
+                active=_parse_active(r["active"], f"{where}.active") if "active" in r else None,
             )
         )
     offsets = np.array([r.offset for r in robots])
@@ -573,6 +683,8 @@ def scenario_to_toml(scn: Scenario) -> str:
             "initial = [" + ", ".join(_toml_float(v) for v in r.initial) + "]",
             f"informed = {_toml_float(r.informed)}",
         ]
+        if r.active is not None:
+            lines.append("active = [" + ", ".join(f"[{_toml_float(a)}, {_toml_float(b)}]" for a, b in r.active) + "]")
     t = scn.topology
     lines += ["", "[topology]", f"weight = {_toml_float(t.weight)}"]
     lines.append("schedule = [" + ", ".join(f"[{_toml_float(s)}, {_toml_str(n)}]" for s, n in t.schedule) + "]")

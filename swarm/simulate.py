@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.law import N_EXCHANGED, THETA, X, Y, initial_state, law_step
+from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.scenario import Scenario
 
@@ -21,13 +22,14 @@ from swarm.scenario import Scenario
 @dataclass
 class Trajectory:
     """Samples of a run: `t` (n,) [s]; `x`, `y` (n, m) [m], `theta` (n, m) [rad] with columns in robot file order;
-    `ref` (n, 3) = x0, y0, theta0."""
+    `ref` (n, 3) = x0, y0, theta0; `active` (n, m) bool: who was in the team at each sample."""
 
     t: np.ndarray
     x: np.ndarray
     y: np.ndarray
     theta: np.ndarray
     ref: np.ndarray
+    active: np.ndarray | None = None
 
 
 class Recorder:
@@ -40,6 +42,7 @@ class Recorder:
         self.pose = np.empty((3, len(self.steps), m))
         self.next = 0
         self.dt = scn.dt
+        self.active = scn.membership.mask(self.steps)
 
     def due(self, step: int) -> bool:
         return self.next < len(self.steps) and self.steps[self.next] == step
@@ -56,6 +59,7 @@ class Recorder:
             y=self.pose[1],
             theta=self.pose[2],
             ref=self.table[k][:, [X0, Y0, THETA0]].copy(),
+            active=self.active,
         )
 
 
@@ -69,10 +73,11 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None) ->
     x0, y0, th0 = scn.initial_poses
     state = initial_state(x0, y0, th0)
     informed = scn.informed
-    schedule = scn.schedule
-    neighbourhoods = {name: scn.neighbourhood(name) for name in set(schedule.names)}
     rec = Recorder(scn, table)
     report_every = max(1, steps // 200)
+    epochs = scn.epochs()
+    active = was_active = tuple(True for _ in scn.robots)
+    frozen = None  # columns of the robots not in the team: their state does not move
 
     started = time.perf_counter()
     switch_at, nb = 0, None
@@ -80,12 +85,21 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None) ->
         if rec.due(k):
             rec.record(state)
         if k == switch_at:
-            nb = neighbourhoods[schedule.graph_at(k)]
-            nxt = schedule.next_switch(k)
-            switch_at = steps if nxt is None else nxt
+            _, switch_at, name, active = next(epochs)
+            nb = scn.neighbourhood_for(name, active)
+            if active != was_active:
+                px, py = shifted_offsets(scn.offsets, active)
+                frozen = None if all(active) else ~np.array(active)
+                if k > 0:  # joiners start from their neighbours' estimates, layer by layer (swarm.membership)
+                    for j, src in seed_sources(lambda j: nb.row(j)[0].tolist(), was_active, active).items():
+                        state[:SEEDED_ROWS, j] = seed([state[:, i] for i in src])
+                was_active = active
+        old = state
         state, _, _ = law_step(
             state, state[:N_EXCHANGED], nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py, scn.gains, scn.dt
         )
+        if frozen is not None:
+            state[:, frozen] = old[:, frozen]
         if progress is not None and k % report_every == 0:
             progress(k)
     wall = time.perf_counter() - started

@@ -138,7 +138,7 @@ def test_generate_writes_a_valid_large_scenario(tmp_path):
          "error: --fault: robots started elsewhere (--external-agents) cannot be faulted from here"),
         # typer's own checks, as one line too
         (["run", "paper-fixed", "--on-failure", "retry"], 2,
-         "error: Invalid value for '--on-failure': 'retry' is not one of 'restart', 'fail'."),
+         "error: Invalid value for '--on-failure': 'retry' is not one of 'restart', 'fail', 'drop'."),
         (["run", "paper-fixed", "--max-restarts", "-1"], 2,
          "error: Invalid value for '--max-restarts': Input should be greater than or equal to 0"),
         (["run", "paper-fixed", "--mode", "fast"], 2, "error: Invalid value for '--mode': 'fast' is not one of"),

@@ -181,6 +181,7 @@ def test_planner_state_restores_live_changes_and_what_was_handed_out():
 
 
 def test_resume_round_trip():
-    r = msg.Resume(True, 2, 1230, [0.5] * 8, 1300, {"issued_until": 5, "overrides": [[10, "g", [[1, 2, 2.0]]]]})
+    r = msg.Resume(True, 2, 1230, [0.5] * 8, 1300, {"issued_until": 5, "overrides": [[10, "g", [[1, 2, 2.0]]]],
+                                                   "changes": [[40, 3, "lost", "chain"]]}, absent=True)
     assert msg.decode_resume(msg.encode_resume(r)) == r
     assert msg.decode_resume(msg.encode_resume(msg.Resume(False))) == msg.Resume(False)

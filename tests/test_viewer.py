@@ -120,3 +120,25 @@ def test_report_on_a_folder_that_is_not_a_run(tmp_path):
     assert code == 2
     assert err.strip() == f"error: RUN_DIR: {str(tmp_path)!r} has no trajectory.npz (expected the folder of `swarm " \
                           "simulate` or `swarm run`)"
+
+
+def test_a_robot_out_of_the_team_is_drawn_grey_where_it_was_left(tmp_path):
+    import tomllib
+
+    from swarm.scenario import builtin_text, parse_scenario_data, scenario_to_toml
+
+    doc = tomllib.loads(builtin_text("paper-fixed"))
+    doc["duration"] = 1.0
+    doc["robots"][4]["active"] = [[0.0, 0.5]]
+    f = tmp_path / "leave.toml"
+    f.write_text(scenario_to_toml(parse_scenario_data(doc)))
+    code, _, err = Proc("simulate", f, "--viewer", "save", "--out", tmp_path).finish()
+    assert code == 0, err
+    labels, colors = [], []
+    for c in RrdReader(str(tmp_path / "recording.rrd")).stream().to_chunks():
+        if c.entity_path == "/world/robots/r5" and not c.is_static:
+            rb = c.to_record_batch()
+            labels += [v[0] for v in rb.column([n for n in rb.schema.names if n.endswith("Points2D:labels")][0]).to_pylist()]
+            colors += [v[0] for v in rb.column([n for n in rb.schema.names if n.endswith("Points2D:colors")][0]).to_pylist()]
+    assert labels.count("5") == 50 and labels.count("5 (out)") == 51  # steps 0-490 in, 500-1000 out
+    assert len(set(colors[labels.index("5 (out)"):])) == 1 and colors[0] != colors[-1]  # grey once out

@@ -1,0 +1,144 @@
+"""Robots out of the team for good: lost (`--on-failure drop`), or, with `--external-agents`, not there when the
+run starts (a robot whose scenario schedule brings it in later). The launcher takes care of them, so that the
+rest of the swarm sees nothing unusual.
+
+A lost robot leaves the team from a step every robot switches at, as for any membership change:
+
+* lockstep: the first step not yet handed out to any robot (the topology manager's rule for every change). Until
+  then the team still counts on the robot's messages, so the launcher starts its process once more (a restart:
+  it resumes exactly, agents.supervisor); its plan takes it out at that step, and it stays frozen where it left
+  for the rest of the run. The run stays exactly `swarm simulate` of the scenario recorded in the run folder;
+* realtime: the current wall-clock step and a margin, REALTIME_LEAD_S (every robot is told before it gets
+  there; meanwhile its neighbours hold its last message). The launcher stands in for its samples, frozen at the
+  newest state its neighbours heard.
+
+A robot not there when its schedule makes it active counts as lost from that step. A robot that comes back
+(`swarm agent` started against the running swarm) asks the launcher where it stands, then the manager to join;
+the stand-in ends where it joins.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from agents.defaults import QUERY_TIMEOUT_S
+from agents.process import replies
+from swarm import messages as msg
+from swarm.keys import Keys
+from swarm.law import THETA, X, Y, ZHAT3
+from swarm.scenario import Scenario
+
+REALTIME_LEAD_S = 0.2  # realtime: a loss takes effect this long after it was noticed (no robot is there yet)
+ACTIVATION_LOOKAHEAD_STEPS = 200  # an absent robot due to become active this close ahead is taken out
+
+
+class DropRefused(RuntimeError):
+    """The topology manager would not take the robot out (no informed robot left, a graph left cut)."""
+
+
+@dataclass
+class StandIn:
+    robot_id: int
+    from_step: int  # the launcher publishes its samples from here
+    state: list[float]  # frozen
+    incarnation: int
+    until: int | None = None  # where it joins again
+    next_step: int = 0  # the next checkpoint step to publish
+
+
+class Absentees:
+    def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, *, mode: str, repair: str,
+                 checkpoint_every, record):
+        self.session, self.keys, self.scn, self.mode, self.repair = session, keys, scn, mode, repair
+        self.checkpoint_every = checkpoint_every  # step -> is a checkpoint step
+        self.record = record  # the launcher's own record of a sample (bytes): a stand-in goes in there directly
+        self.standing: dict[int, StandIn] = {}
+        self._taken_out: set[int] = set()
+        self.start_wall_s: float | None = None
+
+    # ---- a robot lost --------------------------------------------------------------------------------------
+    def lose(self, robot_id: int, *, active: bool, checkpoint: tuple[int, list[float]], incarnation: int,
+             run_until_out) -> dict:
+        """Take `robot_id` out of the team for good. `active`: whether its newest sample had it in the team;
+        `checkpoint`: its newest checkpoint (step, state); `run_until_out()` starts its process once more
+        (lockstep). Returns the topology manager's answer. Raises DropRefused."""
+        if self.mode == "lockstep":
+            answer = self._ask_drop(robot_id, None)
+            run_until_out()
+            return answer
+        newest = self._newest_message(robot_id) if active else None
+        state = newest.full_state() if newest is not None else checkpoint[1]
+        now_step = int((time.time() - self.start_wall_s) / self.scn.dt)
+        answer = self._ask_drop(robot_id, now_step + int(round(REALTIME_LEAD_S / self.scn.dt)))
+        self.stand_in(robot_id, checkpoint[0] + 1, state, incarnation)
+        return answer
+
+    def take_out_if_due(self, swarm_step: int) -> list[dict]:
+        """Absent robots whose schedule brings them into the team soon: lost from that step (they never came)."""
+        out = []
+        for rid, s in list(self.standing.items()):
+            if s.until is not None or rid in self._taken_out:
+                continue
+            nxt = self._next_activation(rid, s.from_step)
+            if nxt is not None and swarm_step + ACTIVATION_LOOKAHEAD_STEPS >= nxt:
+                out.append(self._ask_drop(rid, nxt))
+                self._taken_out.add(rid)
+        return out
+
+    def _next_activation(self, robot_id: int, after: int) -> int | None:
+        j = self.scn.index_of[robot_id]
+        starts = [a for a, _ in self.scn.membership.intervals[j] if a >= after]
+        return min(starts) if starts else None
+
+    def _ask_drop(self, robot_id: int, first: int | None) -> dict:
+        payload = msg.encode_membership_request(drop=robot_id, from_step=first, repair=self.repair)
+        deadline = time.monotonic() + 5 * QUERY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            for reply in self.session.get(self.keys.topology_membership, payload=payload, timeout=QUERY_TIMEOUT_S):
+                if reply.ok is not None:
+                    return msg.decode_ack(reply.ok.payload.to_bytes())
+                if reply.err is not None:
+                    raise DropRefused(reply.err.payload.to_string())
+        raise DropRefused(f"no topology manager answered on {self.keys.topology_membership}")
+
+    def _newest_message(self, robot_id: int) -> msg.RobotState | None:
+        """The newest state message of `robot_id` any robot holds (its neighbours keep the last one)."""
+        best = None
+        for payload in replies(self.session, self.keys.heard_of(robot_id)):
+            try:
+                m = msg.decode_state(payload)
+            except msg.MessageError:
+                continue
+            if m.robot_id == robot_id and (best is None or m.step > best.step):
+                best = m
+        return best
+
+    # ---- standing in ------------------------------------------------------------------------------------------
+    def stand_in(self, robot_id: int, from_step: int, state: list[float], incarnation: int) -> None:
+        self.standing[robot_id] = StandIn(robot_id, from_step, list(state), incarnation, next_step=from_step)
+
+    def joined(self, robot_id: int, step: int) -> None:
+        """It is back from `step` (its own process publishes from there)."""
+        s = self.standing.get(robot_id)
+        if s is not None and s.until is None:
+            s.until = step
+
+    def publish_up_to(self, step: int) -> None:
+        """Samples of every absent robot, at its checkpoint steps up to `step`."""
+        for s in self.standing.values():
+            end = min(step, self.scn.steps, s.until if s.until is not None else self.scn.steps)
+            while s.next_step <= end:
+                if self.checkpoint_every(s.next_step) and s.next_step != s.until:
+                    self._publish(s.robot_id, s.next_step, s.state, s.incarnation, False)
+                s.next_step += 1
+
+    def _publish(self, robot_id: int, step: int, state: list[float], incarnation: int, active: bool) -> None:
+        """Into the launcher's record at once (published and received back, it could come in after the robot
+        asked to join again and be taken for a dead incarnation's), and out for observers."""
+        payload = msg.encode_sample(robot_id, step, (state[X], state[Y], state[THETA]), (0.0, 0.0),
+                                    state[:ZHAT3 + 1], incarnation, active)
+        self.record(payload)
+        self.session.put(self.keys.robot_sample(robot_id), payload, congestion_control=zenoh.CongestionControl.BLOCK)
