@@ -15,7 +15,9 @@ QUERY_TIMEOUT_S = 1.0  # one zenoh get; a lost answer is asked again until the c
 SET_TIMEOUT_S = 5.0  # `swarm topology set` waits this long for the manager's answer
 
 # ---- each step (robots) ----------------------------------------------------------------------------------------
-STEP_TIMEOUT_S = 10.0  # --step-timeout: give up on a neighbour, the reference or the router after this
+STEP_TIMEOUT_S = 10.0  # --step-timeout: the launcher ends the run when a robot or its router is missing this long
+GIVE_UP_FACTOR = 2.0  # a process waiting for another gives up by itself only after this many step timeouts: the
+# launcher, which can name what is missing (the robots, their hosts), decides first
 RECEIVE_WINDOW = 0.9  # --receive-window, realtime, of a step: 0.5 left 15-45 % of neighbour data held, 0.9 ~5 %
 PULL_AFTER_S = 0.25  # lockstep: a message missing this long is fetched again from its sender's queryable
 REPULL_EVERY_S = 1.0  # ... and again this often while it is still missing

@@ -178,7 +178,7 @@ class Launcher:
                  extra_env: dict | None = None, receive_window: float = RECEIVE_WINDOW,
                  viewer: tuple[str, str | None] | None = None, on_failure: str = "restart",
                  max_restarts: int = MAX_RESTARTS, faults: list[Fault] = (), when_exhausted: str = "fail",
-                 repair: str = "chain"):
+                 repair: str = "chain", secure: Path | None = None, zenoh_config: str | None = None):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s
@@ -186,6 +186,10 @@ class Launcher:
         self.viewer = viewer  # (sink, target) of `swarm viewer`, or None
         self.on_failure, self.max_restarts = on_failure, max_restarts
         self.when_exhausted, self.repair = when_exhausted, repair
+        # secure (swarm secure init): the router's configuration holds the access control; every process started
+        # here joins with its own identity (certificate); zenoh_config: this process's own configuration only
+        self.secure = None if secure is None else Path(secure).resolve()
+        self.zenoh_config = zenoh_config
         self.final_scenario = scn  # what happened (membership and graph changes), once the run is over
         self.membership: list[dict] = []
         self.absent: Absentees | None = None
@@ -211,14 +215,22 @@ class Launcher:
         self._remote_gone: dict[int, float] = {}  # remote robot -> since when its token is gone
         self._leaving: dict[int, int] = {}  # lost robot running once more (lockstep) -> the step it is out from
         self._presence: Presence | None = None
+        self.robot_addresses: dict[int, str] = {}  # where each robot joined from (named if it cannot be reached)
+        self.partitions: list[dict] = []  # the robots the topology manager could not hear, and when
 
     # ---- processes ----------------------------------------------------------------------------------------
+    def _identity(self, ident: str) -> list[str]:
+        return [] if self.secure is None else ["--zenoh-config", str(self.secure / f"{ident}.json5")]
+
+    def _common(self, ident: str) -> list[str]:
+        return ["--connect", self.endpoint, "--namespace", self.keys.ns, "--step-timeout", str(self.step_timeout_s),
+                *self._identity(ident)]
+
     def _start_children(self, scenario_file: Path) -> None:
-        common = ["--connect", self.endpoint, "--namespace", self.keys.ns, "--step-timeout", str(self.step_timeout_s)]
         sup, keys = self.supervisor, self.keys
-        sup.spawn("topology", _swarm_command("topology", *common, "--scenario", str(scenario_file)),
+        sup.spawn("topology", _swarm_command("topology", *self._common("topology"), "--scenario", str(scenario_file)),
                   keys.alive("topology"))
-        sup.spawn("reference", _swarm_command("reference", *common), keys.alive("reference"))
+        sup.spawn("reference", _swarm_command("reference", *self._common("reference")), keys.alive("reference"))
         if not self.external_agents:
             for rid in self.scn.robot_ids:
                 self._spawn_robot(rid)
@@ -226,7 +238,8 @@ class Launcher:
             sink, target = self.viewer
             flag = {"save": ["--save", str(target)], "spawn": ["--spawn"], "serve": ["--serve"],
                     "connect": ["--connect-viewer"] + ([target] if target else [])}[sink]
-            sup.spawn("viewer", _swarm_command("viewer", "--connect", self.endpoint, "--namespace", keys.ns, *flag),
+            sup.spawn("viewer", _swarm_command("viewer", "--connect", self.endpoint, "--namespace", keys.ns,
+                                               *self._identity("observer"), *flag),
                       keys.alive("viewer"), observer=True)
 
     def _watch_observer(self) -> None:
@@ -333,8 +346,8 @@ class Launcher:
 
     def _spawn_robot(self, rid: int):
         """A robot process here, for a robot started elsewhere that is gone (it runs until the team lets it go)."""
-        common = ["--connect", self.endpoint, "--namespace", self.keys.ns, "--step-timeout", str(self.step_timeout_s)]
-        return self.supervisor.spawn(f"robot {rid}", _swarm_command("agent", *common, "--robot-id", str(rid),
+        return self.supervisor.spawn(f"robot {rid}", _swarm_command("agent", *self._common(f"robot-{rid}"),
+                                                                    "--robot-id", str(rid),
                                                                     "--receive-window", str(self.receive_window)),
                                      self.keys.alive("robot", rid))
 
@@ -361,6 +374,11 @@ class Launcher:
                 query.reply_err(f"no such process: {query.key_expr}")
                 return
             role, rid = parsed
+            if role == "robot" and query.payload is not None:
+                try:
+                    self.robot_addresses[rid] = msg.decode_asker(query.payload.to_bytes())[2]
+                except msg.MessageError:
+                    pass
             c = self.collected
             with c.lock:
                 started = self.started
@@ -399,11 +417,26 @@ class Launcher:
     def _is_child(self, name: str, query: zenoh.Query) -> bool:
         """Whether the query comes from the process this launcher runs as `name`."""
         try:
-            host, pid = msg.decode_asker(query.payload.to_bytes() if query.payload is not None else b"")
+            host, pid, _ = msg.decode_asker(query.payload.to_bytes() if query.payload is not None else b"")
         except msg.MessageError:
             return False
         child = self.supervisor.children.get(name)
         return child is not None and host == socket.gethostname() and child.proc.pid == pid
+
+    def _on_partition(self, sample: zenoh.Sample) -> None:
+        try:
+            unheard = msg.decode_partition(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        step = self.collected.swarm_step()
+        if self.partitions and self.partitions[-1]["healed_at_step"] is None:
+            self.partitions[-1]["healed_at_step"] = step
+        if unheard:
+            self.partitions.append({"unheard": unheard, "at_step": step, "healed_at_step": None})
+            self.status(f"partition: the topology manager cannot hear robot{'s' if len(unheard) > 1 else ''} "
+                        f"{', '.join(map(str, unheard))} (at step {step})")
+        elif self.partitions:
+            self.status(f"partition healed at step {step}")
 
     def _on_planner_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -422,7 +455,7 @@ class Launcher:
 
     # ---- the run ------------------------------------------------------------------------------------------
     def run(self) -> tuple[Trajectory, float, dict]:
-        from swarm.transport import free_loopback_endpoint, open_client, open_router
+        from swarm.transport import JoinError, free_loopback_endpoint, open_client, open_router
 
         self._launched = time.perf_counter()
         self.work_dir.mkdir(parents=True, exist_ok=True)
@@ -431,17 +464,19 @@ class Launcher:
         try:
             if self.connect:
                 self.endpoint = self.connect
+                own = str(self.secure / "launcher.json5") if self.secure else self.zenoh_config
                 try:
-                    session = open_client(self.connect)
-                except zenoh.ZError:
-                    raise LaunchError(f"--connect: no zenoh router answers at {self.connect}") from None
+                    session = open_client(self.connect, config_file=own)
+                except JoinError as exc:
+                    raise LaunchError(f"--connect: {exc}") from None
                 with session:
                     return self._run_in(session, lambda: self._start_children(scenario_file), embedded=False)
             # children first: forking is cheaper before this process has a router's threads and memory, and they
             # import while the router opens (their connect retries until it is up)
-            self.endpoint = free_loopback_endpoint()
+            self.endpoint = free_loopback_endpoint("tls" if self.secure else "tcp")
             self._start_children(scenario_file)
-            with open_router([self.endpoint]) as session:
+            own = str(self.secure / "router.json5") if self.secure else self.zenoh_config
+            with open_router([self.endpoint], config_file=own) as session:
                 return self._run_in(session, lambda: None, embedded=True)
         finally:
             self.stop_children()
@@ -454,6 +489,7 @@ class Launcher:
         decls = [
             session.declare_queryable(keys.all_resume, self._on_resume),
             session.declare_subscriber(keys.topology_state, self._on_planner_state),
+            session.declare_subscriber(keys.topology_partition, self._on_partition),
             session.declare_subscriber(keys.all_samples, collected.on_sample),
             session.declare_subscriber(keys.all_reports, collected.on_report),
         ]
@@ -619,8 +655,21 @@ class Launcher:
                     self._remote_gone.pop(rid, None)
                     self._lose(rid, f"robot {rid} left the swarm{extra}", None)
                     continue
-                raise LaunchError(f"robot {rid} left the swarm before the end of the run{extra} (its liveliness "
-                                  f"token disappeared at about step {int(self.collected.last_step[self.scn.index_of[rid]])})")
+                if self.on_failure == "fail":
+                    raise LaunchError(f"robot {rid} left the swarm before the end of the run (its liveliness token "
+                                      f"disappeared at about step {int(self.collected.last_step[self.scn.index_of[rid]])})")
+                raise LaunchError(self._unreachable_line())
+
+    def _unreachable_line(self) -> str:
+        """The robots started elsewhere that cannot be reached, with where they joined from."""
+        gone = sorted(self._remote_gone)
+        hosts: dict[str, list[int]] = {}
+        for rid in gone:
+            hosts.setdefault(self.robot_addresses.get(rid) or "an unknown host", []).append(rid)
+        where = "; ".join(f"{addr} (robot{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))})"
+                          for addr, ids in hosts.items())
+        return (f"robot{'s' if len(gone) > 1 else ''} {', '.join(map(str, gone))} could not be reached for "
+                f"{self.step_timeout_s:g} s (--step-timeout), from the router at {self.endpoint}: joined from {where}")
 
     def _fetch_missed_samples(self, session: zenoh.Session) -> None:
         """Samples lost on the way (the router was away for a moment) are asked again from their robot."""
@@ -644,6 +693,7 @@ class Launcher:
             "startup_seconds": self.startup_s,
             "restarts": [dataclasses.asdict(r) for r in self.restarts],
             "membership": self.membership,
+            "partitions": self.partitions,
             "checkpoints_held": collected.checkpoints.held if collected.checkpoints is not None else 0,
             "endpoint": self.endpoint,
             "namespace": self.keys.ns,

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agents.defaults import (DONE_TIMEOUT_S, JOIN_TIMEOUT_S, LAUNCHER_GRACE_S, QUERY_TIMEOUT_S, START_TIMEOUT_S,
-                             STEP_TIMEOUT_S)
+from agents.defaults import (DONE_TIMEOUT_S, GIVE_UP_FACTOR, JOIN_TIMEOUT_S, LAUNCHER_GRACE_S, QUERY_TIMEOUT_S,
+                             START_TIMEOUT_S, STEP_TIMEOUT_S)
 from swarm import messages as msg
 from swarm.keys import ROLES, Keys
 from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
@@ -160,6 +160,19 @@ def replies(session: zenoh.Session, selector: str, timeout_s: float = QUERY_TIME
             if r.ok is not None]
 
 
+def local_address(endpoint: str) -> str:
+    """The address this host reaches `endpoint` (tcp/HOST:PORT, tls/...) from, or "" (no packet is sent: a UDP
+    socket is only pointed at it)."""
+    host, _, port = endpoint.split("/", 1)[-1].rpartition(":")
+    host = host.strip("[]")
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect((host, int(port)))
+            return s.getsockname()[0]
+    except (OSError, ValueError):
+        return ""
+
+
 def fetch_scenario(session: zenoh.Session, keys: Keys, presence: Presence, timeout_s: float) -> Scenario:
     """The resolved scenario, as served by the topology manager."""
     presence.wait_for(lambda alive: keys.alive("topology") in alive, timeout_s, "the topology manager")
@@ -171,13 +184,14 @@ def fetch_scenario(session: zenoh.Session, keys: Keys, presence: Presence, timeo
 
 
 def ask_resume(session: zenoh.Session, keys: Keys, presence: Presence, role: str, robot_id: int | None,
-               timeout_s: float) -> msg.Resume:
+               timeout_s: float, endpoint: str = "") -> msg.Resume:
     """Where this process starts: asked of the launcher, which answers every process of its run (a fresh start
     before the run begins, the step and state to resume from after)."""
     presence.wait_for(lambda alive: presence.launcher_present(), timeout_s, "the launcher")
     deadline = time.monotonic() + timeout_s
     key = keys.resume(role, robot_id)
-    me = msg.encode_asker(socket.gethostname(), os.getpid())  # the launcher tells its own children from others
+    # the launcher tells its own children from others, and names this host's address if it cannot be reached
+    me = msg.encode_asker(socket.gethostname(), os.getpid(), local_address(endpoint))
     while time.monotonic() < deadline:
         for payload in replies(session, key, payload=me):
             try:
@@ -198,6 +212,12 @@ class Context:
     scn: Scenario
     resume: msg.Resume
     step_timeout_s: float
+
+    @property
+    def give_up_s(self) -> float:
+        """How long this process waits for another (a neighbour, the reference, a plan) before it gives up by
+        itself: longer than the launcher waits before it ends the run naming what is missing."""
+        return GIVE_UP_FACTOR * self.step_timeout_s
 
 
 class Role:
@@ -223,18 +243,18 @@ class Role:
 
 def run_role(make_role: Callable[[Context], Role], *, endpoint: str, namespace: str, role: str,
              robot_id: int | None = None, scenario_text: str | None = None,
-             step_timeout_s: float = STEP_TIMEOUT_S) -> None:
+             step_timeout_s: float = STEP_TIMEOUT_S, zenoh_config: str | None = None) -> None:
     """The skeleton. `role` is the supervised role this process plays ("robot", "reference", "topology") or
     another name (the viewer, which is not supervised and does not resume). The topology manager passes the
     scenario it serves; every other process fetches it."""
     from swarm.transport import open_client
 
     keys = Keys(namespace)
-    with open_client(endpoint) as session:
+    with open_client(endpoint, config_file=zenoh_config) as session:
         presence = Presence(session, keys, router_timeout_s=step_timeout_s)
         scn = (parse_scenario_text(scenario_text) if scenario_text is not None
                else fetch_scenario(session, keys, presence, JOIN_TIMEOUT_S))
-        resume = (ask_resume(session, keys, presence, role, robot_id, JOIN_TIMEOUT_S) if role in ROLES
+        resume = (ask_resume(session, keys, presence, role, robot_id, JOIN_TIMEOUT_S, endpoint) if role in ROLES
                   else msg.Resume(started=False))
         proc = make_role(Context(session, keys, presence, scn, resume, step_timeout_s))
         try:
@@ -252,13 +272,19 @@ def run_role(make_role: Callable[[Context], Role], *, endpoint: str, namespace: 
 
 
 def run_process(name: str, fn, **kwargs) -> int:
-    """Run a swarm process's main function: exit code 0, 130 on Ctrl-C/SIGTERM, or 1 with one line
-    `error: <name>: <why>` when the run was aborted, zenoh failed or the scenario was refused."""
+    """Run a swarm process's main function: exit code 0, 130 on Ctrl-C/SIGTERM, 2 for a configuration file it
+    cannot use, or 1 with one line `error: <name>: <why>` when the run was aborted, the router could not be
+    joined, zenoh failed or the scenario was refused."""
+    from swarm.transport import ConfigError, JoinError
+
     try:
         fn(**kwargs)
     except KeyboardInterrupt:
         return 130
-    except (RunAborted, ScenarioError) as exc:
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    except (RunAborted, ScenarioError, JoinError) as exc:
         print(f"error: {name}: {exc}", file=sys.stderr, flush=True)
         return 1
     except zenoh.ZError as exc:

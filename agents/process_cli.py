@@ -62,6 +62,9 @@ def parser(prog: str, description: str, step_timeout: bool = True) -> OneLinePar
     p = OneLineParser(prog=f"swarm {prog}", description=description)
     p.add_argument("--connect", type=endpoint, default="tcp/127.0.0.1:7447", help="zenoh router endpoint")
     p.add_argument("--namespace", type=namespace, default="default", help="the run's keys: swarm/<namespace>/...")
+    p.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="a zenoh configuration (JSON5, as zenohd reads; e.g. from swarm secure init): its TLS and "
+                        "other settings are used, --connect replaces its endpoints")
     if step_timeout:
         p.add_argument("--step-timeout", type=positive_float, default=STEP_TIMEOUT_S,
                        help="give up on a neighbour, the reference or the router after this many seconds")
@@ -81,7 +84,8 @@ def agent_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process(f"robot {a.robot_id}", run_agent, endpoint=a.connect, namespace=a.namespace,
-                       robot_id=a.robot_id, step_timeout_s=a.step_timeout, receive_window=a.receive_window)
+                       robot_id=a.robot_id, step_timeout_s=a.step_timeout, receive_window=a.receive_window,
+                       zenoh_config=a.zenoh_config)
 
 
 def reference_main(argv: list[str]) -> int:
@@ -92,7 +96,7 @@ def reference_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process("reference", run_reference, endpoint=a.connect, namespace=a.namespace,
-                       step_timeout_s=a.step_timeout)
+                       step_timeout_s=a.step_timeout, zenoh_config=a.zenoh_config)
 
 
 def topology_main(argv: list[str]) -> int:
@@ -114,7 +118,7 @@ def topology_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process("topology", run_topology, endpoint=a.connect, namespace=a.namespace, scenario_text=text,
-                       horizon_steps=a.horizon_steps, step_timeout_s=a.step_timeout)
+                       horizon_steps=a.horizon_steps, step_timeout_s=a.step_timeout, zenoh_config=a.zenoh_config)
 
 
 def viewer_main(argv: list[str]) -> int:
@@ -139,7 +143,8 @@ def viewer_main(argv: list[str]) -> int:
     from agents.viewer import run_viewer
 
     install_signal_handlers()
-    return run_process("viewer", run_viewer, endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target)
+    return run_process("viewer", run_viewer, endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target,
+                       zenoh_config=a.zenoh_config)
 
 
 LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main,

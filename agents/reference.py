@@ -61,7 +61,7 @@ class ReferenceProcess(Role):
     def __init__(self, ctx: Context):
         self.name, self.token_key = "reference", ctx.keys.alive("reference")
         self.session, self.keys, self.scn, self.presence = ctx.session, ctx.keys, ctx.scn, ctx.presence
-        self.step_timeout_s = ctx.step_timeout_s
+        self.step_timeout_s = ctx.give_up_s  # waits on the robots: see Context.give_up_s
         scn = self.scn
         self.table = reference_table(scn.reference, scn.dt, scn.steps)
         self.z20 = z20_series(self.table, scn.gains.k3)
@@ -116,6 +116,6 @@ class ReferenceProcess(Role):
                 self.pub.put(self._batch(k0, min(k0 + BATCH, scn.steps)))
 
 
-def run_reference(*, endpoint: str, namespace: str, step_timeout_s: float) -> None:
+def run_reference(*, endpoint: str, namespace: str, step_timeout_s: float, zenoh_config: str | None = None) -> None:
     run_role(ReferenceProcess, endpoint=endpoint, namespace=namespace, role="reference",
-             step_timeout_s=step_timeout_s)
+             step_timeout_s=step_timeout_s, zenoh_config=zenoh_config)

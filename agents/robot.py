@@ -529,7 +529,7 @@ class RobotAgent(Role):
                              f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
         self.name, self.token_key = f"robot {robot_id}", keys.alive("robot", robot_id)
         self.session, self.keys, self.scn, self.robot_id = session, keys, scn, robot_id
-        self.presence, self.step_timeout_s = ctx.presence, ctx.step_timeout_s
+        self.presence, self.step_timeout_s = ctx.presence, ctx.give_up_s  # waits on others: see Context.give_up_s
         self.receive_window = receive_window
         j = scn.index_of[robot_id]
         self.offset = tuple(float(p) for p in scn.offsets[:, j])  # the scenario's; shifted with the team (Epoch)
@@ -552,7 +552,7 @@ class RobotAgent(Role):
         cond = threading.Condition()
         self.neighbours = Neighbours(session, keys, cond)
         self.reference = ReferenceInbox(session, keys, cond) if self.informed > 0 else None
-        self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=ctx.step_timeout_s,
+        self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=ctx.give_up_s,
                          check=self.check_launcher)
         self.progress = TeamProgress(session, keys)
         self.absent = resume.absent
@@ -751,7 +751,8 @@ class RobotAgent(Role):
 
 
 def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float,
-              receive_window: float = RECEIVE_WINDOW) -> None:
+              receive_window: float = RECEIVE_WINDOW, zenoh_config: str | None = None) -> None:
     """The robot process: the skeleton of agents.process with a RobotAgent."""
     run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window), endpoint=endpoint,
-             namespace=namespace, role="robot", robot_id=robot_id, step_timeout_s=step_timeout_s)
+             namespace=namespace, role="robot", robot_id=robot_id, step_timeout_s=step_timeout_s,
+             zenoh_config=zenoh_config)

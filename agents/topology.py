@@ -12,6 +12,7 @@ would have.
 from __future__ import annotations
 
 import threading
+import time
 
 import zenoh
 
@@ -22,6 +23,7 @@ from swarm.planner import TopologyPlanner
 from swarm.scenario import ScenarioError, scenario_to_toml
 
 STATE_REPUBLISH_S = 1.0  # the state again, now and then, for a launcher that missed it (its router restarted)
+PARTITION_POLL_S = 0.2  # how often it looks whether it still hears every robot
 
 
 class TopologyManager(Role):
@@ -39,6 +41,8 @@ class TopologyManager(Role):
         self.events = ctx.session.declare_publisher(ctx.keys.topology_event)
         self.membership = ctx.session.declare_publisher(ctx.keys.topology_membership,
                                                         congestion_control=zenoh.CongestionControl.BLOCK)
+        self.partition = ctx.session.declare_publisher(ctx.keys.topology_partition,
+                                                       congestion_control=zenoh.CongestionControl.BLOCK)
         self.state_pub = ctx.session.declare_publisher(ctx.keys.topology_state,
                                                        congestion_control=zenoh.CongestionControl.BLOCK)
         self.queryables = [
@@ -124,32 +128,44 @@ class TopologyManager(Role):
                                        edges_added=change.edges_added))
 
     def run(self, start: Start) -> None:
-        """Serve (from the callbacks) until the done signal or the launcher is gone."""
+        """Serve (from the callbacks) until the done signal or the launcher is gone; meanwhile report the robots it
+        cannot hear (a partition: their tokens gone while the run goes on) whenever that set changes."""
         p = self.presence
+        heard: set[int] = set()
+        unheard: list[int] = []
+        next_state = time.monotonic()
         while not p.done() and not p.launcher_gone():
             with p.cond:
-                p.cond.wait(STATE_REPUBLISH_S)
-            with self.lock:
-                self._publish_state()
+                p.cond.wait(PARTITION_POLL_S)
+                now_alive = {role[1] for role in map(self.keys.alive_role, p.alive) if role and role[0] == "robot"}
+            heard |= now_alive
+            missing = sorted(heard - now_alive)
+            if missing != unheard:
+                unheard = missing
+                self.partition.put(msg.encode_partition(unheard))
+            if time.monotonic() >= next_state:
+                with self.lock:
+                    self._publish_state()
+                next_state = time.monotonic() + STATE_REPUBLISH_S
 
 
 def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = 1000,
-                 step_timeout_s: float) -> None:
+                 step_timeout_s: float, zenoh_config: str | None = None) -> None:
     run_role(lambda ctx: TopologyManager(ctx, horizon_steps), endpoint=endpoint, namespace=namespace,
-             role="topology", scenario_text=scenario_text, step_timeout_s=step_timeout_s)
+             role="topology", scenario_text=scenario_text, step_timeout_s=step_timeout_s, zenoh_config=zenoh_config)
 
 
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,
-                 timeout_s: float = SET_TIMEOUT_S) -> dict:
+                 timeout_s: float = SET_TIMEOUT_S, zenoh_config: str | None = None) -> dict:
     """Ask a running topology manager for a live change. Returns its ack; raises ValueError with its refusal."""
     from swarm.keys import Keys
-    from swarm.transport import open_client
+    from swarm.transport import JoinError, open_client
 
     keys = Keys(namespace)
     try:
-        session = open_client(endpoint)
-    except zenoh.ZError:
-        raise RunAborted(f"--connect: no zenoh router answers at {endpoint}") from None
+        session = open_client(endpoint, config_file=zenoh_config)
+    except JoinError as exc:
+        raise RunAborted(f"--connect: {exc}") from None
     with session:
         answers = list(session.get(keys.topology_set, payload=msg.encode_topology_set(graph=graph, edges=edges),
                                    timeout=timeout_s))

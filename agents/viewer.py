@@ -202,6 +202,7 @@ class LiveViewer:
             session.declare_subscriber(keys.topology_event, self._on_event),
             session.declare_subscriber(keys.supervisor_event, self._on_restart),
             session.declare_subscriber(keys.topology_membership, self._on_membership),
+            session.declare_subscriber(keys.topology_partition, self._on_partition),
             session.liveliness().declare_subscriber(keys.alive_robots, self._on_alive, history=True),
         ]
 
@@ -253,6 +254,16 @@ class LiveViewer:
             self.events.append((max(self.logged_until, 0), "team", f"team: robot {c.robot} {c.change} from step "
                                                                    f"{c.step} (t = {c.step * self.scn.dt:g} s){edges}"))
             self.replan_from = c.step if self.replan_from is None else min(self.replan_from, c.step)
+
+    def _on_partition(self, sample: zenoh.Sample) -> None:
+        try:
+            unheard = msg.decode_partition(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        text = (f"partition: the topology manager cannot hear robots {', '.join(map(str, unheard))}" if unheard
+                else "partition healed: every robot is heard again")
+        with self.lock:
+            self.events.append((max(self.logged_until, 0), "restart" if unheard else "team", text))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = self.keys.alive_role(str(sample.key_expr))
@@ -349,5 +360,6 @@ class ViewerProcess(Role):
         self.rec.disconnect()
 
 
-def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None) -> None:
-    run_role(lambda ctx: ViewerProcess(ctx, sink, target), endpoint=endpoint, namespace=namespace, role="viewer")
+def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, zenoh_config: str | None = None) -> None:
+    run_role(lambda ctx: ViewerProcess(ctx, sink, target), endpoint=endpoint, namespace=namespace, role="viewer",
+             zenoh_config=zenoh_config)

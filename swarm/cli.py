@@ -309,6 +309,37 @@ def scenario_generate(
     typer.echo(f"wrote {out} ({robots} robots, {len(scn.topology.graphs[0].edges)} edges)")
 
 
+secure_app = typer.Typer(help="Certificates and access control for a secure deployment.", no_args_is_help=True)
+app.add_typer(secure_app, name="secure")
+
+
+@secure_app.command("init")
+def secure_init(
+    scenario: Annotated[str, typer.Option("--scenario", help="The scenario (its robots get identities).")],
+    namespace: Annotated[str, typer.Option("--namespace", help="The run's key namespace; every rule names it.")],
+    out: Annotated[Path, typer.Option("--out", help="The folder to write.", file_okay=False)],
+    router_host: Annotated[Optional[list[str]], typer.Option("--router-host", help="An address the others reach "
+                                                             "the router by (repeatable; localhost and 127.0.0.1 "
+                                                             "always).", show_default=False)] = None,
+    days: Annotated[int, typer.Option("--days", min=1, help="How long the certificates are valid.")] = 365,
+) -> None:
+    """Write a CA, a certificate per process identity and the zenoh configurations (router.json5 holds the access
+    control) of a secure deployment of SCENARIO."""
+    from swarm.secure import SecureError, init
+
+    scn = load_checked(scenario)
+    _namespace(namespace)
+    try:
+        ids = init(scn, namespace, out, router_hosts=router_host or [], days=days)
+    except SecureError as exc:
+        raise fail(str(exc), EXIT_FAILED) from None
+    except OSError as exc:
+        raise fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}") from None
+    typer.echo(f"wrote {out}: ca.pem, router.json5 (access control for namespace {namespace}) and a certificate, "
+               f"key and configuration for each of {', '.join(ids[1:6])}{', ...' if len(ids) > 6 else ''} "
+               f"({len(ids)} identities)")
+
+
 class Mode(str, Enum):
     lockstep = "lockstep"
     realtime = "realtime"
@@ -334,6 +365,9 @@ ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, 
                                        "realtime: each robot at the wall-clock rate 1/dt.", case_sensitive=False)]
 ConnectOpt = Annotated[str, typer.Option("--connect", help="Zenoh router endpoint, e.g. tcp/192.168.1.10:7447.")]
 NamespaceOpt = Annotated[str, typer.Option("--namespace", help="The run's key namespace: swarm/<namespace>/...")]
+ZenohConfigOpt = Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file "
+                                                       "(JSON5, as zenohd reads); --connect/--listen replace its "
+                                                       "endpoints.", show_default=False)]
 StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="Give up waiting for a neighbour "
                                                "after this many seconds [s].")]
 
@@ -389,6 +423,11 @@ def run(
                                            case_sensitive=False)] = Repair.chain,
     max_restarts: Annotated[int, typer.Option("--max-restarts", min=0, help="Restarts allowed per process; one "
                                               "more failure ends the run.")] = MAX_RESTARTS,
+    secure: Annotated[Optional[Path], typer.Option("--secure", help="A folder from `swarm secure init`: the "
+                                                   "router (embedded, or the one --connect names) holds its access "
+                                                   "control, and every process joins with its own certificate.",
+                                                   file_okay=False, show_default=False)] = None,
+    zenoh_config: ZenohConfigOpt = None,
     fault: Annotated[Optional[list[str]], typer.Option("--fault", help="Inject a fault, ACTION:PROCESS@T "
                                                        "(repeatable): kill, stop or term robot-N, reference or "
                                                        "topology when the swarm reaches T simulated seconds.",
@@ -409,6 +448,22 @@ def run(
             raise fail(str(exc)) from None
     if external_agents and any(f.process.startswith("robot ") for f in faults):
         raise fail("--fault: robots started elsewhere (--external-agents) cannot be faulted from here")
+    if secure is not None:
+        needed = ["router.json5", "launcher.json5", "topology.json5", "reference.json5", "observer.json5",
+                  *(f"robot-{r}.json5" for r in scn.robot_ids)]
+        missing = [n for n in needed if not (secure / n).is_file()]
+        if missing:
+            raise fail(f"--secure: {str(secure)!r} has no {missing[0]} (make the folder with: swarm secure init "
+                       f"--scenario ... --namespace ... --out {secure})")
+        if namespace is None:
+            raise fail("--secure: needs --namespace, the one the folder's access control was made for")
+    if zenoh_config is not None:
+        from swarm.transport import ConfigError, load_config
+
+        try:
+            load_config(zenoh_config)
+        except ConfigError as exc:
+            raise fail(str(exc)) from None
     if connect is not None:
         _endpoint(connect, "--connect")
     if external_agents and connect is None:
@@ -423,7 +478,8 @@ def run(
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
                         step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
                         on_failure=on_failure.value, max_restarts=max_restarts, faults=faults,
-                        when_exhausted=when_exhausted.value, repair=repair.value,
+                        when_exhausted=when_exhausted.value, repair=repair.value, secure=secure,
+                        zenoh_config=zenoh_config,
                         progress=progress, status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
@@ -508,6 +564,7 @@ def _parse_edge_list(text: str) -> list:
 def topology_set(
     connect: ConnectOpt = "tcp/127.0.0.1:7447",
     namespace: NamespaceOpt = "default",
+    zenoh_config: ZenohConfigOpt = None,
     graph: Annotated[Optional[str], typer.Option("--graph", help="Switch to this graph of the scenario.")] = None,
     edges: Annotated[Optional[str], typer.Option("--edges", help="Switch to these edges: I-J or I-J:WEIGHT, "
                                                  "comma-separated.")] = None,
@@ -521,7 +578,7 @@ def topology_set(
     edge_list = _parse_edge_list(edges) if edges is not None else None
     try:
         ack = set_topology(endpoint=_endpoint(connect, "--connect"), namespace=_namespace(namespace), graph=graph,
-                           edges=edge_list)
+                           edges=edge_list, zenoh_config=zenoh_config)
     except ValueError as exc:
         raise fail(f"refused: {exc}") from None
     except RunAborted as exc:
@@ -531,29 +588,42 @@ def topology_set(
 
 @app.command()
 def router(
-    listen: Annotated[list[str], typer.Option("--listen", help="Endpoint to listen on (repeatable).")] = [
-        "tcp/0.0.0.0:7447"],
+    listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint to listen on (repeatable; "
+                                                        "default tcp/0.0.0.0:7447, or the configuration's).",
+                                                        show_default=False)] = None,
+    zenoh_config: ZenohConfigOpt = None,
 ) -> None:
     """A zenoh router for multi-host swarms (robots and launcher connect to it with --connect)."""
     import threading
 
-    from agents.process import install_signal_handlers
-    from swarm.transport import open_router
-
-    endpoints = [_endpoint(e, "--listen") for e in listen]
-    install_signal_handlers()
     import zenoh
 
-    try:
-        with open_router(endpoints):
-            typer.echo(f"zenoh router listening on {', '.join(endpoints)}", err=True)
-            threading.Event().wait()
-    except zenoh.ZError as exc:
-        from agents.process import zenoh_error_line
+    from agents.process import install_signal_handlers, zenoh_error_line
+    from swarm.transport import ConfigError, open_router
 
+    if listen is None and zenoh_config is None:
+        listen = [f"tcp/0.0.0.0:{7447}"]
+    endpoints = None if listen is None else [_endpoint(e, "--listen") for e in listen]
+    install_signal_handlers()
+    try:
+        with open_router(endpoints, config_file=zenoh_config):
+            typer.echo(f"zenoh router listening on {', '.join(endpoints or _listen_of(zenoh_config))}", err=True)
+            threading.Event().wait()
+    except ConfigError as exc:
+        raise fail(str(exc)) from None
+    except zenoh.ZError as exc:
         raise fail(f"--listen: {zenoh_error_line(exc)}", EXIT_FAILED) from None
     except KeyboardInterrupt:
         pass
+
+
+def _listen_of(config_file: str | None) -> list[str]:
+    """The listen endpoints a configuration file gives (for the router's first line)."""
+    import json
+
+    from swarm.transport import load_config
+
+    return json.loads(load_config(config_file).get_json("listen/endpoints")) if config_file else []
 
 
 if __name__ == "__main__":

@@ -404,13 +404,27 @@ def decode_progress(payload: bytes) -> int:
     return _int(_unpack(payload, "progress"), "k")
 
 
-def encode_asker(host: str, pid: int) -> bytes:
-    """Who asks the launcher where to resume: its host name and process id."""
-    return _pack({"v": VERSION, "t": "asker", "host": host, "pid": pid})
+def encode_asker(host: str, pid: int, address: str = "") -> bytes:
+    """Who asks the launcher where to resume: its host name, process id and the address it reaches the router
+    from (named when that host cannot be reached any more)."""
+    return _pack({"v": VERSION, "t": "asker", "host": host, "pid": pid, "addr": address})
 
 
-def decode_asker(payload: bytes) -> tuple[str, int]:
+def decode_asker(payload: bytes) -> tuple[str, int, str]:
     o = _unpack(payload, "asker")
-    if not isinstance(o.get("host"), str):
-        raise MessageError("asker: expected host (a name)")
-    return o["host"], _int(o, "pid")
+    if not isinstance(o.get("host"), str) or not isinstance(o.get("addr", ""), str):
+        raise MessageError("asker: expected host (a name) and addr (an address)")
+    return o["host"], _int(o, "pid"), o.get("addr", "")
+
+
+def encode_partition(unheard: list[int]) -> bytes:
+    """The robots the topology manager cannot hear (their liveliness tokens gone while the run goes on)."""
+    return _pack({"v": VERSION, "t": "partition", "unheard": sorted(unheard)})
+
+
+def decode_partition(payload: bytes) -> list[int]:
+    o = _unpack(payload, "partition")
+    ids = o.get("unheard")
+    if not isinstance(ids, list) or not all(isinstance(i, int) for i in ids):
+        raise MessageError("partition: expected unheard (robot ids)")
+    return ids

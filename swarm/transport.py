@@ -1,8 +1,16 @@
-"""Zenoh sessions for swarm processes: explicit endpoints, multicast scouting off, short leases."""
+"""Zenoh sessions for swarm processes: explicit endpoints, multicast scouting off, short leases.
+
+A process may start from a zenoh configuration file (`--zenoh-config`, the JSON5 format zenohd reads): its TLS
+certificates, access control (a router's) and anything else in it are kept; the endpoints given on the command line
+replace the file's; and what the swarm relies on (client or router mode, no multicast scouting, a 1 s lease, fast
+reconnection, no shared memory) is set on top. Certificate paths that are relative are taken relative to the
+file's folder, so a folder of configurations (`swarm secure init`) can be copied from host to host as it is.
+"""
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 
 import zenoh
@@ -12,13 +20,46 @@ LEASE_MS = 1000  # a hung process is noticed within about a lease (default 10 s)
 # a client whose router went away tries again every 0.1 s, backing off to 0.5 s (zenoh's default backs off from
 # 1 s to 4 s: a router restarted within 2 s would cost up to 4 s more)
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+TLS_FILES = ("root_ca_certificate", "connect_certificate", "connect_private_key", "listen_certificate",
+             "listen_private_key")
 
 
-def make_config(mode: str, *, listen: list[str] = (), connect: list[str] = (), connect_timeout_ms: int | None = None):
-    c = zenoh.Config()
+class ConfigError(ValueError):
+    """A zenoh configuration file that cannot be used; the message names the file and the problem."""
+
+
+class JoinError(RuntimeError):
+    """A process could not join its router; the message names the endpoint."""
+
+
+def load_config(path: str) -> zenoh.Config:
+    """A zenoh configuration file, with relative certificate paths made relative to its folder."""
+    if not os.path.isfile(path):
+        raise ConfigError(f"--zenoh-config: {path!r} is not a file")
+    try:
+        c = zenoh.Config.from_file(path)
+    except zenoh.ZError as exc:
+        raise ConfigError(f"--zenoh-config: {path!r} is not a zenoh configuration: {str(exc).splitlines()[0]}") from None
+    folder = os.path.dirname(os.path.abspath(path))
+    for key in TLS_FILES:
+        value = json.loads(c.get_json(f"transport/link/tls/{key}"))
+        if isinstance(value, str) and value and not os.path.isabs(value):
+            value = os.path.join(folder, value)
+            if not os.path.isfile(value):
+                raise ConfigError(f"--zenoh-config: {path!r}: transport.link.tls.{key} names {value!r}, which is not "
+                                  f"a file")
+            c.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
+    return c
+
+
+def make_config(mode: str, *, listen: list[str] | None = None, connect: list[str] | None = None,
+                connect_timeout_ms: int | None = None, config_file: str | None = None):
+    c = load_config(config_file) if config_file else zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen is not None or not config_file:
+        c.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+    if connect is not None or not config_file:
+        c.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     # zenoh's shared-memory optimisation maps a 16 MB pool the first time a message over 3 kB passes (here: the
@@ -32,18 +73,26 @@ def make_config(mode: str, *, listen: list[str] = (), connect: list[str] = (), c
     return c
 
 
-def open_client(endpoint: str, connect_timeout_ms: int = 5000) -> zenoh.Session:
-    """A client session of the router at `endpoint`; raises zenoh.ZError if it cannot connect in time."""
-    return zenoh.open(make_config("client", connect=[endpoint], connect_timeout_ms=connect_timeout_ms))
+def open_client(endpoint: str, connect_timeout_ms: int = 5000, config_file: str | None = None) -> zenoh.Session:
+    """A client session of the router at `endpoint`. Raises JoinError naming the endpoint if it cannot join in
+    time: zenoh reports a router that refused this process (a missing or wrong certificate, tcp/ against a TLS
+    router) and one that cannot be reached the same way."""
+    config = make_config("client", connect=[endpoint], connect_timeout_ms=connect_timeout_ms, config_file=config_file)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError:
+        raise JoinError(f"cannot join the zenoh router at {endpoint}: it refused this process or could not be "
+                        f"reached (zenoh reports both the same way: check the address, tcp/ or tls/ as the router "
+                        f"listens, and this process's certificate)") from None
 
 
-def open_router(listen: list[str]) -> zenoh.Session:
-    return zenoh.open(make_config("router", listen=listen))
+def open_router(listen: list[str] | None, config_file: str | None = None) -> zenoh.Session:
+    return zenoh.open(make_config("router", listen=listen, config_file=config_file))
 
 
-def free_loopback_endpoint() -> str:
-    """A tcp endpoint on 127.0.0.1 with a port the kernel just handed out (free a moment ago)."""
+def free_loopback_endpoint(protocol: str = "tcp") -> str:
+    """An endpoint on 127.0.0.1 with a port the kernel just handed out (free a moment ago)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    return f"tcp/127.0.0.1:{port}"
+    return f"{protocol}/127.0.0.1:{port}"

@@ -20,9 +20,9 @@ def swarm_cmd(*args: str) -> list[str]:
 class Proc:
     """A `swarm` command in its own process group, its stderr read line by line in the background."""
 
-    def __init__(self, *args: str, cwd=None):
-        self.p = subprocess.Popen(swarm_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                  env=ENV, start_new_session=True, cwd=cwd)
+    def __init__(self, *args: str, cwd=None, prefix=()):
+        self.p = subprocess.Popen([*prefix, *swarm_cmd(*args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True, env=ENV, start_new_session=True, cwd=cwd)
         self.lines: queue.Queue[str] = queue.Queue()
         self.err: list[str] = []
         self.out: list[str] = []
@@ -96,9 +96,9 @@ def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.05)
         time.sleep(interval_s)  # ok-sleep: polling interval of a bounded wait on a condition
 
 
-def start_router(endpoint: str) -> Proc:
+def start_router(endpoint: str, *extra) -> Proc:
     """`swarm router` on `endpoint`, once it says it listens."""
-    r = Proc("router", "--listen", endpoint)
+    r = Proc("router", "--listen", endpoint, *extra)
     r.endpoint = endpoint
     r.wait_for_line("zenoh router listening on")
     return r

@@ -149,7 +149,15 @@ def test_generate_writes_a_valid_large_scenario(tmp_path):
         (["topology", "set", "--graph", "fig2", "--edges", "1-2"], 2, "error: --graph/--edges: give exactly one"),
         (["topology", "set", "--edges", "1:2"], 2, "error: --edges: '1:2' is not an edge"),
         (["topology", "set", "--connect", "tcp/127.0.0.1:1", "--graph", "fig2"], 1,
-         "error: --connect: no zenoh router answers at tcp/127.0.0.1:1"),
+         "error: --connect: cannot join the zenoh router at tcp/127.0.0.1:1: it refused this process or could not "
+         "be reached (zenoh reports both the same way"),
+        (["router", "--zenoh-config", "/nonexistent.json5"], 2, "error: --zenoh-config: '/nonexistent.json5' is not a file"),
+        (["agent", "--robot-id", "1", "--zenoh-config", "/nonexistent.json5"], 2,
+         "error: --zenoh-config: '/nonexistent.json5' is not a file"),
+        (["run", "paper-fixed", "--secure", "/tmp"], 2, "error: --secure: '/tmp' has no router.json5 (make the folder "
+                                                        "with: swarm secure init"),
+        (["secure", "init", "--scenario", "nope", "--namespace", "x", "--out", "/tmp/x"], 2,
+         "error: scenario: 'nope' is neither a file nor a built-in scenario"),
     ],
 )
 def test_process_commands_reject_bad_input_in_one_line(args, code, message):

@@ -22,7 +22,7 @@ from swarm import messages as msg
 from swarm.keys import Keys
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from swarm.transport import LEASE_MS, open_client
-from agents.defaults import HANG_GRACE_S, LAUNCHER_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
+from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LAUNCHER_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
 
@@ -153,10 +153,11 @@ def test_interrupting_the_launcher_stops_every_process(tmp_path, to_group):
             os.killpg(p.p.pid, signal.SIGINT)  # what a terminal does on Ctrl-C
         else:
             os.kill(p.p.pid, signal.SIGTERM)  # the launcher alone: it must stop its children itself
-        code, _, err = p.finish(timeout_s=5)
+        # the launcher gives its children TERMINATE_GRACE_S, then kills them (KILL_WAIT_S at most for each)
+        code, _, err = p.finish(timeout_s=TERMINATE_GRACE_S + KILL_WAIT_S + LOADED_MARGIN_S)
         assert code == 130, err
         assert "error: interrupted; every process of the run was stopped" in err
-        wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
+        wait_until(lambda: not pids_with(ns), TERMINATE_GRACE_S + LOADED_MARGIN_S, "every child to exit")
     finally:
         p.kill_group()
 
@@ -189,7 +190,7 @@ def test_with_on_failure_fail_a_killed_agent_fails_the_run_fast_with_its_name(tm
         assert time.monotonic() - t0 < SUPERVISE_POLL_S + TERMINATE_GRACE_S + LOADED_MARGIN_S
         assert code == 1
         assert f"error: robot 3 (pid {victim}) was killed by signal 9" in err
-        wait_until(lambda: not pids_with(ns), 3.0, "every child to exit")
+        wait_until(lambda: not pids_with(ns), TERMINATE_GRACE_S + LOADED_MARGIN_S, "every child to exit")
     finally:
         p.kill_group()
 
@@ -209,7 +210,7 @@ def test_with_on_failure_fail_a_hung_agent_ends_the_run_naming_it(tmp_path):
         assert time.monotonic() - t0 < max(LEASE_MS / 1000 + HANG_GRACE_S, 2.0) + TERMINATE_GRACE_S + LOADED_MARGIN_S
         assert code == 1
         assert "robot 3" in err.splitlines()[-1], err
-        wait_until(lambda: not pids_with(ns), 5.0, "every child to exit")
+        wait_until(lambda: not pids_with(ns), TERMINATE_GRACE_S + LOADED_MARGIN_S, "every child to exit")
     finally:
         p.kill_group()
         try:

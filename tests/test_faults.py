@@ -59,8 +59,10 @@ def test_a_robot_killed_five_times_comes_out_equal_to_simulate(tmp_path):
     assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-switching", 3.0),
                            np.load(tmp_path / "run" / "trajectory.npz"))
     records = assert_restarted(m, "robot 3", ["killed by signal 9"] * 5)
-    at = [r["at_step"] for r in records]  # robot 3's last checkpoint before each kill
-    assert at[0] < 100 and 490 <= at[1] <= 510 and at[4] >= 2900, at
+    # robot 3's last checkpoint (every 10 steps) before each kill; a kill lands a few steps after the launcher sees
+    # the swarm reach its time (more on a busy machine: the swarm runs about 1.5 steps per ms)
+    at = [r["at_step"] for r in records]
+    assert at[0] < 100 and 490 <= at[1] < 600 and at[4] >= 2920, at
     assert len({r["new_pid"] for r in records}) == 5
     assert err.count("swarm run: restart: robot 3") == 5
     assert m["max_robot_rss_mb"] < 50.0  # the fifth incarnation too
@@ -144,7 +146,9 @@ def test_realtime_robot_killed_at_20_s_rejoins_and_the_formation_converges(realt
     assert 1990 <= r["at_step"] <= 2000  # its last checkpoint (every step: record_interval = dt here)
     assert_within_realtime_bounds(m)
     reports = {x["robot_id"]: x for x in json.loads((tmp_path / "reports.json").read_text())}
-    assert reports[3]["incarnation"] == 1 and 2000 < reports[3]["first_step"] < 2000 + 500  # rejoined, seconds later
+    # rejoined at the wall-clock step it got back at: a Python process start later, and more on a busy machine
+    rejoin_bound = 2000 + int((SUPERVISE_POLL_S + 1.0 + LOADED_MARGIN_S) / 0.01)
+    assert reports[3]["incarnation"] == 1 and 2000 < reports[3]["first_step"] < rejoin_bound
 
 
 class StepWatch:

@@ -1,0 +1,140 @@
+"""`swarm secure init`: what a secure deployment of one scenario needs, so that only the right processes can join
+a swarm and each can do only its own part.
+
+* A certificate authority (`ca.pem`, `ca.key`) and, signed by it, a certificate and key per process identity:
+  `router`, `launcher`, `topology`, `reference`, `robot-<id>` for each robot, `observer` (the viewer). They are
+  made with the `openssl` command (present wherever zenoh's TLS is used; no Python package needed), EC P-256 keys
+  (quick to make, also for hundreds of robots).
+* Zenoh configurations: `router.json5` (a TLS listener with mutual authentication, and the access control, which
+  only the router holds) and `<identity>.json5` for every other process (its certificate, the CA, mutual TLS).
+  Certificate paths in them are relative: copy the folder (or the files a host needs) as it is.
+
+The access control lets each identity, by its certificate's common name, put, declare and query only what its
+role does in this code (the namespace is part of every rule): `robot-N` puts only on `robot/N/...` and declares
+only its own liveliness token; `reference` only the reference; `topology` only the topology and scenario keys;
+`launcher` the start and done signals and what it collects; `observer` reads and puts nothing. Everything the
+router forwards out (egress) is allowed: what a process may receive is what it may subscribe to.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+from swarm.scenario import Scenario
+
+ROLES = ("router", "launcher", "topology", "reference", "observer")
+MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token",
+            "declare_liveliness_subscriber", "liveliness_query")
+DEFAULT_DAYS = 365
+
+
+class SecureError(RuntimeError):
+    """Making the files failed (the message names the step)."""
+
+
+def identities(scn: Scenario) -> list[str]:
+    return [*ROLES, *(f"robot-{rid}" for rid in scn.robot_ids)]
+
+
+def _may(ident: str, ns: str, **kinds: list[str]) -> list[dict]:
+    """Ingress rules of one identity: message kind -> key expressions (relative to the namespace)."""
+    return [{"id": f"{ident}-{kind}", "permission": "allow", "flows": ["ingress"], "messages": [kind],
+             "key_exprs": [f"{ns}/{k}" for k in keys]} for kind, keys in kinds.items()]
+
+
+def access_control(scn: Scenario, namespace: str) -> dict:
+    """The router's access_control section for this scenario's identities in `namespace`."""
+    ns = f"swarm/{namespace}"
+    alive = {"declare_liveliness_subscriber": ["alive/**"], "liveliness_query": ["alive/**"]}
+    grants: dict[str, list[dict]] = {
+        "launcher": _may("launcher", ns,
+                         put=["supervisor/event", "supervisor/progress", "robot/*/sample"],
+                         declare_queryable=["supervisor/resume/**"], reply=["supervisor/resume/**"],
+                         declare_subscriber=["topology/state", "topology/partition", "robot/*/sample",
+                                             "robot/*/report"],
+                         query=["robot/*/heard/*", "robot/*/sample", "topology/membership", "topology/plan/*",
+                                "topology/set"],
+                         liveliness_token=["alive/launcher/*", "alive/start/**", "alive/done"], **alive),
+        "topology": _may("topology", ns,
+                         put=["topology/event", "topology/state", "topology/membership", "topology/partition"],
+                         declare_queryable=["topology/**", "scenario"], reply=["topology/**", "scenario"],
+                         query=["supervisor/resume/topology"], liveliness_token=["alive/topology"], **alive),
+        "reference": _may("reference", ns,
+                          put=["reference/state"], declare_queryable=["reference/state"], reply=["reference/state"],
+                          declare_subscriber=["robot/*/sample"], query=["scenario", "supervisor/resume/reference"],
+                          liveliness_token=["alive/reference"], **alive),
+        "observer": _may("observer", ns,
+                         declare_subscriber=["robot/*/sample", "reference/state", "topology/event",
+                                             "topology/membership", "topology/partition", "supervisor/event"],
+                         query=["scenario", "topology/graph"], liveliness_token=["alive/viewer"], **alive),
+    }
+    for rid in scn.robot_ids:
+        ident = f"robot-{rid}"
+        grants[ident] = _may(ident, ns,
+                             put=[f"robot/{rid}/*"],
+                             declare_queryable=[f"robot/{rid}/state", f"robot/{rid}/sample", f"robot/{rid}/heard/*"],
+                             reply=[f"robot/{rid}/**"],
+                             declare_subscriber=["robot/*/state", "reference/state", "topology/membership",
+                                                 "supervisor/progress"],
+                             query=["robot/*/state", f"robot/*/heard/{rid}", f"topology/plan/{rid}", "scenario",
+                                    f"supervisor/resume/robot/{rid}", "reference/state", "topology/membership"],
+                             liveliness_token=[f"alive/robot/{rid}"], **alive)
+    everyone = [i for i in identities(scn) if i != "router"]
+    rules = [{"id": "egress", "permission": "allow", "flows": ["egress"], "messages": list(MESSAGES),
+              "key_exprs": [f"{ns}/**"]}]
+    policies = [{"rules": ["egress"], "subjects": everyone}]
+    for ident, own in grants.items():
+        rules += own
+        policies.append({"rules": [r["id"] for r in own], "subjects": [ident]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": [{"id": i, "cert_common_names": [i]} for i in everyone], "policies": policies}
+
+
+def _openssl(*args: str, cwd: Path) -> None:
+    r = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SecureError(f"openssl {args[0]} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
+
+
+def _write_json5(path: Path, comment: str, obj: dict) -> None:
+    path.write_text(f"// {comment}\n" + json.dumps(obj, indent=2) + "\n", encoding="utf-8")
+
+
+def init(scn: Scenario, namespace: str, out: Path, *, router_hosts: list[str] = (), listen: str = "tls/0.0.0.0:7447",
+         days: int = DEFAULT_DAYS) -> list[str]:
+    """Write the CA, every identity's certificate and key, and the zenoh configurations into `out`. The router's
+    certificate names `router_hosts` (and localhost, 127.0.0.1): the addresses the others connect to it by.
+    Returns the identities. Raises SecureError."""
+    if shutil.which("openssl") is None:
+        raise SecureError("the openssl command is not installed (Debian: apt-get install openssl)")
+    out.mkdir(parents=True, exist_ok=True)
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    _openssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", str(days),
+             "-subj", f"/CN=swarm-{namespace}-ca", cwd=out)
+    names = ["DNS:localhost", "IP:127.0.0.1"] + [
+        (f"IP:{h}" if h.replace(".", "").isdigit() or ":" in h else f"DNS:{h}") for h in router_hosts]
+    (out / "openssl-ext.cnf").write_text(f"subjectAltName={','.join(dict.fromkeys(names))}\n"
+                                         "extendedKeyUsage=serverAuth,clientAuth\n", encoding="utf-8")
+    ids = identities(scn)
+    for ident in ids:
+        _openssl("req", *ec, "-keyout", f"{ident}.key", "-out", f"{ident}.csr", "-subj", f"/CN={ident}", cwd=out)
+        _openssl("x509", "-req", "-in", f"{ident}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+                 "-out", f"{ident}.pem", "-days", str(days), "-extfile", "openssl-ext.cnf", cwd=out)
+        (out / f"{ident}.csr").unlink()
+    _write_json5(out / "router.json5", f"the swarm router of namespace {namespace}: swarm router --zenoh-config "
+                                       f"router.json5 (TLS with mutual authentication; it holds the access control)",
+                 {"mode": "router", "listen": {"endpoints": [listen]},
+                  "transport": {"link": {"tls": {"listen_certificate": "router.pem", "listen_private_key": "router.key",
+                                                 "root_ca_certificate": "ca.pem", "enable_mtls": True}}},
+                  "access_control": access_control(scn, namespace)})
+    for ident in ids[1:]:
+        _write_json5(out / f"{ident}.json5", f"{ident} of namespace {namespace}: --zenoh-config {ident}.json5 "
+                                             f"--connect tls/ROUTER_HOST:7447",
+                     {"mode": "client",
+                      "transport": {"link": {"tls": {"root_ca_certificate": "ca.pem",
+                                                     "connect_certificate": f"{ident}.pem",
+                                                     "connect_private_key": f"{ident}.key", "enable_mtls": True}}}})
+    return ids

@@ -1,0 +1,164 @@
+"""Hosts for the multi-host tests: Linux network namespaces on one bridge, made by the test and removed after it
+(also when it fails). Each host has one interface `eth0` with an address 10.77.<net>.<n>/24 that exists only inside
+the namespaces made here; a process runs on a host with `ip netns exec`. A link can be cut and restored, and a
+random loss put on it with nftables (this kernel has no netem).
+
+Needs root and the `ip` command (Debian's iproute2); for loss, `nft` (Debian's nftables, installed here when
+missing and possible). `skip_reason()` says in one line why a machine cannot run them.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import subprocess
+import sys
+
+from procs import ENV, Proc, swarm_cmd
+
+
+def skip_reason() -> str | None:
+    if os.geteuid() != 0:
+        return "network-namespace hosts need root (ip netns add)"
+    if shutil.which("ip") is None:
+        return "network-namespace hosts need the ip command (Debian: apt-get install iproute2)"
+    probe = f"swprobe{os.getpid()}"
+    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if r.returncode != 0:
+        return f"this machine cannot make network namespaces: {r.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return None
+
+
+def ensure_nft() -> str | None:
+    """The nft command, installed from Debian's packages when missing (as root); None if it cannot be had."""
+    if shutil.which("nft") is None and shutil.which("apt-get") is not None and os.geteuid() == 0:
+        subprocess.run(["apt-get", "install", "-y", "-q", "nftables"], capture_output=True, timeout=300)
+        if shutil.which("nft") is None:
+            subprocess.run(["apt-get", "update", "-q"], capture_output=True, timeout=300)
+            subprocess.run(["apt-get", "install", "-y", "-q", "nftables"], capture_output=True, timeout=300)
+    return shutil.which("nft")
+
+
+def _ip(*args: str) -> None:
+    r = subprocess.run(["ip", *args], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
+
+
+class Hosts:
+    """`names` as hosts: host k has address 10.77.<net>.<k + 1>."""
+
+    def __init__(self, names: list[str]):
+        self.tag = f"sw{os.getpid() % 10000}{random.randrange(100):02d}"
+        self.net = random.randrange(1, 250)
+        self.bridge = f"{self.tag}br"
+        self.ns = {name: f"{self.tag}{name}" for name in names}
+        self.addr = {name: f"10.77.{self.net}.{k + 1}" for k, name in enumerate(names)}
+        self.procs: list[Proc] = []
+        self.made: list[str] = []
+        try:
+            self._make(names)
+        except Exception:
+            self.close()
+            raise
+
+    def _make(self, names: list[str]) -> None:
+        _ip("netns", "add", self.bridge)
+        self.made.append(self.bridge)
+        _ip("-n", self.bridge, "link", "add", "br0", "type", "bridge")
+        _ip("-n", self.bridge, "link", "set", "br0", "up")
+        for k, name in enumerate(names):
+            ns, peer = self.ns[name], f"{self.tag}p{k}"
+            _ip("netns", "add", ns)
+            self.made.append(ns)
+            _ip("link", "add", "eth0", "netns", ns, "type", "veth", "peer", "name", peer, "netns", self.bridge)
+            _ip("-n", self.bridge, "link", "set", peer, "master", "br0")
+            _ip("-n", self.bridge, "link", "set", peer, "up")
+            _ip("-n", ns, "addr", "add", f"{self.addr[name]}/24", "dev", "eth0")
+            _ip("-n", ns, "link", "set", "eth0", "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+
+    def run(self, host: str, *args, cwd=None) -> Proc:
+        """`swarm ARGS` on `host`."""
+        p = Proc(*args, cwd=cwd, prefix=["ip", "netns", "exec", self.ns[host]])
+        self.procs.append(p)
+        return p
+
+    def cut(self, host: str) -> None:
+        _ip("-n", self.ns[host], "link", "set", "eth0", "down")
+
+    def restore(self, host: str) -> None:
+        _ip("-n", self.ns[host], "link", "set", "eth0", "up")
+
+    def loss(self, host: str, percent: int) -> None:
+        """`percent` % of the packets in and out of the host's link dropped at random (nftables numgen)."""
+        ns = self.ns[host]
+        for cmd in (["add", "table", "inet", "chaos"],
+                    ["add", "chain", "inet", "chaos", "out", "{ type filter hook output priority 0; }"],
+                    ["add", "chain", "inet", "chaos", "in", "{ type filter hook input priority 0; }"],
+                    ["add", "rule", "inet", "chaos", "out", "oifname", "eth0", "numgen", "random", "mod", "100",
+                     "<", str(percent), "counter", "drop"],
+                    ["add", "rule", "inet", "chaos", "in", "iifname", "eth0", "numgen", "random", "mod", "100",
+                     "<", str(percent), "counter", "drop"]):
+            r = subprocess.run(["ip", "netns", "exec", ns, "nft", *cmd], capture_output=True, text=True)
+            if r.returncode != 0:
+                raise RuntimeError(f"nft {' '.join(cmd)}: {r.stderr.strip()}")
+
+    def dropped(self, host: str) -> int:
+        """Packets the loss rules of `host` dropped so far."""
+        r = subprocess.run(["ip", "netns", "exec", self.ns[host], "nft", "list", "table", "inet", "chaos"],
+                           capture_output=True, text=True)
+        return sum(int(w.split()[0]) for w in r.stdout.split("packets")[1:] if w.split()[0].isdigit())
+
+    def stop_processes(self) -> None:
+        for p in self.procs:
+            p.kill_group()
+            try:
+                p.finish(timeout_s=10)
+            except Exception:
+                pass
+        self.procs.clear()
+
+    def close(self) -> None:
+        self.stop_processes()
+        for ns in reversed(self.made):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        self.made.clear()
+
+
+def swarm_line(command: str) -> list[str]:
+    """`swarm a b c` (a command line of the deploy recipe) -> the argument list after `swarm`."""
+    words = command.split()
+    assert words[0] == "swarm", command
+    return words[1:]
+
+
+__all__ = ["ENV", "Hosts", "ensure_nft", "skip_reason", "swarm_cmd", "swarm_line"]
+
+
+WATCH = """
+import sys, threading
+sys.path.insert(0, {root!r})
+from swarm import messages as msg
+from swarm.keys import Keys
+from swarm.transport import open_client
+endpoint, ns, step, config = sys.argv[1], sys.argv[2], int(sys.argv[3]), (sys.argv[4] or None)
+done = threading.Event()
+def on(sample):
+    if msg.decode_sample(sample.payload.to_bytes()).step >= step:
+        done.set()
+with open_client(endpoint, config_file=config) as s:
+    sub = s.declare_subscriber(Keys(ns).all_samples, on)
+    if done.wait(120):
+        print("reached", step, flush=True)
+"""
+
+
+def watch_step(hosts: Hosts, host: str, endpoint: str, namespace: str, step: int, config: str = "") -> subprocess.Popen:
+    """A process on `host` that prints `reached STEP` once the swarm's samples get there (the signal a test waits
+    for before it cuts a link)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return subprocess.Popen(["ip", "netns", "exec", hosts.ns[host], sys.executable, "-c", WATCH.format(root=root),
+                             endpoint, namespace, str(step), config], stdout=subprocess.PIPE, text=True, env=ENV)

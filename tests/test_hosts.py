@@ -1,0 +1,227 @@
+"""Many hosts, for real: four hosts made of network namespaces (the router, the launcher, two robot hosts with the
+robots of paper-fixed split 1-3 and 4-5), each running exactly the command lines of deploy/README.md (read from
+it, words in capitals replaced). Lockstep across hosts equals `swarm simulate`, through a 3 s cut of a robot
+host's link and through 10 % packet loss; realtime reports the partition and converges again; mutual TLS keeps
+forgers out. Skipped, with one line saying why, where namespaces cannot be made.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import realtime_doc
+from hosts import Hosts, ensure_nft, skip_reason, swarm_line, watch_step
+from swarm.scenario import parse_scenario_data, scenario_to_toml
+from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
+from test_faults import simulate_to
+
+pytestmark = pytest.mark.skipif(skip_reason() is not None, reason=skip_reason() or "")
+
+DEPLOY = Path(__file__).resolve().parent.parent / "deploy" / "README.md"
+ROBOT_HOSTS = {"robots-a": (1, 2, 3), "robots-b": (4, 5)}
+NAMESPACE = "demo"  # as the recipe has it
+
+
+def recipe(title: str) -> list[str]:
+    """The `swarm ...` command lines of one recipe of deploy/README.md, in order."""
+    text = DEPLOY.read_text()
+    section = text.split(f"## {title}", 1)[1].split("\n## ", 1)[0]
+    return [line.strip() for line in section.splitlines() if line.strip().startswith("swarm ")]
+
+
+def filled(command: str, *, router: str, scenario: str, out: str, secure: str = "", robot: int | None = None):
+    """One recipe line with its placeholders replaced: the router's address, the scenario file, the run folder,
+    the certificates' folder and the robot id."""
+    words = swarm_line(command.replace("ROUTER_HOST", router))
+    out_words = []
+    for k, w in enumerate(words):
+        option = words[k - 1] if k else ""
+        if w == "my-scenario.toml":
+            w = scenario
+        elif w == "runs/demo":
+            w = out
+        elif w == "secure" and option in ("--out", "--secure"):
+            w = secure
+        elif w.startswith("secure/"):
+            w = f"{secure}/{w[len('secure/'):]}"
+        if robot is not None:
+            w = re.sub(r"^3$", str(robot), w) if option == "--robot-id" else w.replace("robot-3.", f"robot-{robot}.")
+        out_words.append(w)
+    return out_words
+
+
+@pytest.fixture
+def hosts():
+    h = Hosts(["router", "launcher", *ROBOT_HOSTS])
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+def deploy(hosts: Hosts, tmp_path, scenario_doc, *, title: str = "Plain recipe", extra_run=()):
+    """Run the recipe on the hosts: returns (launcher process, run folder, router endpoint, secure folder)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    scenario = tmp_path / "my-scenario.toml"
+    scenario.write_text(scenario_to_toml(parse_scenario_data(scenario_doc)))
+    out, secure = tmp_path / "run", tmp_path / "secure"
+    router = hosts.addr["router"]
+    kw = dict(router=router, scenario=str(scenario), out=str(out), secure=str(secure))
+    lines = {swarm_line(c)[0]: c for c in recipe(title)}
+    if "secure" in lines:
+        code, _, err = hosts.run("launcher", *filled(lines["secure"], **kw)).finish(timeout_s=120)
+        assert code == 0, err
+    r = hosts.run("router", *filled(lines["router"], **kw))
+    r.wait_for_line("zenoh router listening on")
+    launcher = hosts.run("launcher", *filled(lines["run"], **kw), *extra_run)
+    for host, ids in ROBOT_HOSTS.items():
+        for rid in ids:
+            hosts.run(host, *filled(lines["agent"], **kw, robot=rid))
+    launcher.wait_for_line("processes joined", timeout_s=120)
+    endpoint = filled(lines["agent"], **kw, robot=1)[filled(lines["agent"], **kw, robot=1).index("--connect") + 1]
+    return launcher, out, endpoint, secure
+
+
+def finish(launcher, timeout_s=180):
+    code, _, err = launcher.finish(timeout_s=timeout_s)
+    assert code == 0, err
+    return err
+
+
+def fixed(duration):
+    import tomllib
+
+    from swarm.scenario import builtin_text
+
+    doc = tomllib.loads(builtin_text("paper-fixed"))
+    doc["duration"] = duration
+    return doc
+
+
+def test_the_recipes_read_as_the_tests_use_them():
+    for title in ("Secure recipe", "Plain recipe (trusted networks only)"):
+        kinds = [swarm_line(c)[0] for c in recipe(title.split(" (")[0])]
+        assert kinds[-3:] == ["router", "run", "agent"], (title, kinds)
+    assert [swarm_line(c)[0] for c in recipe("Secure recipe")][0] == "secure"
+
+
+def test_lockstep_across_hosts_equals_simulate(hosts, tmp_path):
+    launcher, out, _, _ = deploy(hosts, tmp_path, fixed(3.0))
+    finish(launcher)
+    assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(out / "trajectory.npz"))
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["restarts"] == [] and metrics["partitions"] == []
+
+
+def cut_for(hosts, host: str, seconds: float) -> None:
+    hosts.cut(host)
+    time.sleep(seconds)  # ok-sleep: how long the link is down is the fault itself
+    hosts.restore(host)
+
+
+def test_a_3_s_link_cut_in_lockstep_loses_nothing(hosts, tmp_path):
+    """robots-b (robots 4 and 5) loses its link for 3 s mid-run: both sides notice a lease later, the clients
+    reconnect once it is back, what was lost is fetched again; the run equals swarm simulate."""
+    launcher, out, endpoint, _ = deploy(hosts, tmp_path, fixed(4.0))
+    w = watch_step(hosts, "launcher", endpoint, NAMESPACE, 1000)
+    assert w.stdout.readline().startswith("reached"), "the swarm never reached step 1000"
+    cut_for(hosts, "robots-b", 3.0)
+    err = finish(launcher)
+    assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 4.0), np.load(out / "trajectory.npz"))
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["restarts"] == [] and metrics["resent_messages"] > 0, err
+    assert any(p["unheard"] == [4, 5] for p in metrics["partitions"]), metrics["partitions"]
+
+
+def test_a_realtime_link_cut_is_reported_and_the_formation_converges_again(hosts, tmp_path):
+    """The same cut at t = 10 s of the suite's realtime run: the cut robots' neighbours hold their last messages,
+    the topology manager reports that it cannot hear robots 4 and 5, and the formation converges again."""
+    launcher, out, endpoint, _ = deploy(hosts, tmp_path, realtime_doc(), extra_run=("--mode", "realtime"))
+    w = watch_step(hosts, "launcher", endpoint, NAMESPACE, 1000)
+    assert w.stdout.readline().startswith("reached"), "the swarm never reached step 1000"
+    cut_for(hosts, "robots-b", 3.0)
+    err = finish(launcher)
+    metrics = json.loads((out / "metrics.json").read_text())
+    (partition,) = [p for p in metrics["partitions"] if p["unheard"] == [4, 5]]
+    assert partition["healed_at_step"] is not None and "partition: the topology manager cannot hear robots 4, 5" in err
+    assert_within_realtime_bounds(metrics)
+
+
+def test_a_link_that_stays_down_ends_the_run_naming_the_robots_and_their_host(hosts, tmp_path):
+    launcher, _, endpoint, _ = deploy(hosts, tmp_path, fixed(60.0))
+    w = watch_step(hosts, "launcher", endpoint, NAMESPACE, 500)
+    assert w.stdout.readline().startswith("reached"), "the swarm never reached step 500"
+    hosts.cut("robots-b")
+    code, _, err = launcher.finish(timeout_s=120)
+    assert code == 1, err
+    assert err.strip().splitlines()[-1] == (
+        f"error: robots 4, 5 could not be reached for 10 s (--step-timeout), from the router at {endpoint}: joined "
+        f"from {hosts.addr['robots-b']} (robots 4, 5)"), err
+
+
+def test_10_percent_loss_on_every_robot_host(hosts, tmp_path):
+    """10 % of the packets in and out of each robot host dropped at random: TCP delivers everything, later (each
+    loss waits for a retransmission, so lockstep runs at a few tens of steps per second; 300 steps here). Lockstep
+    still equals simulate; the realtime run converges within the suite's bounds."""
+    if ensure_nft() is None:
+        pytest.skip("nftables (nft) is not installed and cannot be installed here: no loss to put on a link")
+    for host in ROBOT_HOSTS:
+        hosts.loss(host, 10)
+    lockstep = tmp_path / "lockstep"
+    launcher, out, _, _ = deploy(hosts, lockstep, realtime_doc(3.0))
+    finish(launcher)
+    assert_same_trajectory(simulate_to(tmp_path / "sim", str(lockstep / "my-scenario.toml"), 3.0),
+                           np.load(out / "trajectory.npz"))
+    assert all(hosts.dropped(h) > 0 for h in ROBOT_HOSTS)  # the loss was real
+    hosts.stop_processes()
+    launcher, out, _, _ = deploy(hosts, tmp_path / "realtime", realtime_doc(), extra_run=("--mode", "realtime"))
+    finish(launcher)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert_within_realtime_bounds(metrics)
+    print("neighbour age with 10 % loss [ms]:", metrics["neighbour_age_ms"], "stale", metrics["stale_fraction"])
+
+
+def test_the_secure_recipe_across_hosts_keeps_forgers_out(hosts, tmp_path):
+    """The secure recipe: a process on a robot host that holds robot 3's identity floods forged robot-2 states and
+    reference batches; a process there without a certificate is refused. Lockstep still equals simulate."""
+    launcher, out, endpoint, secure = deploy(hosts, tmp_path, fixed(3.0), title="Secure recipe")
+    refused = hosts.run("robots-b", "agent", "--robot-id", "9", "--connect", endpoint, "--namespace", NAMESPACE)
+    forger = subprocess.Popen(["ip", "netns", "exec", hosts.ns["robots-a"], sys.executable, "-c",
+                               FORGE.format(root=str(Path(__file__).resolve().parent.parent)), endpoint,
+                               str(secure / "robot-3.json5"), NAMESPACE], stdout=subprocess.PIPE, text=True)
+    try:
+        assert forger.stdout.readline().startswith("forging"), "the forger did not join"
+        finish(launcher)
+    finally:
+        forger.kill()
+        forger.wait(timeout=10)
+    assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(out / "trajectory.npz"))
+    code, _, err = refused.finish(timeout_s=60)
+    assert code == 1 and "cannot join the zenoh router at" in err and "it refused this process" in err, err
+
+
+FORGE = """
+import sys, time
+sys.path.insert(0, {root!r})
+from swarm import messages as msg
+from swarm.keys import Keys
+from swarm.transport import open_client
+endpoint, config, ns = sys.argv[1:4]
+keys = Keys(ns)
+with open_client(endpoint, config_file=config) as s:
+    print("forging", flush=True)
+    k = 0
+    while True:
+        s.put(keys.robot_state(2), msg.encode_state(2, k % 3000, [9.0] * 4, [9.0] * 3, 9.0))
+        s.put(keys.reference_state, msg.encode_reference(k % 3000, [[9.0] * 3], [[9.0, 9.0]], [9.0]))
+        k += 1
+        time.sleep(0.001)
+"""

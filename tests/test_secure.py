@@ -1,0 +1,163 @@
+"""Only the right processes join, and each does only its own part: mutual TLS and the router's access control
+made by `swarm secure init`, on loopback."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from procs import Proc, start_router
+from swarm import messages as msg
+from swarm.keys import Keys
+from swarm.scenario import load_scenario
+from swarm.secure import access_control
+from swarm.transport import JoinError, free_loopback_endpoint, load_config, open_client
+from test_distributed import assert_same_trajectory
+from test_faults import simulate_to
+
+NS = "sec"
+
+
+@pytest.fixture(scope="module")
+def secure_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("secure")
+    code, stdout, err = Proc("secure", "init", "--scenario", "paper-fixed", "--namespace", NS, "--out", out).finish()
+    assert code == 0, err
+    assert stdout.startswith(f"wrote {out}: ca.pem, router.json5 (access control for namespace {NS})")
+    return out
+
+
+@pytest.fixture
+def tls_router(secure_dir):
+    endpoint = free_loopback_endpoint("tls")
+    r = start_router(endpoint, "--zenoh-config", secure_dir / "router.json5")
+    try:
+        yield endpoint
+    finally:
+        r.kill_group()
+        r.finish(timeout_s=5)
+
+
+def session_as(secure_dir, identity: str, endpoint: str):
+    return open_client(endpoint, config_file=str(secure_dir / f"{identity}.json5"))
+
+
+def test_secure_init_writes_a_ca_an_identity_each_and_the_access_control(secure_dir):
+    scn = load_scenario("paper-fixed")
+    for ident in ("router", "launcher", "topology", "reference", "observer", *(f"robot-{r}" for r in scn.robot_ids)):
+        assert (secure_dir / f"{ident}.pem").is_file() and (secure_dir / f"{ident}.key").is_file()
+        if ident != "router":
+            c = load_config(str(secure_dir / f"{ident}.json5"))  # relative certificate paths, resolved here
+            assert json.loads(c.get_json("transport/link/tls/connect_certificate")) == str(secure_dir / f"{ident}.pem")
+    load_config(str(secure_dir / "router.json5"))  # zenoh takes it (it knows every field)
+    text = (secure_dir / "router.json5").read_text()
+    acl = json.loads(text[text.index("\n"):])["access_control"]  # after the comment line, plain JSON
+    assert acl["default_permission"] == "deny" and acl == json.loads(json.dumps(access_control(scn, NS)))
+    robot3 = [r for r in acl["rules"] if r["id"].startswith("robot-3-")]
+    assert {r["id"]: r["key_exprs"] for r in robot3}["robot-3-put"] == [f"swarm/{NS}/robot/3/*"]
+    assert all(k.startswith(f"swarm/{NS}/") for r in acl["rules"] for k in r["key_exprs"])  # the namespace in each
+
+
+def test_a_secure_run_equals_simulate(secure_dir, tmp_path):
+    code, stdout, err = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "2", "--secure", secure_dir,
+                             "--namespace", NS, "--out", tmp_path / "run", "--json").finish(timeout_s=120)
+    assert code == 0, err
+    assert json.loads(stdout.strip().splitlines()[-1])["endpoint"].startswith("tls/127.0.0.1:")
+    assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 2.0), np.load(tmp_path / "run" / "trajectory.npz"))
+
+
+def test_without_a_certificate_or_on_tcp_a_process_is_refused_in_one_line(secure_dir, tls_router):
+    tcp = tls_router.replace("tls/", "tcp/")
+    for args, endpoint in ((["--connect", tls_router], tls_router), (["--connect", tcp, "--zenoh-config",
+                                                                        secure_dir / "robot-1.json5"], tcp)):
+        code, _, err = Proc("agent", "--robot-id", "1", "--namespace", NS, *args).finish(timeout_s=60)
+        assert code == 1, err
+        assert err.strip() == (f"error: robot 1: cannot join the zenoh router at {endpoint}: it refused this process "
+                               f"or could not be reached (zenoh reports both the same way: check the address, tcp/ or "
+                               f"tls/ as the router listens, and this process's certificate)")
+    with pytest.raises(JoinError):
+        open_client(tls_router)
+
+
+class Heard:
+    def __init__(self, session, key: str, liveliness: bool = False):
+        self.got: list[str] = []
+        self.cond = threading.Condition()
+        if liveliness:
+            self.sub = session.liveliness().declare_subscriber(key, self._on, history=True)
+        else:
+            self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample) -> None:
+        with self.cond:
+            self.got.append(str(sample.key_expr) if sample.payload is None or not sample.payload.to_bytes()
+                            else sample.payload.to_bytes().decode(errors="replace"))
+            self.cond.notify_all()
+
+    def wait_for(self, item: str, timeout_s: float = 10.0) -> None:
+        with self.cond:
+            assert self.cond.wait_for(lambda: any(item in g for g in self.got), timeout_s), (item, self.got)
+
+
+def test_each_identity_puts_and_declares_only_its_own(secure_dir, tls_router):
+    """robot-3 cannot put on robot 2's keys, on the reference, or in another namespace, nor declare robot 2's
+    liveliness token; the observer puts nothing. Each control (its own put, its own token) gets through, and is
+    what the listener waits for: what was refused had been sent before it."""
+    keys = Keys(NS)
+    with session_as(secure_dir, "robot-1", tls_router) as listener, \
+            session_as(secure_dir, "robot-3", tls_router) as robot3, \
+            session_as(secure_dir, "robot-2", tls_router) as robot2, \
+            session_as(secure_dir, "observer", tls_router) as observer:
+        states = Heard(listener, keys.root + "/robot/*/state")
+        reference = Heard(listener, keys.reference_state)
+        tokens = Heard(listener, keys.alive_robots, liveliness=True)
+        time.sleep(0.5)  # ok-sleep: declarations reach the router; the controls below prove delivery anyway
+        robot3.put(keys.robot_state(2), "forged by robot-3")
+        robot3.put(keys.reference_state, "forged reference")
+        robot3.put(Keys("other").robot_state(3), "robot-3 in another namespace")
+        observer.put(keys.robot_state(2), "put by the observer")
+        forged_token = robot3.liveliness().declare_token(keys.alive("robot", 2))
+        robot3.put(keys.robot_state(3), "robot-3 own")
+        robot2.put(keys.robot_state(2), "robot-2 own")
+        own_token = robot3.liveliness().declare_token(keys.alive("robot", 3))
+        states.wait_for("robot-3 own")
+        states.wait_for("robot-2 own")
+        tokens.wait_for(keys.alive("robot", 3))
+        assert states.got.count("forged by robot-3") == 0 and "put by the observer" not in states.got
+        assert reference.got == [] and keys.alive("robot", 2) not in tokens.got
+        del forged_token, own_token
+
+
+def test_forged_states_and_reference_from_a_robot_identity_change_nothing(secure_dir, tls_router, tmp_path):
+    """A process holding robot 3's identity floods well-formed robot-2 states and reference batches all through a
+    secure lockstep run (on an external TLS router): the run equals swarm simulate."""
+    keys = Keys(NS)
+    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "3", "--connect", tls_router, "--secure",
+             secure_dir, "--namespace", NS, "--out", tmp_path / "run", "--json")
+    stop = threading.Event()
+
+    def flood():
+        with session_as(secure_dir, "robot-3", tls_router) as s:
+            k = 0
+            while not stop.is_set():
+                s.put(keys.robot_state(2), msg.encode_state(2, k % 3000, [9.0] * 4, [9.0] * 3, 9.0))
+                s.put(keys.reference_state, msg.encode_reference(k % 3000, [[9.0] * 3], [[9.0, 9.0]], [9.0]))
+                k += 1
+                time.sleep(0.001)  # ok-sleep: the flood's pace
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    try:
+        p.wait_for_line("processes joined")
+        flooder.start()
+        code, stdout, err = p.finish(timeout_s=120)
+    finally:
+        stop.set()
+        p.kill_group()
+    flooder.join(timeout=10)
+    assert code == 0, err
+    assert json.loads(stdout.strip().splitlines()[-1])["dropped_messages"] == 0  # refused at the router: never seen
+    assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(tmp_path / "run" / "trajectory.npz"))
