@@ -515,7 +515,7 @@ class Launcher:
                 presence.cond.wait(0.1)
             self._supervise(session, presence)
             if time.monotonic() > deadline:
-                names = sorted(k.split("/alive/")[1] for k in missing)
+                names = sorted(keys.alive_name(k) for k in missing)
                 raise LaunchError(f"timed out after {self.join_timeout_s:g} s waiting for {', '.join(names[:10])}"
                                   f"{' ...' if len(names) > 10 else ''} to join")
 

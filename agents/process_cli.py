@@ -67,7 +67,8 @@ def parser(prog: str, description: str, step_timeout: bool = True) -> OneLinePar
                         "other settings are used, --connect replaces its endpoints")
     if step_timeout:
         p.add_argument("--step-timeout", type=positive_float, default=STEP_TIMEOUT_S,
-                       help="give up on a neighbour, the reference or the router after this many seconds")
+                       help="give up on the router after this many seconds, on a neighbour, the reference or a "
+                            "plan after twice that (the launcher, which names what is missing, decides first)")
     return p
 
 

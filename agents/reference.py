@@ -61,7 +61,7 @@ class ReferenceProcess(Role):
     def __init__(self, ctx: Context):
         self.name, self.token_key = "reference", ctx.keys.alive("reference")
         self.session, self.keys, self.scn, self.presence = ctx.session, ctx.keys, ctx.scn, ctx.presence
-        self.step_timeout_s = ctx.give_up_s  # waits on the robots: see Context.give_up_s
+        self.give_up_s = ctx.give_up_s  # how long it waits on the robots (Context.give_up_s)
         scn = self.scn
         self.table = reference_table(scn.reference, scn.dt, scn.steps)
         self.z20 = z20_series(self.table, scn.gains.k3)
@@ -95,7 +95,7 @@ class ReferenceProcess(Role):
             window = 4 * BATCH + 2 * scn.record_every
             progress = self.progress
             for k0 in range(first, scn.steps, BATCH):
-                deadline = time.monotonic() + self.step_timeout_s
+                deadline = time.monotonic() + self.give_up_s
                 with progress.cond:
                     while k0 + BATCH > progress.slowest() + window:
                         if time.monotonic() > deadline or self.presence.launcher_gone():

@@ -317,11 +317,11 @@ class TeamProgress:
                 self.cond.notify_all()
 
     def wait_for(self, step: int, agent: RobotAgent) -> None:
-        deadline = time.monotonic() + agent.step_timeout_s
+        deadline = time.monotonic() + agent.give_up_s
         with self.cond:
             while self.step < step:
                 if time.monotonic() > deadline:
-                    raise RunAborted(f"the team did not reach step {step} within {agent.step_timeout_s:g} s")
+                    raise RunAborted(f"the team did not reach step {step} within {agent.give_up_s:g} s")
                 self.cond.wait(0.2)
                 if agent.presence.launcher_gone():
                     raise RunAborted("the launcher went away")
@@ -386,10 +386,10 @@ class Lockstep:
                 if waited < PULL_AFTER_S and not catching_up:
                     nb.cond.wait(PULL_AFTER_S - waited)
                     continue
-            if waited > a.step_timeout_s:
+            if waited > a.give_up_s:
                 what = [f"robot {', '.join(map(str, missing))}"] if missing else []
                 what += ["the reference"] if ref_missing else []
-                raise RunAborted(f"no step-{k} message from {' and '.join(what)} within {a.step_timeout_s:g} s")
+                raise RunAborted(f"no step-{k} message from {' and '.join(what)} within {a.give_up_s:g} s")
             a.check_launcher()
             if pulled_at is None or time.monotonic() - pulled_at > REPULL_EVERY_S:
                 hi = max(k + 1, min(a.catch_up_until + 1, k + a.keep_sent)) if catching_up else k + 1
@@ -454,7 +454,7 @@ class Realtime:
     def seed_values(self, k: int, ids: list[int]) -> list[list[float]]:
         """A joiner's seed in realtime: its neighbours' newest messages (it does not wait for step k's)."""
         nb = self.agent.neighbours
-        deadline = time.time() + self.agent.step_timeout_s
+        deadline = time.time() + self.agent.give_up_s
         with nb.cond:
             while any(not nb.recent.get(i) for i in ids):
                 if time.time() > deadline:
@@ -481,9 +481,9 @@ class Realtime:
                         break
                     nb.cond.wait(left)
                     continue
-                if time.time() - tick_s > a.step_timeout_s:
+                if time.time() - tick_s > a.give_up_s:
                     what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
-                    raise RunAborted(f"nothing from {what} within {a.step_timeout_s:g} s (step {k})")
+                    raise RunAborted(f"nothing from {what} within {a.give_up_s:g} s (step {k})")
                 nb.cond.wait(0.05)
                 if a.presence.launcher_gone():
                     raise RunAborted("the launcher went away")
@@ -529,7 +529,7 @@ class RobotAgent(Role):
                              f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
         self.name, self.token_key = f"robot {robot_id}", keys.alive("robot", robot_id)
         self.session, self.keys, self.scn, self.robot_id = session, keys, scn, robot_id
-        self.presence, self.step_timeout_s = ctx.presence, ctx.give_up_s  # waits on others: see Context.give_up_s
+        self.presence, self.give_up_s = ctx.presence, ctx.give_up_s  # how long it waits on others (Context)
         self.receive_window = receive_window
         j = scn.index_of[robot_id]
         self.offset = tuple(float(p) for p in scn.offsets[:, j])  # the scenario's; shifted with the team (Epoch)
@@ -577,9 +577,7 @@ class RobotAgent(Role):
             change = msg.decode_membership(sample.payload.to_bytes())
         except msg.MessageError:
             return
-        self.plan.revise(change.step)
-        with self.neighbours.cond:
-            self.neighbours.cond.notify_all()  # a step waiting for a lost neighbour looks again
+        self.plan.revise(change.step)  # realtime: a loss reaches into the plan; looked at again next step
 
     # ---- what others ask of this robot ------------------------------------------------------------------------
     def _on_range(self, held: dict[int, bytes], query: zenoh.Query) -> None:
@@ -627,7 +625,7 @@ class RobotAgent(Role):
         self.neighbours.sync(wanted)
 
     def _ask_to_join(self) -> int:
-        deadline = time.monotonic() + self.step_timeout_s
+        deadline = time.monotonic() + self.give_up_s
         while time.monotonic() < deadline:
             for reply in self.session.get(self.keys.topology_membership, timeout=QUERY_TIMEOUT_S,
                                           payload=msg.encode_membership_request(join=self.robot_id)):

@@ -368,8 +368,9 @@ NamespaceOpt = Annotated[str, typer.Option("--namespace", help="The run's key na
 ZenohConfigOpt = Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file "
                                                        "(JSON5, as zenohd reads); --connect/--listen replace its "
                                                        "endpoints.", show_default=False)]
-StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="Give up waiting for a neighbour "
-                                               "after this many seconds [s].")]
+StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="End the run, naming what is "
+                                               "missing, when a robot or the router has been missing this long [s] "
+                                               "(a process waiting for another gives up after twice that).")]
 
 
 def _endpoint(value: str, option: str) -> str:

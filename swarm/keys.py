@@ -59,6 +59,14 @@ class Keys:
     def heard_of(self, robot_id: int, holder_id: int | str = "*") -> str:
         return f"{self.root}/robot/{holder_id}/heard/{robot_id}"
 
+    def robot_puts(self, robot_id: int | str) -> str:
+        """Everything robot `robot_id` publishes (state, sample, report)."""
+        return f"{self.root}/robot/{robot_id}/*"
+
+    def robot_keys(self, robot_id: int | str) -> str:
+        """Every key of robot `robot_id`, its queryables' included."""
+        return f"{self.root}/robot/{robot_id}/**"
+
     @property
     def all_samples(self) -> str:
         return f"{self.root}/robot/*/sample"
@@ -78,6 +86,10 @@ class Keys:
     @property
     def all_plans(self) -> str:
         return f"{self.root}/topology/plan/*"
+
+    @property
+    def topology_keys(self) -> str:
+        return f"{self.root}/topology/**"
 
     @property
     def topology_graph(self) -> str:
@@ -146,6 +158,11 @@ class Keys:
     def _tail(self, key: str, section: str) -> list[str] | None:
         prefix = f"{self.root}/{section}/"
         return key[len(prefix):].split("/") if key.startswith(prefix) else None
+
+    def alive_name(self, key: str) -> str:
+        """What a liveliness token stands for, for messages: `robot/3`, `topology`, ... (the key if not ours)."""
+        parts = self._tail(key, "alive")
+        return "/".join(parts) if parts else key
 
     def alive_role(self, key: str) -> tuple[str, int | None] | None:
         """`.../alive/robot/3` -> ("robot", 3); `.../alive/reference` -> ("reference", None); else None."""

@@ -23,6 +23,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from swarm.keys import Keys
 from swarm.scenario import Scenario
 
 ROLES = ("router", "launcher", "topology", "reference", "observer")
@@ -39,52 +40,52 @@ def identities(scn: Scenario) -> list[str]:
     return [*ROLES, *(f"robot-{rid}" for rid in scn.robot_ids)]
 
 
-def _may(ident: str, ns: str, **kinds: list[str]) -> list[dict]:
-    """Ingress rules of one identity: message kind -> key expressions (relative to the namespace)."""
+def _may(ident: str, **kinds: list[str]) -> list[dict]:
+    """Ingress rules of one identity: message kind -> key expressions."""
     return [{"id": f"{ident}-{kind}", "permission": "allow", "flows": ["ingress"], "messages": [kind],
-             "key_exprs": [f"{ns}/{k}" for k in keys]} for kind, keys in kinds.items()]
+             "key_exprs": list(keys)} for kind, keys in kinds.items()]
 
 
 def access_control(scn: Scenario, namespace: str) -> dict:
-    """The router's access_control section for this scenario's identities in `namespace`."""
-    ns = f"swarm/{namespace}"
-    alive = {"declare_liveliness_subscriber": ["alive/**"], "liveliness_query": ["alive/**"]}
+    """The router's access_control section for this scenario's identities in `namespace`: each role's own puts,
+    declarations and queries, built from the same swarm.keys the processes use."""
+    k = Keys(namespace)
+    alive = {"declare_liveliness_subscriber": [k.alive_all], "liveliness_query": [k.alive_all]}
     grants: dict[str, list[dict]] = {
-        "launcher": _may("launcher", ns,
-                         put=["supervisor/event", "supervisor/progress", "robot/*/sample"],
-                         declare_queryable=["supervisor/resume/**"], reply=["supervisor/resume/**"],
-                         declare_subscriber=["topology/state", "topology/partition", "robot/*/sample",
-                                             "robot/*/report"],
-                         query=["robot/*/heard/*", "robot/*/sample", "topology/membership", "topology/plan/*",
-                                "topology/set"],
-                         liveliness_token=["alive/launcher/*", "alive/start/**", "alive/done"], **alive),
-        "topology": _may("topology", ns,
-                         put=["topology/event", "topology/state", "topology/membership", "topology/partition"],
-                         declare_queryable=["topology/**", "scenario"], reply=["topology/**", "scenario"],
-                         query=["supervisor/resume/topology"], liveliness_token=["alive/topology"], **alive),
-        "reference": _may("reference", ns,
-                          put=["reference/state"], declare_queryable=["reference/state"], reply=["reference/state"],
-                          declare_subscriber=["robot/*/sample"], query=["scenario", "supervisor/resume/reference"],
-                          liveliness_token=["alive/reference"], **alive),
-        "observer": _may("observer", ns,
-                         declare_subscriber=["robot/*/sample", "reference/state", "topology/event",
-                                             "topology/membership", "topology/partition", "supervisor/event"],
-                         query=["scenario", "topology/graph"], liveliness_token=["alive/viewer"], **alive),
+        "launcher": _may("launcher",
+                         put=[k.supervisor_event, k.supervisor_progress, k.robot_sample("*")],  # stand-in samples
+                         declare_queryable=[k.all_resume], reply=[k.all_resume],
+                         declare_subscriber=[k.topology_state, k.topology_partition, k.robot_sample("*"),
+                                             k.robot_report("*")],
+                         query=[k.heard_of("*", "*"), k.robot_sample("*"), k.topology_membership, k.all_plans,
+                                k.topology_set],
+                         liveliness_token=[k.alive("launcher") + "/*", k.alive("start") + "/**", k.alive("done")],
+                         **alive),
+        "topology": _may("topology",
+                         put=[k.topology_event, k.topology_state, k.topology_membership, k.topology_partition],
+                         declare_queryable=[k.topology_keys, k.scenario], reply=[k.topology_keys, k.scenario],
+                         query=[k.resume("topology")], liveliness_token=[k.alive("topology")], **alive),
+        "reference": _may("reference",
+                          put=[k.reference_state], declare_queryable=[k.reference_state], reply=[k.reference_state],
+                          declare_subscriber=[k.robot_sample("*")], query=[k.scenario, k.resume("reference")],
+                          liveliness_token=[k.alive("reference")], **alive),
+        "observer": _may("observer",
+                         declare_subscriber=[k.robot_sample("*"), k.reference_state, k.topology_event,
+                                             k.topology_membership, k.topology_partition, k.supervisor_event],
+                         query=[k.scenario, k.topology_graph], liveliness_token=[k.alive("viewer")], **alive),
     }
     for rid in scn.robot_ids:
-        ident = f"robot-{rid}"
-        grants[ident] = _may(ident, ns,
-                             put=[f"robot/{rid}/*"],
-                             declare_queryable=[f"robot/{rid}/state", f"robot/{rid}/sample", f"robot/{rid}/heard/*"],
-                             reply=[f"robot/{rid}/**"],
-                             declare_subscriber=["robot/*/state", "reference/state", "topology/membership",
-                                                 "supervisor/progress"],
-                             query=["robot/*/state", f"robot/*/heard/{rid}", f"topology/plan/{rid}", "scenario",
-                                    f"supervisor/resume/robot/{rid}", "reference/state", "topology/membership"],
-                             liveliness_token=[f"alive/robot/{rid}"], **alive)
+        grants[f"robot-{rid}"] = _may(
+            f"robot-{rid}",
+            put=[k.robot_puts(rid)],
+            declare_queryable=[k.robot_state(rid), k.robot_sample(rid), k.heard_by(rid)], reply=[k.robot_keys(rid)],
+            declare_subscriber=[k.robot_state("*"), k.reference_state, k.topology_membership, k.supervisor_progress],
+            query=[k.robot_state("*"), k.heard_of(rid), k.topology_plan(rid), k.scenario, k.resume("robot", rid),
+                   k.reference_state, k.topology_membership],
+            liveliness_token=[k.alive("robot", rid)], **alive)
     everyone = [i for i in identities(scn) if i != "router"]
     rules = [{"id": "egress", "permission": "allow", "flows": ["egress"], "messages": list(MESSAGES),
-              "key_exprs": [f"{ns}/**"]}]
+              "key_exprs": [k.root + "/**"]}]
     policies = [{"rules": ["egress"], "subjects": everyone}]
     for ident, own in grants.items():
         rules += own
