@@ -146,10 +146,6 @@ class Presence:
             self._launcher_absent_at = now
         return now - self._launcher_absent_at > LAUNCHER_GRACE_S
 
-    def router_unreachable_s(self) -> float:
-        """How long this session has had no router (0 while it has one); updated by launcher_gone()."""
-        return 0.0 if self._router_lost_at is None else time.monotonic() - self._router_lost_at
-
 
 def replies(session: zenoh.Session, selector: str, timeout_s: float = QUERY_TIMEOUT_S, payload=None) -> list[bytes]:
     """The payloads of the successful replies to one get, every one of them (zenoh would otherwise keep only the

@@ -8,6 +8,14 @@ from swarm.scenario import builtin_text
 from swarm.transport import free_loopback_endpoint
 
 
+def builtin_doc(name: str, duration: float | None = None) -> dict:
+    """A built-in scenario as a fresh TOML document (dict) to change, run for `duration` seconds if given."""
+    doc = copy.deepcopy(tomllib.loads(builtin_text(name)))
+    if duration is not None:
+        doc["duration"] = duration
+    return doc
+
+
 @pytest.fixture
 def paper_doc():
     """The paper-switching scenario as a fresh TOML document (dict) to mutate."""
@@ -66,8 +74,8 @@ REALTIME_BOUNDS = {"centroid_error": 0.1, "heading_error": 0.02, "formation_erro
 
 
 def realtime_doc(duration=40.0):
-    doc = copy.deepcopy(tomllib.loads(builtin_text("paper-fixed")))
-    doc.update(name="paper-fixed-100hz", dt=0.01, duration=duration)
+    doc = builtin_doc("paper-fixed", duration)
+    doc.update(name="paper-fixed-100hz", dt=0.01)
     doc["gains"]["boundary_layer"] = 0.1
     return doc
 

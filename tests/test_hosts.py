@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import realtime_doc
+from conftest import builtin_doc, realtime_doc
 from hosts import Hosts, ensure_nft, skip_reason, swarm_line, watch_step
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
@@ -97,13 +97,7 @@ def finish(launcher, timeout_s=180):
 
 
 def fixed(duration):
-    import tomllib
-
-    from swarm.scenario import builtin_text
-
-    doc = tomllib.loads(builtin_text("paper-fixed"))
-    doc["duration"] = duration
-    return doc
+    return builtin_doc("paper-fixed", duration)
 
 
 def test_the_recipes_read_as_the_tests_use_them():
@@ -223,5 +217,5 @@ with open_client(endpoint, config_file=config) as s:
         s.put(keys.robot_state(2), msg.encode_state(2, k % 3000, [9.0] * 4, [9.0] * 3, 9.0))
         s.put(keys.reference_state, msg.encode_reference(k % 3000, [[9.0] * 3], [[9.0, 9.0]], [9.0]))
         k += 1
-        time.sleep(0.001)
+        time.sleep(0.001)  # ok-sleep: the flood's pace
 """

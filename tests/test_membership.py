@@ -6,12 +6,12 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import tomllib
 
 import numpy as np
 import pytest
 
 import swarm.simulate as simulate_module
+from conftest import builtin_doc
 from swarm.membership import seed, seed_sources
 from swarm.metrics import errors, run_metrics
 from swarm.planner import Epoch, TopologyPlanner
@@ -21,8 +21,7 @@ from swarm.simulate import simulate
 
 def fixed_doc(duration=3.0, **active):
     """paper-fixed (chain 1-2-3-4-5, robot 1 the only informed one) with `active` intervals by robot id."""
-    doc = tomllib.loads(builtin_text("paper-fixed"))
-    doc["duration"] = duration
+    doc = builtin_doc("paper-fixed", duration)
     for r in doc["robots"]:
         if f"r{r['id']}" in active:
             r["active"] = active[f"r{r['id']}"]

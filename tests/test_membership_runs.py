@@ -8,7 +8,7 @@ import secrets
 
 import numpy as np
 
-from conftest import realtime_doc, seven_robot_doc
+from conftest import builtin_doc, realtime_doc, seven_robot_doc
 from procs import Proc
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds, realtime_run
@@ -124,3 +124,27 @@ def test_realtime_drop_the_survivors_converge(realtime_scenario, tmp_path):
         (3, "lost", []), (3, "repaired", [[2, 4]])]
     assert 2000 <= m["membership"][0]["step"] <= 2100
     assert_within_realtime_bounds(m)  # over the survivors
+
+
+def test_a_robot_scheduled_later_need_not_be_there_and_counts_as_lost_if_it_never_comes(tmp_path, router):
+    """With --external-agents, robot 5 (scheduled into the team from 1 s) is not started: the run starts without
+    it, the launcher stands in for its samples, and as its time comes it is lost (from step 1000). The replay of
+    the run folder's scenario (robot 5 never in the team) equals the run."""
+    doc = builtin_doc("paper-fixed", 3.0)
+    doc["robots"][4]["active"] = [[1.0, 3.0]]
+    f = write(tmp_path, "later", doc)
+    ns = f"t{secrets.token_hex(4)}"
+    p = Proc("run", "--viewer", "none", f, "--connect", router, "--namespace", ns, "--external-agents", "--out",
+             tmp_path / "run", "--json")
+    agents = [Proc("agent", "--robot-id", str(r), "--connect", router, "--namespace", ns) for r in (1, 2, 3, 4)]
+    try:
+        code, stdout, err = p.finish(timeout_s=120)
+    finally:
+        for a in (p, *agents):
+            a.kill_group()
+    assert code == 0, err
+    assert "lost: robot 5 never came; out of the team from step 1000" in err
+    m = json.loads(stdout.strip().splitlines()[-1])
+    assert [(c["step"], c["robot"], c["change"]) for c in m["membership"]] == []  # never in the team: no change
+    run = replay_equals_run(tmp_path, tmp_path / "run", 3.0)
+    assert not run["active"][:, 4].any()
