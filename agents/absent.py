@@ -19,6 +19,7 @@ the stand-in ends where it joins.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -56,6 +57,7 @@ class Absentees:
         self.checkpoint_every = checkpoint_every  # step -> is a checkpoint step
         self.record = record  # the launcher's own record of a sample (bytes): a stand-in goes in there directly
         self.standing: dict[int, StandIn] = {}
+        self.lock = threading.Lock()  # the stand-ins: the launcher's loop and its callbacks (resume, planner state)
         self._taken_out: set[int] = set()
         self.start_wall_s: float | None = None
 
@@ -118,22 +120,40 @@ class Absentees:
 
     # ---- standing in ------------------------------------------------------------------------------------------
     def stand_in(self, robot_id: int, from_step: int, state: list[float], incarnation: int) -> None:
-        self.standing[robot_id] = StandIn(robot_id, from_step, list(state), incarnation, next_step=from_step)
+        with self.lock:
+            self.standing[robot_id] = StandIn(robot_id, from_step, list(state), incarnation, next_step=from_step)
+
+    def rejoining(self, robot_id: int, incarnation: int) -> StandIn | None:
+        """A robot out of the team asks to come back: its stand-in goes on as its new incarnation until it
+        joins; None if it is not out of the team for good."""
+        with self.lock:
+            s = self.standing.get(robot_id)
+            if s is None or s.until is not None:
+                return None
+            s.incarnation = incarnation
+            return s
 
     def joined(self, robot_id: int, step: int) -> None:
         """It is back from `step` (its own process publishes from there)."""
-        s = self.standing.get(robot_id)
-        if s is not None and s.until is None:
-            s.until = step
+        with self.lock:
+            s = self.standing.get(robot_id)
+            if s is not None and s.until is None:
+                s.until = step
 
     def publish_up_to(self, step: int) -> None:
-        """Samples of every absent robot, at its checkpoint steps up to `step`."""
-        for s in self.standing.values():
-            end = min(step, self.scn.steps, s.until if s.until is not None else self.scn.steps)
-            while s.next_step <= end:
-                if self.checkpoint_every(s.next_step) and s.next_step != s.until:
-                    self._publish(s.robot_id, s.next_step, s.state, s.incarnation, False)
-                s.next_step += 1
+        """Samples of every absent robot, at its checkpoint steps up to `step` (taken under the lock, recorded and
+        published after it: recording takes the launcher's own lock, which its resume answer holds while it
+        takes this one)."""
+        due = []
+        with self.lock:
+            for s in self.standing.values():
+                end = min(step, self.scn.steps, s.until if s.until is not None else self.scn.steps)
+                while s.next_step <= end:
+                    if self.checkpoint_every(s.next_step) and s.next_step != s.until:
+                        due.append((s.robot_id, s.next_step, s.state, s.incarnation))
+                    s.next_step += 1
+        for robot_id, k, state, incarnation in due:
+            self._publish(robot_id, k, state, incarnation, False)
 
     def _publish(self, robot_id: int, step: int, state: list[float], incarnation: int, active: bool) -> None:
         """Into the launcher's record at once (published and received back, it could come in after the robot

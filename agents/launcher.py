@@ -394,11 +394,12 @@ class Launcher:
                     if self._presence is not None and self.keys.alive("robot", rid) in self._presence.alive:
                         query.reply_err(f"robot {rid} is running already (another process holds its token)")
                         return
-                    standing = self.absent.standing.get(rid) if self.absent is not None else None
-                    if started and standing is not None and standing.until is None:
-                        # out of the team for good: it may join again (it asks the topology manager next)
+                    out = self.absent is not None and started and rid in self.absent.standing
+                    standing = self.absent.rejoining(rid, c.checkpoints.incarnation[rid] + 1) if out else None
+                    if standing is not None:
+                        # out of the team for good: it may join again (it asks the topology manager next); its
+                        # stand-in goes on, as this new incarnation, until it joins
                         _, _, inc = c.checkpoints.resume(rid)
-                        standing.incarnation = inc  # the stand-in goes on, as this incarnation, until it joins
                         c.excused.discard(rid)
                         answer = msg.Resume(True, inc, standing.from_step, list(standing.state), c.swarm_step(),
                                             absent=True)
