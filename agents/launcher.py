@@ -74,8 +74,9 @@ class Collected:
     def on_sample(self, sample: zenoh.Sample) -> None:
         self.take(sample.payload.to_bytes())
 
-    def take(self, payload: bytes) -> None:
-        """One sample message: into the trajectory, the checkpoints, the watches."""
+    def take(self, payload: bytes, own: bool = False) -> None:
+        """One sample message: into the trajectory, the checkpoints, the watches. `own`: the launcher's own
+        stand-in for a robot out of the team, which no incarnation can make stale."""
         try:
             s = msg.decode_sample(payload)
         except msg.MessageError:
@@ -89,7 +90,8 @@ class Collected:
             return
         row = self.row.get(s.step)  # None: a checkpoint step that is not a record step
         with self.lock:
-            if self.checkpoints is not None and s.incarnation < self.checkpoints.incarnation[s.robot_id]:
+            current = self.checkpoints.incarnation[s.robot_id] if self.checkpoints is not None else 0
+            if s.incarnation < current and not own:
                 return  # what a dead incarnation still had in flight: its successor sends it again
             if row is not None:
                 if np.isnan(self.pose[0, row, col]):
@@ -99,7 +101,8 @@ class Collected:
                 self.last_step[col] = s.step
                 self.last_active[col] = s.active
             if self.checkpoints is not None:
-                self.checkpoints.add(s.robot_id, s.step, s.full_state(), s.incarnation)
+                self.checkpoints.add(s.robot_id, s.step, s.full_state(), max(s.incarnation, current) if own
+                                     else s.incarnation)
             watch = self.watches.get(s.robot_id)
             if watch is not None and watch[2] is None and s.incarnation >= watch[0] and s.step > watch[1]:
                 self.watches[s.robot_id] = (watch[0], watch[1], time.monotonic())
@@ -216,6 +219,7 @@ class Launcher:
         self._leaving: dict[int, int] = {}  # lost robot running once more (lockstep) -> the step it is out from
         self._presence: Presence | None = None
         self.robot_addresses: dict[int, str] = {}  # where each robot joined from (named if it cannot be reached)
+        self._answers: dict[tuple, tuple] = {}  # (role, id) -> (asker, the resume answer it got)
         self.partitions: list[dict] = []  # the robots the topology manager could not hear, and when
 
     # ---- processes ----------------------------------------------------------------------------------------
@@ -374,13 +378,20 @@ class Launcher:
                 query.reply_err(f"no such process: {query.key_expr}")
                 return
             role, rid = parsed
-            if role == "robot" and query.payload is not None:
-                try:
-                    self.robot_addresses[rid] = msg.decode_asker(query.payload.to_bytes())[2]
-                except msg.MessageError:
-                    pass
+            try:
+                asker = msg.decode_asker(query.payload.to_bytes() if query.payload is not None else b"")
+            except msg.MessageError:
+                asker = None
+            if role == "robot" and asker is not None:
+                self.robot_addresses[rid] = asker[2]
             c = self.collected
             with c.lock:
+                earlier = self._answers.get(parsed)
+                if asker is not None and earlier is not None and earlier[0] == asker:
+                    # the same process asking again (its first answer came after its query timed out): the same
+                    # answer, or a second restart would be counted and its samples taken for an older incarnation's
+                    query.reply(str(query.key_expr), earlier[1])
+                    return
                 started = self.started
                 if started and c.checkpoints is None:
                     query.reply_err("this run does not restart processes (--on-failure fail)")
@@ -413,7 +424,10 @@ class Launcher:
                                         swarm_step=c.swarm_step())
                 else:
                     answer = msg.Resume(started, planner=self.planner_state)
-            query.reply(str(query.key_expr), msg.encode_resume(answer))
+                payload = msg.encode_resume(answer)
+                if asker is not None:
+                    self._answers[parsed] = (asker, payload)
+            query.reply(str(query.key_expr), payload)
 
     def _is_child(self, name: str, query: zenoh.Query) -> bool:
         """Whether the query comes from the process this launcher runs as `name`."""
@@ -498,7 +512,7 @@ class Launcher:
         record_every = scn.record_every
         self.absent = Absentees(session, keys, scn, mode=self.mode, repair=self.repair,
                                 checkpoint_every=lambda k: k % record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0
-                                or k == scn.steps, record=collected.take)
+                                or k == scn.steps, record=lambda payload: collected.take(payload, own=True))
         launcher_token = session.liveliness().declare_token(keys.launcher_token(embedded))
         start_children()
         self._link = _Link(session, embedded, self.endpoint, self.step_timeout_s)

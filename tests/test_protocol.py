@@ -185,3 +185,18 @@ def test_resume_round_trip():
                                                    "changes": [[40, 3, "lost", "chain"]]}, absent=True)
     assert msg.decode_resume(msg.encode_resume(r)) == r
     assert msg.decode_resume(msg.encode_resume(msg.Resume(False))) == msg.Resume(False)
+
+
+def test_samples_of_a_dead_incarnation_are_dropped_but_not_the_launchers_own_stand_ins():
+    """A robot restarted (incarnation 1): what its dead predecessor (0) still had in flight is dropped; the
+    launcher's own stand-in samples for a robot out of the team are kept whatever their number (they are
+    collected, then recorded, and the robot may rejoin in between)."""
+    from agents.launcher import Collected
+
+    scn = load_scenario("paper-fixed").with_duration(0.03)
+    c = Collected(scn)
+    c.checkpoints.resume(5)  # robot 5 restarted: incarnation 1
+    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 5, incarnation=0))
+    assert np.isnan(c.pose[0, 1, 4])
+    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 5, incarnation=0, active=False), own=True)
+    assert c.pose[0, 1, 4] == 1.0 and c.checkpoints.latest[5] == 10
