@@ -134,9 +134,12 @@ class TopologyManager(Role):
         heard: set[int] = set()
         unheard: list[int] = []
         next_state = time.monotonic()
+        done = self.keys.alive("done")
         while not p.done() and not p.launcher_gone():
             with p.cond:
                 p.cond.wait(PARTITION_POLL_S)
+                if done in p.alive:  # the run is over: robots now leave because it is, not because they are cut off
+                    break
                 now_alive = {role[1] for role in map(self.keys.alive_role, p.alive) if role and role[0] == "robot"}
             heard |= now_alive
             missing = sorted(heard - now_alive)

@@ -90,9 +90,13 @@ def deploy(hosts: Hosts, tmp_path, scenario_doc, *, title: str = "Plain recipe",
     return launcher, out, endpoint, secure
 
 
-def finish(launcher, timeout_s=180):
+def finish(launcher, hosts, timeout_s=180):
+    """The launcher's exit; on failure its stderr and every other process's (what each host said) together."""
     code, _, err = launcher.finish(timeout_s=timeout_s)
-    assert code == 0, err
+    if code != 0:
+        others = "".join(f"--- {' '.join(p.p.args[-8:])}\n{''.join(p.err[-15:])}" for p in hosts.procs
+                         if p is not launcher)
+        pytest.fail(f"the launcher exited with {code}:\n{err}\n{others}")
     return err
 
 
@@ -109,7 +113,7 @@ def test_the_recipes_read_as_the_tests_use_them():
 
 def test_lockstep_across_hosts_equals_simulate(hosts, tmp_path):
     launcher, out, _, _ = deploy(hosts, tmp_path, fixed(3.0))
-    finish(launcher)
+    finish(launcher, hosts)
     assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(out / "trajectory.npz"))
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["restarts"] == [] and metrics["partitions"] == []
@@ -128,7 +132,7 @@ def test_a_3_s_link_cut_in_lockstep_loses_nothing(hosts, tmp_path):
     w = watch_step(hosts, "launcher", endpoint, NAMESPACE, 1000)
     assert w.stdout.readline().startswith("reached"), "the swarm never reached step 1000"
     cut_for(hosts, "robots-b", 3.0)
-    err = finish(launcher)
+    err = finish(launcher, hosts)
     assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 4.0), np.load(out / "trajectory.npz"))
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["restarts"] == [] and metrics["resent_messages"] > 0, err
@@ -142,7 +146,7 @@ def test_a_realtime_link_cut_is_reported_and_the_formation_converges_again(hosts
     w = watch_step(hosts, "launcher", endpoint, NAMESPACE, 1000)
     assert w.stdout.readline().startswith("reached"), "the swarm never reached step 1000"
     cut_for(hosts, "robots-b", 3.0)
-    err = finish(launcher)
+    err = finish(launcher, hosts)
     metrics = json.loads((out / "metrics.json").read_text())
     (partition,) = [p for p in metrics["partitions"] if p["unheard"] == [4, 5]]
     assert partition["healed_at_step"] is not None and "partition: the topology manager cannot hear robots 4, 5" in err
@@ -171,13 +175,13 @@ def test_10_percent_loss_on_every_robot_host(hosts, tmp_path):
         hosts.loss(host, 10)
     lockstep = tmp_path / "lockstep"
     launcher, out, _, _ = deploy(hosts, lockstep, realtime_doc(3.0))
-    finish(launcher)
+    finish(launcher, hosts)
     assert_same_trajectory(simulate_to(tmp_path / "sim", str(lockstep / "my-scenario.toml"), 3.0),
                            np.load(out / "trajectory.npz"))
     assert all(hosts.dropped(h) > 0 for h in ROBOT_HOSTS)  # the loss was real
     hosts.stop_processes()
     launcher, out, _, _ = deploy(hosts, tmp_path / "realtime", realtime_doc(), extra_run=("--mode", "realtime"))
-    finish(launcher)
+    finish(launcher, hosts)
     metrics = json.loads((out / "metrics.json").read_text())
     assert_within_realtime_bounds(metrics)
     print("neighbour age with 10 % loss [ms]:", metrics["neighbour_age_ms"], "stale", metrics["stale_fraction"])
@@ -193,7 +197,7 @@ def test_the_secure_recipe_across_hosts_keeps_forgers_out(hosts, tmp_path):
                                str(secure / "robot-3.json5"), NAMESPACE], stdout=subprocess.PIPE, text=True)
     try:
         assert forger.stdout.readline().startswith("forging"), "the forger did not join"
-        finish(launcher)
+        finish(launcher, hosts)
     finally:
         forger.kill()
         forger.wait(timeout=10)
