@@ -21,6 +21,7 @@ import socket
 import sys
 import threading
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +120,12 @@ class Collected:
         with self.lock:
             if r.robot_id in self.scn.index_of:
                 self.reports[r.robot_id] = r
+
+    def unreported_finished(self) -> list[int]:
+        """Robots whose final sample is in but whose report is not (its put was lost)."""
+        with self.lock:
+            return [rid for col, rid in enumerate(self.scn.robot_ids)
+                    if rid not in self.reports and rid not in self.excused and self.last_step[col] >= self.scn.steps]
 
     def swarm_step(self) -> int:
         """The furthest step any robot has reported a sample for."""
@@ -687,14 +694,18 @@ class Launcher:
                 f"{self.step_timeout_s:g} s (--step-timeout), from the router at {self.endpoint}: joined from {where}")
 
     def _fetch_missed_samples(self, session: zenoh.Session) -> None:
-        """Samples lost on the way (the router was away for a moment) are asked again from their robot."""
-        def on_reply(reply: zenoh.Reply) -> None:
+        """Samples and reports lost on the way (the router was away for a moment) are asked again from their
+        robot: samples below its newest, and the report of a robot whose final sample is in."""
+        def on_reply(handle, reply: zenoh.Reply) -> None:
             if reply.ok is not None:
-                self.collected.on_sample(reply.ok)
+                handle(reply.ok)
 
-        for rid, lo, hi in self.collected.holes(margin_steps=2 * self.scn.record_every):
-            session.get(range_selector(self.keys.robot_sample(rid), lo, hi), on_reply, timeout=QUERY_TIMEOUT_S,
-                        consolidation=zenoh.ConsolidationMode.NONE)
+        c = self.collected
+        for rid, lo, hi in c.holes(margin_steps=2 * self.scn.record_every):
+            session.get(range_selector(self.keys.robot_sample(rid), lo, hi), partial(on_reply, c.on_sample),
+                        timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
+        for rid in c.unreported_finished():
+            session.get(self.keys.robot_report(rid), partial(on_reply, c.on_report), timeout=QUERY_TIMEOUT_S)
 
     def _extras(self, collected: Collected) -> dict:
         reports = [collected.reports[r] for r in self.scn.robot_ids if r in collected.reports]

@@ -568,7 +568,9 @@ class RobotAgent(Role):
             session.declare_queryable(keys.robot_state(robot_id), partial(self._on_range, self.sent)),
             session.declare_queryable(keys.robot_sample(robot_id), partial(self._on_range, self.samples_sent)),
             session.declare_queryable(keys.heard_by(robot_id), self._on_heard),
+            session.declare_queryable(keys.robot_report(robot_id), self._on_report_query),
         ]
+        self._report: bytes | None = None
         self.membership = session.declare_subscriber(keys.topology_membership,
                                                      zenoh.handlers.Callback(self._on_membership, indirect=False))
 
@@ -744,8 +746,15 @@ class RobotAgent(Role):
             received={str(i): runs for i, runs in self.neighbours.received.items()},
             held=len(self.neighbours.by_step) + (len(self.reference.by_step) if self.reference else 0),
         )
-        self.session.put(self.keys.robot_report(self.robot_id), msg.encode_report(r),
+        self._report = msg.encode_report(r)
+        self.session.put(self.keys.robot_report(self.robot_id), self._report,
                          congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def _on_report_query(self, query: zenoh.Query) -> None:
+        """The report again, for a launcher that missed the put (the session was down when it was sent)."""
+        with query:
+            if self._report is not None:
+                query.reply(self.keys.robot_report(self.robot_id), self._report)
 
 
 def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float,

@@ -12,7 +12,10 @@ import contextlib
 import json
 import random
 import secrets
+import subprocess
+import sys
 import threading
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -224,3 +227,31 @@ def test_an_external_router_that_does_not_come_back_ends_the_run_naming_it(tmp_p
                                                 f"(--step-timeout); every process of the run was stopped"), err
         assert "Traceback" not in err
         wait_until(lambda: not pids_with(h.ns), 2 + TERMINATE_GRACE_S + LOADED_MARGIN_S, "every process to stop")
+
+
+LOSE_REPORTS = """
+import sys
+sys.path.insert(0, {root!r})
+import agents.launcher as launcher
+take, seen = launcher.Collected.on_report, set()
+def lose_the_first(self, sample):  # the put of every robot's report lost on the way: only a fetch gets it
+    if str(sample.key_expr) in seen:
+        return take(self, sample)
+    seen.add(str(sample.key_expr))
+launcher.Collected.on_report = lose_the_first
+from swarm.cli import app
+sys.argv = ["swarm", *sys.argv[1:]]
+app()
+"""
+
+
+def test_a_report_lost_on_the_way_is_fetched_from_its_robot(tmp_path):
+    """A robot's report is one put at its end; if its session was down at that moment (a link cut, a lease lost
+    under packet loss) the launcher asks the robot for it again instead of waiting for it forever."""
+    root = str(Path(__file__).resolve().parent.parent)
+    p = subprocess.run([sys.executable, "-c", LOSE_REPORTS.format(root=root), "run", "paper-fixed", "--duration",
+                        "0.5", "--viewer", "none", "--out", str(tmp_path / "run"), "--json"],
+                       capture_output=True, text=True, timeout=180, cwd=root)
+    assert p.returncode == 0, p.stderr
+    metrics = json.loads(p.stdout.strip().splitlines()[-1])
+    assert sorted(metrics["robot_pids"]) == ["1", "2", "3", "4", "5"] and metrics["restarts"] == []
