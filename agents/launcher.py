@@ -122,23 +122,28 @@ class Collected:
                 self.reports[r.robot_id] = r
 
     def unreported_finished(self) -> list[int]:
-        """Robots whose final sample is in but whose report is not (its put was lost)."""
+        """Robots that may have finished (their newest sample is the last one before the end, or the end) but whose
+        report is not in: its put, and perhaps the last sample's, may have been lost on the way."""
+        last_gap = min(self.scn.record_every, CHECKPOINT_MAX_STEPS)  # a robot sends a sample at least this often
         with self.lock:
-            return [rid for col, rid in enumerate(self.scn.robot_ids)
-                    if rid not in self.reports and rid not in self.excused and self.last_step[col] >= self.scn.steps]
+            return [rid for col, rid in enumerate(self.scn.robot_ids) if rid not in self.reports
+                    and rid not in self.excused and self.last_step[col] >= self.scn.steps - last_gap]
 
     def swarm_step(self) -> int:
         """The furthest step any robot has reported a sample for."""
         return int(self.last_step.max())
 
     def holes(self, margin_steps: int) -> list[tuple[int, int, int]]:
-        """(robot id, first, last + 1) ranges of record steps missing below each robot's newest sample."""
+        """(robot id, first, last + 1) ranges of record steps missing below each robot's newest sample, and all of
+        them for a robot that has reported (it sends its samples before its report: its last ones too are due)."""
         out = []
         with self.lock:
             missing = np.isnan(self.pose[0])
             last = self.last_step.copy()
+            reported = set(self.reports)
         for col in np.flatnonzero(missing.any(axis=0)):
-            steps = self.record_steps[missing[:, col] & (self.record_steps < last[col] - margin_steps)]
+            below = self.scn.steps + 1 if self.scn.robot_ids[col] in reported else last[col] - margin_steps
+            steps = self.record_steps[missing[:, col] & (self.record_steps < below)]
             if len(steps):
                 out.append((self.scn.robot_ids[col], int(steps[0]), int(steps[-1]) + 1))
         return out

@@ -229,29 +229,42 @@ def test_an_external_router_that_does_not_come_back_ends_the_run_naming_it(tmp_p
         wait_until(lambda: not pids_with(h.ns), 2 + TERMINATE_GRACE_S + LOADED_MARGIN_S, "every process to stop")
 
 
-LOSE_REPORTS = """
+LOSE_THE_END = """
 import sys
 sys.path.insert(0, {root!r})
 import agents.launcher as launcher
-take, seen = launcher.Collected.on_report, set()
-def lose_the_first(self, sample):  # the put of every robot's report lost on the way: only a fetch gets it
-    if str(sample.key_expr) in seen:
-        return take(self, sample)
-    seen.add(str(sample.key_expr))
-launcher.Collected.on_report = lose_the_first
+from swarm import messages as msg
+take_report, take_sample, seen = launcher.Collected.on_report, launcher.Collected.on_sample, set()
+def first_time(what):
+    if what in seen:
+        return False
+    seen.add(what)
+    return True
+def lose_the_first_report(self, sample):  # every robot's report put lost on the way: only a fetch gets it
+    if not first_time(str(sample.key_expr)):
+        take_report(self, sample)
+def lose_the_first_last_sample(self, sample):  # and its last sample (the end of the run) too
+    s = msg.decode_sample(sample.payload.to_bytes())
+    if s.step != self.scn.steps or not first_time((s.robot_id, s.step)):
+        take_sample(self, sample)
+launcher.Collected.on_report = lose_the_first_report
+launcher.Collected.on_sample = lose_the_first_last_sample
 from swarm.cli import app
 sys.argv = ["swarm", *sys.argv[1:]]
 app()
 """
 
 
-def test_a_report_lost_on_the_way_is_fetched_from_its_robot(tmp_path):
-    """A robot's report is one put at its end; if its session was down at that moment (a link cut, a lease lost
-    under packet loss) the launcher asks the robot for it again instead of waiting for it forever."""
+def test_a_report_and_a_last_sample_lost_on_the_way_are_fetched_from_the_robot(tmp_path):
+    """A robot's report is one put at its end, after its last sample; if its session was down at that moment (a
+    link cut, a lease lost under packet loss) the launcher asks the robot for both again instead of waiting for
+    them until the robots give up."""
     root = str(Path(__file__).resolve().parent.parent)
-    p = subprocess.run([sys.executable, "-c", LOSE_REPORTS.format(root=root), "run", "paper-fixed", "--duration",
+    p = subprocess.run([sys.executable, "-c", LOSE_THE_END.format(root=root), "run", "paper-fixed", "--duration",
                         "0.5", "--viewer", "none", "--out", str(tmp_path / "run"), "--json"],
                        capture_output=True, text=True, timeout=180, cwd=root)
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout.strip().splitlines()[-1])
     assert sorted(metrics["robot_pids"]) == ["1", "2", "3", "4", "5"] and metrics["restarts"] == []
+    simulated = simulate_to(tmp_path / "sim", "paper-fixed", "0.5")
+    assert_same_trajectory(simulated, np.load(tmp_path / "run" / "trajectory.npz"))

@@ -1,5 +1,7 @@
 """The wire protocol and the topology plan, without processes."""
 
+import dataclasses
+
 import msgpack
 import numpy as np
 import pytest
@@ -112,12 +114,16 @@ def test_collector_names_what_is_missing_and_drops_garbage():
     assert c.holes(margin_steps=0) == [(4, 10, 11)]  # step 30 is robot 4's newest: not known to be missing yet
     assert c.dropped == 3
     assert not np.isnan(c.pose).any(axis=0)[:, 0].any()  # robot 1's samples, none from step 5
-    # the final sample (step 30) is in for every robot but 4; no report came: those are asked for again
-    assert c.unreported_finished() == [1, 2, 3, 5]
-    c.on_report(_Sample(msg.encode_report(msg.Report(
-        robot_id=2, steps=30, first_step=0, incarnation=0, late_steps=0, age_bin_s=0.001, age_hist=[], dropped=0,
-        pulls=0, peak_rss_mb=40.0, wall_seconds=1.0, pid=1, received={}, held=0))))
-    assert c.unreported_finished() == [1, 3, 5]
+    # every robot's newest sample is the last before the end (20: robot 4) or the end (30): none has reported, so
+    # each may have finished with its report lost: they are asked for it
+    assert c.unreported_finished() == [1, 2, 3, 4, 5]
+    report = msg.Report(robot_id=2, steps=30, first_step=0, incarnation=0, late_steps=0, age_bin_s=0.001, age_hist=[],
+                        dropped=0, pulls=0, peak_rss_mb=40.0, wall_seconds=1.0, pid=1, received={}, held=0)
+    c.on_report(_Sample(msg.encode_report(report)))
+    assert c.unreported_finished() == [1, 3, 4, 5]
+    # robot 4 reports: its newest sample too (step 30) is due now, so it is asked for with the others
+    c.on_report(_Sample(msg.encode_report(dataclasses.replace(report, robot_id=4))))
+    assert c.holes(margin_steps=0) == [(4, 10, 31)]
 
 
 def test_lockstep_checkpoints_resume_every_restart_from_one_consistent_step():
