@@ -700,7 +700,8 @@ class Launcher:
 
     def _fetch_missed_samples(self, session: zenoh.Session) -> None:
         """Samples and reports lost on the way (the router was away for a moment) are asked again from their
-        robot: samples below its newest, and the report of a robot whose final sample is in."""
+        robot: samples below its newest (all of them once it has reported), and the report of a robot that may
+        have finished."""
         def on_reply(handle, reply: zenoh.Reply) -> None:
             if reply.ok is not None:
                 handle(reply.ok)

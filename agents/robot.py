@@ -561,6 +561,7 @@ class RobotAgent(Role):
         self.pulls = 0
         self.first_step = self.k0
         self.sync: Lockstep | Realtime | None = None
+        self._report: bytes | None = None  # once it is sent, answered again on its key (the put may be lost)
         cc = zenoh.CongestionControl.BLOCK
         self.pub_state = session.declare_publisher(keys.robot_state(robot_id), congestion_control=cc)
         self.pub_sample = session.declare_publisher(keys.robot_sample(robot_id), congestion_control=cc)
@@ -570,7 +571,6 @@ class RobotAgent(Role):
             session.declare_queryable(keys.heard_by(robot_id), self._on_heard),
             session.declare_queryable(keys.robot_report(robot_id), self._on_report_query),
         ]
-        self._report: bytes | None = None
         self.membership = session.declare_subscriber(keys.topology_membership,
                                                      zenoh.handlers.Callback(self._on_membership, indirect=False))
 
