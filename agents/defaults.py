@@ -8,6 +8,10 @@ from __future__ import annotations
 
 # ---- joining and leaving a run (every process, through agents.process) --------------------------------------
 JOIN_TIMEOUT_S = 60.0  # find the topology manager (and so the scenario) and the launcher
+# open the session with the router: on a link losing 10 % of its packets this took p99 4.2 s, max 11 s (200
+# tries; TCP resends a lost SYN after 1, 3, 7 s), and 2 of 100 tries failed at 5 s. Commands a person waits for
+# at a terminal (`swarm topology set`) keep swarm.transport's 5 s
+CONNECT_TIMEOUT_S = 20.0
 START_TIMEOUT_S = 300.0  # joined, wait for the launcher's start signal
 DONE_TIMEOUT_S = 60.0  # finished its own steps, wait for the launcher's done signal (the others may still run)
 LAUNCHER_GRACE_S = 3.0  # the launcher's token may vanish this long (a router restart) before the others stop

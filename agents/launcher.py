@@ -28,8 +28,9 @@ import numpy as np
 import zenoh
 
 from agents.absent import Absentees, DropRefused
-from agents.defaults import (CHECKPOINT_MAX_STEPS, EXIT_WAIT_S, MAX_RESTARTS, QUERY_TIMEOUT_S, RECEIVE_WINDOW, SAMPLES_GRACE_S,
-                             STEP_TIMEOUT_S, SUPERVISE_POLL_S, VIEWER_EXIT_WAIT_S, VIEWER_JOIN_S)
+from agents.defaults import (CHECKPOINT_MAX_STEPS, CONNECT_TIMEOUT_S, EXIT_WAIT_S, MAX_RESTARTS, QUERY_TIMEOUT_S,
+                             RECEIVE_WINDOW, SAMPLES_GRACE_S, STEP_TIMEOUT_S, SUPERVISE_POLL_S, VIEWER_EXIT_WAIT_S,
+                             VIEWER_JOIN_S)
 from agents.process import Presence
 from agents.robot import peak_rss_mb
 from agents.supervisor import Failure, Fault, LockstepCheckpoints, RealtimeCheckpoints, Supervisor
@@ -493,7 +494,8 @@ class Launcher:
                 self.endpoint = self.connect
                 own = str(self.secure / "launcher.json5") if self.secure else self.zenoh_config
                 try:
-                    session = open_client(self.connect, config_file=own)
+                    session = open_client(self.connect, connect_timeout_ms=int(CONNECT_TIMEOUT_S * 1000),
+                                          config_file=own)
                 except JoinError as exc:
                     raise LaunchError(f"--connect: {exc}") from None
                 with session:

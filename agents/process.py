@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agents.defaults import (DONE_TIMEOUT_S, GIVE_UP_FACTOR, JOIN_TIMEOUT_S, LAUNCHER_GRACE_S, QUERY_TIMEOUT_S,
-                             START_TIMEOUT_S, STEP_TIMEOUT_S)
+from agents.defaults import (CONNECT_TIMEOUT_S, DONE_TIMEOUT_S, GIVE_UP_FACTOR, JOIN_TIMEOUT_S, LAUNCHER_GRACE_S,
+                             QUERY_TIMEOUT_S, START_TIMEOUT_S, STEP_TIMEOUT_S)
 from swarm import messages as msg
 from swarm.keys import ROLES, Keys
 from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
@@ -246,7 +246,8 @@ def run_role(make_role: Callable[[Context], Role], *, endpoint: str, namespace: 
     from swarm.transport import open_client
 
     keys = Keys(namespace)
-    with open_client(endpoint, config_file=zenoh_config) as session:
+    connect_ms = int(CONNECT_TIMEOUT_S * 1000)
+    with open_client(endpoint, connect_timeout_ms=connect_ms, config_file=zenoh_config) as session:
         presence = Presence(session, keys, router_timeout_s=step_timeout_s)
         scn = (parse_scenario_text(scenario_text) if scenario_text is not None
                else fetch_scenario(session, keys, presence, JOIN_TIMEOUT_S))

@@ -85,18 +85,24 @@ def deploy(hosts: Hosts, tmp_path, scenario_doc, *, title: str = "Plain recipe",
     for host, ids in ROBOT_HOSTS.items():
         for rid in ids:
             hosts.run(host, *filled(lines["agent"], **kw, robot=rid))
-    launcher.wait_for_line("processes joined", timeout_s=120)
+    try:
+        launcher.wait_for_line("processes joined", timeout_s=120)
+    except AssertionError as exc:
+        pytest.fail(f"{exc}\n{what_the_others_said(hosts, launcher)}")
     endpoint = filled(lines["agent"], **kw, robot=1)[filled(lines["agent"], **kw, robot=1).index("--connect") + 1]
     return launcher, out, endpoint, secure
 
 
+def what_the_others_said(hosts, launcher) -> str:
+    """The end of every other process's stderr, each under its command line: what each host said."""
+    return "".join(f"--- {' '.join(p.p.args[-8:])}\n{''.join(p.err[-15:])}" for p in hosts.procs if p is not launcher)
+
+
 def finish(launcher, hosts, timeout_s=180):
-    """The launcher's exit; on failure its stderr and every other process's (what each host said) together."""
+    """The launcher's exit; on failure its stderr and every other process's together."""
     code, _, err = launcher.finish(timeout_s=timeout_s)
     if code != 0:
-        others = "".join(f"--- {' '.join(p.p.args[-8:])}\n{''.join(p.err[-15:])}" for p in hosts.procs
-                         if p is not launcher)
-        pytest.fail(f"the launcher exited with {code}:\n{err}\n{others}")
+        pytest.fail(f"the launcher exited with {code}:\n{err}\n{what_the_others_said(hosts, launcher)}")
     return err
 
 
