@@ -123,12 +123,15 @@ class Collected:
                 self.reports[r.robot_id] = r
 
     def unreported_finished(self) -> list[int]:
-        """Robots that may have finished (their newest sample is the last one before the end, or the end) but whose
-        report is not in: its put, and perhaps the last sample's, may have been lost on the way."""
+        """Robots that may have finished but whose report is not in: its put, and perhaps its last samples', may
+        have been lost on the way (a session down at the end). Every robot without a report once another robot
+        has reported (the run has reached its end); before that, those whose newest sample is the last one before
+        the end, or the end."""
         last_gap = min(self.scn.record_every, CHECKPOINT_MAX_STEPS)  # a robot sends a sample at least this often
         with self.lock:
+            ended = bool(self.reports)
             return [rid for col, rid in enumerate(self.scn.robot_ids) if rid not in self.reports
-                    and rid not in self.excused and self.last_step[col] >= self.scn.steps - last_gap]
+                    and rid not in self.excused and (ended or self.last_step[col] >= self.scn.steps - last_gap)]
 
     def swarm_step(self) -> int:
         """The furthest step any robot has reported a sample for."""

@@ -124,6 +124,12 @@ def test_collector_names_what_is_missing_and_drops_garbage():
     # robot 4 reports: its newest sample too (step 30) is due now, so it is asked for with the others
     c.on_report(_Sample(msg.encode_report(dataclasses.replace(report, robot_id=4))))
     assert c.holes(margin_steps=0) == [(4, 10, 31)]
+    # a robot whose session went down well before the end: asked for its report once another robot has reported
+    c = Collected(scn)
+    c.on_sample(_Sample(msg.encode_sample(1, 0, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 5)))
+    assert 1 not in c.unreported_finished()
+    c.on_report(_Sample(msg.encode_report(report)))
+    assert c.unreported_finished() == [1, 3, 4, 5]
 
 
 def test_lockstep_checkpoints_resume_every_restart_from_one_consistent_step():
