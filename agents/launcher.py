@@ -31,7 +31,7 @@ from agents.absent import Absentees, DropRefused
 from agents.defaults import (CHECKPOINT_MAX_STEPS, CONNECT_TIMEOUT_S, EXIT_WAIT_S, MAX_RESTARTS, QUERY_TIMEOUT_S,
                              RECEIVE_WINDOW, SAMPLES_GRACE_S, STEP_TIMEOUT_S, SUPERVISE_POLL_S, VIEWER_EXIT_WAIT_S,
                              VIEWER_JOIN_S)
-from agents.process import Presence
+from agents.process import Presence, RunAborted
 from agents.robot import peak_rss_mb
 from agents.supervisor import Failure, Fault, LockstepCheckpoints, RealtimeCheckpoints, Supervisor
 from swarm import messages as msg
@@ -197,12 +197,14 @@ class Launcher:
                  extra_env: dict | None = None, receive_window: float = RECEIVE_WINDOW,
                  viewer: tuple[str, str | None] | None = None, on_failure: str = "restart",
                  max_restarts: int = MAX_RESTARTS, faults: list[Fault] = (), when_exhausted: str = "fail",
-                 repair: str = "chain", secure: Path | None = None, zenoh_config: str | None = None):
+                 repair: str = "chain", secure: Path | None = None, zenoh_config: str | None = None,
+                 keep_serving: bool = False):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s
         self.receive_window = receive_window
         self.viewer = viewer  # (sink, target) of `swarm viewer`, or None
+        self.keep_serving = keep_serving and viewer is not None and viewer[0] == "serve"  # outlives the run
         self.on_failure, self.max_restarts = on_failure, max_restarts
         self.when_exhausted, self.repair = when_exhausted, repair
         # secure (swarm secure init): the router's configuration holds the access control; every process started
@@ -256,7 +258,8 @@ class Launcher:
                 self._spawn_robot(rid)
         if self.viewer is not None:
             sink, target = self.viewer
-            flag = {"save": ["--save", str(target)], "spawn": ["--spawn"], "serve": ["--serve"],
+            flag = {"save": ["--save", str(target)], "spawn": ["--spawn"],
+                    "serve": ["--serve", str(target)] + (["--keep-serving"] if self.keep_serving else []),
                     "connect": ["--connect-viewer"] + ([target] if target else [])}[sink]
             sup.spawn("viewer", _swarm_command("viewer", "--connect", self.endpoint, "--namespace", keys.ns,
                                                *self._identity("observer"), *flag),
@@ -269,7 +272,19 @@ class Launcher:
             self.status(f"warning: the viewer (pid {c.proc.pid}) exited with code {c.proc.returncode}; the run goes on")
 
     def stop_children(self) -> None:
-        self.supervisor.stop_all()
+        self.supervisor.stop_all(keep=["viewer"] if self.keep_serving else [])
+
+    def serve_finished_run(self) -> None:
+        """--keep-serving: the viewer goes on serving the run's recording; wait for it until Ctrl-C (or its end),
+        then stop it."""
+        c = self.supervisor.children.get("viewer")
+        try:
+            if c is not None and c.proc.poll() is None:
+                c.proc.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.supervisor.stop_all()
 
     # ---- faults and failures ------------------------------------------------------------------------------
     def _fire_faults(self, step: int) -> None:
@@ -610,6 +625,15 @@ class Launcher:
         self._watch_observer()
         done_token = session.liveliness().declare_token(keys.alive("done"))
         for c in self.supervisor.children.values():
+            if c.name == "viewer" and self.keep_serving:
+                # it does not exit: it has logged and flushed everything once its token is gone
+                try:
+                    presence.wait_for(lambda alive: keys.alive("viewer") not in alive or c.proc.poll() is not None,
+                                      VIEWER_EXIT_WAIT_S, "the viewer")
+                except RunAborted:
+                    self.status(f"warning: the viewer did not finish within {VIEWER_EXIT_WAIT_S:g} s; it may lack "
+                                "the end of the run")
+                continue
             try:
                 c.proc.wait(timeout=VIEWER_EXIT_WAIT_S if c.observer else EXIT_WAIT_S)
             except Exception:

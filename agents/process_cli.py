@@ -36,6 +36,35 @@ def namespace(value: str) -> str:
         raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[1]) from None
 
 
+SERVE_PORTS = (9090, 9876)  # the web viewer's HTTP port and the gRPC port it reads from: rerun's defaults
+
+
+def serve_ports(text: str) -> tuple[int, int]:
+    """'WEB_PORT:GRPC_PORT' (or '' for rerun's defaults) -> the two ports, both free on this host. Raises
+    ValueError with the problem (the caller names the option)."""
+    if not text:
+        ports = SERVE_PORTS
+    else:
+        web, sep, grpc = text.partition(":")
+        try:
+            ports = (int(web), int(grpc))
+        except ValueError:
+            ports = ()
+        if not sep or len(ports) != 2 or ports[0] == ports[1] or not all(0 < p < 65536 for p in ports):
+            raise ValueError(f"{text!r} is not WEB_PORT:GRPC_PORT (two different ports in 1-65535, e.g. "
+                             f"{SERVE_PORTS[0]}:{SERVE_PORTS[1]})")
+    import socket
+
+    for what, port in zip(("web viewer", "gRPC"), ports):
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("0.0.0.0", port))  # where rerun listens
+            except OSError:
+                raise ValueError(f"the {what} port {port} is in use (choose free ones: WEB_PORT:GRPC_PORT)") from None
+    return ports
+
+
 def _number(value: str, cast, ok, valid: str):
     try:
         x = cast(value)
@@ -130,14 +159,22 @@ def viewer_main(argv: list[str]) -> int:
     sink.add_argument("--spawn", action="store_true", help="start the desktop viewer (needs a display)")
     sink.add_argument("--connect-viewer", metavar="URL", nargs="?", const="", default=None,
                       help="a viewer already running (default rerun+http://127.0.0.1:9876/proxy)")
-    sink.add_argument("--serve", action="store_true", help="serve a web viewer and print its URL")
+    sink.add_argument("--serve", metavar="WEB_PORT:GRPC_PORT", nargs="?", const="", default=None,
+                      help=f"serve a web viewer and print its URL (default ports {SERVE_PORTS[0]}:{SERVE_PORTS[1]})")
+    p.add_argument("--keep-serving", action="store_true",
+                   help="with --serve: go on serving the finished run until Ctrl-C")
     a = p.parse_args(argv)
+    if a.keep_serving and a.serve is None:
+        p.error("--keep-serving: needs --serve (it keeps the web viewer's data after the run)")
     if a.spawn:
         sink_name, target = "spawn", None
     elif a.connect_viewer is not None:
         sink_name, target = "connect", a.connect_viewer or None
-    elif a.serve:
-        sink_name, target = "serve", None
+    elif a.serve is not None:
+        try:
+            sink_name, target = "serve", "%d:%d" % serve_ports(a.serve)
+        except ValueError as exc:
+            p.error(f"--serve: {exc}")
     else:
         sink_name, target = "save", a.save or "recording.rrd"
     from agents.process import install_signal_handlers, run_process
@@ -145,7 +182,7 @@ def viewer_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process("viewer", run_viewer, endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target,
-                       zenoh_config=a.zenoh_config)
+                       zenoh_config=a.zenoh_config, keep_serving=a.keep_serving)
 
 
 LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main,

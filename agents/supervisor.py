@@ -260,9 +260,10 @@ class Supervisor:
         except ProcessLookupError:
             pass
 
-    def stop_all(self) -> None:
-        """SIGTERM everyone (SIGCONT for a stopped one), then SIGKILL whoever is still there after the grace."""
-        procs = [p for c in self.children.values() for p in (c.proc, *c.dead) if p is not None]
+    def stop_all(self, keep=()) -> None:
+        """SIGTERM everyone (SIGCONT for a stopped one) but the children named in `keep`, then SIGKILL whoever is
+        still there after the grace."""
+        procs = [p for c in self.children.values() if c.name not in keep for p in (c.proc, *c.dead) if p is not None]
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)

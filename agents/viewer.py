@@ -13,7 +13,6 @@ import sys
 import threading
 import time
 import uuid
-from collections import deque
 
 import numpy as np
 import rerun as rr
@@ -27,23 +26,43 @@ from swarm.metrics import error_series, wrap_angle
 from swarm.scenario import Scenario, reference_warnings
 
 APP_ID = "swarm"
-SERVE_GRPC_PORT, SERVE_WEB_PORT = 9876, 9090  # --viewer serve (rerun's defaults)
 
 
-def serve_line() -> str:
-    return (f"web viewer: http://127.0.0.1:{SERVE_WEB_PORT}/?url=rerun%2Bhttp://127.0.0.1:{SERVE_GRPC_PORT}/proxy "
-            f"(for as long as the run lasts)")
+def serve_url(ports: str) -> str:
+    """The web viewer's address for `--viewer serve=WEB_PORT:GRPC_PORT`."""
+    web, grpc = ports.split(":")
+    return f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
+
+
+def serve_line(ports: str, keep_serving: bool = False) -> str:
+    return f"web viewer: {serve_url(ports)} ({'until Ctrl-C' if keep_serving else 'for as long as the run lasts'})"
+
+
 GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
-TRAIL_SAMPLES = 300  # samples of each robot's trail that are drawn
+SAVE_FLUSH_S = 2.0  # a saved recording is written in chunks of this much wall time
+TRAIL_S = 3.0  # simulated seconds of each robot's trail that are drawn
 PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
                     [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
 
 
-def blueprint() -> rrb.Blueprint:
-    """The 2D view beside the time series of the paper's figures and the event log."""
+def _since(seconds: float | None, dt: float) -> rrb.VisibleTimeRanges:
+    """What a view shows of an entity's past, on both timelines: the last `seconds` before the time cursor, or all
+    of it (None)."""
+    inf, cursor = rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.cursor_relative
+    return rrb.VisibleTimeRanges([
+        rrb.VisibleTimeRange("sim_time", start=inf if seconds is None else cursor(seconds=-seconds), end=cursor()),
+        rrb.VisibleTimeRange("step", start=inf if seconds is None else cursor(seq=-round(seconds / dt)),
+                             end=cursor()),
+    ])
+
+
+def blueprint(dt: float) -> rrb.Blueprint:
+    """The 2D view beside the time series of the paper's figures and the event log. The trails and paths are
+    short segments logged once each; the view draws the recent ones (trails) or all up to the cursor (paths)."""
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(name="robots (Figs. 6 and 11)", origin="/world"),
+            rrb.Spatial2DView(name="robots (Figs. 6 and 11)", origin="/world",
+                              overrides={"/world/trails": _since(TRAIL_S, dt), "/world/paths": _since(None, dt)}),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="centroid x vs x0 (Figs. 3, 8)", origin="/plots/centroid_x"),
                 rrb.TimeSeriesView(name="centroid y vs y0 (Figs. 4, 9)", origin="/plots/centroid_y"),
@@ -54,34 +73,52 @@ def blueprint() -> rrb.Blueprint:
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
         collapse_panels=True,
     )
 
 
 class SwarmLogger:
-    """Logs frames of a swarm (poses of all robots at one step) to a rerun recording."""
+    """Logs frames of a swarm (poses of all robots at one step) to a rerun recording.
+
+    Each sample is logged once: the robots are one entity (m points, m arrows); their trails and the paths of the
+    centroid and the reference are the segments from the previous frame to this one (the blueprint shows their
+    past); the reference q0 is a moving frame holding its marker and the desired pattern, which are logged when
+    the team changes, like the colours and labels; each plot is one row of series per frame."""
 
     def __init__(self, rec: rr.RecordingStream, scn: Scenario):
         self.rec, self.scn = rec, scn
         self.ids = scn.robot_ids
         self.offsets = scn.offsets.T  # (m, 2)
         self.colors = PALETTE[np.arange(len(self.ids)) % len(PALETTE)]
-        self.trails: list[deque] = [deque(maxlen=TRAIL_SAMPLES) for _ in self.ids]
-        self.ref_path: list[list[float]] = []
-        self.centroid_path: list[list[float]] = []
+        self.last_xy: np.ndarray | None = None
+        self.last_paths: list | None = None  # the centroid's and the reference's previous points
+        self.shown_team: np.ndarray | None = None
         self.edges: list[tuple[int, int]] = []
         self.frames = 0
         rec.set_log_time_enabled(False)  # deterministic files: only the simulated-time timelines
         order = np.argsort(np.arctan2(self.offsets[:, 1], self.offsets[:, 0]))
         self.pattern_order = np.append(order, order[0])
-        for j, rid in enumerate(self.ids):
-            rec.log(f"plots/heading/r{rid}", rr.SeriesLines(names=f"theta_{rid} - theta0", colors=self.colors[j]),
-                    static=True)
-        for path, name in [("plots/centroid_x/centroid", "mean x_i"), ("plots/centroid_x/x0", "x0"),
-                           ("plots/centroid_y/centroid", "mean y_i"), ("plots/centroid_y/y0", "y0"),
-                           ("plots/errors/centroid", "centroid error [m]"), ("plots/errors/heading", "heading error [rad]"),
-                           ("plots/errors/formation", "formation error [m]")]:
-            rec.log(path, rr.SeriesLines(names=name), static=True)
+        rec.log("plots/heading", rr.SeriesLines(names=[f"theta_{rid} - theta0" for rid in self.ids],
+                                                colors=self.colors), static=True)
+        centroid_and_ref = [[31, 119, 180], [220, 20, 20]]
+        for path, names, colors in [
+                ("plots/centroid_x", ["mean x_i", "x0"], centroid_and_ref),
+                ("plots/centroid_y", ["mean y_i", "y0"], centroid_and_ref),
+                ("plots/errors", ["centroid error [m]", "heading error [rad]", "formation error [m]"],
+                 [[31, 119, 180], [255, 127, 14], [44, 160, 44]])]:
+            rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+        rec.log("world/robots", rr.Points2D.from_fields(radii=0.15), static=True)
+        # a visible time range joins each segment with the components logged at its own time: static colours
+        rec.log("world/trails", rr.LineStrips2D.from_fields(radii=0.02, colors=self.colors), static=True)
+        rec.log("world/graph", rr.LineStrips2D.from_fields(colors=[[120, 120, 120]], radii=0.03), static=True)
+        # strip 0: the team's centroid (Figs. 6, 11), strip 1: the reference q0
+        rec.log("world/paths", rr.LineStrips2D.from_fields(colors=[[0, 0, 0], [220, 20, 20]], radii=[0.03, 0.02]),
+                static=True)
+        rec.log("world/reference/q0", rr.Points2D([[0.0, 0.0]], radii=0.2, colors=[[220, 20, 20]], labels=["q0"]),
+                static=True)
+        rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(colors=[[230, 30, 30]], radii=0.03),
+                static=True)
 
     def _time(self, step: int) -> None:
         self.rec.set_time("step", sequence=step)
@@ -96,55 +133,65 @@ class SwarmLogger:
         self._time(step)
         self.rec.log("events", rr.TextLog(text, level=level))
 
+    def _team(self, on: np.ndarray) -> None:
+        """Colours, labels and the desired pattern of the robots present (the paper's red pentagon, placed at the
+        reference): logged at the first frame and whenever the team changes."""
+        if self.shown_team is not None and np.array_equal(self.shown_team, on):
+            return
+        self.shown_team = on.copy()
+        colors = np.where(on[:, None], self.colors, GREY)
+        labels = [str(rid) if on[j] else f"{rid} (out)" for j, rid in enumerate(self.ids)]
+        self.rec.log("world/robots", rr.Points2D.from_fields(colors=colors, labels=labels))
+        self.rec.log("world/robots/heading", rr.Arrows2D.from_fields(colors=colors))
+        offsets = shifted_offsets(self.scn.offsets, on).T
+        ring = [j for j in self.pattern_order[:-1] if on[j]]
+        self.rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(strips=[offsets[ring + ring[:1]]]))
+
     def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None, active=None) -> None:
         """poses (m, 3): x, y, theta of every robot in file order at `step`; ref (3,): x0, y0, theta0 or None;
         `active` (m,) bool: who is in the team (the others are drawn grey where they were left), None: all."""
         rec = self.rec
         self._time(step)
         on = np.ones(len(self.ids), dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        xy = poses[:, :2]
+        self._team(on)
+        xy = np.asarray(poses[:, :2], dtype=np.float64)
         heading = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
-        for j, rid in enumerate(self.ids):
-            self.trails[j].append(xy[j].tolist())
-            color = self.colors[j] if on[j] else GREY
-            rec.log(f"world/robots/r{rid}", rr.Points2D([xy[j]], radii=0.15, colors=[color],
-                                                        labels=[str(rid) if on[j] else f"{rid} (out)"]))
-            rec.log(f"world/robots/r{rid}/heading", rr.Arrows2D(origins=[xy[j]], vectors=[0.6 * heading[j]],
-                                                                colors=[color]))
-        rec.log("world/trails", rr.LineStrips2D([list(t) for t in self.trails], colors=self.colors, radii=0.02))
+        rec.log("world/robots", rr.Points2D.from_fields(positions=xy))
+        rec.log("world/robots/heading", rr.Arrows2D.from_fields(origins=xy, vectors=0.6 * heading))
+        if self.last_xy is not None:
+            rec.log("world/trails", rr.LineStrips2D.from_fields(strips=np.stack([self.last_xy, xy], axis=1)))
+        self.last_xy = xy
         index = self.scn.index_of
         segs = [[xy[index[i]], xy[index[j]]] for i, j in self.edges if i in index and j in index]
-        rec.log("world/graph", rr.LineStrips2D(segs, colors=[[120, 120, 120]], radii=0.03))
+        rec.log("world/graph", rr.LineStrips2D.from_fields(strips=segs))
         centroid = xy[on].mean(axis=0)  # the team's
-        self.centroid_path.append(centroid.tolist())
-        rec.log("world/centroid", rr.LineStrips2D([self.centroid_path], colors=[[0, 0, 0]], radii=0.03))
-        rec.log("plots/centroid_x/centroid", rr.Scalars(centroid[0]))
-        rec.log("plots/centroid_y/centroid", rr.Scalars(centroid[1]))
-        if ref is not None:
-            self.ref_path.append([float(ref[0]), float(ref[1])])
-            rec.log("world/reference", rr.Points2D([ref[:2]], radii=0.2, colors=[[220, 20, 20]], labels=["q0"]))
-            rec.log("world/reference/path", rr.LineStrips2D([self.ref_path], colors=[[220, 20, 20]], radii=0.02))
+        points = [centroid] if ref is None else [centroid, np.asarray(ref[:2], dtype=np.float64)]
+        if self.last_paths is not None:
+            rec.log("world/paths", rr.LineStrips2D.from_fields(strips=[[a, b] for a, b in zip(self.last_paths, points)]))
+        self.last_paths = points
+        if ref is None:  # the last step has no reference sample
+            rec.log("plots/centroid_x", rr.Scalars(centroid[:1]))
+            rec.log("plots/centroid_y", rr.Scalars(centroid[1:]))
+        else:
+            rec.log("world/reference", rr.Transform3D(translation=[float(ref[0]), float(ref[1]), 0.0]))
             offsets = shifted_offsets(self.scn.offsets, on).T  # the pattern of the robots present
-            ring = [j for j in self.pattern_order[:-1] if on[j]]
-            pattern = ref[:2] + offsets[ring + ring[:1]]  # the desired pattern placed at the reference
-            rec.log("world/pattern", rr.LineStrips2D([pattern], colors=[[230, 30, 30]], radii=0.03))
-            rec.log("plots/centroid_x/x0", rr.Scalars(ref[0]))
-            rec.log("plots/centroid_y/y0", rr.Scalars(ref[1]))
-            dtheta = wrap_angle(poses[:, 2] - ref[2])
-            for j, rid in enumerate(self.ids):
-                rec.log(f"plots/heading/r{rid}", rr.Scalars(dtheta[j]))
+            rec.log("plots/centroid_x", rr.Scalars([centroid[0], ref[0]]))
+            rec.log("plots/centroid_y", rr.Scalars([centroid[1], ref[1]]))
+            rec.log("plots/heading", rr.Scalars(wrap_angle(poses[:, 2] - ref[2])))
             err = error_series(poses[None, :, 0], poses[None, :, 1], poses[None, :, 2], ref[None, :3],
                                offsets[:, 0], offsets[:, 1], on[None, :])
-            for name in ("centroid", "heading", "formation"):
-                rec.log(f"plots/errors/{name}", rr.Scalars(float(err[name][0])))
+            rec.log("plots/errors", rr.Scalars([float(err[name][0]) for name in ("centroid", "heading", "formation")]))
         self.frames += 1
 
 
-def open_recording(sink: str, target: str | None, scn_name: str) -> tuple[rr.RecordingStream, str | None]:
+def open_recording(sink: str, target: str | None, scn: Scenario) -> tuple[rr.RecordingStream, str | None]:
     """A recording stream on one sink: save (target = .rrd path), spawn, connect (target = URL or None), serve.
     Returns (stream, a line telling the user where to look, or None)."""
-    rec = rr.RecordingStream(APP_ID, recording_id=f"{scn_name}-{uuid.uuid4().hex[:8]}")
-    bp = blueprint()
+    # a file is read later: larger chunks (rerun's default flushes every 0.2 s, and each chunk carries its schema,
+    # ~1.5 kB, which at 100 frames/s would be most of the file); a viewer watching live gets rerun's default
+    batching = rr.ChunkBatcherConfig(flush_tick=SAVE_FLUSH_S) if sink == "save" else None
+    rec = rr.RecordingStream(APP_ID, recording_id=f"{scn.name}-{uuid.uuid4().hex[:8]}", batcher_config=batching)
+    bp = blueprint(scn.dt)
     if sink == "save":
         rec.save(target, default_blueprint=bp)
         return rec, f"recording: {target} (open it with: rerun {target})"
@@ -157,10 +204,11 @@ def open_recording(sink: str, target: str | None, scn_name: str) -> tuple[rr.Rec
         else:
             rec.connect_grpc(default_blueprint=bp)
         return rec, None
-    if sink == "serve":
-        url = rec.serve_grpc(grpc_port=SERVE_GRPC_PORT, default_blueprint=bp)
-        rr.serve_web_viewer(web_port=SERVE_WEB_PORT, open_browser=False, connect_to=url)
-        return rec, serve_line()
+    if sink == "serve":  # target: "WEB_PORT:GRPC_PORT", checked free by the caller
+        web, grpc = (int(p) for p in target.split(":"))
+        url = rec.serve_grpc(grpc_port=grpc, default_blueprint=bp)
+        rr.serve_web_viewer(web_port=web, open_browser=False, connect_to=url)
+        return rec, serve_line(target)
     raise ValueError(f"--viewer: unknown sink {sink!r}")
 
 
@@ -334,10 +382,11 @@ class LiveViewer:
 class ViewerProcess(Role):
     """The observer process: logs what it sees until the done signal (nothing waits for it, it is not restarted)."""
 
-    def __init__(self, ctx: Context, sink: str, target: str | None):
+    def __init__(self, ctx: Context, sink: str, target: str | None, keep_serving: bool = False):
         self.name, self.token_key = "viewer", ctx.keys.alive("viewer")
         self.presence = ctx.presence
-        self.rec, where = open_recording(sink, target, ctx.scn.name)
+        self.keep_serving = keep_serving
+        self.rec, where = open_recording(sink, target, ctx.scn)
         if where:
             print(where, file=sys.stderr, flush=True)
         self.logger = SwarmLogger(self.rec, ctx.scn)
@@ -353,13 +402,37 @@ class ViewerProcess(Role):
         while live.pump():
             pass
 
-    def close(self) -> None:
+    def report(self) -> None:
+        """Everything is logged and flushed before the token goes (the launcher of a kept web viewer waits for that)."""
         self.logger.event(max(self.live.logged_until, 0),
                           f"viewer: logged {self.logger.frames} samples, skipped {self.live.skipped}")
         self.rec.flush()
-        self.rec.disconnect()
+
+    def close(self) -> None:
+        self.rec.flush()
+        if not self.keep_serving:
+            self.rec.disconnect()
 
 
-def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, zenoh_config: str | None = None) -> None:
-    run_role(lambda ctx: ViewerProcess(ctx, sink, target), endpoint=endpoint, namespace=namespace, role="viewer",
-             zenoh_config=zenoh_config)
+def serve_until_interrupted(rec: rr.RecordingStream) -> None:
+    """Keep a served recording up (the gRPC server lives as long as its stream) until Ctrl-C or SIGTERM."""
+    try:
+        threading.Event().wait()  # ends with the KeyboardInterrupt of Ctrl-C or SIGTERM (install_signal_handlers)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rec.disconnect()
+
+
+def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, zenoh_config: str | None = None,
+               keep_serving: bool = False) -> None:
+    roles: list[ViewerProcess] = []
+
+    def make(ctx: Context) -> ViewerProcess:
+        roles.append(ViewerProcess(ctx, sink, target, keep_serving))
+        return roles[0]
+
+    run_role(make, endpoint=endpoint, namespace=namespace, role="viewer", zenoh_config=zenoh_config)
+    if keep_serving and roles:
+        print(serve_line(target, keep_serving=True), file=sys.stderr, flush=True)
+        serve_until_interrupted(roles[0].rec)

@@ -151,9 +151,12 @@ OutOpt = Annotated[
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the metrics as one JSON object on the last line.")]
 ViewerOpt = Annotated[Optional[str], typer.Option("--viewer", help="spawn (desktop viewer), connect[=URL] (a running "
-                                                  "viewer), serve (web viewer), save (recording.rrd in the run "
-                                                  "folder), none. Default: spawn with a display, else save.",
+                                                  "viewer), serve[=WEB_PORT:GRPC_PORT] (web viewer, default "
+                                                  "9090:9876), save (recording.rrd in the run folder), none. "
+                                                  "Default: spawn with a display, else save.",
                                                   show_default=False)]
+KeepServingOpt = Annotated[bool, typer.Option("--keep-serving", help="With --viewer serve: go on serving the "
+                                              "finished run to the web viewer until Ctrl-C.")]
 
 
 def parse_viewer(value: str | None, run_dir: Path) -> tuple[str, str | None] | None:
@@ -167,11 +170,24 @@ def parse_viewer(value: str | None, run_dir: Path) -> tuple[str, str | None] | N
         return None
     if mode == "save" and not arg:
         return "save", str(run_dir / "recording.rrd")
-    if mode in ("spawn", "serve") and not arg:
+    if mode == "spawn" and not arg:
         return mode, None
+    if mode == "serve":
+        from agents.process_cli import serve_ports
+
+        try:
+            return "serve", "%d:%d" % serve_ports(arg)
+        except ValueError as exc:
+            raise fail(f"--viewer: serve: {exc}") from None
     if mode == "connect":
         return "connect", arg or None
-    raise fail(f"--viewer: {value!r} is not a viewer mode (spawn, connect[=URL], serve, save, none)")
+    raise fail(f"--viewer: {value!r} is not a viewer mode (spawn, connect[=URL], serve[=WEB_PORT:GRPC_PORT], save, "
+               "none)")
+
+
+def check_keep_serving(keep_serving: bool, sink) -> None:
+    if keep_serving and (sink is None or sink[0] != "serve"):
+        raise fail("--keep-serving: needs --viewer serve (it keeps the web viewer's data after the run)")
 
 
 def run_folder(out: Path | None, scn: Scenario) -> Path:
@@ -193,7 +209,7 @@ def run_folder(out: Path | None, scn: Scenario) -> Path:
 
 @app.command()
 def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = None, as_json: JsonOpt = False,
-             viewer: ViewerOpt = "none") -> None:
+             viewer: ViewerOpt = "none", keep_serving: KeepServingOpt = False) -> None:
     """Integrate all robots together in this process (the reference for every distributed run)."""
     from swarm.metrics import run_metrics
     from swarm.simulate import simulate as run
@@ -201,6 +217,7 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
     scn = load_checked(scenario, duration)
     folder = run_folder(out, scn)
     sink = parse_viewer(viewer, folder)
+    check_keep_serving(keep_serving, sink)
     progress = Progress(scn.steps, "simulating")
     try:
         traj, wall = run(scn, progress=progress)
@@ -208,16 +225,25 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
         progress.close()
     metrics = run_metrics(scn, traj, mode="simulate", wall_seconds=wall)
     write_out(folder, scn, traj, metrics)
-    if sink is not None:
-        log_simulation(scn, traj, sink)
+    rec = log_simulation(scn, traj, sink) if sink is not None else None
     emit(metrics, as_json)
+    if rec is not None and keep_serving:
+        from agents.process import install_signal_handlers
+        from agents.viewer import serve_line, serve_until_interrupted
+
+        install_signal_handlers()  # SIGTERM ends it like Ctrl-C
+        note("viewer", serve_line(sink[1], keep_serving=True))
+        serve_until_interrupted(rec)
+    elif rec is not None:
+        rec.disconnect()
 
 
-def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]) -> None:
-    """Stream an in-process run to rerun, sample by sample on the simulated-time timeline."""
+def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]):
+    """Stream an in-process run to rerun, sample by sample on the simulated-time timeline; returns the stream
+    (flushed; the caller disconnects it)."""
     from agents.viewer import SwarmLogger, log_trajectory, open_recording
 
-    rec, where = open_recording(sink[0], sink[1], scn.name)
+    rec, where = open_recording(sink[0], sink[1], scn)
     if where:
         note("viewer", where)
     logger = SwarmLogger(rec, scn)
@@ -229,7 +255,7 @@ def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]) -> None:
 
     log_trajectory(logger, traj, scn.record_steps(), graph_at)
     rec.flush()
-    rec.disconnect()
+    return rec
 
 
 @app.command()
@@ -411,6 +437,7 @@ def run(
                                                   "after its tick (in steps) a step waits for its neighbours' "
                                                   "messages before using the latest it has.")] = RECEIVE_WINDOW,
     viewer: ViewerOpt = None,
+    keep_serving: KeepServingOpt = False,
     on_failure: Annotated[OnFailure, typer.Option("--on-failure", help="restart: a robot, the reference or the "
                                                   "topology manager that dies or hangs is started again and "
                                                   "resumes where the run stands; drop: a robot that fails leaves "
@@ -474,13 +501,14 @@ def run(
     install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
     work_dir = run_folder(out, scn)
     sink = parse_viewer(viewer, work_dir.resolve())
+    check_keep_serving(keep_serving, sink)
     _viewer_status(sink)
     progress = Progress(scn.steps, f"running ({mode.value})")
     launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
                         step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
                         on_failure=on_failure.value, max_restarts=max_restarts, faults=faults,
                         when_exhausted=when_exhausted.value, repair=repair.value, secure=secure,
-                        zenoh_config=zenoh_config,
+                        zenoh_config=zenoh_config, keep_serving=keep_serving,
                         progress=progress, status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
@@ -497,13 +525,18 @@ def run(
     if sink is not None and sink[0] == "save":
         note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
     emit(metrics, as_json)
+    if launcher.keep_serving:
+        from agents.viewer import serve_line
+
+        note("viewer", serve_line(sink[1], keep_serving=True))
+        launcher.serve_finished_run()
 
 
 def _viewer_status(sink) -> None:
     if sink is not None and sink[0] == "serve":
         from agents.viewer import serve_line
 
-        note("viewer", serve_line())
+        note("viewer", serve_line(sink[1]))
 
 
 _FORWARD = {"ignore_unknown_options": True, "allow_extra_args": True, "help_option_names": []}

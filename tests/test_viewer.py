@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 import signal
 import struct
+import subprocess
 
 import numpy as np
 import pytest
@@ -17,6 +19,11 @@ from test_distributed import assert_same_trajectory
 
 
 def rows_and_texts(path):
+    """Rows logged per entity (on the timelines; static ones left out) and the texts of the event log of a saved
+    recording, after `rerun rrd verify` has checked that the viewer can load it."""
+    verify = subprocess.run([shutil.which("rerun") or "rerun", "rrd", "verify", str(path)], capture_output=True,
+                            text=True)
+    assert verify.returncode == 0, f"rerun rrd verify {path}: {verify.stdout}{verify.stderr}"
     chunks = RrdReader(str(path)).stream().to_chunks()
     rows: dict[str, int] = {}
     texts: list[str] = []
@@ -31,6 +38,23 @@ def rows_and_texts(path):
     return rows, texts
 
 
+def assert_each_sample_logged_once(rows, logged, team_changes=0):
+    """The lean layout: one row per entity and frame; the segments of trails and paths from the second frame on;
+    colours, labels and the pattern once more at the start and at each change of the team; the reference (a
+    moving frame) and the series wherever the frame has a reference sample (all but the last step's)."""
+    assert rows["/world/robots"] == logged + 1 + team_changes
+    assert rows["/world/robots/heading"] == logged + 1 + team_changes
+    assert rows["/world/graph"] == logged
+    assert rows["/world/trails"] == logged - 1 and rows["/world/paths"] == logged - 1
+    assert rows["/world/reference/pattern"] == 1 + team_changes
+    assert logged - 1 <= rows["/world/reference"] <= logged
+    for series in ("centroid_x", "centroid_y"):
+        assert rows[f"/plots/{series}"] == logged, series
+    for series in ("heading", "errors"):
+        assert logged - 1 <= rows[f"/plots/{series}"] <= logged, series
+    assert not [e for e in rows if e.startswith("/world/robots/r")]  # no entity per robot: nothing re-logged
+
+
 def test_saved_recording_of_a_distributed_run(tmp_path):
     """Every sample (or its skipping) and every event, a restart included (robot 2 is killed half-way)."""
     run = Proc("run", "paper-switching", "--duration", "1", "--viewer", "save", "--out", tmp_path, "--json",
@@ -42,15 +66,7 @@ def test_saved_recording_of_a_distributed_run(tmp_path):
     (summary,) = [t for t in texts if t.startswith("viewer: logged")]
     logged, skipped = int(summary.split()[2]), int(summary.split()[5])
     assert logged + skipped == 101 and logged >= 50  # one sample per record_interval, some may be skipped
-    for rid in range(1, 6):
-        assert rows[f"/world/robots/r{rid}"] == logged
-        assert rows[f"/world/robots/r{rid}/heading"] == logged
-        assert rows[f"/plots/heading/r{rid}"] >= logged - 1  # the last sample (step N) has no reference step
-    assert rows["/world/graph"] == logged and rows["/world/trails"] == logged
-    assert rows["/world/reference"] >= logged - 1 and rows["/world/pattern"] >= logged - 1
-    for series in ("centroid_x/centroid", "centroid_x/x0", "centroid_y/centroid", "centroid_y/y0",
-                   "errors/centroid", "errors/heading", "errors/formation"):
-        assert rows[f"/plots/{series}"] >= logged - 1, series
+    assert_each_sample_logged_once(rows, logged)
     assert "topology: graph 'fig2' from step 0 (t = 0 s)" in texts
     assert "topology: graph 'fig7' from step 500 (t = 0.5 s)" in texts
     assert sum(t.endswith(" joined") for t in texts) == 6  # five, and robot 2 again
@@ -64,8 +80,18 @@ def test_simulate_recording_has_every_sample(tmp_path):
     code, _, err = p.finish()
     assert code == 0, err
     rows, texts = rows_and_texts(tmp_path / "recording.rrd")
-    assert rows["/world/robots/r3"] == 101 and rows["/world/reference"] == 101 and rows["/plots/errors/formation"] == 101
+    assert_each_sample_logged_once(rows, 101)
     assert "topology: graph 'fig2' from step 0 (t = 0 s)" in texts
+
+
+def test_a_recording_takes_at_most_1_mb_per_robot_minute(tmp_path):
+    """The README's figure, in the default layout (record_interval = 10 ms): a 20 s run of five robots, whose
+    recording used to be ~12 MB when every frame logged the trails and paths again."""
+    assert Proc("simulate", "paper-switching", "--duration", "20", "--viewer", "save", "--out", tmp_path).finish()[0] == 0
+    size = (tmp_path / "recording.rrd").stat().st_size
+    per_robot_minute = size / (5 * 20 / 60)
+    assert per_robot_minute <= 1e6, f"{size} bytes: {per_robot_minute / 1e6:.2f} MB per robot-minute"
+    rows_and_texts(tmp_path / "recording.rrd")  # and it verifies
 
 
 def test_a_killed_viewer_changes_nothing(tmp_path):
@@ -134,11 +160,16 @@ def test_a_robot_out_of_the_team_is_drawn_grey_where_it_was_left(tmp_path):
     f.write_text(scenario_to_toml(parse_scenario_data(doc)))
     code, _, err = Proc("simulate", f, "--viewer", "save", "--out", tmp_path).finish()
     assert code == 0, err
-    labels, colors = [], []
+    rows, _ = rows_and_texts(tmp_path / "recording.rrd")
+    assert_each_sample_logged_once(rows, 101, team_changes=1)
+    labels, colors = [], []  # (step, robot 5's) for each row that sets them: at the start and when it leaves
     for c in RrdReader(str(tmp_path / "recording.rrd")).stream().to_chunks():
-        if c.entity_path == "/world/robots/r5" and not c.is_static:
+        if c.entity_path == "/world/robots" and not c.is_static:
             rb = c.to_record_batch()
-            labels += [v[0] for v in rb.column([n for n in rb.schema.names if n.endswith("Points2D:labels")][0]).to_pylist()]
-            colors += [v[0] for v in rb.column([n for n in rb.schema.names if n.endswith("Points2D:colors")][0]).to_pylist()]
-    assert labels.count("5") == 50 and labels.count("5 (out)") == 51  # steps 0-490 in, 500-1000 out
-    assert len(set(colors[labels.index("5 (out)"):])) == 1 and colors[0] != colors[-1]  # grey once out
+            steps = rb.column("step").to_pylist()
+            for name, out in (("Points2D:labels", labels), ("Points2D:colors", colors)):
+                for col in [n for n in rb.schema.names if n.endswith(name)]:
+                    out += [(k, v[4]) for k, v in zip(steps, rb.column(col).to_pylist()) if v is not None]
+    assert sorted(labels) == [(0, "5"), (500, "5 (out)")]  # in until step 490, out from step 500
+    (c0, c1) = [c for _, c in sorted(colors)]
+    assert c0 != c1 and c1 == int.from_bytes(bytes([170, 170, 170, 255]), "big")  # grey once out
