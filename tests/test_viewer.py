@@ -9,6 +9,7 @@ import shutil
 import signal
 import struct
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -173,3 +174,73 @@ def test_a_robot_out_of_the_team_is_drawn_grey_where_it_was_left(tmp_path):
     assert sorted(labels) == [(0, "5"), (500, "5 (out)")]  # in until step 490, out from step 500
     (c0, c1) = [c for _, c in sorted(colors)]
     assert c0 != c1 and c1 == int.from_bytes(bytes([170, 170, 170, 255]), "big")  # grey once out
+
+
+def _free_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("0.0.0.0", 0))  # where rerun listens
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _robots_drawn(png: bytes) -> list[int]:
+    """Pixels of each of the five robots' colours in the 2D view (the left three fifths of the page, below the
+    top bar): their points, heading arrows and trails."""
+    import io
+
+    from PIL import Image  # comes with matplotlib
+
+    from agents.viewer import PALETTE
+
+    im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    h, w, _ = im.shape
+    view = im[int(0.06 * h):int(0.93 * h), :int(0.58 * w)]
+    return [int((np.abs(view - c).sum(axis=2) < 40).sum()) for c in PALETTE[:5].astype(int)]
+
+
+def test_the_web_viewer_shows_a_served_run_in_a_browser(tmp_path):
+    """`--viewer serve --keep-serving`: the page at the printed URL loads in headless Chromium, the run's
+    recording arrives and the robots are drawn (the screenshot is kept in the run folder: web-viewer.png), the
+    finished run is served until Ctrl-C, which ends it with exit code 0 and no process left."""
+    from browser import Browser, ensure_chromium
+
+    exe = ensure_chromium()
+    if exe is None:
+        pytest.skip("the web viewer test needs Chromium (Debian: apt-get install chromium; installed here as root)")
+    web, grpc = _free_ports(2)
+    ns = f"t{secrets.token_hex(4)}"
+    out = tmp_path / "run"
+    run = Proc("run", "paper-switching", "--duration", "3", "--viewer", f"serve={web}:{grpc}", "--keep-serving",
+               "--namespace", ns, "--out", out)
+    try:
+        line = run.wait_for_line("(until Ctrl-C)", timeout_s=120)
+        url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
+        assert line.strip() == f"viewer: web viewer: {url} (until Ctrl-C)"
+        assert (out / "metrics.json").is_file()  # the run is over, its viewer still serves
+        browser = Browser(exe, tmp_path / "chromium.log")
+        try:
+            browser.open(url)
+            deadline, png, drawn = time.monotonic() + 120, b"", []
+            while time.monotonic() < deadline:  # the viewer's wasm loads, then the recording streams in
+                png = browser.screenshot()
+                drawn = _robots_drawn(png)
+                if min(drawn) >= 50:
+                    break
+                time.sleep(1.0)  # ok-sleep: polling what the page shows, bounded by the deadline
+            (out / "web-viewer.png").write_bytes(png)
+            assert min(drawn) >= 50, (f"robot colours in the 2D view: {drawn} pixels (see {out / 'web-viewer.png'}); "
+                                      f"console: {browser.console()[-10:]}")
+        finally:
+            browser.close()
+        os.killpg(run.p.pid, signal.SIGINT)
+        code, _, err = run.finish(timeout_s=60)
+    finally:
+        run.kill_group()
+    assert code == 0, err
+    assert pids_with(ns) == []
