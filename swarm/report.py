@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.artifacts import load_trajectory
+from swarm.membership import shifted_offsets
 from swarm.metrics import errors, team, wrap_angle
 from swarm.scenario import ScenarioError, load_scenario
 
@@ -107,4 +108,65 @@ def write_report(run_dir: Path) -> list[Path]:
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     save(fig, "formation")
+    written.append(write_animation(run_dir / ANIMATION, scn, traj, active, cx, cy))
     return written
+
+
+ANIMATION = "swarm.gif"
+ANIMATION_FRAMES, ANIMATION_FPS, ANIMATION_SIZE_IN, ANIMATION_DPI = 80, 20, (4.8, 3.6), 80  # 4 s, 384 x 288 px
+# (a GIF counts frame times in 10 ms: 20 frames per second is exact)
+
+
+def write_animation(path: Path, scn, traj, active, cx, cy) -> Path:
+    """The 2D view over time as a small GIF to paste into a slide or an issue: the robots (grey while out of the
+    team) with their recent trails, the reference q0 and the desired pattern at it, the paths of the reference and
+    of the centroid so far. ANIMATION_FRAMES frames spread over the run."""
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    t, x, y, th, ref = traj.t, traj.x, traj.y, traj.theta, traj.ref
+    n, m = x.shape
+    rows = np.unique(np.linspace(0, n - 1, min(ANIMATION_FRAMES, n)).round().astype(int))
+    trail = max(1, (rows[1] - rows[0]) * 3 if len(rows) > 1 else 1)  # about three frames' worth of motion
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    robot_colors = [colors[j % len(colors)] for j in range(m)]
+    px, py = scn.offsets
+    order = np.argsort(np.arctan2(py, px))
+
+    fig, ax = plt.subplots(figsize=ANIMATION_SIZE_IN)
+    xs, ys = np.concatenate([x.ravel(), ref[:, 0]]), np.concatenate([y.ravel(), ref[:, 1]])
+    pad = 0.05 * max(np.ptp(xs), np.ptp(ys), 1.0)
+    ax.set_xlim(xs.min() - pad, xs.max() + pad)
+    ax.set_ylim(ys.min() - pad, ys.max() + pad)
+    ax.set_aspect("equal", adjustable="box")
+    ax.grid(alpha=0.3)
+    ax.tick_params(labelsize=7)
+    ref_path, = ax.plot([], [], "-", color="0.3", lw=0.8)
+    centroid_path, = ax.plot([], [], "--", color="tab:blue", lw=0.8)
+    pattern, = ax.plot([], [], "-", color="tab:red", lw=1)
+    trails = [ax.plot([], [], "-", color=robot_colors[j], lw=0.8, alpha=0.6)[0] for j in range(m)]
+    robots = ax.scatter(x[0], y[0], s=14, zorder=3)
+    q0 = ax.scatter([ref[0, 0]], [ref[0, 1]], s=24, color="tab:red", marker="x", zorder=3)
+    title = ax.set_title(f"{scn.name}: t = {t[-1]:.1f} s", fontsize=8)  # laid out with its longest text
+
+    def draw(r: int):
+        ref_path.set_data(ref[: r + 1, 0], ref[: r + 1, 1])
+        centroid_path.set_data(cx[: r + 1], cy[: r + 1])
+        ring = [j for j in order if active[r, j]]  # the pattern of the team at that moment, placed at q0
+        ring.append(ring[0])
+        ox, oy = shifted_offsets(scn.offsets, active[r])
+        pattern.set_data(ref[r, 0] + ox[ring], ref[r, 1] + oy[ring])
+        lo = max(0, r - trail)
+        for j, line in enumerate(trails):
+            line.set_data(x[lo: r + 1, j], y[lo: r + 1, j])
+        robots.set_offsets(np.stack([x[r], y[r]], axis=1))
+        robots.set_color([robot_colors[j] if active[r, j] else "0.7" for j in range(m)])
+        q0.set_offsets([[ref[r, 0], ref[r, 1]]])
+        title.set_text(f"{scn.name}: t = {t[r]:.1f} s")
+        return [ref_path, centroid_path, pattern, *trails, robots, q0, title]
+
+    fig.tight_layout()
+    FuncAnimation(fig, draw, frames=list(rows), blit=False).save(path, writer=PillowWriter(fps=ANIMATION_FPS),
+                                                                  dpi=ANIMATION_DPI)
+    plt.close(fig)
+    return path

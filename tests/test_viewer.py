@@ -135,11 +135,20 @@ def test_report_writes_the_paper_figures(tmp_path, scenario, first):
     assert code == 0, err
     names = [f"fig{first}_centroid_x.png", f"fig{first + 1}_centroid_y.png", f"fig{first + 2}_heading_error.png",
              f"fig{first + 3}_path.png", "formation_error.png"]
-    assert [os.path.basename(line) for line in stdout.split()] == names
+    assert [os.path.basename(line) for line in stdout.split()] == names + ["swarm.gif"]
     for name in names:
         data = (tmp_path / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
         assert struct.unpack(">II", data[16:24]) == (640, 480)
+    from PIL import Image  # comes with matplotlib
+
+    with Image.open(tmp_path / "swarm.gif") as gif:  # the 2D view over time: 80 frames at 20 per second
+        assert gif.format == "GIF" and gif.size == (384, 288) and gif.n_frames == 80
+        assert gif.info["duration"] * gif.n_frames == 4000  # ms
+        first_frame = np.asarray(gif.convert("RGB"))
+        gif.seek(gif.n_frames - 1)
+        assert not np.array_equal(first_frame, np.asarray(gif.convert("RGB")))  # the robots moved
+    assert (tmp_path / "swarm.gif").stat().st_size < 1_000_000
 
 
 def test_report_on_a_folder_that_is_not_a_run(tmp_path):
