@@ -205,6 +205,7 @@ class Launcher:
         self.receive_window = receive_window
         self.viewer = viewer  # (sink, target) of `swarm viewer`, or None
         self.keep_serving = keep_serving and viewer is not None and viewer[0] == "serve"  # outlives the run
+        self.finished = False  # the run went to its end (a kept viewer then serves it)
         self.on_failure, self.max_restarts = on_failure, max_restarts
         self.when_exhausted, self.repair = when_exhausted, repair
         # secure (swarm secure init): the router's configuration holds the access control; every process started
@@ -272,7 +273,8 @@ class Launcher:
             self.status(f"warning: the viewer (pid {c.proc.pid}) exited with code {c.proc.returncode}; the run goes on")
 
     def stop_children(self) -> None:
-        self.supervisor.stop_all(keep=["viewer"] if self.keep_serving else [])
+        """All of them; a kept web viewer (--keep-serving) only if the run did not finish (it serves a finished one)."""
+        self.supervisor.stop_all(keep=["viewer"] if self.keep_serving and self.finished else [])
 
     def serve_finished_run(self) -> None:
         """--keep-serving: the viewer goes on serving the run's recording; wait for it until Ctrl-C (or its end),
@@ -639,7 +641,9 @@ class Launcher:
             except Exception:
                 pass
         del decls, launcher_token, start_token, done_token
-        return collected.trajectory(self.final_scenario), wall, self._extras(collected)
+        result = collected.trajectory(self.final_scenario), wall, self._extras(collected)
+        self.finished = True
+        return result
 
     def _keep_the_team(self, session: zenoh.Session) -> None:
         """Each supervision tick: the team's progress for robots out of it, a lost robot that has run until it

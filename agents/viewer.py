@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 import uuid
 
 import numpy as np
@@ -39,7 +38,8 @@ def serve_line(ports: str, keep_serving: bool = False) -> str:
 
 
 GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
-SAVE_FLUSH_S = 2.0  # a saved recording is written in chunks of this much wall time
+SAVE_FLUSH_S = 10.0  # a saved recording is written in chunks of at most this much wall time (or 2 MiB)
+BACKLOG_FRAMES = 50  # a viewer this many complete samples behind jumps to the newest (skipping the others)
 TRAIL_S = 3.0  # simulated seconds of each robot's trail that are drawn
 PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
                     [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
@@ -187,8 +187,9 @@ class SwarmLogger:
 def open_recording(sink: str, target: str | None, scn: Scenario) -> tuple[rr.RecordingStream, str | None]:
     """A recording stream on one sink: save (target = .rrd path), spawn, connect (target = URL or None), serve.
     Returns (stream, a line telling the user where to look, or None)."""
-    # a file is read later: larger chunks (rerun's default flushes every 0.2 s, and each chunk carries its schema,
-    # ~1.5 kB, which at 100 frames/s would be most of the file); a viewer watching live gets rerun's default
+    # a file is read later: larger chunks. rerun's default flushes every 0.2 s, each chunk carries its schema
+    # (~1.5 kB, at 100 frames/s most of the file), and the writer keeps an index entry per chunk until the file is
+    # closed (at 2 s chunks, 50 robots' viewer grew by ~1 MB a minute). A viewer watching live gets the default
     batching = rr.ChunkBatcherConfig(flush_tick=SAVE_FLUSH_S) if sink == "save" else None
     rec = rr.RecordingStream(APP_ID, recording_id=f"{scn.name}-{uuid.uuid4().hex[:8]}", batcher_config=batching)
     bp = blueprint(scn.dt)
@@ -233,7 +234,8 @@ class LiveViewer:
 
     def __init__(self, session: zenoh.Session, keys, scn: Scenario, logger: SwarmLogger):
         self.session, self.keys, self.scn, self.logger = session, keys, scn, logger
-        self.lock = threading.Lock()
+        self.lock = threading.Condition()  # notified when a step's samples are complete
+        self.ready = 0  # complete steps not yet taken by pump()
         self.samples: dict[int, dict[int, list[float]]] = {}
         self.refs: dict[int, list[float]] = {}
         self.events: list[tuple[int, str, str]] = []
@@ -263,7 +265,16 @@ class LiveViewer:
             return  # a checkpoint between record steps: not a frame
         with self.lock:
             if s.step > self.logged_until:
-                self.samples.setdefault(s.step, {})[s.robot_id] = (s.pose, s.active)
+                by_robot = self.samples.setdefault(s.step, {})
+                by_robot[s.robot_id] = (s.pose, s.active)
+                if len(by_robot) == self.m:
+                    self.ready += 1
+                    self.lock.notify()
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Until a step's samples are complete (or `timeout_s`)."""
+        with self.lock:
+            self.lock.wait_for(lambda: self.ready > 0, timeout_s)
 
     def _on_reference(self, sample: zenoh.Sample) -> None:
         try:
@@ -330,13 +341,14 @@ class LiveViewer:
         """Log the newest complete sample (skipping older complete ones if it fell behind); returns frames logged."""
         with self.lock:
             complete = sorted(k for k, v in self.samples.items() if len(v) == self.m)
+            self.ready = 0
             if not complete:
                 events, self.events = self.events, []
                 for step, kind, text in events:
                     self.logger.event(step, text)
                 return 0
             # keep up: if more than a few are waiting, jump to the newest
-            take = complete if len(complete) <= 4 else complete[-1:]
+            take = complete if len(complete) <= BACKLOG_FRAMES else complete[-1:]
             self.skipped += len(complete) - len(take)
             frames = [(k, self.samples.pop(k), self.refs.get(k)) for k in take]
             for k in complete:
@@ -398,7 +410,7 @@ class ViewerProcess(Role):
         p, live = self.presence, self.live
         while not (p.launcher_gone() or p.done()):
             if not live.pump():
-                time.sleep(0.02)  # ok-sleep: the viewer polls its own buffer; nobody waits for it
+                live.wait_ready(0.25)  # then the done signal is looked at again
         while live.pump():
             pass
 

@@ -235,6 +235,8 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
         note("viewer", serve_line(sink[1], keep_serving=True))
         serve_until_interrupted(rec)
     elif rec is not None:
+        if sink[0] == "serve":
+            note("viewer", "the web viewer stops with this command; add --keep-serving to look at the run")
         rec.disconnect()
 
 
