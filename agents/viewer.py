@@ -38,7 +38,7 @@ def serve_line(ports: str, keep_serving: bool = False) -> str:
 
 
 GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
-SAVE_FLUSH_S = 10.0  # a saved recording is written in chunks of at most this much wall time (or 2 MiB)
+SAVE_FLUSH_S = 2.0  # a saved recording is written in chunks of at most this much wall time (or 2 MiB)
 BACKLOG_FRAMES = 50  # a viewer this many complete samples behind jumps to the newest (skipping the others)
 TRAIL_S = 3.0  # simulated seconds of each robot's trail that are drawn
 PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
@@ -187,9 +187,10 @@ class SwarmLogger:
 def open_recording(sink: str, target: str | None, scn: Scenario) -> tuple[rr.RecordingStream, str | None]:
     """A recording stream on one sink: save (target = .rrd path), spawn, connect (target = URL or None), serve.
     Returns (stream, a line telling the user where to look, or None)."""
-    # a file is read later: larger chunks. rerun's default flushes every 0.2 s, each chunk carries its schema
-    # (~1.5 kB, at 100 frames/s most of the file), and the writer keeps an index entry per chunk until the file is
-    # closed (at 2 s chunks, 50 robots' viewer grew by ~1 MB a minute). A viewer watching live gets the default
+    # a file is read later: larger chunks. rerun's default flushes every 0.2 s, and each chunk carries its schema
+    # (~1.5 kB, at 100 frames/s most of the file). Longer than 2 s buys nothing: the file is no smaller, and the
+    # batch waiting to be written costs memory (10 s: ~50 MB more for 50 robots). A viewer watching live gets the
+    # default
     batching = rr.ChunkBatcherConfig(flush_tick=SAVE_FLUSH_S) if sink == "save" else None
     rec = rr.RecordingStream(APP_ID, recording_id=f"{scn.name}-{uuid.uuid4().hex[:8]}", batcher_config=batching)
     bp = blueprint(scn.dt)

@@ -259,9 +259,9 @@ def test_the_viewer_keeps_up_with_50_robots_and_its_memory_stays_flat(tmp_path):
     """The live observer (`swarm viewer --save`) against a stand-in swarm of 50 robots at record_interval = 10 ms,
     5,000 samples a second, for 60 s (`python -m swarm.benchmarks.viewer_load`; the README gives its 10-minute
     figures): every sample is logged or counted as skipped, the recording stays under 1 MB per robot-minute, and
-    the viewer's memory stops growing: its RSS rises and falls by ~15 MB as rerun fills and writes a chunk
-    (every 10 s), and the highest of the last 20 s is less than 10 MB above the highest from 15 to 35 s (a sample
-    kept per robot and step would add ~1 MB a second)."""
+    the viewer's memory does not grow with the samples: its RSS rises and falls as rerun fills and writes a
+    chunk, and the highest of the last 20 s is less than 10 MB above the highest from 15 to 35 s (a sample kept
+    per robot and step would add ~1 MB a second; rerun's own slow growth, ~1 MB a minute, is in the README)."""
     from swarm.benchmarks.viewer_load import feed_viewer
 
     r = feed_viewer(50, 60.0, tmp_path)

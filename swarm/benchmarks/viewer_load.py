@@ -218,18 +218,20 @@ def main(argv=None) -> None:
         if int(t) % 60 == 0:
             print(f"  t = {t:5.0f} s: viewer RSS {mb:.1f} MB", flush=True)
 
+    # the RSS saw-tooths (~15 MB for 50 robots) as rerun fills a chunk and writes it: compare highs, not readings
+
     with tempfile.TemporaryDirectory() as d:
         out = a.out or Path(d)
         out.mkdir(parents=True, exist_ok=True)
         print(f"viewer against {a.robots} robots at record_interval {RECORD_S * 1e3:g} ms for {a.seconds:g} s "
               f"({a.robots / RECORD_S:,.0f} samples/s)", flush=True)
         r = feed_viewer(a.robots, a.seconds, out, progress)
-    mem = [mb for _, mb in r["memory"]]
-    third = len(mem) // 3
     print(f"  samples {r['samples']}: logged {r['logged']}, skipped {r['skipped']} (viewer exit code "
           f"{r['exit_code']}; {r['late_steps']} record steps published late by this process)")
-    print(f"  viewer RSS: {mem[min(1, len(mem) - 1)]:.1f} MB after 1 s, {mem[third]:.1f} MB at a third, "
-          f"{mem[-1]:.1f} MB at the end (max {max(mem):.1f} MB)")
+    minutes: dict[int, float] = {}
+    for t, mb in r["memory"]:
+        minutes[int(t // 60)] = max(minutes.get(int(t // 60), 0.0), mb)
+    print("  viewer RSS, highest in each minute: " + ", ".join(f"{mb:.0f}" for mb in minutes.values()) + " MB")
     print(f"  viewer CPU: {r['viewer_cpu_s']:.1f} s in {r['wall_s']:.1f} s "
           f"({r['viewer_cpu_s'] / r['wall_s']:.2f} of a core)")
     print(f"  recording: {r['recording_bytes'] / 1e6:.1f} MB, {r['mb_per_robot_minute']:.2f} MB per robot-minute")
