@@ -83,6 +83,18 @@ def test_simulate_recording_has_every_sample(tmp_path):
     rows, texts = rows_and_texts(tmp_path / "recording.rrd")
     assert_each_sample_logged_once(rows, 101)
     assert "topology: graph 'fig2' from step 0 (t = 0 s)" in texts
+    # the trails and paths are drawn from their segments over a time range, on both timelines: the viewer opens on
+    # either, and a range given for one timeline only shows nothing on the other (a 2-point segment, latest-at)
+    reader = RrdReader(str(tmp_path / "recording.rrd"))
+    ranges = {}
+    for c in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        if "/ViewContents/overrides/world/" in c.entity_path:
+            rb = c.to_record_batch()
+            entity = c.entity_path.split("/overrides")[1].removesuffix("/visualizers")
+            ranges[entity] = {r["timeline"]: (r["range"]["start"], r["range"]["end"])
+                              for r in rb.column("VisibleTimeRanges:ranges").to_pylist()[-1]}
+    assert ranges == {"/world/trails": {"sim_time": (-3_000_000_000, 0), "step": (-3000, 0)},  # 3 s, in ns / steps
+                      "/world/paths": {"sim_time": (None, 0), "step": (None, 0)}}  # from the start
 
 
 def test_a_recording_takes_at_most_1_mb_per_robot_minute(tmp_path):
