@@ -94,6 +94,7 @@ class SwarmLogger:
         self.last_xy: np.ndarray | None = None
         self.last_paths: list | None = None  # the centroid's and the reference's previous points
         self.shown_team: np.ndarray | None = None
+        self.team_offsets: np.ndarray | None = None
         self.edges: list[tuple[int, int]] = []
         self.frames = 0
         rec.set_log_time_enabled(False)  # deterministic files: only the simulated-time timelines
@@ -143,7 +144,7 @@ class SwarmLogger:
         labels = [str(rid) if on[j] else f"{rid} (out)" for j, rid in enumerate(self.ids)]
         self.rec.log("world/robots", rr.Points2D.from_fields(colors=colors, labels=labels))
         self.rec.log("world/robots/heading", rr.Arrows2D.from_fields(colors=colors))
-        offsets = shifted_offsets(self.scn.offsets, on).T
+        self.team_offsets = offsets = shifted_offsets(self.scn.offsets, on).T  # (m, 2), used by every frame's errors
         ring = [j for j in self.pattern_order[:-1] if on[j]]
         self.rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(strips=[offsets[ring + ring[:1]]]))
 
@@ -174,7 +175,7 @@ class SwarmLogger:
             rec.log("plots/centroid_y", rr.Scalars(centroid[1:]))
         else:
             rec.log("world/reference", rr.Transform3D(translation=[float(ref[0]), float(ref[1]), 0.0]))
-            offsets = shifted_offsets(self.scn.offsets, on).T  # the pattern of the robots present
+            offsets = self.team_offsets  # the pattern of the robots present
             rec.log("plots/centroid_x", rr.Scalars([centroid[0], ref[0]]))
             rec.log("plots/centroid_y", rr.Scalars([centroid[1], ref[1]]))
             rec.log("plots/heading", rr.Scalars(wrap_angle(poses[:, 2] - ref[2])))
