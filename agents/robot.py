@@ -693,7 +693,7 @@ class RobotAgent(Role):
                     theta0 += (k - ref.step) * dt * omega0
             before = self.state
             self.state, v, w = law_step_one(before, values, self._weights, self.informed, theta0, omega0, z20,
-                                            self.px, self.py, gains, dt)
+                                            self.px, self.py, gains, dt, self.scn.limits)
             if self._is_checkpoint(k):
                 self._publish_sample(k, before, (v, w))
             sync.after(k)

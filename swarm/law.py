@@ -40,6 +40,24 @@ class Gains:
     boundary_layer: float = 0.0  # 0: exact sign(); > 0: sat(s / boundary_layer)
 
 
+@dataclass(frozen=True)
+class Limits:
+    """Actuator limits of the robots: the law's outputs are saturated, |v| <= v_max and |omega| <= omega_max,
+    before they drive the robot (the simulator's unicycle, or a real one). The estimators do not see the
+    saturation: they depend on the neighbours and the reference only. Infinite (the default): no saturation, and
+    the law's numbers are exactly those of the paper's law."""
+
+    v_max: float = math.inf  # [m/s]
+    omega_max: float = math.inf  # [rad/s]
+
+    @property
+    def bounded(self) -> bool:
+        return self.v_max < math.inf or self.omega_max < math.inf
+
+
+NO_LIMITS = Limits()
+
+
 @dataclass(frozen=True, eq=False)
 class Neighbourhood:
     """Who each robot listens to, as CSR rows: robot j's neighbours are `src[indptr[j]:indptr[j+1]]`.
@@ -218,16 +236,18 @@ def law_step(
     py: np.ndarray,
     gains: Gains,
     dt_s: float,
+    limits: Limits = NO_LIMITS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One control step of every robot in `state` (N_STATE, n); returns (next state, v [m/s], omega [rad/s]).
 
     `neighbour_values` (N_EXCHANGED, N) holds the columns that `nb.src` indexes: the first N_EXCHANGED state rows
     of the neighbours at the same step (zeta1, zhat1, zhat2, and uhat1 of the step before); the simulator passes
     `state[:N_EXCHANGED]` itself. `informed` is a_j (0 for a robot that does not hear the reference);
-    (theta0, omega0, z20) is the reference at this step and is ignored where a_j = 0.
+    (theta0, omega0, z20) is the reference at this step and is ignored where a_j = 0. v and omega are the
+    commands after the actuator `limits`.
     """
     sums = neighbour_sums(nb, neighbour_values)
-    rows, v, omega = _law(np, state, sums, nb.degree, informed, theta0, omega0, z20, px, py, gains, dt_s)
+    rows, v, omega = _law(np, state, sums, nb.degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits)
     nxt = np.empty_like(state)
     for i, row in enumerate(rows):
         nxt[i] = row
@@ -236,7 +256,7 @@ def law_step(
 
 def law_step_one(
     state, neighbour_values, weights, informed: float, theta0: float, omega0: float, z20: float, px: float,
-    py: float, gains: Gains, dt_s: float,
+    py: float, gains: Gains, dt_s: float, limits: Limits = NO_LIMITS,
 ) -> tuple[list[float], float, float]:
     """The same step for one robot, on Python floats: `state` is its N_STATE values, `neighbour_values` one
     sequence of N_EXCHANGED values per neighbour (its message), `weights` the b_ji in the same order.
@@ -249,11 +269,11 @@ def law_step_one(
         degree += w
         for q in range(N_EXCHANGED):
             sums[q] += values[q] * w
-    rows, v, omega = _law(ScalarOps, state, sums, degree, informed, theta0, omega0, z20, px, py, gains, dt_s)
+    rows, v, omega = _law(ScalarOps, state, sums, degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits)
     return list(rows), v, omega
 
 
-def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s: float):
+def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s: float, limits: Limits):
     """The body of the law, eqs. (8), (16)-(22), (29)-(30), on numpy arrays (xp = numpy) or floats (ScalarOps).
     Derivatives are held over the step: zeta1, zhat1, zhat2 advance by Euler steps of their (piecewise-constant)
     rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc."""
@@ -290,6 +310,10 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
     u2 = -k2 * (z2 - zh2) + uh2 + k3 * z3 * (k3 * u1_sq * u1 - du1) - k3 * u1_sq * z2
     v = u2 + u1 * z3  # eq. (8): u2 = v - u1 z3
     omega = u1
+    if limits.v_max < math.inf:  # the actuators saturate what drives the robot; the law's own variables do not
+        v = xp.clip(v, -limits.v_max, limits.v_max)
+    if limits.omega_max < math.inf:
+        omega = xp.clip(omega, -limits.omega_max, limits.omega_max)
 
     # eq. (18) over the step with uhat1, zhat2 held: zh3' = -c zh3 + uh1 zh2, c = k3 uh1^2 >= 0, solved exactly:
     # zh3 e^{-c dt} + uh1 zh2 (1 - e^{-c dt}) / c  (the limit dt as c -> 0 comes out of the 1e-300 floor)

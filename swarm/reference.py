@@ -113,6 +113,8 @@ class ReferenceBounds:
     max_z20_dot: float  # max |z20'|: Remark 2 asks rho2 >= this
     excitation_window_s: float  # T of Assumption 1
     min_excitation: float  # min over t of int_t^{t+T} omega0^2
+    max_abs_v0: float = 0.0  # max |v0| [m/s]: every robot must drive this fast to follow (the pattern translates)
+    max_abs_omega0: float = 0.0  # max |omega0| [rad/s]
 
 
 def reference_bounds(ref: ReferenceSpec, dt_s: float, steps: int, k3: float) -> ReferenceBounds:
@@ -136,4 +138,6 @@ def reference_bounds(ref: ReferenceSpec, dt_s: float, steps: int, k3: float) -> 
         max_z20_dot=float(np.max(np.abs(z20_dot))),
         excitation_window_s=float(window),
         min_excitation=excitation,
+        max_abs_v0=float(np.max(np.abs(table[:, V0]))),
+        max_abs_omega0=float(np.max(np.abs(table[:, OMEGA0]))),
     )

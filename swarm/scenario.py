@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from swarm.graph import components, neighbourhood
-from swarm.law import Gains, Neighbourhood
+from swarm.law import NO_LIMITS, Gains, Limits, Neighbourhood
 from swarm.membership import Membership, shift
 from swarm.reference import ReferenceBounds, ReferenceSpec, Signal, reference_bounds
 
@@ -64,6 +64,7 @@ class Scenario:
     reference: ReferenceSpec
     robots: tuple[RobotSpec, ...]
     topology: Topology
+    limits: Limits = NO_LIMITS  # actuator limits (saturation of the law's v and omega); none by default
     notices: tuple[str, ...] = field(default=(), compare=False)  # what was changed on loading (re-centring)
 
     # ---- derived, computed once ----
@@ -345,7 +346,8 @@ def _robot_id(v: Any, name: str) -> int:
 # --------------------------------------------------------------------------------------------------------------
 
 
-_TOP = ("name", "duration", "dt", "record_interval", "gains", "reference", "robots", "topology")
+_TOP = ("name", "duration", "dt", "record_interval", "gains", "limits", "reference", "robots", "topology")
+_LIMITS = ("v_max", "omega_max")
 _GAINS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
 _REFERENCE = ("v0", "omega0", "initial")
 _ROBOT = ("id", "offset", "initial", "informed", "active")
@@ -370,6 +372,7 @@ def parse_scenario_data(data: dict) -> Scenario:
     steps_of(record_interval, dt, "record_interval")
 
     gains = _parse_gains(_table(data.get("gains", {}), "gains"))
+    limits = _parse_limits(_table(data.get("limits", {}), "limits"))
     reference = _parse_reference(_table(data["reference"], "reference"))
     robots, notices = _parse_robots(data["robots"])
     topology = _parse_topology(_table(data["topology"], "topology"), robots, dt)
@@ -390,6 +393,7 @@ def parse_scenario_data(data: dict) -> Scenario:
         reference=reference,
         robots=robots,
         topology=topology,
+        limits=limits,
         notices=notices,
     )
     check_membership(scn)
@@ -457,6 +461,11 @@ def _parse_gains(g: dict) -> Gains:
     if "boundary_layer" in g:
         values["boundary_layer"] = _nonnegative(g["boundary_layer"], "gains.boundary_layer")
     return Gains(**values)
+
+
+def _parse_limits(t: dict) -> Limits:
+    _no_unknown(t, _LIMITS, "limits")
+    return Limits(**{k: _positive(t[k], f"limits.{k}") for k in _LIMITS if k in t})
 
 
 def _parse_reference(r: dict) -> ReferenceSpec:
@@ -625,6 +634,14 @@ def reference_warnings(scn: Scenario) -> list[str]:
             f"gains.rho1: {scn.gains.rho1:g} < max|theta0''| = {b.max_theta0_ddot:.4g} over the run (Remark 2 asks "
             f"rho1 >= max|theta0''|)"
         )
+    lim = scn.limits
+    for name, need, limit, unit in (("v_max", b.max_abs_v0, lim.v_max, "m/s"),
+                                    ("omega_max", b.max_abs_omega0, lim.omega_max, "rad/s")):
+        if need > limit:
+            what = "v0" if name == "v_max" else "omega0"
+            out.append(f"limits.{name}: {limit:g} {unit} < max|{what}| = {need:.4g} {unit} of the reference: the robots "
+                       f"cannot follow it (each robot tracks the reference's own speeds; keep them below the limits, "
+                       f"with a margin to correct errors)")
     if scn.gains.rho2 < b.max_z20_dot:
         out.append(
             f"gains.rho2: {scn.gains.rho2:g} < max|z20'| = {b.max_z20_dot:.4g} over the run (Remark 2 asks "
@@ -669,6 +686,8 @@ def scenario_to_toml(scn: Scenario) -> str:
         "[gains]",
         *(f"{k} = {_toml_float(getattr(g, k))}" for k in _GAINS),
         "",
+        *(["[limits]", *(f"{k} = {_toml_float(getattr(scn.limits, k))}" for k in _LIMITS
+                         if math.isfinite(getattr(scn.limits, k))), ""] if scn.limits.bounded else []),
         "[reference]",
         f"v0 = {_toml_signal(scn.reference.v0)}",
         f"omega0 = {_toml_signal(scn.reference.omega0)}",

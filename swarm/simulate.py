@@ -96,7 +96,8 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None) ->
                 was_active = active
         old = state
         state, _, _ = law_step(
-            state, state[:N_EXCHANGED], nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py, scn.gains, scn.dt
+            state, state[:N_EXCHANGED], nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py, scn.gains, scn.dt,
+            scn.limits,
         )
         if frozen is not None:
             state[:, frozen] = old[:, frozen]

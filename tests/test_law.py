@@ -10,7 +10,12 @@ from swarm.benchmarks.naive import naive_step
 from swarm.graph import components, neighbourhood
 from swarm.law import (
     N_EXCHANGED,
+    NO_LIMITS,
+    THETA,
+    X,
+    Y,
     Gains,
+    Limits,
     Neighbourhood,
     change_of_variables,
     initial_state,
@@ -137,26 +142,45 @@ def random_law_inputs(seed, n=12):
     return nb, e, state, a, px, py, rng
 
 
+@pytest.mark.parametrize("limits", [NO_LIMITS, Limits(v_max=0.5, omega_max=0.8)])
 @pytest.mark.parametrize("boundary_layer", [0.0, 0.05])
 @pytest.mark.parametrize("seed", range(8))
-def test_per_robot_call_equals_its_row_of_the_vectorised_call(seed, boundary_layer):
+def test_per_robot_call_equals_its_row_of_the_vectorised_call(seed, boundary_layer, limits):
     """What a robot process computes from its own data and its neighbours' messages only (`law_step_one`, and
-    `law_step` on a one-column state) equals its column of the simulator's `law_step`, bit for bit."""
+    `law_step` on a one-column state) equals its column of the simulator's `law_step`, bit for bit, with and
+    without actuator limits."""
     nb, _, state, a, px, py, _ = random_law_inputs(seed)
     gains = Gains(boundary_layer=boundary_layer)
     ref = (0.7, 0.5, -3.0)  # theta0, omega0, z20
-    full, v, w = law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py, gains, 1e-3)
+    full, v, w = law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py, gains, 1e-3, limits)
     for j in range(nb.n):
         lo, hi = nb.indptr[j], nb.indptr[j + 1]
         msgs = state[:N_EXCHANGED][:, nb.src[lo:hi]]  # what the neighbours' messages carry, in CSR order
         heard = ref if a[j] > 0 else (0.0, 0.0, 0.0)  # a robot that is not informed hears nothing
         one, vj, wj = law_step_one(state[:, j].tolist(), msgs.T.tolist(), nb.weight[lo:hi].tolist(), float(a[j]),
-                                   *heard, float(px[j]), float(py[j]), gains, 1e-3)
+                                   *heard, float(px[j]), float(py[j]), gains, 1e-3, limits)
         assert one == full[:, j].tolist(), j
         assert (vj, wj) == (v[j], w[j])
         col, vc, wc = law_step(state[:, [j]], msgs, Neighbourhood.single(nb.weight[lo:hi]), a[[j]], *heard,
-                               px[[j]], py[[j]], gains, 1e-3)
+                               px[[j]], py[[j]], gains, 1e-3, limits)
         assert np.array_equal(col[:, 0], full[:, j]) and vc[0] == v[j]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_limits_saturate_the_commands_and_nothing_else(seed):
+    """With limits, v and omega are the law's own clipped to the limits, the pose moves by the clipped commands
+    along the arc, and the estimator's rows are those of the unlimited law, bit for bit."""
+    nb, _, state, a, px, py, _ = random_law_inputs(seed)
+    gains, dt = Gains(boundary_layer=0.05), 1e-3
+    ref = (0.7, 0.5, -3.0)
+    free, v, w = law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py, gains, dt)
+    lim = Limits(v_max=float(np.median(np.abs(v))), omega_max=float(np.median(np.abs(w))))
+    held, vs, ws = law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py, gains, dt, lim)
+    assert np.array_equal(vs, np.clip(v, -lim.v_max, lim.v_max)) and np.array_equal(ws, np.clip(w, -lim.omega_max, lim.omega_max))
+    assert (np.abs(v) > lim.v_max).any() and (np.abs(w) > lim.omega_max).any()  # some were saturated
+    assert np.array_equal(held[:X], free[:X])  # the estimators do not see the saturation
+    x1, y1, th1 = unicycle_step(state[X], state[Y], state[THETA], vs, ws, dt)
+    assert np.array_equal(held[X], x1) and np.array_equal(held[Y], y1) and np.array_equal(held[THETA], th1)
 
 
 @pytest.mark.parametrize("seed", range(4))

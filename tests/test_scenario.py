@@ -1,10 +1,12 @@
 """Scenario files: parsing, defaults, the schedule, round trips, and every validation error naming its field."""
 
 import math
+import re
 
 import numpy as np
 import pytest
 
+from swarm.law import NO_LIMITS, Limits
 from swarm.scenario import (
     ScenarioError,
     builtin_names,
@@ -16,9 +18,9 @@ from swarm.scenario import (
 )
 
 
-def test_builtins_are_the_paper_scenarios():
-    assert builtin_names() == ["paper-fixed", "paper-switching"]
-    for name in builtin_names():
+def test_builtins_are_the_paper_scenarios_and_the_turtlebot_one():
+    assert builtin_names() == ["paper-fixed", "paper-switching", "turtlebot"]
+    for name in ("paper-fixed", "paper-switching"):
         scn = load_scenario(name)
         assert len(scn.robots) == 5
         assert scn.dt == 0.001
@@ -27,6 +29,33 @@ def test_builtins_are_the_paper_scenarios():
         assert scn.gains.k1 == scn.gains.k2 == scn.gains.k3 == scn.gains.rho1 == scn.gains.rho2 == 2.0
         assert scn.gains.boundary_layer == 0.0
         assert reference_warnings(scn) == []
+        assert scn.limits == NO_LIMITS
+    tb = load_scenario("turtlebot")
+    assert (tb.dt, tb.limits, len(tb.robots)) == (0.02, Limits(v_max=0.22, omega_max=2.84), 5)
+    assert reference_warnings(tb) == []
+
+
+def test_limits_are_parsed_validated_and_written_back(paper_doc):
+    paper_doc["limits"] = {"v_max": 8.0}
+    scn = parse_scenario_data(paper_doc)
+    assert scn.limits == Limits(v_max=8.0) and scn.limits.omega_max == math.inf
+    assert parse_scenario_text(scenario_to_toml(scn)) == scn
+    assert "[limits]" not in scenario_to_toml(parse_scenario_data({**paper_doc, "limits": {}}))
+    for bad, message in [({"v_max": 0}, "limits.v_max: must be > 0, got 0"),
+                         ({"omega_max": "fast"}, "limits.omega_max: expected a number, got 'fast'"),
+                         ({"a_max": 1.0}, "limits.a_max: unknown field (valid fields: v_max, omega_max)")]:
+        paper_doc["limits"] = bad
+        with pytest.raises(ScenarioError, match=re.escape(message)):
+            parse_scenario_data(paper_doc)
+
+
+def test_a_reference_faster_than_the_limits_warns_with_the_numbers(paper_doc):
+    paper_doc["limits"] = {"v_max": 5.0, "omega_max": 0.4}  # the paper's reference: v0 = 6 m/s, omega0 = 0.5 rad/s
+    warnings = reference_warnings(parse_scenario_data(paper_doc))
+    assert warnings[0].startswith("limits.v_max: 5 m/s < max|v0| = 6 m/s of the reference: the robots cannot follow it")
+    assert warnings[1].startswith("limits.omega_max: 0.4 rad/s < max|omega0| = 0.5 rad/s of the reference")
+    paper_doc["limits"] = {"v_max": 6.5, "omega_max": 0.5}
+    assert reference_warnings(parse_scenario_data(paper_doc)) == []
 
 
 def test_paper_switching_rule():

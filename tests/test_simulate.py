@@ -83,3 +83,21 @@ def test_seven_robots_three_graphs_converge_towards_the_pattern(seven_doc):
     err = errors(scn, traj)
     assert err["formation"][-1] < 0.1 * err["formation"][0]
     assert err["heading"][-1] < 0.05
+
+
+def test_turtlebot_converges_within_its_limits_and_its_lab():
+    """The `turtlebot` scenario: the errors settle within (0.05 m, 0.01 rad, 0.05 m) and stay there, every command
+    within the Burger's limits, every robot inside the lab's 3.2 x 4.4 m."""
+    scn = load_scenario("turtlebot")
+    traj, _ = simulate(scn)
+    m = run_metrics(scn, traj, mode="simulate", wall_seconds=1.0)
+    assert all(t is not None and t < 60.0 for t in m["settling_time"].values()), m["settling_time"]
+    err = errors(scn, traj)
+    assert err["centroid"][0] > 1.0 and err["heading"][0] > 0.5  # it starts far from the pattern
+    assert -1.6 <= traj.x.min() and traj.x.max() <= 1.6 and -2.9 <= traj.y.min() and traj.y.max() <= 1.5
+    # the commands a robot would send: its pose's change per step never exceeds the limits
+    dt = scn.dt * scn.record_every
+    speed = np.hypot(np.diff(traj.x, axis=0), np.diff(traj.y, axis=0)) / dt
+    turn = np.abs(np.diff(traj.theta, axis=0)) / dt
+    assert speed.max() <= scn.limits.v_max + 1e-9 and turn.max() <= scn.limits.omega_max + 1e-9
+    assert speed.max() > 0.9 * scn.limits.v_max  # and the limits were reached (it saturated at the start)
