@@ -198,7 +198,7 @@ class Launcher:
                  viewer: tuple[str, str | None] | None = None, on_failure: str = "restart",
                  max_restarts: int = MAX_RESTARTS, faults: list[Fault] = (), when_exhausted: str = "fail",
                  repair: str = "chain", secure: Path | None = None, zenoh_config: str | None = None,
-                 keep_serving: bool = False):
+                 keep_serving: bool = False, plants: dict | None = None):
         self.scn, self.mode, self.work_dir = scn, mode, work_dir
         self.connect, self.external_agents = connect, external_agents
         self.step_timeout_s = step_timeout_s
@@ -240,6 +240,8 @@ class Launcher:
         self.robot_addresses: dict[int, str] = {}  # where each robot joined from (named if it cannot be reached)
         self._answers: dict[tuple, tuple] = {}  # (role, id) -> (asker, the resume answer it got)
         self.partitions: list[dict] = []  # the robots the topology manager could not hear, and when
+        self.plants = plants or {}  # robot id -> agents.plant.PlantSpec of a robot not driving its own simulation
+        self.plant_events: list[dict] = []  # what the robots' plants reported (a ROS 2 robot's stale pose)
 
     # ---- processes ----------------------------------------------------------------------------------------
     def _identity(self, ident: str) -> list[str]:
@@ -382,11 +384,25 @@ class Launcher:
         self.status(f"lost: {why}; out of the team from step {answer['from_step']}{repaired}")
 
     def _spawn_robot(self, rid: int):
-        """A robot process here, for a robot started elsewhere that is gone (it runs until the team lets it go)."""
+        """A robot process here (also for a robot started elsewhere that is gone: it runs until the team lets it
+        go)."""
+        plant = self.plants.get(rid)
+        drive = [] if plant is None else ["--plant", plant.kind, "--ros-namespace", plant.namespace,
+                                          "--ros-domain", str(plant.domain),
+                                          *(["--pose-topic", plant.pose_topic] if plant.pose_topic else [])]
         return self.supervisor.spawn(f"robot {rid}", _swarm_command("agent", *self._common(f"robot-{rid}"),
                                                                     "--robot-id", str(rid),
-                                                                    "--receive-window", str(self.receive_window)),
+                                                                    "--receive-window", str(self.receive_window),
+                                                                    *drive),
                                      self.keys.alive("robot", rid))
+
+    def _on_robot_event(self, sample: zenoh.Sample) -> None:
+        try:
+            rid, step, text = msg.decode_robot_event(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        self.plant_events.append({"robot": rid, "step": step, "t": step * self.scn.dt, "text": text})
+        self.status(f"robot {rid} at t = {step * self.scn.dt:.2f} s: {text}")
 
     def _resolve_restarts(self, now: float) -> None:
         """Fill in resumed_after_s: a robot works again once its new incarnation has a sample past the step it
@@ -541,6 +557,7 @@ class Launcher:
             session.declare_subscriber(keys.topology_partition, self._on_partition),
             session.declare_subscriber(keys.all_samples, collected.on_sample),
             session.declare_subscriber(keys.all_reports, collected.on_report),
+            session.declare_subscriber(keys.robot_event("*"), self._on_robot_event),
         ]
         presence = self._presence = Presence(session, keys, router_timeout_s=self.step_timeout_s)
         record_every = scn.record_every
@@ -763,6 +780,10 @@ class Launcher:
             "endpoint": self.endpoint,
             "namespace": self.keys.ns,
         }
+        if any(r.plant != "sim" for r in reports):
+            out["plants"] = {str(r.robot_id): r.plant for r in reports}
+            out["stale_pose_steps"] = {str(r.robot_id): r.stale_steps for r in reports if r.plant != "sim"}
+            out["plant_events"] = self.plant_events
         if self.mode == "realtime":
             hist = np.sum([np.asarray(r.age_hist, dtype=np.int64) for r in reports], axis=0)
             bin_s = reports[0].age_bin_s

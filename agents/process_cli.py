@@ -79,6 +79,10 @@ def positive_float(value: str) -> float:
     return _number(value, float, lambda x: x > 0, "> 0")
 
 
+def _nonnegative(value: str) -> float:
+    return _number(value, float, lambda x: x >= 0, ">= 0")
+
+
 def fraction(value: str) -> float:
     return _number(value, float, lambda x: 0.0 <= x <= 1.0, "between 0 and 1")
 
@@ -101,6 +105,58 @@ def parser(prog: str, description: str, step_timeout: bool = True) -> OneLinePar
     return p
 
 
+def _ros(check):
+    """An argparse type from a swarm.ros2 check (its message, without a traceback)."""
+
+    def convert(value: str):
+        from swarm.ros2 import RosWireError
+
+        try:
+            return check(value)
+        except RosWireError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return convert
+
+
+def ros_domain(value: str) -> int:
+    from swarm.ros2 import check_domain
+
+    return _ros(check_domain)(_number(value, int, lambda x: True, ""))
+
+
+def ros_namespace(value: str) -> str:
+    from swarm.ros2 import check_namespace
+
+    return _ros(check_namespace)(value)
+
+
+def ros_topic(value: str) -> str:
+    from swarm.ros2 import check_topic
+
+    return _ros(check_topic)(value)
+
+
+def pose(value: str) -> tuple[float, float, float]:
+    parts = value.split(",")
+    try:
+        x = tuple(float(p) for p in parts)
+    except ValueError:
+        x = ()
+    import math
+
+    if len(x) != 3 or not all(math.isfinite(v) for v in x):
+        raise argparse.ArgumentTypeError(f"expected X,Y,THETA (three numbers: metres, metres, radians), got {value!r}")
+    return x
+
+
+def add_ros_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ros-domain", type=ros_domain, default=0, help="the ROS 2 domain id (ROS_DOMAIN_ID)")
+    p.add_argument("--pose-topic", type=ros_topic, default=None,
+                   help="take the pose from this geometry_msgs/msg/PoseStamped topic in the world frame (e.g. a "
+                        "motion-capture system's) instead of nav_msgs/msg/Odometry on odom")
+
+
 def agent_main(argv: list[str]) -> int:
     p = parser("agent", "One robot process: publishes its state, follows its current neighbours, runs the law. "
                         "The launcher (`swarm run`) chooses lockstep or realtime.")
@@ -108,14 +164,56 @@ def agent_main(argv: list[str]) -> int:
     p.add_argument("--receive-window", type=fraction, default=RECEIVE_WINDOW,
                    help="realtime: how long after its tick, in steps, a step waits for its neighbours' messages "
                         "before using the latest it has (0 = pure zero-order hold)")
+    p.add_argument("--plant", choices=("sim", "ros2"), default="sim",
+                   help="sim: integrate its own unicycle; ros2: drive a ROS 2 robot over rmw_zenoh (odometry in, "
+                        "cmd_vel out; realtime runs only)")
+    p.add_argument("--ros-namespace", type=ros_namespace, default=None,
+                   help="with --plant ros2: the robot's ROS 2 namespace (default /robot<id>)")
+    add_ros_options(p)
     a = p.parse_args(argv)
+    if a.plant == "sim":
+        given = [o for o, v in (("--ros-namespace", a.ros_namespace), ("--pose-topic", a.pose_topic)) if v]
+        if given:
+            p.error(f"{given[0]}: only with --plant ros2 (a simulated robot has no ROS 2 topics)")
+    from agents.plant import PlantSpec
     from agents.process import install_signal_handlers, run_process
     from agents.robot import run_agent
 
+    plant = PlantSpec(kind=a.plant, namespace=a.ros_namespace or f"/robot{a.robot_id}", domain=a.ros_domain,
+                      pose_topic=a.pose_topic)
     install_signal_handlers()
     return run_process(f"robot {a.robot_id}", run_agent, endpoint=a.connect, namespace=a.namespace,
                        robot_id=a.robot_id, step_timeout_s=a.step_timeout, receive_window=a.receive_window,
-                       zenoh_config=a.zenoh_config)
+                       zenoh_config=a.zenoh_config, plant=plant)
+
+
+def ros2_sim_main(argv: list[str]) -> int:
+    p = OneLineParser(prog="swarm ros2-sim", description="A simulated ROS 2 robot on rmw_zenoh: integrates the "
+                      "Twist it receives on cmd_vel (saturated) and publishes nav_msgs/msg/Odometry on odom.")
+    p.add_argument("--connect", type=endpoint, default="tcp/127.0.0.1:7447", help="zenoh router endpoint")
+    p.add_argument("--zenoh-config", metavar="FILE", default=None, help="a zenoh configuration (JSON5)")
+    p.add_argument("--ros-namespace", type=ros_namespace, required=True, help="the robot's namespace, e.g. /robot1")
+    p.add_argument("--ros-domain", type=ros_domain, default=0, help="the ROS 2 domain id (ROS_DOMAIN_ID)")
+    p.add_argument("--initial", type=pose, required=True, metavar="X,Y,THETA",
+                   help="where the robot stands in the world when it starts (odometry starts at 0 there)")
+    p.add_argument("--rate", type=positive_float, default=50.0, help="integration and odometry rate [Hz]")
+    p.add_argument("--v-max", type=positive_float, default=0.22, help="speed limit [m/s] (TurtleBot 3 Burger)")
+    p.add_argument("--omega-max", type=positive_float, default=2.84, help="turn rate limit [rad/s]")
+    p.add_argument("--command-timeout", type=_nonnegative, default=0.5,
+                   help="stop when no Twist came for this long [s] (0: keep the last one)")
+    p.add_argument("--pose-topic", type=ros_topic, default=None,
+                   help="also publish the true world pose as geometry_msgs/msg/PoseStamped here (a simulated "
+                        "motion-capture system)")
+    p.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
+    a = p.parse_args(argv)
+    from agents.process import install_signal_handlers, run_process
+    from agents.ros2_sim import run_ros2_sim
+
+    install_signal_handlers()
+    return run_process(f"ros2-sim {a.ros_namespace}", run_ros2_sim, endpoint=a.connect, zenoh_config=a.zenoh_config,
+                       namespace=a.ros_namespace, domain=a.ros_domain, initial=a.initial, rate_hz=a.rate,
+                       v_max=a.v_max, omega_max=a.omega_max, command_timeout_s=a.command_timeout,
+                       pose_topic=a.pose_topic, duration_s=a.duration)
 
 
 def reference_main(argv: list[str]) -> int:
@@ -186,4 +284,4 @@ def viewer_main(argv: list[str]) -> int:
 
 
 LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main,
-                  "viewer": viewer_main}
+                  "viewer": viewer_main, "ros2-sim": ros2_sim_main}

@@ -26,6 +26,7 @@ import zenoh
 
 from agents.defaults import (CHECKPOINT_MAX_STEPS, KEEP_SAMPLES, PULL_AFTER_S, QUERY_TIMEOUT_S, RECEIVE_WINDOW,
                              REPULL_EVERY_S, keep_sent_steps)
+from agents.plant import PlantSpec, make_plant
 from agents.process import Context, Role, RunAborted, Start, replies, run_role
 from swarm import messages as msg
 from swarm.keys import Keys, range_selector, step_range
@@ -522,7 +523,8 @@ class Realtime:
 
 
 class RobotAgent(Role):
-    def __init__(self, ctx: Context, robot_id: int, *, receive_window: float = RECEIVE_WINDOW):
+    def __init__(self, ctx: Context, robot_id: int, *, receive_window: float = RECEIVE_WINDOW,
+                 plant: PlantSpec = PlantSpec()):
         scn, keys, session = ctx.scn, ctx.keys, ctx.session
         if robot_id not in scn.index_of:
             raise RunAborted(f"--robot-id: {robot_id} is not a robot of scenario {scn.name!r} (ids: "
@@ -573,6 +575,13 @@ class RobotAgent(Role):
         ]
         self.membership = session.declare_subscriber(keys.topology_membership,
                                                      zenoh.handlers.Callback(self._on_membership, indirect=False))
+        self.pub_event = session.declare_publisher(keys.robot_event(robot_id), congestion_control=cc)
+        self.plant = make_plant(session, plant, robot_id=robot_id, initial=scn.robots[j].initial, dt=scn.dt,
+                                say=self._say)
+
+    def _say(self, step: int, text: str) -> None:
+        """A plant's event: to the launcher (it prints it) and the viewer (its event log)."""
+        self.pub_event.put(msg.encode_robot_event(self.robot_id, step, text))
 
     def _on_membership(self, sample: zenoh.Sample) -> None:
         try:
@@ -619,6 +628,7 @@ class RobotAgent(Role):
         if self.reference is not None:
             self.reference.floor = self.k0
         self._follow_plan_from(self.k0)
+        self.plant.wait_ready(self.give_up_s)
 
     def _follow_plan_from(self, k: int, now: int | None = None) -> None:
         """The plan from step k on, and the subscriptions it asks for at step `now` (default k)."""
@@ -653,6 +663,9 @@ class RobotAgent(Role):
 
     def run(self, start: Start) -> None:
         """Steps from where this robot starts (0, or where it resumes) to the end, in the launcher's mode."""
+        if start.mode == "lockstep" and self.plant.kind != "sim":
+            raise RunAborted(f"--plant {self.plant.kind}: a real robot runs in real time, and this run is in "
+                             f"lockstep (start it with swarm run --mode realtime)")
         self.sync = sync = (Lockstep(self) if start.mode == "lockstep"
                             else Realtime(self, start.wall_s, self.receive_window))
         if self.resumed and not self.absent and start.mode == "realtime":
@@ -677,12 +690,14 @@ class RobotAgent(Role):
                 self.neighbours.sync(wanted)
             epoch = self._epoch_at(k)
             if not epoch.active:  # out of the team: frozen where it left, no messages
+                self.plant.hold()
                 sync.idle(k)
                 if self._is_checkpoint(k):
                     self._publish_sample(k, self.state, (0.0, 0.0), active=False)
                 continue
             if epoch.seed is not None and k == epoch.start:  # it joins: estimates from its neighbours'
                 self.state[:SEEDED_ROWS] = seed(sync.seed_values(k, list(epoch.seed)) if epoch.seed else [])
+            fresh = self.plant.measure(self.state, k)  # a ROS 2 robot's pose replaces the integrated one
             self._publish_state(k)
             values, ref = sync.gather(k, self._ids)
             if ref is None:
@@ -694,9 +709,16 @@ class RobotAgent(Role):
             before = self.state
             self.state, v, w = law_step_one(before, values, self._weights, self.informed, theta0, omega0, z20,
                                             self.px, self.py, gains, dt, self.scn.limits)
+            if fresh:
+                self.plant.command(v, w)
+            else:  # stale pose: the robot stands still where it was last seen
+                self.plant.hold()
+                v = w = 0.0
+                self.state[X:THETA + 1] = before[X:THETA + 1]
             if self._is_checkpoint(k):
                 self._publish_sample(k, before, (v, w))
             sync.after(k)
+        self.plant.stop()
         self._publish_sample(self.steps, self.state, (0.0, 0.0))
         self.wall_s = time.perf_counter() - self._started
 
@@ -745,10 +767,15 @@ class RobotAgent(Role):
             peak_rss_mb=peak_rss_mb(), wall_seconds=getattr(self, "wall_s", 0.0), pid=os.getpid(),
             received={str(i): runs for i, runs in self.neighbours.received.items()},
             held=len(self.neighbours.by_step) + (len(self.reference.by_step) if self.reference else 0),
+            plant=self.plant.kind, stale_steps=self.plant.stale_steps,
         )
         self._report = msg.encode_report(r)
         self.session.put(self.keys.robot_report(self.robot_id), self._report,
                          congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def close(self) -> None:
+        """However the process ends (the run's end, an abort, Ctrl-C, SIGTERM): a ROS 2 robot gets a zero Twist."""
+        self.plant.close()
 
     def _on_report_query(self, query: zenoh.Query) -> None:
         """The report again, for a launcher that missed the put (the session was down when it was sent)."""
@@ -758,8 +785,9 @@ class RobotAgent(Role):
 
 
 def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float,
-              receive_window: float = RECEIVE_WINDOW, zenoh_config: str | None = None) -> None:
+              receive_window: float = RECEIVE_WINDOW, zenoh_config: str | None = None,
+              plant: PlantSpec = PlantSpec()) -> None:
     """The robot process: the skeleton of agents.process with a RobotAgent."""
-    run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window), endpoint=endpoint,
+    run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window, plant=plant), endpoint=endpoint,
              namespace=namespace, role="robot", robot_id=robot_id, step_timeout_s=step_timeout_s,
              zenoh_config=zenoh_config)

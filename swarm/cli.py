@@ -462,6 +462,19 @@ def run(
                                                        "(repeatable): kill, stop or term robot-N, reference or "
                                                        "topology when the swarm reaches T simulated seconds.",
                                                        show_default=False)] = None,
+    plant: Annotated[str, typer.Option("--plant", help="sim: every robot process integrates its own unicycle; "
+                                       "ros2: each drives a ROS 2 robot over rmw_zenoh (odometry in, cmd_vel "
+                                       "out; --mode realtime only); ros2:IDS (e.g. ros2:1,3): those robots only, "
+                                       "the others simulated.")] = "sim",
+    ros_namespace_template: Annotated[str, typer.Option("--ros-namespace-template", help="The ROS 2 namespace of "
+                                                        "robot {id}.")] = "/robot{id}",
+    ros_domain: Annotated[int, typer.Option("--ros-domain", help="The ROS 2 domain id (ROS_DOMAIN_ID) of the "
+                                            "robots.")] = 0,
+    pose_topic_template: Annotated[Optional[str], typer.Option("--pose-topic-template", help="Take each ROS 2 "
+                                                               "robot's pose from this world-frame "
+                                                               "geometry_msgs/msg/PoseStamped topic (e.g. "
+                                                               "/mocap/robot{id}/pose) instead of its odometry.",
+                                                               show_default=False)] = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
     from agents.launcher import Launcher, LaunchError
@@ -476,6 +489,13 @@ def run(
             faults.append(parse_fault(text, scn.robot_ids, scn.duration))
         except ValueError as exc:
             raise fail(str(exc)) from None
+    plants = parse_plants(plant, scn, ros_namespace_template, ros_domain, pose_topic_template)
+    if plants and mode is not Mode.realtime:
+        raise fail(f"--plant {plant}: a ROS 2 robot runs in real time and cannot wait for lockstep between steps "
+                   f"(add --mode realtime)")
+    if plants and secure is not None:
+        raise fail("--plant ros2 with --secure: the access control of `swarm secure init` grants the swarm's own "
+                   "keys only, not the robots' ROS 2 topics (not supported yet)")
     if external_agents and any(f.process.startswith("robot ") for f in faults):
         raise fail("--fault: robots started elsewhere (--external-agents) cannot be faulted from here")
     if secure is not None:
@@ -510,7 +530,7 @@ def run(
                         step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
                         on_failure=on_failure.value, max_restarts=max_restarts, faults=faults,
                         when_exhausted=when_exhausted.value, repair=repair.value, secure=secure,
-                        zenoh_config=zenoh_config, keep_serving=keep_serving,
+                        zenoh_config=zenoh_config, keep_serving=keep_serving, plants=plants,
                         progress=progress, status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
@@ -534,6 +554,43 @@ def run(
         launcher.serve_finished_run()
 
 
+def parse_plants(text: str, scn: Scenario, namespace_template: str, domain: int, pose_template: str | None) -> dict:
+    """--plant sim | ros2 | ros2:IDS and the ROS options -> {robot id: PlantSpec} of the robots on ROS 2 (empty:
+    every robot simulated). Raises a one-line error naming the option."""
+    from agents.plant import PlantSpec
+    from swarm.ros2 import RosWireError, check_domain, check_namespace, check_topic
+
+    kind, _, ids_text = text.partition(":")
+    if kind not in ("sim", "ros2") or (kind == "sim" and ids_text):
+        raise fail(f"--plant: {text!r} is not sim, ros2 or ros2:IDS (e.g. ros2:1,3)")
+    if kind == "sim":
+        return {}
+    ids = list(scn.robot_ids)
+    if ids_text:
+        try:
+            ids = [int(i) for i in ids_text.split(",")]
+        except ValueError:
+            raise fail(f"--plant: {text!r}: expected ros2:IDS with robot ids separated by commas, e.g. ros2:1,3") from None
+        unknown = [i for i in ids if i not in scn.index_of]
+        if unknown:
+            raise fail(f"--plant: robot {unknown[0]} is not a robot of scenario {scn.name!r} (ids: "
+                       f"{', '.join(map(str, scn.robot_ids[:20]))})")
+    for name, template in (("--ros-namespace-template", namespace_template),
+                           ("--pose-topic-template", pose_template)):
+        if template is not None and len(ids) > 1 and "{id}" not in template:
+            raise fail(f"{name}: {template!r} has no {{id}}: every robot would share the same topics")
+    try:
+        check_domain(domain)
+        out = {}
+        for rid in ids:
+            ns = check_namespace(namespace_template.replace("{id}", str(rid)))
+            topic = None if pose_template is None else check_topic(pose_template.replace("{id}", str(rid)))
+            out[rid] = PlantSpec(kind="ros2", namespace=ns, domain=domain, pose_topic=topic)
+    except RosWireError as exc:
+        raise fail(f"--plant ros2: {exc}") from None
+    return out
+
+
 def _viewer_status(sink) -> None:
     if sink is not None and sink[0] == "serve":
         from agents.viewer import serve_line
@@ -550,6 +607,14 @@ def agent(ctx: typer.Context) -> None:
     from agents.process_cli import agent_main
 
     raise typer.Exit(agent_main(ctx.args))
+
+
+@app.command(name="ros2-sim", context_settings=_FORWARD)
+def ros2_sim(ctx: typer.Context) -> None:
+    """A simulated ROS 2 robot on rmw_zenoh: cmd_vel in, odom out (--help for options)."""
+    from agents.process_cli import ros2_sim_main
+
+    raise typer.Exit(ros2_sim_main(ctx.args))
 
 
 @app.command(context_settings=_FORWARD)

@@ -52,6 +52,10 @@ class Keys:
     def robot_report(self, robot_id: int) -> str:
         return f"{self.root}/robot/{robot_id}/report"
 
+    def robot_event(self, robot_id: int | str) -> str:
+        """What a robot's plant has to say while it runs (a ROS 2 robot's odometry went stale, came back)."""
+        return f"{self.root}/robot/{robot_id}/event"
+
     def heard_by(self, holder_id: int) -> str:
         """What robot `holder_id` answers: the newest message it holds from any robot."""
         return f"{self.root}/robot/{holder_id}/heard/*"
@@ -60,7 +64,7 @@ class Keys:
         return f"{self.root}/robot/{holder_id}/heard/{robot_id}"
 
     def robot_puts(self, robot_id: int | str) -> str:
-        """Everything robot `robot_id` publishes (state, sample, report)."""
+        """Everything robot `robot_id` publishes (state, sample, report, event)."""
         return f"{self.root}/robot/{robot_id}/*"
 
     def robot_keys(self, robot_id: int | str) -> str:

@@ -180,6 +180,8 @@ class Report:
     pid: int
     received: dict  # neighbour id (str) -> [[first step, last step], ...] of the state messages heard from it
     held: int  # messages still held at the end (steps not yet consumed): a leak shows here
+    plant: str = "sim"  # what it drove: its own simulated unicycle, or a ROS 2 robot (agents.plant)
+    stale_steps: int = 0  # ros2: steps the robot was stopped because its pose was stale
 
 
 def encode_report(r: Report) -> bytes:
@@ -394,6 +396,19 @@ def decode_membership_request(payload: bytes) -> dict:
         if o.get(key) is not None and (not isinstance(o[key], int) or isinstance(o[key], bool) or o[key] < 0):
             raise MessageError(f"member?.{key}: expected a non-negative integer, got {o[key]!r}")
     return o
+
+
+def encode_robot_event(robot_id: int, step: int, text: str) -> bytes:
+    """A line a robot's plant reports while the run goes on (the launcher prints it, the viewer logs it)."""
+    return _pack({"v": VERSION, "t": "robot_event", "id": robot_id, "k": step, "text": text})
+
+
+def decode_robot_event(payload: bytes) -> tuple[int, int, str]:
+    o = _unpack(payload, "robot_event")
+    text = o.get("text")
+    if not isinstance(text, str):
+        raise MessageError(f"text: expected a string, got {text!r}")
+    return _int(o, "id"), _int(o, "k"), text
 
 
 def encode_progress(step: int) -> bytes:

@@ -56,7 +56,7 @@ def access_control(scn: Scenario, namespace: str) -> dict:
                          put=[k.supervisor_event, k.supervisor_progress, k.robot_sample("*")],  # stand-in samples
                          declare_queryable=[k.all_resume], reply=[k.all_resume],
                          declare_subscriber=[k.topology_state, k.topology_partition, k.robot_sample("*"),
-                                             k.robot_report("*")],
+                                             k.robot_report("*"), k.robot_event("*")],
                          query=[k.heard_of("*", "*"), k.robot_sample("*"), k.robot_report("*"),
                                 k.topology_membership, k.all_plans, k.topology_set],
                          liveliness_token=[k.alive("launcher") + "/*", k.alive("start") + "/**", k.alive("done")],
@@ -71,7 +71,8 @@ def access_control(scn: Scenario, namespace: str) -> dict:
                           liveliness_token=[k.alive("reference")], **alive),
         "observer": _may("observer",
                          declare_subscriber=[k.robot_sample("*"), k.reference_state, k.topology_event,
-                                             k.topology_membership, k.topology_partition, k.supervisor_event],
+                                             k.topology_membership, k.topology_partition, k.supervisor_event,
+                                             k.robot_event("*")],
                          query=[k.scenario, k.topology_graph], liveliness_token=[k.alive("viewer")], **alive),
     }
     for rid in scn.robot_ids:
