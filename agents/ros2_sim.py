@@ -13,6 +13,7 @@ It is not a swarm process: it knows nothing of the run, only its ROS 2 topics, s
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 
@@ -100,7 +101,7 @@ def run_ros2_sim(*, endpoint: str, zenoh_config: str | None, namespace: str, dom
                                v_max=v_max, omega_max=omega_max, command_timeout_s=command_timeout_s,
                                pose_topic=pose_topic)
         print(f"swarm ros2-sim: {namespace} on {endpoint}: odometry on {robot.odom.key}, commands on "
-              f"{robot.cmd_key}", flush=True)
+              f"{robot.cmd_key}", file=sys.stderr, flush=True)
         try:
             robot.run(threading.Event(), duration_s)
         finally:
