@@ -255,6 +255,7 @@ class LiveViewer:
             session.declare_subscriber(keys.supervisor_event, self._on_restart),
             session.declare_subscriber(keys.topology_membership, self._on_membership),
             session.declare_subscriber(keys.topology_partition, self._on_partition),
+            session.declare_subscriber(keys.robot_event("*"), self._on_robot_event),
             session.liveliness().declare_subscriber(keys.alive_robots, self._on_alive, history=True),
         ]
 
@@ -325,6 +326,15 @@ class LiveViewer:
                 else "partition healed: every robot is heard again")
         with self.lock:
             self.events.append((max(self.logged_until, 0), "restart" if unheard else "team", text))
+
+    def _on_robot_event(self, sample: zenoh.Sample) -> None:
+        """What a robot's plant says (a ROS 2 robot stopped on a stale pose, resumed), at its own step."""
+        try:
+            rid, step, text = msg.decode_robot_event(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        with self.lock:
+            self.events.append((step, "robot", f"robot {rid}: {text}"))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = self.keys.alive_role(str(sample.key_expr))
