@@ -29,11 +29,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from swarm import ros2
 from swarm.law import THETA, X, Y
 
 STALE_PERIODS = 5  # a pose older than this many control periods stops the robot until a fresh one comes
-ZERO_TWIST = ros2.encode_twist(0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -79,7 +77,10 @@ class RosPlant:
     def __init__(self, session, spec: PlantSpec, *, robot_id: int, initial: tuple[float, float, float], dt: float,
                  say: Callable[[int, str], None]):
         from agents.ros2 import RosNode
+        from swarm import ros2  # here, not at the top: a simulated robot's process stays under 50 MB
 
+        self.ros2 = ros2
+        self.zero_twist = ros2.encode_twist(0.0, 0.0)
         self.spec, self.dt, self.say = spec, dt, say
         self.xi, self.yi, self.thi = initial
         self.stale_s = STALE_PERIODS * dt
@@ -105,8 +106,8 @@ class RosPlant:
 
     def _on_odometry(self, payload: bytes) -> None:
         try:
-            p = ros2.decode_odometry(payload)
-        except ros2.RosWireError:
+            p = self.ros2.decode_odometry(payload)
+        except self.ros2.RosWireError:
             self.dropped += 1
             return
         c, s = math.cos(self.thi), math.sin(self.thi)
@@ -114,8 +115,8 @@ class RosPlant:
 
     def _on_pose(self, payload: bytes) -> None:
         try:
-            p = ros2.decode_pose_stamped(payload)
-        except ros2.RosWireError:
+            p = self.ros2.decode_pose_stamped(payload)
+        except self.ros2.RosWireError:
             self.dropped += 1
             return
         self._keep(p.x, p.y, p.yaw)
@@ -158,17 +159,17 @@ class RosPlant:
         return True
 
     def command(self, v: float, omega: float) -> None:
-        self.cmd.put(ros2.encode_twist(v, omega))
+        self.cmd.put(self.ros2.encode_twist(v, omega))
 
     def hold(self) -> None:
         """A zero Twist for this step (its pose is stale)."""
-        self.cmd.put(ZERO_TWIST)
+        self.cmd.put(self.zero_twist)
 
     def stop(self) -> None:
         """A zero Twist: the run is over for this robot."""
         if not self.stopped:
             self.stopped = True
-            self.cmd.put(ZERO_TWIST, block=True)
+            self.cmd.put(self.zero_twist, block=True)
 
     def close(self) -> None:
         self.stop()
