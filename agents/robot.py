@@ -4,7 +4,9 @@ It knows its own state, its pattern offset and gains (from the scenario), and wh
 only an informed robot hears the reference. Its neighbour sets come epoch by epoch from the topology manager, and
 it declares and undeclares zenoh subscribers to match. Each step it publishes its state, gathers its neighbours'
 messages, and evaluates the simulator's own law body for itself (`swarm.law.law_step_one`: the same code as
-`law_step`, on Python floats; the tests check that the two agree bit for bit).
+`law_step`, on Python floats; the tests check that the two agree bit for bit). What it drives is its plant
+(`agents.plant`): its own simulated unicycle, or a ROS 2 robot whose odometry gives the pose and whose cmd_vel
+takes the command.
 
 How a step waits for its inputs is chosen once, as an object: `Lockstep` (every step-k input, fetched again from
 its sender if it went missing) or `Realtime` (the wall-clock rate, late data held). A robot is written to be
