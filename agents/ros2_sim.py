@@ -48,7 +48,7 @@ class SimulatedRobot:
         if not (math.isfinite(v) and math.isfinite(w)):
             v = w = 0.0
         with self.lock:
-            self.command = (min(max(v, -self.v_max), self.v_max), min(max(w, -self.omega_max), self.omega_max))
+            self.command = (ScalarOps.clip(v, -self.v_max, self.v_max), ScalarOps.clip(w, -self.omega_max, self.omega_max))
             self.command_at = time.monotonic()
             self.commands += 1
 
