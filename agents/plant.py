@@ -49,6 +49,7 @@ class SimPlant:
 
     kind = "sim"
     stale_steps = 0
+    dropped = 0
 
     def wait_ready(self, timeout_s: float) -> None:
         pass
@@ -89,37 +90,30 @@ class RosPlant:
         self.cond = threading.Condition()
         self.latest: tuple[float, float, float, float] | None = None  # (received, x, y, yaw) in the world frame
         self.dropped = 0
-        if spec.pose_topic is None:
-            self.source = self.node.subscribe("odom", ros2.ODOMETRY, self._on_odometry)
-        else:
+        if spec.pose_topic is None:  # odometry, in the frame placed at the robot's scenario pose
+            c, s = math.cos(self.thi), math.sin(self.thi)
+            self._decode = ros2.decode_odometry
+            self._to_world = lambda p: (self.xi + c * p.x - s * p.y, self.yi + s * p.x + c * p.y, self.thi + p.yaw)
+            self.source = self.node.subscribe("odom", ros2.ODOMETRY, self._on_pose)
+        else:  # a world-frame pose, as it is
+            self._decode = ros2.decode_pose_stamped
+            self._to_world = lambda p: (p.x, p.y, p.yaw)
             self.source = self.node.subscribe(spec.pose_topic, ros2.POSE_STAMPED, self._on_pose)
         self.stale_since: float | None = None
         self.stale_steps = 0
-        self.stale_spells = 0
         self.stopped = False
 
     # ---- poses in (zenoh's network thread) -------------------------------------------------------------------
-    def _keep(self, x: float, y: float, yaw: float) -> None:
+    def _on_pose(self, payload: bytes) -> None:
+        """Keep the newest pose, in the world frame, with when it came; a malformed one is counted and dropped."""
+        try:
+            x, y, yaw = self._to_world(self._decode(payload))
+        except self.ros2.RosWireError:
+            self.dropped += 1
+            return
         with self.cond:
             self.latest = (time.monotonic(), x, y, yaw)
             self.cond.notify_all()
-
-    def _on_odometry(self, payload: bytes) -> None:
-        try:
-            p = self.ros2.decode_odometry(payload)
-        except self.ros2.RosWireError:
-            self.dropped += 1
-            return
-        c, s = math.cos(self.thi), math.sin(self.thi)
-        self._keep(self.xi + c * p.x - s * p.y, self.yi + s * p.x + c * p.y, self.thi + p.yaw)
-
-    def _on_pose(self, payload: bytes) -> None:
-        try:
-            p = self.ros2.decode_pose_stamped(payload)
-        except self.ros2.RosWireError:
-            self.dropped += 1
-            return
-        self._keep(p.x, p.y, p.yaw)
 
     # ---- the robot process's side ----------------------------------------------------------------------------
     def wait_ready(self, timeout_s: float) -> None:
@@ -146,7 +140,6 @@ class RosPlant:
             self.stale_steps += 1
             if self.stale_since is None:
                 self.stale_since = time.monotonic() - age
-                self.stale_spells += 1
                 self.say(step, f"pose on {self.source} is {age:.3f} s old (> {STALE_PERIODS} control periods of "
                                f"{self.dt:g} s): robot stopped until it comes back")
             return False
@@ -162,7 +155,7 @@ class RosPlant:
         self.cmd.put(self.ros2.encode_twist(v, omega))
 
     def hold(self) -> None:
-        """A zero Twist for this step (its pose is stale)."""
+        """A zero Twist for this step (its pose is stale, or it is out of the team)."""
         self.cmd.put(self.zero_twist)
 
     def stop(self) -> None:

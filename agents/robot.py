@@ -761,7 +761,8 @@ class RobotAgent(Role):
     def report(self) -> None:
         sync = self.sync
         realtime = isinstance(sync, Realtime)
-        dropped = self.neighbours.dropped + (self.reference.dropped if self.reference else 0)
+        dropped = (self.neighbours.dropped + (self.reference.dropped if self.reference else 0)
+                   + self.plant.dropped)  # a ROS 2 robot's malformed odometry too
         r = msg.Report(
             robot_id=self.robot_id, steps=self.steps - self.first_step, first_step=self.first_step,
             incarnation=self.incarnation, late_steps=sync.late_steps if realtime else 0, age_bin_s=AGE_BIN_S,
