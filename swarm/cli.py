@@ -6,6 +6,7 @@ Bad input ends with one line `error: <field>: <problem>` on stderr and exit code
 from __future__ import annotations
 
 import json
+import re
 import sys
 import time
 from enum import Enum
@@ -322,14 +323,20 @@ def scenario_generate(
     out: Annotated[Path, typer.Option("--out", help="TOML file to write.", dir_okay=False)],
     seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
     duration: Annotated[float, typer.Option("--duration", help="Duration [s].")] = 2.0,
+    dt: Annotated[float, typer.Option("--dt", help="Control period [s].")] = 0.001,
+    record_interval: Annotated[Optional[float], typer.Option(
+        "--record-interval", help="Sampling period of the trajectory [s], a whole number of steps (default: "
+        "10 ms, or dt if longer).")] = None,
 ) -> None:
     """Write a valid large scenario (ring lattice, random centred pattern, a few informed robots)."""
     from swarm.generate import generate_scenario_data
 
     try:
-        scn = parse_scenario_data(generate_scenario_data(robots, seed=seed, duration_s=duration))
-    except ScenarioError as exc:
-        raise fail(str(exc)) from None
+        scn = parse_scenario_data(generate_scenario_data(robots, seed=seed, duration_s=duration, dt_s=dt,
+                                                         record_interval_s=record_interval))
+    except ScenarioError as exc:  # the scenario's field names, as the options that set them
+        text = re.sub(r"^(duration|dt|record_interval):", lambda m: "--" + m[1].replace("_", "-") + ":", str(exc))
+        raise fail(text) from None
     try:
         out.write_text(scenario_to_toml(scn), encoding="utf-8")
     except OSError as exc:

@@ -8,13 +8,15 @@ from swarm.graph import ring_lattice
 
 
 def generate_scenario_data(
-    n_robots: int, *, seed: int = 0, duration_s: float = 2.0, dt_s: float = 0.001, informed_count: int = 3
+    n_robots: int, *, seed: int = 0, duration_s: float = 2.0, dt_s: float = 0.001, informed_count: int = 3,
+    record_interval_s: float | None = None,
 ) -> dict:
     """A scenario document (the dict a TOML file parses to) with `n_robots` robots.
 
     Pattern: uniform in a disk of radius 2 sqrt(n) m, centred. Start: each robot 1-3 m from its vertex around the
     reference's start, heading off by up to 1 rad. Graph: ring lattice of degree 4 (connected, sparse). Informed:
-    `informed_count` robots spread evenly over the ring, a_j = 2. Reference and gains: the paper's.
+    `informed_count` robots spread evenly over the ring, a_j = 2. Reference and gains: the paper's. Sampled every
+    `record_interval_s` (default: every 10 ms, or every step if dt is longer).
     """
     rng = np.random.default_rng(seed)
     n = n_robots
@@ -44,7 +46,7 @@ def generate_scenario_data(
         "name": f"generated-{n}",
         "duration": duration_s,
         "dt": dt_s,
-        "record_interval": max(dt_s, 0.01),
+        "record_interval": max(dt_s, 0.01) if record_interval_s is None else record_interval_s,
         "gains": {},
         "reference": {"v0": 6.0, "omega0": 0.5, "initial": [0.0, -12.0, 0.0]},
         "robots": robots,

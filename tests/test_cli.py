@@ -123,6 +123,27 @@ def test_generate_writes_a_valid_large_scenario(tmp_path):
     assert r.exit_code == 2
 
 
+def test_generate_sets_the_period_and_the_sampling(tmp_path):
+    """The scale scenarios of the benchmarks in one command: 50 robots at 100 Hz, sampled every 50 ms."""
+    f = tmp_path / "s.toml"
+    r = swarm("scenario", "generate", "--robots", "50", "--dt", "0.01", "--record-interval", "0.05", "--duration",
+              "3", "--out", str(f))
+    assert r.exit_code == 0, r.output
+    scn = parse_scenario_text(f.read_text())
+    assert (scn.dt, scn.record_interval, scn.steps, scn.record_every) == (0.01, 0.05, 300, 5)
+    scn = parse_scenario_text((swarm("scenario", "generate", "--robots", "5", "--dt", "0.02", "--out", str(f)), f)[1]
+                              .read_text())
+    assert (scn.dt, scn.record_interval) == (0.02, 0.02)  # sampled every step when a step is longer than 10 ms
+    for args, message in [
+        (["--dt", "0"], "error: --dt: must be > 0, got 0.0"),
+        (["--dt", "0.01", "--record-interval", "0.015"], "error: --record-interval: 0.015 s is not a whole number"),
+        (["--dt", "0.01", "--record-interval", "0.001"], "error: --record-interval: 0.001 s is shorter than dt"),
+    ]:
+        r = swarm("scenario", "generate", "--robots", "5", "--out", str(tmp_path / "bad.toml"), *args)
+        assert r.exit_code == 2 and r.stderr.startswith(message), (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad.toml").exists()
+
+
 @pytest.mark.parametrize(
     "args,code,message",
     [
