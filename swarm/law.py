@@ -102,6 +102,12 @@ class Neighbourhood:
             out.append((None if len(rows) == self.n else rows, self.src[pos], self.weight[pos]))
         return tuple(out)
 
+    def rows(self, lo: int, hi: int) -> Neighbourhood:
+        """Robots lo..hi-1 alone, listening to the same sources: a block of columns the simulator steps on one
+        core while another core steps the next block (each robot's sums add in the same order as in the whole)."""
+        a, b = self.indptr[lo], self.indptr[hi]
+        return Neighbourhood(indptr=self.indptr[lo:hi + 1] - a, src=self.src[a:b], weight=self.weight[a:b])
+
     @classmethod
     def from_edges(cls, n: int, i: np.ndarray, j: np.ndarray, w: np.ndarray) -> Neighbourhood:
         """Undirected weighted edges (i, j, w) between robot indices 0..n-1 -> both directions, rows sorted by
@@ -237,6 +243,7 @@ def law_step(
     gains: Gains,
     dt_s: float,
     limits: Limits = NO_LIMITS,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One control step of every robot in `state` (N_STATE, n); returns (next state, v [m/s], omega [rad/s]).
 
@@ -244,11 +251,12 @@ def law_step(
     of the neighbours at the same step (zeta1, zhat1, zhat2, and uhat1 of the step before); the simulator passes
     `state[:N_EXCHANGED]` itself. `informed` is a_j (0 for a robot that does not hear the reference);
     (theta0, omega0, z20) is the reference at this step and is ignored where a_j = 0. v and omega are the
-    commands after the actuator `limits`.
+    commands after the actuator `limits`. The next state is written to `out` if given (an (N_STATE, n) array
+    or a view of one, not `state` itself).
     """
     sums = neighbour_sums(nb, neighbour_values)
     rows, v, omega = _law(np, state, sums, nb.degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits)
-    nxt = np.empty_like(state)
+    nxt = np.empty_like(state) if out is None else out
     for i, row in enumerate(rows):
         nxt[i] = row
     return nxt, v, omega

@@ -3,17 +3,23 @@
 Step k, for every robot at once: gather the neighbours' exchanged rows of step k (the first N_EXCHANGED rows of the state) over the graph active at step k,
 call `law.law_step` with the reference at t_k = k dt, advance to step k + 1. A robot process in lockstep does exactly
 the same for its own column, which is why the two agree to floating-point precision.
+
+A large swarm is stepped in blocks of columns, one per core (`BlockStepper`): numpy releases the GIL inside its
+array operations, and every robot's numbers come out the same whichever block it is in (the law is column by
+column, and each robot's neighbour sums add in the same order).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.law import N_EXCHANGED, THETA, X, Y, initial_state, law_step
+from swarm.law import N_EXCHANGED, THETA, X, Y, Neighbourhood, initial_state, law_step
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.scenario import Scenario
@@ -63,9 +69,61 @@ class Recorder:
         )
 
 
-def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None) -> tuple[Trajectory, float]:
+PARALLEL_MIN_ROBOTS = 20_000  # below this a step is too short for a second thread to pay for itself
+BLOCK_ALIGN = 64  # block bounds on whole cache lines of every row
+
+
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+class BlockStepper:
+    """`law_step` over the whole swarm, in one block of columns per core for a large swarm: the first block on
+    the calling thread, the others on a pool; each block reads every robot's exchanged rows and writes only its
+    own columns of the next state."""
+
+    def __init__(self, n: int, workers: int | None = None, min_robots: int = PARALLEL_MIN_ROBOTS):
+        workers = usable_cores() if workers is None else workers
+        blocks = max(1, min(workers, n // max(1, min_robots // 2))) if n >= min_robots else 1
+        cuts = [0] + [min(n, round(n * b / blocks / BLOCK_ALIGN) * BLOCK_ALIGN) for b in range(1, blocks)] + [n]
+        self.bounds = [(lo, hi) for lo, hi in zip(cuts, cuts[1:]) if hi > lo]
+        self.pool = ThreadPoolExecutor(len(self.bounds) - 1) if len(self.bounds) > 1 else None
+        self._nb: Neighbourhood | None = None
+        self._parts: list[Neighbourhood] = []
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
+
+    def step(self, state, nb: Neighbourhood, informed, theta0, omega0, z20, px, py, gains, dt, limits) -> np.ndarray:
+        if self.pool is None:
+            return law_step(state, state[:N_EXCHANGED], nb, informed, theta0, omega0, z20, px, py, gains, dt,
+                            limits)[0]
+        if nb is not self._nb:
+            self._nb, self._parts = nb, [nb.rows(lo, hi) for lo, hi in self.bounds]
+        nxt = np.empty_like(state)
+        source = state[:N_EXCHANGED]
+
+        def block(b: int) -> None:
+            lo, hi = self.bounds[b]
+            law_step(state[:, lo:hi], source, self._parts[b], informed[lo:hi], theta0, omega0, z20, px[lo:hi],
+                     py[lo:hi], gains, dt, limits, out=nxt[:, lo:hi])
+
+        others = [self.pool.submit(block, b) for b in range(1, len(self.bounds))]
+        block(0)
+        for f in others:
+            f.result()
+        return nxt
+
+
+def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
+             stepper: BlockStepper | None = None) -> tuple[Trajectory, float]:
     """Run the scenario in-process. Returns the sampled trajectory and the wall time of the integration loop [s].
-    `progress(step)` is called now and then with the number of steps done."""
+    `progress(step)` is called now and then with the number of steps done. `stepper`: how the steps are spread
+    over the cores (default: one block per core for a large swarm)."""
     steps = scn.steps
     table = reference_table(scn.reference, scn.dt, steps)
     z20 = z20_series(table, scn.gains.k3)
@@ -78,31 +136,33 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None) ->
     epochs = scn.epochs()
     active = was_active = tuple(True for _ in scn.robots)
     frozen = None  # columns of the robots not in the team: their state does not move
+    stepper = BlockStepper(len(scn.robots)) if stepper is None else stepper
 
     started = time.perf_counter()
     switch_at, nb = 0, None
-    for k in range(steps):
-        if rec.due(k):
-            rec.record(state)
-        if k == switch_at:
-            _, switch_at, name, active = next(epochs)
-            nb = scn.neighbourhood_for(name, active)
-            if active != was_active:
-                px, py = shifted_offsets(scn.offsets, active)
-                frozen = None if all(active) else ~np.array(active)
-                if k > 0:  # joiners start from their neighbours' estimates, layer by layer (swarm.membership)
-                    for j, src in seed_sources(lambda j: nb.row(j)[0].tolist(), was_active, active).items():
-                        state[:SEEDED_ROWS, j] = seed([state[:, i] for i in src])
-                was_active = active
-        old = state
-        state, _, _ = law_step(
-            state, state[:N_EXCHANGED], nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py, scn.gains, scn.dt,
-            scn.limits,
-        )
-        if frozen is not None:
-            state[:, frozen] = old[:, frozen]
-        if progress is not None and k % report_every == 0:
-            progress(k)
+    try:
+        for k in range(steps):
+            if rec.due(k):
+                rec.record(state)
+            if k == switch_at:
+                _, switch_at, name, active = next(epochs)
+                nb = scn.neighbourhood_for(name, active)
+                if active != was_active:
+                    px, py = shifted_offsets(scn.offsets, active)
+                    frozen = None if all(active) else ~np.array(active)
+                    if k > 0:  # joiners start from their neighbours' estimates, layer by layer (swarm.membership)
+                        for j, src in seed_sources(lambda j: nb.row(j)[0].tolist(), was_active, active).items():
+                            state[:SEEDED_ROWS, j] = seed([state[:, i] for i in src])
+                    was_active = active
+            old = state
+            state = stepper.step(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py,
+                                 scn.gains, scn.dt, scn.limits)
+            if frozen is not None:
+                state[:, frozen] = old[:, frozen]
+            if progress is not None and k % report_every == 0:
+                progress(k)
+    finally:
+        stepper.close()
     wall = time.perf_counter() - started
     rec.record(state)
     if progress is not None:

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from swarm.generate import generate_scenario_data
 from swarm.metrics import errors, run_metrics, settling_time, wrap_angle
 from swarm.reference import THETA0, X0, Y0, ReferenceSpec, Signal, reference_table
 from swarm.scenario import load_scenario, parse_scenario_data
-from swarm.simulate import simulate
+from swarm.simulate import BlockStepper, simulate
 
 
 @pytest.fixture(scope="module", params=["paper-fixed", "paper-switching"])
@@ -101,3 +102,21 @@ def test_turtlebot_converges_within_its_limits_and_its_lab():
     turn = np.abs(np.diff(traj.theta, axis=0)) / dt
     assert speed.max() <= scn.limits.v_max + 1e-9 and turn.max() <= scn.limits.omega_max + 1e-9
     assert speed.max() > 0.9 * scn.limits.v_max  # and the limits were reached (it saturated at the start)
+
+
+def test_blocks_on_several_cores_give_the_same_run_bit_for_bit():
+    """A large swarm is stepped in one block of columns per core; every robot's numbers are those of the one-block
+    run, through a graph switch and with a robot leaving and coming back (the frozen columns, the joiner's seed)."""
+    doc = generate_scenario_data(1500, duration_s=0.3, dt_s=0.001, record_interval_s=0.005)
+    n = len(doc["robots"])
+    doc["topology"]["graphs"]["other"] = [[i, i % n + 1] for i in range(1, n + 1)]
+    doc["topology"]["schedule"] = [[0.0, "ring"], [0.1, "other"]]
+    doc["robots"][699]["active"] = [[0.0, 0.05], [0.2, 0.3]]  # robot 700 leaves, and comes back
+    scn = parse_scenario_data(doc)
+    one, _ = simulate(scn, stepper=BlockStepper(n, workers=1))
+    blocks = BlockStepper(n, workers=3, min_robots=600)
+    assert [hi - lo for lo, hi in blocks.bounds] == [512, 512, 476]
+    three, _ = simulate(scn, stepper=blocks)
+    for name in ("x", "y", "theta", "active"):
+        assert np.array_equal(getattr(one, name), getattr(three, name)), name
+    assert not one.active.all()  # the leave and the join did happen

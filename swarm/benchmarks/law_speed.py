@@ -4,7 +4,8 @@ law (`swarm.benchmarks.naive`), both measured here, now, on the same scenario.
     python -m swarm.benchmarks.law_speed [--robots 100000] [--steps 30] [--rounds 3]
 
 Runs alternate (naive, simulator, naive, ...) and the best round of each is reported, so load on a noisy machine
-hits both alike. The target is a ratio of at least 1.5.
+hits both alike. The simulator steps a swarm this large in one block of robots per core (`swarm.simulate.
+BlockStepper`); the transcription runs on one. The target is a ratio of at least 3.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from swarm.law import initial_state
 from swarm.metrics import run_metrics
 from swarm.reference import OMEGA0, THETA0, reference_table, z20_series
 from swarm.scenario import parse_scenario_data
-from swarm.simulate import simulate
+from swarm.simulate import BlockStepper, simulate
 
 
 def naive_run(scn) -> float:
@@ -52,12 +53,13 @@ def main(argv=None) -> None:
         traj, wall = simulate(scn)
         fast.append(run_metrics(scn, traj, mode="simulate", wall_seconds=wall)["robot_steps_per_second"])
     best_naive, best_fast = max(naive), max(fast)
-    print(f"robots={args.robots} steps={args.steps} rounds={args.rounds}")
+    blocks = len(BlockStepper(args.robots).bounds)
+    print(f"robots={args.robots} steps={args.steps} rounds={args.rounds} simulator blocks (cores)={blocks}")
     print(f"straightforward numpy : {best_naive / 1e6:6.2f} M robot-steps/s  (rounds: "
           + ", ".join(f"{v / 1e6:.2f}" for v in naive) + ")")
     print(f"swarm simulate        : {best_fast / 1e6:6.2f} M robot-steps/s  (rounds: "
           + ", ".join(f"{v / 1e6:.2f}" for v in fast) + ")")
-    print(f"ratio                 : {best_fast / best_naive:6.2f}x  (target >= 1.5x)")
+    print(f"ratio                 : {best_fast / best_naive:6.2f}x  (target >= 3x)")
 
 
 if __name__ == "__main__":
