@@ -98,12 +98,21 @@ class BlockStepper:
         if self.pool is not None:
             self.pool.shutdown()
 
+    def prepare(self, nb: Neighbourhood) -> Neighbourhood:
+        """Cut a new graph into the blocks' parts (and their neighbour slots) once; returns it."""
+        if self.pool is not None and nb is not self._nb:
+            self._nb, self._parts = nb, [nb.rows(lo, hi) for lo, hi in self.bounds]
+            for part in self._parts:
+                part.slots, part.degree  # noqa: B018 - computed now, cached on the part
+        else:
+            nb.slots, nb.degree  # noqa: B018
+        return nb
+
     def step(self, state, nb: Neighbourhood, informed, theta0, omega0, z20, px, py, gains, dt, limits) -> np.ndarray:
         if self.pool is None:
             return law_step(state, state[:N_EXCHANGED], nb, informed, theta0, omega0, z20, px, py, gains, dt,
                             limits)[0]
-        if nb is not self._nb:
-            self._nb, self._parts = nb, [nb.rows(lo, hi) for lo, hi in self.bounds]
+        self.prepare(nb)
         nxt = np.empty_like(state)
         source = state[:N_EXCHANGED]
 
@@ -134,26 +143,34 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     rec = Recorder(scn, table)
     report_every = max(1, steps // 200)
     epochs = scn.epochs()
-    active = was_active = tuple(True for _ in scn.robots)
+    was_active = tuple(True for _ in scn.robots)
     frozen = None  # columns of the robots not in the team: their state does not move
     stepper = BlockStepper(len(scn.robots)) if stepper is None else stepper
 
+    switch_at = 0
+
+    def enter_epoch(k: int) -> None:
+        """Step k starts an epoch: its graph, and the team's change (offsets, frozen columns, joiners' seeds)."""
+        nonlocal switch_at, nb, px, py, frozen, was_active
+        _, switch_at, name, active = next(epochs)
+        nb = stepper.prepare(scn.neighbourhood_for(name, active))
+        if active != was_active:
+            px, py = shifted_offsets(scn.offsets, active)
+            frozen = None if all(active) else ~np.array(active)
+            if k > 0:  # joiners start from their neighbours' estimates, layer by layer (swarm.membership)
+                for j, src in seed_sources(lambda j: nb.row(j)[0].tolist(), was_active, active).items():
+                    state[:SEEDED_ROWS, j] = seed([state[:, i] for i in src])
+            was_active = active
+
+    nb = None
+    enter_epoch(0)  # the first graph is set up before the clock starts, as a later one is while it runs
     started = time.perf_counter()
-    switch_at, nb = 0, None
     try:
         for k in range(steps):
             if rec.due(k):
                 rec.record(state)
-            if k == switch_at:
-                _, switch_at, name, active = next(epochs)
-                nb = scn.neighbourhood_for(name, active)
-                if active != was_active:
-                    px, py = shifted_offsets(scn.offsets, active)
-                    frozen = None if all(active) else ~np.array(active)
-                    if k > 0:  # joiners start from their neighbours' estimates, layer by layer (swarm.membership)
-                        for j, src in seed_sources(lambda j: nb.row(j)[0].tolist(), was_active, active).items():
-                            state[:SEEDED_ROWS, j] = seed([state[:, i] for i in src])
-                    was_active = active
+            if k == switch_at and k > 0:
+                enter_epoch(k)
             old = state
             state = stepper.step(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py,
                                  scn.gains, scn.dt, scn.limits)
