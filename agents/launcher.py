@@ -791,6 +791,10 @@ class Launcher:
             late = sum(r.late_steps for r in reports)
             out["late_steps"] = late
             out["late_fraction"] = late / total_steps if total_steps else 0.0
+            # the pace of the slowest robot: its simulated time over its wall time from its first tick (1 = real
+            # time; a robot that falls behind its ticks catches up no faster than it can step)
+            paces = [r.steps * self.scn.dt / r.wall_seconds for r in reports if r.steps > 0 and r.wall_seconds > 0]
+            out["pace"] = min(paces) if paces else None
             out["neighbour_age_ms"] = {"median": _hist_quantile(hist, bin_s, 0.5) * 1e3,
                                        "p90": _hist_quantile(hist, bin_s, 0.9) * 1e3,
                                        "p99": _hist_quantile(hist, bin_s, 0.99) * 1e3,

@@ -55,12 +55,42 @@ def peak_rss_mb() -> float:
     return float("nan")
 
 
+class Inbox:
+    """The lock of what a robot receives (its neighbours' messages, the reference) and the wake-up of its step
+    loop, the one thread that waits on it. While the loop waits for a step's inputs it names them (`until`): a
+    message then wakes it only when they are all in, not once per message (each wake-up is a switch of threads,
+    the largest cost of a step at 1 kHz). Without `until`, every message wakes it."""
+
+    def __init__(self):
+        self.cond = threading.Condition()
+        self.until = None
+
+    def __enter__(self):
+        return self.cond.__enter__()
+
+    def __exit__(self, *exc):
+        return self.cond.__exit__(*exc)
+
+    def arrived(self) -> None:
+        """A message is in (caller holds the lock)."""
+        if self.until is None or self.until():
+            self.cond.notify_all()
+
+    def wait(self, timeout: float | None, until=None) -> None:
+        """Wait (caller holds the lock) up to `timeout`, woken early only once `until()` holds, if given."""
+        self.until = until
+        try:
+            self.cond.wait(timeout)
+        finally:
+            self.until = None
+
+
 class Neighbours:
     """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep), the last
     RECENT_STEPS of each neighbour (realtime), and the newest message of each (what a restarted neighbour asks
     back)."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition):
+    def __init__(self, session: zenoh.Session, keys: Keys, cond: Inbox):
         self.session, self.keys = session, keys
         self.subs: dict[int, zenoh.Subscriber] = {}
         self.cond = cond
@@ -99,7 +129,7 @@ class Neighbours:
         recent.pop(m.step - RECENT_STEPS, None)
         if m.robot_id not in self.newest or m.step > self.newest[m.robot_id][0]:
             self.newest[m.robot_id] = (m.step, payload)
-        self.cond.notify_all()
+        self.cond.arrived()
 
     def pull(self, robot_id: int, lo: int, hi: int) -> None:
         """Ask robot `robot_id` again for its messages of steps [lo, hi) (those it still holds)."""
@@ -127,7 +157,7 @@ class Neighbours:
 class ReferenceInbox:
     """Reference messages (batches of consecutive steps) by step; the caller holds `cond` to read."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, cond: threading.Condition):
+    def __init__(self, session: zenoh.Session, keys: Keys, cond: Inbox):
         self.session, self.keys = session, keys
         self.cond = cond
         self.by_step: dict[int, msg.ReferenceState] = {}
@@ -150,7 +180,7 @@ class ReferenceInbox:
             for m in batch:
                 if m.step >= self.floor:
                     self.by_step[m.step] = m
-            self.cond.notify_all()
+            self.cond.arrived()
 
     def pull(self, lo: int, hi: int) -> None:
         """Ask the reference again for steps [lo, hi)."""
@@ -362,6 +392,16 @@ class Lockstep:
     def seed_values(self, k: int, ids: list[int]) -> list[list[float]]:
         return self.gather(k, ids, consume=False, reference=False)[0]
 
+    @staticmethod
+    def elapsed(first_step: int, started: float) -> float:
+        """The loop's time so far: from its start."""
+        return time.perf_counter() - started
+
+    def _complete(self, k: int, ids: list[int], ref: ReferenceInbox | None) -> bool:
+        """Step k's inputs are all in (caller holds the lock)."""
+        got = self.agent.neighbours.by_step.get(k)
+        return (got is not None and all(i in got for i in ids)) and (ref is None or k in ref.by_step)
+
     def gather(self, k: int, ids: list[int], *, consume: bool = True,
                reference: bool = True) -> tuple[list[list[float]], msg.ReferenceState | None]:
         """The step-k messages of `ids` (and the reference's, if informed and asked); with consume=False they
@@ -387,7 +427,7 @@ class Lockstep:
                     return values, (ref.take(k) if ref is not None else None)
                 waited = time.monotonic() - started
                 if waited < PULL_AFTER_S and not catching_up:
-                    nb.cond.wait(PULL_AFTER_S - waited)
+                    nb.cond.wait(PULL_AFTER_S - waited, until=partial(self._complete, k, ids, ref))
                     continue
             if waited > a.give_up_s:
                 what = [f"robot {', '.join(map(str, missing))}"] if missing else []
@@ -454,6 +494,10 @@ class Realtime:
     def idle(self, k: int) -> None:
         pass  # the wall clock paces it
 
+    def elapsed(self, first_step: int, started: float) -> float:
+        """The loop's time so far: from the tick of its first step (the start's lead time is not stepping)."""
+        return time.time() - (self.wall0 + first_step * self.dt)
+
     def seed_values(self, k: int, ids: list[int]) -> list[list[float]]:
         """A joiner's seed in realtime: its neighbours' newest messages (it does not wait for step k's)."""
         nb = self.agent.neighbours
@@ -477,12 +521,12 @@ class Realtime:
                 missing = [i for i in ids if not nb.recent.get(i)]
                 ref = ref_inbox.at(k) if ref_inbox is not None else None
                 if not missing and (ref_inbox is None or ref is not None):
-                    fresh = all(k in nb.recent.get(i, ()) for i in ids) and (ref is None or ref.step == k)
+                    fresh = self._fresh(k, ids)
                     left = deadline - time.time()
                     if fresh or left <= 0:
                         picked = [self._pick(nb, i, k) for i in ids]
                         break
-                    nb.cond.wait(left)
+                    nb.cond.wait(left, until=partial(self._fresh, k, ids))
                     continue
                 if time.time() - tick_s > a.give_up_s:
                     what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
@@ -502,6 +546,11 @@ class Realtime:
         if ref is not None:
             self._count_age(k - ref.step)
         return values, ref
+
+    def _fresh(self, k: int, ids: list[int]) -> bool:
+        """Every step-k message is in, and the reference of step k for an informed robot (caller holds the lock)."""
+        recent, ref = self.agent.neighbours.recent, self.agent.reference
+        return all(k in recent.get(i, ()) for i in ids) and (ref is None or k in ref.by_step)
 
     def _count_age(self, steps: int) -> None:
         """One more datum used `steps` old, in the age histogram (simulated time)."""
@@ -553,7 +602,7 @@ class RobotAgent(Role):
         # step per robot of the graph ahead of that)
         self.catch_up_until = (resume.swarm_step + self.record_every + len(scn.robots) + 1) if resume.started else 0
         self.keep_sent = keep_sent_steps(len(scn.robots), min(self.record_every, CHECKPOINT_MAX_STEPS))
-        cond = threading.Condition()
+        cond = Inbox()
         self.neighbours = Neighbours(session, keys, cond)
         self.reference = ReferenceInbox(session, keys, cond) if self.informed > 0 else None
         self.plan = Plan(session, keys, robot_id, self.steps, timeout_s=ctx.give_up_s,
@@ -722,7 +771,7 @@ class RobotAgent(Role):
             sync.after(k)
         self.plant.stop()
         self._publish_sample(self.steps, self.state, (0.0, 0.0))
-        self.wall_s = time.perf_counter() - self._started
+        self.wall_s = sync.elapsed(self.first_step, self._started)
 
     def _epoch_at(self, k: int) -> Epoch:
         """This robot's part at step k (cached for the epoch): neighbours, weights, pattern offset in use."""

@@ -103,7 +103,9 @@ def summary_table(metrics: dict) -> str:
         f"{m['scenario']} [{m['mode']}]: {m['robots']} robots, {m['steps']} steps of {m['dt'] * 1000:g} ms "
         f"({m['duration']:g} s simulated) in {m['wall_seconds']:.2f} s wall"
     )
-    if m.get("robot_steps_per_second"):
+    if m.get("pace") is not None:  # realtime
+        head += f", pace {m['pace']:.3f} of real time (slowest robot), {m['late_fraction']:.0%} of steps late"
+    elif m.get("robot_steps_per_second"):
         head += f", {m['steps_per_second']:,.0f} steps/s, {m['robot_steps_per_second']:,.0f} robot-steps/s"
     from swarm.metrics import SETTLING_THRESHOLDS
 

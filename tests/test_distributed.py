@@ -19,6 +19,7 @@ import pytest
 from conftest import REALTIME_BOUNDS, seven_robot_doc
 from procs import Proc, pids_with, wait_until
 from swarm import messages as msg
+from swarm.cli import summary_table
 from swarm.keys import Keys
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from swarm.transport import LEASE_MS, open_client
@@ -126,6 +127,10 @@ def test_realtime_converges_at_the_wall_clock_pace(realtime_scenario, tmp_path):
     assert m["max_robot_rss_mb"] < 50.0
     reports = json.loads((tmp_path / "reports.json").read_text())
     assert all(r["wall_seconds"] >= 0.99 * duration for r in reports)  # every robot kept the pace, none ran ahead
+    # the pace (the slowest robot's simulated time over its wall time from its first tick) is never above real time:
+    # a robot does not start a step before its tick (the last step ends after its tick, hence 1 step of slack)
+    assert 0.0 < m["pace"] <= 1.0 + 1.0 / m["steps"] + 1e-9
+    assert f"pace {m['pace']:.3f} of real time (slowest robot)" in summary_table(m)
 
 
 def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
