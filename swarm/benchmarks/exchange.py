@@ -41,7 +41,7 @@ def worker(endpoint: str, namespace: str, me: int, n: int, steps: int) -> None:
         token = s.liveliness().declare_token(keys.alive("robot", me))
         if not start.wait(60):
             raise SystemExit("no start signal")
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         body = {"v": 1, "t": "state", "id": me, "x": [0.1, 0.2, 0.3, 0.4], "p": [1.0, 2.0, 3.0]}
         for k in range(steps):
             body["k"] = k
@@ -51,16 +51,23 @@ def worker(endpoint: str, namespace: str, me: int, n: int, steps: int) -> None:
                     if not cond.wait(10):
                         raise SystemExit(f"worker {me}: stuck at step {k}")
                 got.pop(k, None)
-        elapsed = time.perf_counter() - t0
-        s.put(keys.robot_report(me), msgpack.packb({"id": me, "elapsed": elapsed}))
+        elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+        s.put(keys.robot_report(me), msgpack.packb({"id": me, "elapsed": elapsed, "cpu": cpu}))
         del subs, go, token
 
 
 def bare_exchange(processes: int, steps: int) -> float:
     """Steps per second of the slowest process of a bare lockstep exchange."""
+    return bare_exchange_stats(processes, steps)[0]
+
+
+def bare_exchange_stats(processes: int, steps: int) -> tuple[float, float]:
+    """(steps per second of the slowest process, CPU seconds per process-step: the workers' own, from their first
+    step to their last, plus the router's over the same run, which is this process's)."""
     endpoint = free_loopback_endpoint()
     keys = Keys(f"bench-{processes}")
     elapsed: dict[int, float] = {}
+    cpu: dict[int, float] = {}
     alive: set[str] = set()
     cond = threading.Condition()
 
@@ -68,6 +75,7 @@ def bare_exchange(processes: int, steps: int) -> float:
         m = msgpack.unpackb(sample.payload.to_bytes())
         with cond:
             elapsed[m["id"]] = m["elapsed"]
+            cpu[m["id"]] = m["cpu"]
             cond.notify_all()
 
     def on_alive(sample: zenoh.Sample) -> None:
@@ -87,10 +95,12 @@ def bare_exchange(processes: int, steps: int) -> float:
             with cond:
                 if not cond.wait_for(lambda: len(alive) == processes, 60):
                     raise RuntimeError("bare exchange: workers did not join")
+            router_cpu = time.process_time()
             token = s.liveliness().declare_token(keys.alive("start"))
             with cond:
                 if not cond.wait_for(lambda: len(elapsed) == processes, 600):
                     raise RuntimeError("bare exchange: workers did not finish")
+            router_cpu = time.process_time() - router_cpu
             del token
         finally:
             for p in procs:
@@ -99,7 +109,7 @@ def bare_exchange(processes: int, steps: int) -> float:
                 except subprocess.TimeoutExpired:
                     p.kill()
         del rep, liv
-    return steps / max(elapsed.values())
+    return steps / max(elapsed.values()), (sum(cpu.values()) + router_cpu) / (processes * steps)
 
 
 def main(argv=None) -> None:
@@ -113,7 +123,8 @@ def main(argv=None) -> None:
     if a.worker is not None:
         worker(a.connect, a.namespace, a.worker, a.processes, a.steps)
         return
-    print(f"{a.processes} processes: {bare_exchange(a.processes, a.steps):,.0f} steps/s")
+    rate, cpu = bare_exchange_stats(a.processes, a.steps)
+    print(f"{a.processes} processes: {rate:,.0f} steps/s, {cpu * 1e6:.0f} us of CPU per process-step (router included)")
 
 
 if __name__ == "__main__":
