@@ -225,7 +225,7 @@ class Launcher:
         self.restarts: list[msg.Restart] = []
         # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **(extra_env or {})}
-        self.supervisor = Supervisor(work_dir / "logs", env)
+        self.supervisor = Supervisor(work_dir / "logs", env, label=self.keys.ns)
         self.endpoint = ""
         self.started = False
         self.planner_state: dict | None = None

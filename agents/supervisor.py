@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LINK_GRACE_S, TERMINATE_GRACE_S
+from agents.forkserver import ForkedProcess, ForkServer, ForkServerError, become_subreaper
 
 # ---- checkpoints -------------------------------------------------------------------------------------------------
 
@@ -166,7 +167,8 @@ class Child:
     token: str | None  # its liveliness token: gone while the process lives = hung
     observer: bool = False
     env: dict = field(default_factory=dict)
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen | ForkedProcess | None = None
+    forkserver: ForkServer | None = None  # starts it if it can (agents.forkserver)
     restarts: int = 0
     finished: bool = False  # a robot that has sent its report may exit (0) at the end
     dropped: bool = False  # lost for good (--on-failure drop, realtime): no longer watched
@@ -174,15 +176,23 @@ class Child:
     token_seen: bool = False  # its token appeared since this incarnation started
     token_lost_at: float | None = None
     fault_at: float | None = None  # when an injected fault hit this incarnation
-    dead: list[subprocess.Popen] = field(default_factory=list)  # earlier incarnations, reaped at the end
+    dead: list[subprocess.Popen | ForkedProcess] = field(default_factory=list)  # earlier incarnations, reaped at the end
 
     def start(self) -> None:
         with open(self.log_path, "ab") as log:
             if self.restarts:
                 log.write(f"--- restart {self.restarts} ---\n".encode())
                 log.flush()
-            self.proc = subprocess.Popen(self.command, stdout=log, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, env=self.env)
+            self.proc = None
+            if self.forkserver is not None and ForkServer.can_start(self.command):
+                try:
+                    self.proc = self.forkserver.spawn(self.command, self.log_path)
+                except ForkServerError as exc:  # started the usual way instead
+                    log.write(f"({exc}: started by exec)\n".encode())
+                    log.flush()
+            if self.proc is None:
+                self.proc = subprocess.Popen(self.command, stdout=log, stderr=subprocess.STDOUT,
+                                             stdin=subprocess.DEVNULL, env=self.env)
         self.token_seen, self.token_lost_at, self.fault_at, self.finished = False, None, None, False
 
     def tail(self, lines: int = 5) -> str:
@@ -203,13 +213,21 @@ class Failure:
 class Supervisor:
     """Starts children, tells which have failed, restarts them."""
 
-    def __init__(self, log_dir: Path, env: dict):
-        self.log_dir, self.env = log_dir, env
+    def __init__(self, log_dir: Path, env: dict, fork: bool = True, label: str = ""):
+        self.log_dir, self.env, self.label = log_dir, env, label
         self.children: dict[str, Child] = {}
+        self.forkserver: ForkServer | None = None
+        self._fork = fork and env.get("SWARM_FORKSERVER", "1") != "0" and become_subreaper()
 
     def spawn(self, name: str, command: list[str], token: str | None, observer: bool = False) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        c = Child(name, command, self.log_dir / f"{name.replace(' ', '-')}.log", token, observer, self.env)
+        if self._fork and self.forkserver is None and ForkServer.can_start(command):
+            try:
+                self.forkserver = ForkServer(self.env, self.label)
+            except (OSError, ForkServerError):
+                self._fork = False
+        c = Child(name, command, self.log_dir / f"{name.replace(' ', '-')}.log", token, observer, self.env,
+                  forkserver=self.forkserver)
         c.start()
         self.children[name] = c
         return c
@@ -260,9 +278,18 @@ class Supervisor:
         except ProcessLookupError:
             pass
 
+    def close_forkserver(self) -> None:
+        """No more processes to start (the ones it started go on)."""
+        if self.forkserver is not None:
+            self.forkserver.close()
+            self.forkserver = None
+            for c in self.children.values():
+                c.forkserver = None
+
     def stop_all(self, keep=()) -> None:
         """SIGTERM everyone (SIGCONT for a stopped one) but the children named in `keep`, then SIGKILL whoever is
         still there after the grace."""
+        self.close_forkserver()
         procs = [p for c in self.children.values() if c.name not in keep for p in (c.proc, *c.dead) if p is not None]
         for p in procs:
             if p.poll() is None:

@@ -142,6 +142,16 @@ def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
     assert_within_realtime_bounds(m)
 
 
+# a paper scenario's run: topology, reference, 5 robots, and the fork server that started them (agents.forkserver)
+RUN_PROCESSES = ["agent"] * 5 + ["agents.forkserver", "reference", "topology"]
+
+
+def _run_processes(p: Proc, ns: str) -> list[str]:
+    """What the processes of the run in namespace `ns` other than its launcher `p` are, from their command lines."""
+    roles = [_cmdline(q).split(" -m ", 1)[1].split()[:2] for q in pids_with(ns) if q != p.p.pid]
+    return sorted(r[1] if r[0] == "swarm" else r[0] for r in roles)
+
+
 def _started(*args: str) -> tuple[Proc, str]:
     ns = f"t{secrets.token_hex(4)}"
     p = Proc("run", "--viewer", "none", *args, "--namespace", ns)
@@ -153,7 +163,7 @@ def _started(*args: str) -> tuple[Proc, str]:
 def test_interrupting_the_launcher_stops_every_process(tmp_path, to_group):
     p, ns = _started("paper-fixed", "--out", tmp_path)
     try:
-        assert len([q for q in pids_with(ns) if q != p.p.pid]) == 7  # topology, reference, 5 robots
+        assert _run_processes(p, ns) == RUN_PROCESSES
         if to_group:
             os.killpg(p.p.pid, signal.SIGINT)  # what a terminal does on Ctrl-C
         else:
@@ -174,7 +184,7 @@ def test_a_killed_launcher_leaves_nothing_behind(tmp_path, request, external):
     extra = ["--connect", request.getfixturevalue("router")] if external else []
     p, ns = _started("paper-fixed", "--out", tmp_path, *extra)
     try:
-        assert len([q for q in pids_with(ns) if q != p.p.pid]) == 7
+        assert _run_processes(p, ns) == RUN_PROCESSES
         os.kill(p.p.pid, signal.SIGKILL)
         p.finish(timeout_s=10)
         wait_until(lambda: not pids_with(ns), LAUNCHER_GRACE_S + TERMINATE_GRACE_S + LOADED_MARGIN_S,

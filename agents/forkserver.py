@@ -1,0 +1,241 @@
+"""A fork server for the processes the launcher starts on its own host (robots, topology manager, reference).
+
+Started as its own interpreter, a Python process imports what those processes need once, then forks one process per
+request. Fifty robots then pay one interpreter start and one import instead of fifty (about 0.2 s of CPU each:
+fifty at once took 7.5 s of wall time on the 2-core VM before a robot could even join its router).
+
+- The server never opens a zenoh session: a fork after one leaves the child hung (shared/notes, A10). Each child
+  opens its own, as a process started from scratch does.
+- It forks twice, so that every process it starts is adopted by the launcher, a child subreaper (Linux prctl):
+  the launcher waits for it, signals it and reads its exit code as for any child (`ForkedProcess` is the part of
+  `subprocess.Popen` the supervisor uses).
+- A child writes its own command line over the server's, which was started with room for it, so `ps` and
+  /proc/<pid>/cmdline show `python -m swarm agent ... --robot-id 3 ...` as if it had been started so.
+
+Protocol on the server's stdin/stdout: one JSON line per request, {"argv": [swarm arguments], "log": path}, one
+JSON line per answer, {"pid": N} or {"error": text}. End of stdin: the server exits (its children go on).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+PR_SET_CHILD_SUBREAPER = 36
+TITLE_ROOM = 4096  # bytes of command line reserved for the children's (a robot's is ~300, with a secure config ~400)
+FORKED_COMMANDS = ("agent", "topology", "reference")  # what the server can start (the viewer's rerun forbids fork)
+
+
+class ForkServerError(RuntimeError):
+    pass
+
+
+# ---- the launcher's side ---------------------------------------------------------------------------------------
+
+
+class ForkedProcess:
+    """A process the fork server started and this process adopted: pid, poll, wait, send_signal, terminate, kill
+    and returncode, as subprocess.Popen has them (wait without a busy loop: a pidfd turns readable at the exit)."""
+
+    def __init__(self, pid: int, args: list[str]):
+        self.pid, self.args = pid, args
+        self.returncode: int | None = None
+        self._fd = os.pidfd_open(pid)
+        self._lock = threading.Lock()
+
+    def poll(self) -> int | None:
+        with self._lock:
+            if self.returncode is None:
+                try:
+                    pid, status = os.waitpid(self.pid, os.WNOHANG)
+                except ChildProcessError:  # reaped elsewhere: it is gone, its code unknown
+                    pid, status = self.pid, None
+                if pid == self.pid:
+                    self.returncode = os.waitstatus_to_exitcode(status) if status is not None else -signal.SIGKILL
+                    os.close(self._fd)
+            return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        if self.poll() is None:
+            select.select([self._fd], [], [], timeout)
+            if self.poll() is None:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def become_subreaper() -> bool:
+    """Make this process adopt its orphaned descendants (Linux); False where it cannot."""
+    if not sys.platform.startswith("linux") or not hasattr(os, "pidfd_open"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+class ForkServer:
+    """The launcher's handle on its fork server: `spawn(command, log)` starts `command` (a `swarm agent |
+    topology | reference` command line) as a ForkedProcess writing to `log`."""
+
+    def __init__(self, env: dict, label: str = ""):
+        """`label` goes on the server's command line (the launcher names its run's namespace)."""
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "agents.forkserver", *([label] if label else []), "x" * TITLE_ROOM],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+        self.lock = threading.Lock()
+        if self.proc.stdout.readline().strip() != b"ready":
+            self.close()
+            raise ForkServerError("the fork server did not start")
+
+    @staticmethod
+    def can_start(command: list[str]) -> bool:
+        return command[:3] == [sys.executable, "-m", "swarm"] and command[3:4] != [] and command[3] in FORKED_COMMANDS
+
+    def spawn(self, command: list[str], log: Path) -> ForkedProcess:
+        with self.lock:
+            try:
+                self.proc.stdin.write(json.dumps({"argv": command[3:], "log": str(log)}).encode() + b"\n")
+                self.proc.stdin.flush()
+                answer = json.loads(self.proc.stdout.readline() or b'{"error": "the fork server is gone"}')
+            except (OSError, ValueError) as exc:
+                raise ForkServerError(f"the fork server failed: {exc}") from None
+        if "pid" not in answer:
+            raise ForkServerError(answer.get("error", "no answer"))
+        return ForkedProcess(answer["pid"], command)
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+# ---- the server's side -----------------------------------------------------------------------------------------
+
+
+def _set_cmdline(args: list[str]) -> None:
+    """Write `args` over this process's command line (the memory /proc/<pid>/cmdline reads), NUL-padded."""
+    with open("/proc/self/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end: fields 48 and 49 of proc(5)
+    room = end - start
+    data = b"\0".join(a.encode() for a in args)[:room - 1] + b"\0"
+    ctypes.memmove(start, data + b"\0" * (room - len(data)), room)
+
+
+_ANSWERS: list = []  # the server's answer stream, which a child closes
+
+
+def _child(argv: list[str], log: str, ready: int) -> None:
+    """In the forked process: its command line, its pid to the server (on `ready`: it is now what it says it is),
+    its log as stdout and stderr, then the swarm command. Never returns."""
+    code = 1
+    try:
+        for f in _ANSWERS:
+            f.close()
+        _set_cmdline([sys.executable, "-m", "swarm", *argv])
+        os.write(ready, str(os.getpid()).encode())
+        os.close(ready)
+        fd = os.open(log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        os.close(null)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.argv = [sys.argv[0], *argv]
+        from swarm.entry import main
+
+        try:
+            main(argv)
+            code = 0
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:  # noqa: BLE001 - whatever it is goes to the log, and the process ends
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+
+
+def _spawn(argv: list[str], log: str) -> int:
+    r, w = os.pipe()
+    first = os.fork()
+    if first == 0:  # the intermediate: forks the process and exits, so that the launcher adopts it
+        try:
+            os.close(r)
+            if os.fork() == 0:
+                _child(argv, log, w)
+        finally:
+            os._exit(0)
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        text = f.read()
+    os.waitpid(first, 0)
+    if not text:
+        raise ForkServerError("fork failed")
+    return int(text)
+
+
+def serve() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the launcher, which closes the server's stdin
+    # what the forked processes import, imported once (they must stay light: see agents.robot)
+    import agents.process_cli  # noqa: F401
+    import agents.reference  # noqa: F401
+    import agents.robot  # noqa: F401
+    import agents.topology  # noqa: F401
+    import swarm.entry  # noqa: F401
+
+    out = os.fdopen(os.dup(1), "wb")
+    _ANSWERS.append(out)
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)  # nothing the server or a child prints can reach the answers by accident
+    os.close(null)
+    out.write(b"ready\n")
+    out.flush()
+    for line in sys.stdin.buffer:
+        try:
+            req = json.loads(line)
+            answer = {"pid": _spawn([str(a) for a in req["argv"]], str(req["log"]))}
+        except (ValueError, KeyError, TypeError, OSError, ForkServerError) as exc:
+            answer = {"error": f"{type(exc).__name__}: {exc}"}
+        out.write(json.dumps(answer).encode() + b"\n")
+        out.flush()
+
+
+if __name__ == "__main__":
+    serve()
