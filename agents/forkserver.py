@@ -8,12 +8,13 @@ fifty at once took 7.5 s of wall time on the 2-core VM before a robot could even
   opens its own, as a process started from scratch does.
 - It forks twice, so that every process it starts is adopted by the launcher, a child subreaper (Linux prctl):
   the launcher waits for it, signals it and reads its exit code as for any child (`ForkedProcess` is the part of
-  `subprocess.Popen` the supervisor uses).
+  `subprocess.Popen` the supervisor uses, in agents.supervisor).
 - A child writes its own command line over the server's, which was started with room for it, so `ps` and
   /proc/<pid>/cmdline show `python -m swarm agent ... --robot-id 3 ...` as if it had been started so.
 
-Protocol on the server's stdin/stdout: one JSON line per request, {"argv": [swarm arguments], "log": path}, one
-JSON line per answer, {"pid": N} or {"error": text}. End of stdin: the server exits (its children go on).
+The launcher's side (`ForkServer`, `ForkedProcess`) is in agents.supervisor. Protocol on the server's stdin and
+stdout: one JSON line per request, {"argv": [swarm arguments], "log": path}, one JSON line per answer,
+{"pid": N} or {"error": text}. End of stdin: the server exits (its children go on).
 """
 
 from __future__ import annotations
@@ -21,123 +22,8 @@ from __future__ import annotations
 import ctypes
 import json
 import os
-import select
 import signal
-import subprocess
 import sys
-import threading
-from pathlib import Path
-
-PR_SET_CHILD_SUBREAPER = 36
-TITLE_ROOM = 4096  # bytes of command line reserved for the children's (a robot's is ~300, with a secure config ~400)
-FORKED_COMMANDS = ("agent", "topology", "reference")  # what the server can start (the viewer's rerun forbids fork)
-
-
-class ForkServerError(RuntimeError):
-    pass
-
-
-# ---- the launcher's side ---------------------------------------------------------------------------------------
-
-
-class ForkedProcess:
-    """A process the fork server started and this process adopted: pid, poll, wait, send_signal, terminate, kill
-    and returncode, as subprocess.Popen has them (wait without a busy loop: a pidfd turns readable at the exit)."""
-
-    def __init__(self, pid: int, args: list[str]):
-        self.pid, self.args = pid, args
-        self.returncode: int | None = None
-        self._fd = os.pidfd_open(pid)
-        self._lock = threading.Lock()
-
-    def poll(self) -> int | None:
-        with self._lock:
-            if self.returncode is None:
-                try:
-                    pid, status = os.waitpid(self.pid, os.WNOHANG)
-                except ChildProcessError:  # reaped elsewhere: it is gone, its code unknown
-                    pid, status = self.pid, None
-                if pid == self.pid:
-                    self.returncode = os.waitstatus_to_exitcode(status) if status is not None else -signal.SIGKILL
-                    os.close(self._fd)
-            return self.returncode
-
-    def wait(self, timeout: float | None = None) -> int:
-        if self.poll() is None:
-            select.select([self._fd], [], [], timeout)
-            if self.poll() is None:
-                raise subprocess.TimeoutExpired(self.args, timeout)
-        return self.returncode
-
-    def send_signal(self, sig: int) -> None:
-        if self.poll() is None:
-            try:
-                os.kill(self.pid, sig)
-            except ProcessLookupError:
-                pass
-
-    def terminate(self) -> None:
-        self.send_signal(signal.SIGTERM)
-
-    def kill(self) -> None:
-        self.send_signal(signal.SIGKILL)
-
-
-def become_subreaper() -> bool:
-    """Make this process adopt its orphaned descendants (Linux); False where it cannot."""
-    if not sys.platform.startswith("linux") or not hasattr(os, "pidfd_open"):
-        return False
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-class ForkServer:
-    """The launcher's handle on its fork server: `spawn(command, log)` starts `command` (a `swarm agent |
-    topology | reference` command line) as a ForkedProcess writing to `log`."""
-
-    def __init__(self, env: dict, label: str = ""):
-        """`label` goes on the server's command line (the launcher names its run's namespace)."""
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "agents.forkserver", *([label] if label else []), "x" * TITLE_ROOM],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
-        self.lock = threading.Lock()
-        if self.proc.stdout.readline().strip() != b"ready":
-            self.close()
-            raise ForkServerError("the fork server did not start")
-
-    @staticmethod
-    def can_start(command: list[str]) -> bool:
-        return command[:3] == [sys.executable, "-m", "swarm"] and command[3:4] != [] and command[3] in FORKED_COMMANDS
-
-    def spawn(self, command: list[str], log: Path) -> ForkedProcess:
-        with self.lock:
-            try:
-                self.proc.stdin.write(json.dumps({"argv": command[3:], "log": str(log)}).encode() + b"\n")
-                self.proc.stdin.flush()
-                answer = json.loads(self.proc.stdout.readline() or b'{"error": "the fork server is gone"}')
-            except (OSError, ValueError) as exc:
-                raise ForkServerError(f"the fork server failed: {exc}") from None
-        if "pid" not in answer:
-            raise ForkServerError(answer.get("error", "no answer"))
-        return ForkedProcess(answer["pid"], command)
-
-    def close(self) -> None:
-        try:
-            self.proc.stdin.close()
-        except OSError:
-            pass
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-
-
-# ---- the server's side -----------------------------------------------------------------------------------------
 
 
 def _set_cmdline(args: list[str]) -> None:
@@ -207,7 +93,7 @@ def _spawn(argv: list[str], log: str) -> int:
         text = f.read()
     os.waitpid(first, 0)
     if not text:
-        raise ForkServerError("fork failed")
+        raise OSError("the forked process did not start")
     return int(text)
 
 
@@ -231,7 +117,7 @@ def serve() -> None:
         try:
             req = json.loads(line)
             answer = {"pid": _spawn([str(a) for a in req["argv"]], str(req["log"]))}
-        except (ValueError, KeyError, TypeError, OSError, ForkServerError) as exc:
+        except (ValueError, KeyError, TypeError, OSError) as exc:
             answer = {"error": f"{type(exc).__name__}: {exc}"}
         out.write(json.dumps(answer).encode() + b"\n")
         out.flush()

@@ -10,6 +10,7 @@ reference, topology manager) is written to be restarted: it always asks the laun
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import sys
@@ -290,10 +291,12 @@ def run_process(name: str, fn, **kwargs) -> int:
     return 0
 
 
+RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs(?::\d+)*\.?")
+
+
 def zenoh_error_line(exc: Exception) -> str:
-    """zenoh's error text without the Rust source location it appends (`... at /root/.cargo/...rs:12.`)."""
-    text = str(exc).strip()
-    cut = text.find(" at /")
-    if cut > 0:
-        text = text[:cut]
+    """zenoh's error text on one line, without the Rust source locations it appends (`... at /root/.cargo/...rs:12.`,
+    or a relative `at src/net/runtime/orchestrator.rs:201:17`)."""
+    lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+    text = RUST_LOCATION.sub("", lines[0] if lines else type(exc).__name__).strip()
     return f"zenoh: {text}"

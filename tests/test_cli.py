@@ -188,3 +188,15 @@ def test_process_commands_reject_bad_input_in_one_line(args, code, message):
     assert "Traceback" not in r.stderr
     assert r.stderr.startswith(message), r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("text", [
+    "Unable to connect to any of [tcp/127.0.0.1:1]. Timeout! at /root/.cargo/registry/src/index.crates.io-6f17d22bb"
+    "a15001f/zenoh-1.10.0/src/net/runtime/orchestrator.rs:391.",
+    "Unable to connect to any of [tcp/127.0.0.1:1]. Timeout! at src/net/runtime/orchestrator.rs:391:17.",
+    "Unable to connect to any of [tcp/127.0.0.1:1]. Timeout!\n  at zenoh/src/api/session.rs:12",
+])
+def test_a_zenoh_error_is_one_line_without_its_rust_source_location(text):
+    from agents.process import zenoh_error_line
+
+    assert zenoh_error_line(Exception(text)) == "zenoh: Unable to connect to any of [tcp/127.0.0.1:1]. Timeout!"

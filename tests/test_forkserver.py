@@ -14,7 +14,7 @@ import textwrap
 HELPER = textwrap.dedent('''
     import json, os, subprocess, sys
     from pathlib import Path
-    from agents.forkserver import ForkServer, become_subreaper
+    from agents.supervisor import ForkServer, become_subreaper
     from swarm.transport import free_loopback_endpoint
 
     out = {"subreaper": become_subreaper()}
