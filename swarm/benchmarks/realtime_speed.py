@@ -48,10 +48,11 @@ def cpu_seconds(pids) -> float:
     return total / TICKS
 
 
-def measured_run(scn, mode: str, *, warm_s: float, span_s: float) -> tuple[dict, float | None]:
-    """Run the scenario; returns its metrics and the CPU seconds per robot-step of its process tree over a window
-    of `span_s` that opens `warm_s` after the start (None if the run ended first)."""
-    window: dict[str, float] = {}
+def measured_run(scn, mode: str, *, warm_s: float) -> tuple[dict, float | None]:
+    """Run the scenario; returns its metrics and the CPU seconds per robot-step of its process tree while it
+    stepped, from `warm_s` after the start to the last reading (every 0.2 s) before its last step (None if the run
+    was too short for two readings)."""
+    readings: list[tuple[float, int, float]] = []
     with tempfile.TemporaryDirectory() as d:
         launcher = Launcher(scn, mode=mode, work_dir=Path(d))
         done = threading.Event()
@@ -62,11 +63,11 @@ def measured_run(scn, mode: str, *, warm_s: float, span_s: float) -> tuple[dict,
             if done.wait(warm_s):
                 return
             pids = [os.getpid(), *(c.proc.pid for c in launcher.supervisor.children.values())]
-            c0, s0, t0 = cpu_seconds(pids), launcher.collected.team_step(), time.monotonic()
-            if done.wait(span_s):
-                return
-            c1, s1, t1 = cpu_seconds(pids), launcher.collected.team_step(), time.monotonic()
-            window.update(cpu=c1 - c0, steps=s1 - s0, wall=t1 - t0)
+            while not done.wait(0.2):
+                step = launcher.collected.team_step()
+                if step >= scn.steps - 1:
+                    return
+                readings.append((cpu_seconds(pids), step, time.monotonic()))
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
@@ -76,10 +77,11 @@ def measured_run(scn, mode: str, *, warm_s: float, span_s: float) -> tuple[dict,
             done.set()
             sampler.join()
     m = run_metrics(scn, traj, mode=mode, wall_seconds=wall, **extras)
-    per_step = window["cpu"] / (window["steps"] * len(scn.robots)) if window.get("steps") else None
-    if window:
-        m["cores"] = window["cpu"] / window["wall"]
-    return m, per_step
+    if len(readings) < 2 or readings[-1][1] <= readings[0][1]:
+        return m, None
+    (c0, s0, t0), (c1, s1, t1) = readings[0], readings[-1]
+    m["cores"] = (c1 - c0) / (t1 - t0)
+    return m, (c1 - c0) / ((s1 - s0) * len(scn.robots))
 
 
 def generated(n: int, dt: float, seconds: float):
@@ -97,13 +99,17 @@ def main(argv=None) -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20, 35, 50, 70, 100])
     p.add_argument("--skip-search", action="store_true")
     a = p.parse_args(argv)
-    warm, span = 0.25 * a.seconds, 0.5 * a.seconds
+    warm = 0.25 * a.seconds
 
     rate, bare = bare_exchange_stats(5, 4000)
     print(f"bare exchange, 5 processes: {rate:,.0f} steps/s, {bare * 1e6:.0f} us CPU per process-step (baseline)")
-    scn = load_scenario("paper-fixed").with_duration(a.seconds)
     for mode in ("realtime", "lockstep"):
-        m, cpu = measured_run(scn, mode, warm_s=warm, span_s=span)
+        # lockstep runs faster than real time: five times the steps, so that it steps for a while too
+        scn = load_scenario("paper-fixed").with_duration(a.seconds * (1 if mode == "realtime" else 5))
+        m, cpu = measured_run(scn, mode, warm_s=warm if mode == "realtime" else 0.5)
+        if cpu is None:
+            print(f"paper-fixed {mode:8s}: too short to measure (more --seconds)")
+            continue
         line = f"paper-fixed {mode:8s}: {cpu * 1e6:5.0f} us CPU per robot-step = {cpu / bare:.2f} x baseline, " \
                f"{m['cores']:.2f} cores"
         if mode == "realtime":
@@ -117,10 +123,10 @@ def main(argv=None) -> None:
     for dt in (0.01, 0.001):
         largest = None
         for n in a.sizes:
-            m, cpu = measured_run(generated(n, dt, a.seconds), "realtime", warm_s=warm, span_s=span)
+            m, _ = measured_run(generated(n, dt, a.seconds), "realtime", warm_s=warm)
             ok = holds(m, dt)
             print(f"  dt {dt * 1e3:g} ms, {n:3d} robots: pace {m['pace']:.3f}, p99 age "
-                  f"{m['neighbour_age_ms']['p99']:.0f} ms, late {m['late_fraction']:.0%}, {m['cores']:.2f} cores, "
+                  f"{m['neighbour_age_ms']['p99']:.0f} ms, late {m['late_fraction']:.0%}, {m.get('cores', float('nan')):.2f} cores, "
                   f"start-up {m['startup_seconds']:.1f} s: {'holds' if ok else 'does not hold'} the pace", flush=True)
             if not ok:
                 break
