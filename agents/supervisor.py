@@ -217,6 +217,7 @@ def become_subreaper() -> bool:
     if not sys.platform.startswith("linux") or not hasattr(os, "pidfd_open"):
         return False
     try:
+        os.close(os.pidfd_open(os.getpid()))  # a kernel (or a sandbox) without pidfds: processes by exec
         libc = ctypes.CDLL(None, use_errno=True)
         return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
     except (OSError, AttributeError):
