@@ -128,8 +128,9 @@ def test_realtime_converges_at_the_wall_clock_pace(realtime_scenario, tmp_path):
     reports = json.loads((tmp_path / "reports.json").read_text())
     assert all(r["wall_seconds"] >= 0.99 * duration for r in reports)  # every robot kept the pace, none ran ahead
     # the pace (the slowest robot's simulated time over its wall time from its first tick) is never above real time:
-    # a robot does not start a step before its tick (the last step ends after its tick, hence 1 step of slack)
-    assert 0.0 < m["pace"] <= 1.0 + 1.0 / m["steps"] + 1e-9
+    # a robot does not start a step before its tick (its last step starts at its tick, hence steps / (steps - 1);
+    # 1e-4 for a sleep timed on the monotonic clock ending a few microseconds before a tick of the wall clock)
+    assert 0.0 < m["pace"] <= m["steps"] / (m["steps"] - 1) + 1e-4
     assert f"pace {m['pace']:.3f} of real time (slowest robot)" in summary_table(m)
 
 

@@ -5,9 +5,9 @@
 For each size N: the bare exchange (N processes on a chain, ~100-byte msgpack per step, no control work, all
 clients of one router on loopback) and a lockstep `swarm run` of N robots on a chain (for N = 5, `paper-fixed`
 itself), supervised as by default (`--on-failure restart`: the launcher keeps the robots' checkpoints) and not
-(`fail`). Prints steps/s of each, the ratio of the supervised run to the bare exchange (target: at least 0.6 for
-paper-fixed), the cost of supervision (target: at most 10 %), the robot processes' peak memory (target: under
-50 MB) and how long the swarm took from launch to its first step (target: under 5 s for 50).
+(`fail`). Prints steps/s of each, the ratio of the supervised run to the bare exchange (target: at least 0.85),
+the cost of supervision (target: at most 10 %), the robot processes' peak memory (target: under 50 MB) and how
+long the swarm took from launch to its first step (target: under 3 s for 50).
 """
 
 from __future__ import annotations
