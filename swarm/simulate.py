@@ -100,12 +100,12 @@ class BlockStepper:
 
     def prepare(self, nb: Neighbourhood) -> Neighbourhood:
         """Cut a new graph into the blocks' parts (and their neighbour slots) once; returns it."""
-        if self.pool is not None and nb is not self._nb:
+        if self.pool is None:
+            nb.slots, nb.degree  # noqa: B018 - computed now, cached on the neighbourhood
+        elif nb is not self._nb:
             self._nb, self._parts = nb, [nb.rows(lo, hi) for lo, hi in self.bounds]
             for part in self._parts:
-                part.slots, part.degree  # noqa: B018 - computed now, cached on the part
-        else:
-            nb.slots, nb.degree  # noqa: B018
+                part.slots, part.degree  # noqa: B018
         return nb
 
     def step(self, state, nb: Neighbourhood, informed, theta0, omega0, z20, px, py, gains, dt, limits) -> np.ndarray:
