@@ -144,13 +144,21 @@ def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
 
 
 # a paper scenario's run: topology, reference, 5 robots, and the fork server that started them (agents.forkserver)
-RUN_PROCESSES = ["agent"] * 5 + ["agents.forkserver", "reference", "topology"]
+RUN_PROCESSES = ["agent (forked)"] * 5 + ["agents.forkserver", "reference (forked)", "topology (forked)"]
 
 
 def _run_processes(p: Proc, ns: str) -> list[str]:
-    """What the processes of the run in namespace `ns` other than its launcher `p` are, from their command lines."""
-    roles = [_cmdline(q).split(" -m ", 1)[1].split()[:2] for q in pids_with(ns) if q != p.p.pid]
-    return sorted(r[1] if r[0] == "swarm" else r[0] for r in roles)
+    """What the processes of the run in namespace `ns` other than its launcher `p` are, from their command lines;
+    a process the fork server started is marked by the NUL padding of the room its command line was written into."""
+    roles = []
+    for q in pids_with(ns):
+        if q != p.p.pid:
+            with open(f"/proc/{q}/cmdline", "rb") as f:
+                raw = f.read()
+            words = raw.replace(b"\0", b" ").decode().split(" -m ", 1)[1].split()[:2]
+            role = words[1] if words[0] == "swarm" else words[0]
+            roles.append(role + (" (forked)" if raw.endswith(b"\0\0") else ""))
+    return sorted(roles)
 
 
 def _started(*args: str) -> tuple[Proc, str]:
