@@ -69,6 +69,16 @@ class Proc:
             pass
 
 
+def kernel_has_pidfds() -> bool:
+    """Whether this kernel lets a launcher wait for processes it adopted (Linux >= 5.3): what the fork server needs
+    (agents.forkserver); without it the launcher starts every process by exec."""
+    try:
+        os.close(os.pidfd_open(os.getpid()))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 def pids_with(text: str) -> list[int]:
     """Live processes whose command line contains `text` (zombies excluded)."""
     out = []

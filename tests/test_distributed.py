@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from conftest import REALTIME_BOUNDS, seven_robot_doc
-from procs import Proc, pids_with, wait_until
+from procs import Proc, kernel_has_pidfds, pids_with, wait_until
 from swarm import messages as msg
 from swarm.cli import summary_table
 from swarm.keys import Keys
@@ -144,7 +144,8 @@ def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
 
 
 # a paper scenario's run: topology, reference, 5 robots, and the fork server that started them (agents.forkserver)
-RUN_PROCESSES = ["agent (forked)"] * 5 + ["agents.forkserver", "reference (forked)", "topology (forked)"]
+RUN_PROCESSES = (["agent (forked)"] * 5 + ["agents.forkserver", "reference (forked)", "topology (forked)"]
+                 if kernel_has_pidfds() else ["agent"] * 5 + ["reference", "topology"])
 
 
 def _run_processes(p: Proc, ns: str) -> list[str]:

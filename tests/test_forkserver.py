@@ -11,6 +11,9 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+from procs import kernel_has_pidfds
+
 HELPER = textwrap.dedent('''
     import json, os, subprocess, sys
     from pathlib import Path
@@ -46,6 +49,8 @@ HELPER = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.skipif(not kernel_has_pidfds(), reason="this kernel has no pidfds: the launcher starts its processes "
+                    "by exec (Linux >= 5.3 needed for the fork server)")
 def test_forked_processes_are_the_launchers_children_with_their_own_command_line(tmp_path):
     r = subprocess.run([sys.executable, "-c", HELPER, str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
