@@ -232,8 +232,7 @@ class ForkServer:
         """`label` goes on the server's command line (the launcher names its run's namespace)."""
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "agents.forkserver", *([label] if label else []), "x" * TITLE_ROOM],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
         self.lock = threading.Lock()
         if self.proc.stdout.readline().strip() != b"ready":
             self.close()
@@ -281,7 +280,6 @@ class Child:
     observer: bool = False
     env: dict = field(default_factory=dict)
     proc: subprocess.Popen | ForkedProcess | None = None
-    forkserver: ForkServer | None = None  # starts it if it can (agents.forkserver)
     restarts: int = 0
     finished: bool = False  # a robot that has sent its report may exit (0) at the end
     dropped: bool = False  # lost for good (--on-failure drop, realtime): no longer watched
@@ -291,15 +289,16 @@ class Child:
     fault_at: float | None = None  # when an injected fault hit this incarnation
     dead: list[subprocess.Popen | ForkedProcess] = field(default_factory=list)  # earlier incarnations, reaped at the end
 
-    def start(self) -> None:
+    def start(self, forkserver: ForkServer | None = None) -> None:
+        """Start (again) its command: forked by `forkserver` if it is given and can, else by exec."""
         with open(self.log_path, "ab") as log:
             if self.restarts:
                 log.write(f"--- restart {self.restarts} ---\n".encode())
                 log.flush()
             self.proc = None
-            if self.forkserver is not None and ForkServer.can_start(self.command):
+            if forkserver is not None and ForkServer.can_start(self.command):
                 try:
-                    self.proc = self.forkserver.spawn(self.command, self.log_path)
+                    self.proc = forkserver.spawn(self.command, self.log_path)
                 except ForkServerError as exc:  # started the usual way instead
                     log.write(f"({exc}: started by exec)\n".encode())
                     log.flush()
@@ -339,9 +338,8 @@ class Supervisor:
                 self.forkserver = ForkServer(self.env, self.label)
             except (OSError, ForkServerError):
                 self._fork = False
-        c = Child(name, command, self.log_dir / f"{name.replace(' ', '-')}.log", token, observer, self.env,
-                  forkserver=self.forkserver)
-        c.start()
+        c = Child(name, command, self.log_dir / f"{name.replace(' ', '-')}.log", token, observer, self.env)
+        c.start(self.forkserver)
         self.children[name] = c
         return c
 
@@ -380,7 +378,7 @@ class Supervisor:
             old.wait(timeout=KILL_WAIT_S)
         c.dead.append(old)
         c.restarts += 1
-        c.start()
+        c.start(self.forkserver)
         return c.proc.pid
 
     def signal(self, name: str, sig: int) -> None:
@@ -396,8 +394,6 @@ class Supervisor:
         if self.forkserver is not None:
             self.forkserver.close()
             self.forkserver = None
-            for c in self.children.values():
-                c.forkserver = None
 
     def stop_all(self, keep=()) -> None:
         """SIGTERM everyone (SIGCONT for a stopped one) but the children named in `keep`, then SIGKILL whoever is

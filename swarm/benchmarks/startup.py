@@ -32,20 +32,16 @@ def launch(scn, env: dict | None) -> tuple[float | None, str]:
 
 
 def series(scn, n: int, env: dict | None, label: str) -> None:
-    times, failures = [], []
+    times = []
     for i in range(n):
         t, err = launch(scn, env)
         if t is None:
-            failures.append(err)
             print(f"    {label} launch {i + 1}: FAILED: {err}", flush=True)
         else:
             times.append(t)
             print(f"    {label} launch {i + 1}: stepping {t:.2f} s after launch", flush=True)
-    if times:
-        print(f"  {label}: {len(times)}/{n} started; median {statistics.median(times):.2f} s, max {max(times):.2f} s",
-              flush=True)
-    else:
-        print(f"  {label}: 0/{n} started", flush=True)
+    spread = f"; median {statistics.median(times):.2f} s, max {max(times):.2f} s" if times else ""
+    print(f"  {label}: {len(times)}/{n} started{spread}", flush=True)
 
 
 def main(argv=None) -> None:
