@@ -32,7 +32,7 @@ class Progress:
         self.cond = threading.Condition()
         self.step = {i: floor for i in ids}
         self.subs = [
-            session.declare_subscriber(keys.robot_sample(i), zenoh.handlers.Callback(self._make(i), indirect=False))
+            session.declare_subscriber(keys.robot_sample(i), self._make(i))
             for i in ids
         ]
 

@@ -88,7 +88,14 @@ class Inbox:
 class Neighbours:
     """The zenoh subscribers of one robot and the messages they deliver: keyed by step (lockstep), the last
     RECENT_STEPS of each neighbour (realtime), and the newest message of each (what a restarted neighbour asks
-    back)."""
+    back).
+
+    Every subscriber of the robot's processes is a plain callable, so zenoh-python runs it on a Python thread of
+    the subscriber's own, fed from zenoh's network thread through a channel. Run directly on the network thread
+    (`Callback(..., indirect=False)`), each message costs that thread a Python thread state and the GIL: a bare
+    5-process exchange took 175 us of CPU per process-step that way and 130 us with callback threads
+    (`python -m swarm.benchmarks.exchange --delivery both`), and a lockstep swarm went from 0.8 to 1.0 of the
+    direct-callback exchange."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, cond: Inbox):
         self.session, self.keys = session, keys
@@ -150,7 +157,7 @@ class Neighbours:
                 self.recent.pop(rid, None)
                 self.newest.pop(rid, None)
         for rid in sorted(wanted - self.subs.keys()):
-            handler = zenoh.handlers.Callback(partial(self._on_state, rid), indirect=False)
+            handler = partial(self._on_state, rid)
             self.subs[rid] = self.session.declare_subscriber(self.keys.robot_state(rid), handler)
 
 
@@ -163,7 +170,7 @@ class ReferenceInbox:
         self.by_step: dict[int, msg.ReferenceState] = {}
         self.floor = 0
         self.dropped = 0
-        self.sub = session.declare_subscriber(keys.reference_state, zenoh.handlers.Callback(self._on, indirect=False))
+        self.sub = session.declare_subscriber(keys.reference_state, self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         self._store(sample.payload.to_bytes())
@@ -336,8 +343,7 @@ class TeamProgress:
     def __init__(self, session: zenoh.Session, keys: Keys):
         self.cond = threading.Condition()
         self.step = -1
-        self.sub = session.declare_subscriber(keys.supervisor_progress,
-                                              zenoh.handlers.Callback(self._on, indirect=False))
+        self.sub = session.declare_subscriber(keys.supervisor_progress, self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         try:
@@ -624,8 +630,7 @@ class RobotAgent(Role):
             session.declare_queryable(keys.heard_by(robot_id), self._on_heard),
             session.declare_queryable(keys.robot_report(robot_id), self._on_report_query),
         ]
-        self.membership = session.declare_subscriber(keys.topology_membership,
-                                                     zenoh.handlers.Callback(self._on_membership, indirect=False))
+        self.membership = session.declare_subscriber(keys.topology_membership, self._on_membership)
         self.pub_event = session.declare_publisher(keys.robot_event(robot_id), congestion_control=cc)
         self.plant = make_plant(session, plant, robot_id=robot_id, initial=scn.robots[j].initial, dt=scn.dt,
                                 say=self._say)

@@ -83,7 +83,7 @@ class RosNode:
         def on_sample(sample: zenoh.Sample) -> None:
             on_payload(sample.payload.to_bytes())
 
-        sub = self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+        sub = self.session.declare_subscriber(key, on_sample)
         token = self.session.liveliness().declare_token(self._entity_token("MS", fq, mtype))
         self._entities += [sub, token]
         return key

@@ -3,7 +3,12 @@
 N processes on a chain graph, all clients of one router on loopback; each step every process publishes a ~100-byte
 msgpack message and waits for its neighbours' message of the same step. Run as a module for a quick figure:
 
-    python -m swarm.benchmarks.exchange --processes 5 --steps 3000
+    python -m swarm.benchmarks.exchange --processes 5 --steps 3000 [--delivery direct|thread|both]
+
+How a message reaches the worker's Python (`--delivery`): `direct` (the baseline the speed targets were set
+against) runs the subscriber's callback on zenoh's network thread (`Callback(..., indirect=False)`); `thread` is
+a plain callable, run on a Python thread of the subscriber's own, as every swarm process now subscribes. Both are
+printed by the swarm's benchmarks, so that a ratio to the first is never read as a ratio to the second.
 """
 
 from __future__ import annotations
@@ -21,7 +26,10 @@ from swarm.keys import Keys
 from swarm.transport import free_loopback_endpoint, open_client, open_router
 
 
-def worker(endpoint: str, namespace: str, me: int, n: int, steps: int) -> None:
+DELIVERIES = ("direct", "thread")
+
+
+def worker(endpoint: str, namespace: str, me: int, n: int, steps: int, delivery: str = "direct") -> None:
     keys = Keys(namespace)
     nbrs = [i for i in (me - 1, me + 1) if 0 <= i < n]
     cond = threading.Condition()
@@ -34,7 +42,8 @@ def worker(endpoint: str, namespace: str, me: int, n: int, steps: int) -> None:
             cond.notify_all()
 
     with open_client(endpoint) as s:
-        subs = [s.declare_subscriber(keys.robot_state(i), zenoh.handlers.Callback(on, indirect=False)) for i in nbrs]
+        handler = zenoh.handlers.Callback(on, indirect=False) if delivery == "direct" else on
+        subs = [s.declare_subscriber(keys.robot_state(i), handler) for i in nbrs]
         pub = s.declare_publisher(keys.robot_state(me), congestion_control=zenoh.CongestionControl.BLOCK)
         start = threading.Event()
         go = s.liveliness().declare_subscriber(keys.alive("start"), lambda smp: start.set(), history=True)
@@ -56,12 +65,12 @@ def worker(endpoint: str, namespace: str, me: int, n: int, steps: int) -> None:
         del subs, go, token
 
 
-def bare_exchange(processes: int, steps: int) -> float:
+def bare_exchange(processes: int, steps: int, delivery: str = "direct") -> float:
     """Steps per second of the slowest process of a bare lockstep exchange."""
-    return bare_exchange_stats(processes, steps)[0]
+    return bare_exchange_stats(processes, steps, delivery)[0]
 
 
-def bare_exchange_stats(processes: int, steps: int) -> tuple[float, float]:
+def bare_exchange_stats(processes: int, steps: int, delivery: str = "direct") -> tuple[float, float]:
     """(steps per second of the slowest process, CPU seconds per process-step: the workers' own, from their first
     step to their last, plus the router's over the same run, which is this process's)."""
     endpoint = free_loopback_endpoint()
@@ -88,7 +97,8 @@ def bare_exchange_stats(processes: int, steps: int) -> tuple[float, float]:
         liv = s.liveliness().declare_subscriber(keys.alive_robots, on_alive, history=True)
         procs = [
             subprocess.Popen([sys.executable, "-m", "swarm.benchmarks.exchange", "--worker", str(i), "--processes",
-                              str(processes), "--steps", str(steps), "--connect", endpoint, "--namespace", keys.ns])
+                              str(processes), "--steps", str(steps), "--connect", endpoint, "--namespace", keys.ns,
+                              "--delivery", delivery])
             for i in range(processes)
         ]
         try:
@@ -119,12 +129,15 @@ def main(argv=None) -> None:
     p.add_argument("--worker", type=int, default=None)
     p.add_argument("--connect", default="")
     p.add_argument("--namespace", default="bench")
+    p.add_argument("--delivery", choices=[*DELIVERIES, "both"], default="direct")
     a = p.parse_args(argv)
     if a.worker is not None:
-        worker(a.connect, a.namespace, a.worker, a.processes, a.steps)
+        worker(a.connect, a.namespace, a.worker, a.processes, a.steps, a.delivery)
         return
-    rate, cpu = bare_exchange_stats(a.processes, a.steps)
-    print(f"{a.processes} processes: {rate:,.0f} steps/s, {cpu * 1e6:.0f} us of CPU per process-step (router included)")
+    for delivery in DELIVERIES if a.delivery == "both" else (a.delivery,):
+        rate, cpu = bare_exchange_stats(a.processes, a.steps, delivery)
+        print(f"{a.processes} processes, {delivery} delivery: {rate:,.0f} steps/s, {cpu * 1e6:.0f} us of CPU per "
+              f"process-step (router included)", flush=True)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,10 @@
 For each size N: the bare exchange (N processes on a chain, ~100-byte msgpack per step, no control work, all
 clients of one router on loopback) and a lockstep `swarm run` of N robots on a chain (for N = 5, `paper-fixed`
 itself), supervised as by default (`--on-failure restart`: the launcher keeps the robots' checkpoints) and not
-(`fail`). Prints steps/s of each, the ratio of the supervised run to the bare exchange (target: at least 0.85),
+(`fail`). The bare exchange runs twice: with its callbacks on zenoh's network thread (`direct`, the baseline the
+target was set against) and on callback threads (`thread`, how the swarm's processes subscribe; see
+`swarm.benchmarks.exchange`). Prints steps/s of each, the ratio of the supervised run to the direct bare exchange
+(target: at least 0.85) and to the thread one,
 the cost of supervision (target: at most 10 %), the robot processes' peak memory (target: under 50 MB) and how
 long the swarm took from launch to its first step (target: under 3 s for 50).
 """
@@ -45,19 +48,20 @@ def main(argv=None) -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 20, 50])
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds per size; the best of each is shown")
     a = p.parse_args(argv)
-    print(f"{'robots':>6} {'bare steps/s':>13} {'swarm steps/s':>14} {'ratio':>6} {'unsupervised':>13} "
-          f"{'cost':>6} {'robot MB':>9} {'to first step':>14}")
+    print(f"{'robots':>6} {'bare steps/s':>13} {'swarm steps/s':>14} {'ratio':>6} {'bare thread':>12} {'ratio':>6} "
+          f"{'unsupervised':>13} {'cost':>6} {'robot MB':>9} {'to first step':>14}")
     for n in a.sizes:
         steps = a.steps if n <= 5 else max(300, a.steps * 5 // n)
-        rounds = a.rounds if n <= 5 else 1
-        bare, runs, plain = [], [], []
-        for _ in range(rounds):  # alternate, so that a noisy moment hits all three
+        bare, bare_thread, runs, plain = [], [], [], []
+        for _ in range(a.rounds):  # alternate, so that a noisy moment hits all four
             bare.append(bare_exchange(n, steps))
+            bare_thread.append(bare_exchange(n, steps, "thread"))
             runs.append(swarm_lockstep(chain_scenario(n, steps)))
             plain.append(swarm_lockstep(chain_scenario(n, steps), on_failure="fail"))
         best = max(m["steps_per_second"] for m in runs)
         best_plain = max(m["steps_per_second"] for m in plain)
-        print(f"{n:>6} {max(bare):>13,.0f} {best:>14,.0f} {best / max(bare):>6.2f} {best_plain:>13,.0f} "
+        print(f"{n:>6} {max(bare):>13,.0f} {best:>14,.0f} {best / max(bare):>6.2f} {max(bare_thread):>12,.0f} "
+              f"{best / max(bare_thread):>6.2f} {best_plain:>13,.0f} "
               f"{1 - best / best_plain:>6.1%} {max(m['max_robot_rss_mb'] for m in runs):>9.1f} "
               f"{max(m['startup_seconds'] for m in runs):>12.2f} s", flush=True)
 

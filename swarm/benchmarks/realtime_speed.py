@@ -4,7 +4,8 @@ measured here, now; and the largest swarm that holds the wall-clock pace.
     python -m swarm.benchmarks.realtime_speed [--seconds 8] [--sizes 5 10 20 35 50 70 100] [--skip-search]
 
 1. The baseline: the bare lockstep exchange (`swarm.benchmarks.exchange`) of 5 processes: its CPU time per
-   process-step, router included.
+   process-step, router included, with its callbacks on zenoh's network thread (`direct`, the baseline the
+   targets were set against), and beside it on callback threads (`thread`, as the swarm's processes subscribe).
 2. `paper-fixed` (5 robots, dt = 1 ms) in realtime, then in lockstep: CPU time per robot-step of the run's whole
    process tree (launcher with its router, topology manager, reference, robots), measured over a window in the
    middle of the run from /proc, beside the baseline's; the pace of the slowest robot (simulated time over its wall
@@ -103,6 +104,8 @@ def main(argv=None) -> None:
 
     rate, bare = bare_exchange_stats(5, 4000)
     print(f"bare exchange, 5 processes: {rate:,.0f} steps/s, {bare * 1e6:.0f} us CPU per process-step (baseline)")
+    rate_t, bare_t = bare_exchange_stats(5, 4000, "thread")
+    print(f"bare exchange, thread delivery: {rate_t:,.0f} steps/s, {bare_t * 1e6:.0f} us CPU per process-step")
     for mode in ("realtime", "lockstep"):
         # lockstep runs faster than real time: five times the steps, so that it steps for a while too
         scn = load_scenario("paper-fixed").with_duration(a.seconds * (1 if mode == "realtime" else 5))
@@ -110,8 +113,8 @@ def main(argv=None) -> None:
         if cpu is None:
             print(f"paper-fixed {mode:8s}: too short to measure (more --seconds)")
             continue
-        line = f"paper-fixed {mode:8s}: {cpu * 1e6:5.0f} us CPU per robot-step = {cpu / bare:.2f} x baseline, " \
-               f"{m['cores']:.2f} cores"
+        line = f"paper-fixed {mode:8s}: {cpu * 1e6:5.0f} us CPU per robot-step = {cpu / bare:.2f} x baseline " \
+               f"({cpu / bare_t:.2f} x thread delivery), {m['cores']:.2f} cores"
         if mode == "realtime":
             line += (f", pace {m['pace']:.3f}, late {m['late_fraction']:.0%}, p99 neighbour age "
                      f"{m['neighbour_age_ms']['p99']:.0f} ms")
