@@ -94,8 +94,8 @@ class Neighbours:
     the subscriber's own, fed from zenoh's network thread through a channel. Run directly on the network thread
     (`Callback(..., indirect=False)`), each message costs that thread a Python thread state and the GIL: a bare
     5-process exchange took 175 us of CPU per process-step that way and 130 us with callback threads
-    (`python -m swarm.benchmarks.exchange --delivery both`), and a lockstep swarm went from 0.8 to 1.0 of the
-    direct-callback exchange."""
+    (`python -m swarm.benchmarks.exchange --delivery both`), and a lockstep swarm went from 0.79-0.82 of the
+    direct-callback exchange to 0.93-0.97 (`swarm.benchmarks.lockstep_speed`)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, cond: Inbox):
         self.session, self.keys = session, keys

@@ -8,10 +8,9 @@ itself), supervised as by default (`--on-failure restart`: the launcher keeps th
 (`fail`). The bare exchange runs twice: with its callbacks on zenoh's network thread (`direct`, the baseline the
 target was set against) and on callback threads (`thread`, how the swarm's processes subscribe; see
 `swarm.benchmarks.exchange`). Prints steps/s of each, the ratio of the supervised run to the direct bare exchange
-(target: at least 0.85) and to the thread one,
-the cost of supervision (target: at most 10 %), the robot processes' peak memory (target: under 50 MB) and how
-long the swarm took from launch to its first step (target: under 3 s for 50).
-"""
+(target: at least 0.85) and to the thread one, the cost of supervision (target: at most 10 %), the robot
+processes' peak memory (target: under 50 MB) and how long the swarm took from launch to its first step (target:
+under 3 s for 50)."""
 
 from __future__ import annotations
 
