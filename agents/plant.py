@@ -103,7 +103,7 @@ class RosPlant:
         self.stale_steps = 0
         self.stopped = False
 
-    # ---- poses in (zenoh's network thread) -------------------------------------------------------------------
+    # ---- poses in (the subscriber's callback thread) ---------------------------------------------------------
     def _on_pose(self, payload: bytes) -> None:
         """Keep the newest pose, in the world frame, with when it came; a malformed one is counted and dropped."""
         try:

@@ -325,11 +325,11 @@ class Failure:
 class Supervisor:
     """Starts children, tells which have failed, restarts them."""
 
-    def __init__(self, log_dir: Path, env: dict, fork: bool = True, label: str = ""):
+    def __init__(self, log_dir: Path, env: dict, label: str = ""):
         self.log_dir, self.env, self.label = log_dir, env, label
         self.children: dict[str, Child] = {}
         self.forkserver: ForkServer | None = None
-        self._fork = fork and env.get("SWARM_FORKSERVER", "1") != "0" and become_subreaper()
+        self._fork = env.get("SWARM_FORKSERVER", "1") != "0" and become_subreaper()
 
     def spawn(self, name: str, command: list[str], token: str | None, observer: bool = False) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)

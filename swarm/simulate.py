@@ -132,7 +132,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
              stepper: BlockStepper | None = None) -> tuple[Trajectory, float]:
     """Run the scenario in-process. Returns the sampled trajectory and the wall time of the integration loop [s].
     `progress(step)` is called now and then with the number of steps done. `stepper`: how the steps are spread
-    over the cores (default: one block per core for a large swarm)."""
+    over the cores (default: one block per core for a large swarm); closed when the run ends."""
     steps = scn.steps
     table = reference_table(scn.reference, scn.dt, steps)
     z20 = z20_series(table, scn.gains.k3)
