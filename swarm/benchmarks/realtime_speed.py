@@ -6,13 +6,17 @@ measured here, now; and the largest swarm that holds the wall-clock pace.
 1. The baseline: the bare lockstep exchange (`swarm.benchmarks.exchange`) of 5 processes: its CPU time per
    process-step, router included, with its callbacks on zenoh's network thread (`direct`, the baseline the
    targets were set against), and beside it on callback threads (`thread`, as the swarm's processes subscribe).
+   Then the floor: the same exchange paced at 1 kHz (`--rate 1000`), which is what any realtime robot of this
+   design pays before it does anything (its messages, its wake-ups), with callback threads and with the `fifo`
+   lower bound (no Python callback at all).
 2. `paper-fixed` (5 robots, dt = 1 ms) in realtime, then in lockstep: CPU time per robot-step of the run's whole
    process tree (launcher with its router, topology manager, reference, robots), measured over a window in the
    middle of the run from /proc, beside the baseline's; the pace of the slowest robot (simulated time over its wall
    time, 1 = real time), the steps that ended after their next tick, and the p99 age of the neighbour data used.
 3. The search: generated swarms (ring lattice of degree 4, `swarm scenario generate`) of growing size at
    dt = 10 ms and at dt = 1 ms in realtime, until one does not hold the pace: pace >= 0.98 and p99 neighbour age
-   <= 2 periods. Prints each size tried and the largest that held.
+   <= 2 periods. Prints each size tried and the largest that held; beside each, the bare exchange paced at the same
+   rate on the same graph (the floor), and the largest of those that held.
 
 Targets (issue "Speed"): at 1 kHz, CPU per robot-step at most 0.6 of the bare exchange's (half of 2 cores for
 paper-fixed); 50 robots at 100 Hz hold the pace.
@@ -28,12 +32,13 @@ import time
 from pathlib import Path
 
 from agents.launcher import Launcher
-from swarm.benchmarks.exchange import bare_exchange_stats
+from swarm.benchmarks.exchange import bare_exchange_stats, exchange_run
 from swarm.generate import generate_scenario_data
 from swarm.metrics import run_metrics
 from swarm.scenario import load_scenario, parse_scenario_data
 
 TICKS = os.sysconf("SC_CLK_TCK")
+GENERATED_HALF_DEGREE = 2  # `swarm scenario generate` makes a ring lattice of degree 4
 
 
 def cpu_seconds(pids) -> float:
@@ -90,8 +95,17 @@ def generated(n: int, dt: float, seconds: float):
     return parse_scenario_data(doc)
 
 
-def holds(m: dict, dt: float) -> bool:
-    return m["pace"] is not None and m["pace"] >= 0.98 and m["neighbour_age_ms"]["p99"] <= 2 * dt * 1e3
+def holds(pace: float | None, age_p99_ms: float, dt: float) -> bool:
+    return pace is not None and pace >= 0.98 and age_p99_ms <= 2 * dt * 1e3
+
+
+def floor_line(n: int, dt: float, seconds: float, half_degree: int, delivery: str = "thread") -> tuple[str, bool]:
+    """The bare exchange of n processes paced at 1/dt on the swarm's graph: its figures and whether it held."""
+    half_degree = max(1, min(half_degree, (n - 1) // 2))  # as ring_lattice does for a small swarm
+    r = exchange_run(n, max(2, round(seconds / dt)), delivery, rate=1 / dt, half_degree=half_degree)
+    ok = holds(r["pace"], r["age_p99_s"] * 1e3, dt)
+    return (f"bare exchange paced ({delivery}): {r['cpu_per_step'] * 1e6:.0f} us CPU per process-step, "
+            f"{r['cores']:.2f} cores, pace {r['pace']:.3f}, p99 age {r['age_p99_s'] * 1e3:.0f} ms"), ok
 
 
 def main(argv=None) -> None:
@@ -106,6 +120,13 @@ def main(argv=None) -> None:
     print(f"bare exchange, 5 processes: {rate:,.0f} steps/s, {bare * 1e6:.0f} us CPU per process-step (baseline)")
     rate_t, bare_t = bare_exchange_stats(5, 4000, "thread")
     print(f"bare exchange, thread delivery: {rate_t:,.0f} steps/s, {bare_t * 1e6:.0f} us CPU per process-step")
+    floor = {}
+    for delivery in ("thread", "fifo"):
+        r = exchange_run(5, 4000, delivery, rate=1000)
+        floor[delivery] = r["cpu_per_step"]
+        print(f"floor: bare exchange paced at 1 kHz, {delivery} delivery: {r['cpu_per_step'] * 1e6:.0f} us CPU per "
+              f"process-step = {r['cpu_per_step'] / bare:.2f} x baseline, {r['cores']:.2f} cores, pace "
+              f"{r['pace']:.3f}", flush=True)
     for mode in ("realtime", "lockstep"):
         # lockstep runs faster than real time: five times the steps, so that it steps for a while too
         scn = load_scenario("paper-fixed").with_duration(a.seconds * (1 if mode == "realtime" else 5))
@@ -116,6 +137,7 @@ def main(argv=None) -> None:
         line = f"paper-fixed {mode:8s}: {cpu * 1e6:5.0f} us CPU per robot-step = {cpu / bare:.2f} x baseline " \
                f"({cpu / bare_t:.2f} x thread delivery), {m['cores']:.2f} cores"
         if mode == "realtime":
+            line += f" = {cpu / floor['thread']:.2f} x the floor (thread), {cpu / floor['fifo']:.2f} x (fifo)"
             line += (f", pace {m['pace']:.3f}, late {m['late_fraction']:.0%}, p99 neighbour age "
                      f"{m['neighbour_age_ms']['p99']:.0f} ms")
         else:
@@ -124,18 +146,26 @@ def main(argv=None) -> None:
     if a.skip_search:
         return
     for dt in (0.01, 0.001):
-        largest = None
+        largest = largest_floor = None
+        swarm_on = floor_on = True
         for n in a.sizes:
             m, _ = measured_run(generated(n, dt, a.seconds), "realtime", warm_s=warm)
-            ok = holds(m, dt)
+            ok = holds(m["pace"], m["neighbour_age_ms"]["p99"], dt)
             print(f"  dt {dt * 1e3:g} ms, {n:3d} robots: pace {m['pace']:.3f}, p99 age "
-                  f"{m['neighbour_age_ms']['p99']:.0f} ms, late {m['late_fraction']:.0%}, {m.get('cores', float('nan')):.2f} cores, "
-                  f"start-up {m['startup_seconds']:.1f} s: {'holds' if ok else 'does not hold'} the pace", flush=True)
-            if not ok:
+                  f"{m['neighbour_age_ms']['p99']:.0f} ms, late {m['late_fraction']:.0%}, "
+                  f"{m.get('cores', float('nan')):.2f} cores, start-up {m['startup_seconds']:.1f} s: "
+                  f"{'holds' if ok else 'does not hold'} the pace", flush=True)
+            floor, floor_ok = floor_line(n, dt, a.seconds, GENERATED_HALF_DEGREE)
+            print(f"  {'':19s}{floor}: {'holds' if floor_ok else 'does not hold'}", flush=True)
+            # the largest of an unbroken run of sizes that held, from the smallest: for the swarm, and the floor's
+            swarm_on, floor_on = swarm_on and ok, floor_on and floor_ok
+            largest = n if swarm_on else largest
+            largest_floor = n if floor_on else largest_floor
+            if not swarm_on and not floor_on:
                 break
-            largest = n
-        print(f"largest swarm holding the pace at {1 / dt:g} Hz: {largest if largest else 'none tried'}"
-              f"{' (every size tried)' if largest == a.sizes[-1] else ''}", flush=True)
+        print(f"largest swarm holding the pace at {1 / dt:g} Hz: {largest or 'none tried'}"
+              f"{' (every size tried)' if largest == a.sizes[-1] else ''}; the bare exchange's (the floor): "
+              f"{largest_floor or 'none tried'}", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,44 @@
+"""The bare exchange, the speed benchmarks' baseline and floor: it must be the graph the swarm runs, keep to the
+wall clock when paced, and refuse bad options in one line. (Its speed is printed by the benchmarks, not tested.)"""
+
+import subprocess
+import sys
+
+import pytest
+
+from swarm.benchmarks.exchange import exchange_run, neighbours
+from swarm.graph import ring_lattice
+
+
+@pytest.mark.parametrize("n", [5, 6, 11, 50])
+def test_the_floor_runs_on_the_graph_generated_scenarios_have(n):
+    edges = {tuple(e) for e in ring_lattice(n, 2).tolist()}
+    from_neighbours = {(min(i, j), max(i, j)) for i in range(n) for j in neighbours(i, n, 2)}
+    assert from_neighbours == edges
+
+
+def test_chain_neighbours():
+    assert [neighbours(i, 4, 0) for i in range(4)] == [[1], [0, 2], [1, 3], [2]]
+
+
+@pytest.mark.parametrize("delivery", ["thread", "fifo"])
+def test_paced_exchange_never_runs_ahead_of_the_wall_clock(delivery):
+    steps, rate = 60, 200.0
+    r = exchange_run(3, steps, delivery, rate=rate)
+    # from the first tick to the end of the last step is at least steps - 1 periods
+    assert 0 < r["pace"] <= steps / (steps - 1) + 1e-3
+    assert 0 <= r["held"] <= 1 and r["age_p99_s"] >= 0
+    if delivery == "fifo":  # blocks for every message: never goes on without one
+        assert r["held"] == 0 and r["age_p99_s"] == 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rate", "-1"], "--rate: -1 is not a rate"),
+    (["--processes", "1"], "--processes: 1 is too few"),
+    (["--half-degree", "3"], "--half-degree: 3 does not fit 5 processes: give 0 (a chain) to 2"),
+])
+def test_bad_options_get_one_line(args, message):
+    p = subprocess.run([sys.executable, "-m", "swarm.benchmarks.exchange", *args], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 2
+    assert message in p.stderr and "Traceback" not in p.stderr
