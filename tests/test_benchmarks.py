@@ -7,13 +7,15 @@ import sys
 import pytest
 
 from swarm.benchmarks.exchange import exchange_run, neighbours
-from swarm.graph import ring_lattice
+from swarm.benchmarks.realtime_speed import GENERATED_HALF_DEGREE
+from swarm.generate import generate_scenario_data
 
 
-@pytest.mark.parametrize("n", [5, 6, 11, 50])
+@pytest.mark.parametrize("n", [3, 5, 6, 11, 50])
 def test_the_floor_runs_on_the_graph_generated_scenarios_have(n):
-    edges = {tuple(e) for e in ring_lattice(n, 2).tolist()}
-    from_neighbours = {(min(i, j), max(i, j)) for i in range(n) for j in neighbours(i, n, 2)}
+    ring = generate_scenario_data(n, duration_s=1.0)["topology"]["graphs"]["ring"]
+    edges = {(min(i, j) - 1, max(i, j) - 1) for i, j in ring}  # robot ids from 1
+    from_neighbours = {(min(i, j), max(i, j)) for i in range(n) for j in neighbours(i, n, GENERATED_HALF_DEGREE)}
     assert from_neighbours == edges
 
 

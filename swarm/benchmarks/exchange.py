@@ -33,6 +33,7 @@ import time
 import msgpack
 import zenoh
 
+from swarm.graph import ring_lattice
 from swarm.keys import Keys
 from swarm.transport import free_loopback_endpoint, open_client, open_router
 
@@ -48,7 +49,7 @@ def neighbours(me: int, n: int, half_degree: int) -> list[int]:
     """A chain (half_degree 0), or the ring lattice `swarm scenario generate` makes (half_degree 2: degree 4)."""
     if half_degree == 0:
         return [i for i in (me - 1, me + 1) if 0 <= i < n]
-    return sorted({(me + d) % n for d in range(-half_degree, half_degree + 1) if d} - {me})
+    return sorted({b if a == me else a for a, b in ring_lattice(n, half_degree).tolist() if me in (a, b)})
 
 
 def worker(endpoint: str, namespace: str, me: int, n: int, steps: int, delivery: str = "direct", rate: float = 0.0,
@@ -65,10 +66,12 @@ def worker(endpoint: str, namespace: str, me: int, n: int, steps: int, delivery:
         with cond:
             have = got.setdefault(m["k"], set())
             have.add(m["id"])
+            if not rate:  # lockstep wakes the loop on every message, as the baseline always did
+                cond.notify_all()
+                return
+            # paced wakes it once per step, when the step's last message is in (as a robot's step loop is woken)
             newest[m["id"]] = max(newest[m["id"]], m["k"])
-            # lockstep wakes the loop on every message, as the baseline always did; paced wakes it once per step,
-            # when the step's last message is in (as a robot's step loop is woken)
-            if not rate or (m["k"] == waiting[0] and len(have) == len(nbrs)):
+            if m["k"] == waiting[0] and len(have) == len(nbrs):
                 cond.notify_all()
 
     with open_client(endpoint) as s:
@@ -106,21 +109,25 @@ def worker(endpoint: str, namespace: str, me: int, n: int, steps: int, delivery:
                         pass
                 ages[0] += len(nbrs)
                 continue
+            if not period:  # lockstep: the baseline's loop, as it always was
+                with cond:
+                    while not got.get(k, set()).issuperset(nbrs):
+                        if not cond.wait(10):
+                            raise SystemExit(f"worker {me}: stuck at step {k}")
+                    got.pop(k, None)
+                continue
             deadline = max(tick, time.perf_counter()) + RECEIVE_WINDOW * period
             with cond:
                 waiting[0] = k
                 while not got.get(k, set()).issuperset(nbrs):
-                    if period:
-                        left = deadline - time.perf_counter()
-                        if left <= 0:
-                            held += 1
-                            break
-                        cond.wait(left)
-                    elif not cond.wait(10):
-                        raise SystemExit(f"worker {me}: stuck at step {k}")
+                    left = deadline - time.perf_counter()
+                    if left <= 0:
+                        held += 1
+                        break
+                    cond.wait(left)
                 for i in nbrs:
                     ages[min(k - newest[i], AGE_BINS - 1)] += 1
-                for old in [j for j in got if j <= k]:
+                for old in [j for j in got if j <= k]:  # a late message of a step gone by
                     del got[old]
         elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
         s.put(keys.robot_report(me), msgpack.packb({"id": me, "elapsed": elapsed, "cpu": cpu, "held": held,

@@ -101,7 +101,6 @@ def holds(pace: float | None, age_p99_ms: float, dt: float) -> bool:
 
 def floor_line(n: int, dt: float, seconds: float, half_degree: int, delivery: str = "thread") -> tuple[str, bool]:
     """The bare exchange of n processes paced at 1/dt on the swarm's graph: its figures and whether it held."""
-    half_degree = max(1, min(half_degree, (n - 1) // 2))  # as ring_lattice does for a small swarm
     r = exchange_run(n, max(2, round(seconds / dt)), delivery, rate=1 / dt, half_degree=half_degree)
     ok = holds(r["pace"], r["age_p99_s"] * 1e3, dt)
     return (f"bare exchange paced ({delivery}): {r['cpu_per_step'] * 1e6:.0f} us CPU per process-step, "
@@ -155,8 +154,8 @@ def main(argv=None) -> None:
                   f"{m['neighbour_age_ms']['p99']:.0f} ms, late {m['late_fraction']:.0%}, "
                   f"{m.get('cores', float('nan')):.2f} cores, start-up {m['startup_seconds']:.1f} s: "
                   f"{'holds' if ok else 'does not hold'} the pace", flush=True)
-            floor, floor_ok = floor_line(n, dt, a.seconds, GENERATED_HALF_DEGREE)
-            print(f"  {'':19s}{floor}: {'holds' if floor_ok else 'does not hold'}", flush=True)
+            floor_text, floor_ok = floor_line(n, dt, a.seconds, GENERATED_HALF_DEGREE)
+            print(f"  {'':19s}{floor_text}: {'holds' if floor_ok else 'does not hold'}", flush=True)
             # the largest of an unbroken run of sizes that held, from the smallest: for the swarm, and the floor's
             swarm_on, floor_on = swarm_on and ok, floor_on and floor_ok
             largest = n if swarm_on else largest
