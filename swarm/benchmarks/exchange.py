@@ -97,10 +97,11 @@ def worker(endpoint: str, namespace: str, me: int, n: int, steps: int, delivery:
         held = 0
         ages = [0] * AGE_BINS
         for k in range(steps):
-            tick = t0 + k * period
-            wait = tick - time.perf_counter()
-            if period and wait > 0:
-                time.sleep(wait)
+            if period:  # paced: sleep to the tick (lockstep's loop reads no clock, as it never did)
+                tick = t0 + k * period
+                wait = tick - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
             body["k"] = k
             pub.put(msgpack.packb(body))
             if handler is None:  # fifo: block on each neighbour's channel until its step-k message
