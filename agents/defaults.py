@@ -1,4 +1,5 @@
-"""Every default of the process layer in one place: how long each wait may last, how much is kept for whom.
+"""Every tunable of the process layer in one place, with its unit: how long each wait may last, how often each
+look is taken, how much is kept for whom. (What the viewer draws, and how, is the viewer's own.)
 
 Each wait of a swarm process is bounded by one of these (or by a command-line option that defaults to one), so
 a process never hangs: it either gets what it waits for or ends with one `error:` line saying what did not come.
@@ -6,17 +7,21 @@ a process never hangs: it either gets what it waits for or ends with one `error:
 
 from __future__ import annotations
 
-# ---- joining and leaving a run (every process, through agents.process) --------------------------------------
+# ---- joining and leaving a run (every process, through agents.runtime.process) --------------------------------------
 JOIN_TIMEOUT_S = 60.0  # find the topology manager (and so the scenario) and the launcher
 # open the session with the router: on a link losing 10 % of its packets this took p99 4.2 s, max 11 s (200
 # tries; TCP resends a lost SYN after 1, 3, 7 s), and 2 of 100 tries failed at 5 s. Commands a person waits for
-# at a terminal (`swarm topology set`) keep swarm.transport's 5 s
+# at a terminal (`swarm topology set`) keep swarm.wire.transport's 5 s
 CONNECT_TIMEOUT_S = 20.0
 START_TIMEOUT_S = 300.0  # joined, wait for the launcher's start signal
 DONE_TIMEOUT_S = 60.0  # finished its own steps, wait for the launcher's done signal (the others may still run)
 LAUNCHER_GRACE_S = 3.0  # the launcher's token may vanish this long (a router restart) before the others stop
 QUERY_TIMEOUT_S = 1.0  # one zenoh get; a lost answer is asked again until the caller's own deadline
 SET_TIMEOUT_S = 5.0  # `swarm topology set` waits this long for the manager's answer
+DROP_ASK_S = 5 * QUERY_TIMEOUT_S  # the launcher asks the topology manager this long to take a robot out
+JOIN_BASE_S = 30.0  # the launcher waits JOIN_BASE_S + JOIN_PER_ROBOT_S * robots for every process to join
+JOIN_PER_ROBOT_S = 0.5
+START_LEAD_S = 0.3  # realtime: step 0 starts this long after the start signal, so that every robot sees it first
 
 # ---- each step (robots) ----------------------------------------------------------------------------------------
 STEP_TIMEOUT_S = 10.0  # --step-timeout: the launcher ends the run when a robot or its router is missing this long
@@ -26,6 +31,13 @@ RECEIVE_WINDOW = 0.9  # --receive-window, realtime, of a step: 0.5 left 15-45 % 
 PULL_AFTER_S = 0.25  # lockstep: a message missing this long is fetched again from its sender's queryable
 REPULL_EVERY_S = 1.0  # ... and again this often while it is still missing
 KEEP_SAMPLES = 512  # samples a robot keeps, so that the launcher can fetch any it missed (a router outage)
+LOOKAHEAD_STEPS = 200  # a robot subscribes to a coming neighbour this many steps before the switch
+PREFETCH_STEPS = 500  # ... and asks the topology manager for more plan this many steps before it runs out
+REFERENCE_PULL_STEPS = 500  # steps of reference asked for at once when some are missing
+RECENT_STEPS = 256  # realtime: messages kept per neighbour, so a robot that fell behind still finds step k
+OWN_HISTORY_STEPS = 2000  # realtime: a robot's own zhat1 kept, for the zero-order-hold shift
+AGE_BIN_S = 1e-4  # realtime: width of a bin of the neighbour-age histogram a robot reports [s]
+AGE_BINS = 10_000  # ... and how many bins (ages past 1 s go in the last)
 
 # ---- supervision (the launcher) --------------------------------------------------------------------------------
 SUPERVISE_POLL_S = 0.05  # how often the launcher looks at its children
@@ -39,6 +51,19 @@ MAX_RESTARTS = 3  # --max-restarts, per process
 CHECKPOINT_MAX_STEPS = 100  # robots checkpoint at every record step and at least this often
 VIEWER_JOIN_S = 10.0  # the launcher waits this long for the viewer before the start, never after
 SAMPLES_GRACE_S = 5.0  # once every robot has reported, the last samples get this long to arrive
+HOLE_CHECK_S = 0.5  # how often the launcher looks for samples it missed (lost while the router was away)
+LOSS_LEAD_S = 0.2  # realtime: a robot lost takes effect this long after it was noticed (no robot is there yet)
+ACTIVATION_LOOKAHEAD_STEPS = 200  # an absent robot due to become active this close ahead is taken out
+
+# ---- the reference and the topology manager ---------------------------------------------------------------------
+REFERENCE_BATCH_STEPS = 50  # steps per reference message
+REFERENCE_PREVIEW_S = 0.5  # realtime: how long ahead of time each batch goes out
+REFERENCE_MAX_REPLY_STEPS = 1000  # steps served by one query
+STATE_REPUBLISH_S = 1.0  # the planner state again, now and then, for a launcher that missed it (router restart)
+PARTITION_POLL_S = 0.2  # how often the topology manager looks whether it still hears every robot
+
+# ---- a ROS 2 robot ------------------------------------------------------------------------------------------------
+STALE_PERIODS = 5  # a pose older than this many control periods stops the robot until a fresh one comes
 
 
 def keep_sent_steps(robots: int, checkpoint_every: int) -> int:

@@ -17,14 +17,14 @@ import sys
 import threading
 import time
 
-from swarm import ros2
+from swarm.wire import ros2
 from swarm.law import ScalarOps, unicycle_step
 
 
 class SimulatedRobot:
     def __init__(self, session, *, namespace: str, domain: int, initial: tuple[float, float, float], rate_hz: float,
                  v_max: float, omega_max: float, command_timeout_s: float, pose_topic: str | None = None):
-        from agents.ros2 import RosNode
+        from agents.robot.ros_node import RosNode
 
         self.x, self.y, self.theta = initial  # the true pose, in the world frame
         self.x0, self.y0, self.theta0 = initial  # where odometry starts
@@ -94,7 +94,7 @@ class SimulatedRobot:
 def run_ros2_sim(*, endpoint: str, zenoh_config: str | None, namespace: str, domain: int,
                  initial: tuple[float, float, float], rate_hz: float, v_max: float, omega_max: float,
                  command_timeout_s: float, pose_topic: str | None, duration_s: float | None) -> None:
-    from swarm.transport import open_client
+    from swarm.wire.transport import open_client
 
     with open_client(endpoint, config_file=zenoh_config) as session:
         robot = SimulatedRobot(session, namespace=namespace, domain=domain, initial=initial, rate_hz=rate_hz,

@@ -1,3 +1,3 @@
-from swarm.entry import main
+from swarm.cli.entry import main
 
 main()

@@ -25,6 +25,7 @@ from swarm.membership import seed_sources, shift
 from swarm.scenario import Graph, Scenario, ScenarioError, Topology, check_connected, check_membership, parse_edges
 
 REPAIRS = ("chain", "none")
+PLAN_HORIZON_STEPS = 1000  # how far ahead of the swarm the topology manager plans (and hands out) epochs
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,7 @@ class Change:
 
 
 class TopologyPlanner:
-    def __init__(self, scn: Scenario, horizon_steps: int = 1000):
+    def __init__(self, scn: Scenario, horizon_steps: int = PLAN_HORIZON_STEPS):
         self.scn = scn
         self.horizon = horizon_steps
         self.graphs: dict[str, Graph] = {g.name: g for g in scn.topology.graphs}

@@ -5,7 +5,7 @@ import pytest
 
 from procs import start_router
 from swarm.scenario import builtin_text
-from swarm.transport import free_loopback_endpoint
+from swarm.wire.transport import free_loopback_endpoint
 
 
 def builtin_doc(name: str, duration: float | None = None) -> dict:

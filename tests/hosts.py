@@ -141,9 +141,9 @@ __all__ = ["ENV", "Hosts", "ensure_nft", "skip_reason", "swarm_cmd", "swarm_line
 WATCH = """
 import sys, threading
 sys.path.insert(0, {root!r})
-from swarm import messages as msg
-from swarm.keys import Keys
-from swarm.transport import open_client
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
+from swarm.wire.transport import open_client
 endpoint, ns, step, config = sys.argv[1], sys.argv[2], int(sys.argv[3]), (sys.argv[4] or None)
 done = threading.Event()
 def on(sample):

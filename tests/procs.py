@@ -71,7 +71,7 @@ class Proc:
 
 def kernel_has_pidfds() -> bool:
     """Whether this kernel lets a launcher wait for processes it adopted (Linux >= 5.3): what the fork server needs
-    (agents.forkserver); without it the launcher starts every process by exec."""
+    (agents.runtime.forkserver); without it the launcher starts every process by exec."""
     try:
         os.close(os.pidfd_open(os.getpid()))
         return True

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from swarm.cli import app
+from swarm.cli.app import app
 from swarm.scenario import load_scenario, parse_scenario_text
 
 runner = CliRunner()
@@ -68,14 +68,14 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
 def test_bad_scenario_file_through_the_real_console_script(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(load_scenario_text().replace("id = 3", "id = 2"))
-    r = subprocess.run([sys.executable, "-m", "swarm.cli", "simulate", str(bad)], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "swarm.cli.app", "simulate", str(bad)], capture_output=True, text=True,
                        env={**os.environ, **ENV})
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert r.stderr.strip() == "error: robots[2].id: duplicate robot id 2 (also robots[1].id)"
     syntax = tmp_path / "syntax.toml"
     syntax.write_text('name = "x"\n[gains\nk1 = 2\n')
-    r = subprocess.run([sys.executable, "-m", "swarm.cli", "scenario", "check", str(syntax)], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "swarm.cli.app", "scenario", "check", str(syntax)], capture_output=True,
                        text=True, env={**os.environ, **ENV})
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.startswith(f"error: {syntax}: TOML syntax error: ") and "line 2" in r.stderr
@@ -197,6 +197,6 @@ def test_process_commands_reject_bad_input_in_one_line(args, code, message):
     "Unable to connect to any of [tcp/127.0.0.1:1]. Timeout!\n  at zenoh/src/api/session.rs:12",
 ])
 def test_a_zenoh_error_is_one_line_without_its_rust_source_location(text):
-    from agents.process import zenoh_error_line
+    from agents.runtime.process import zenoh_error_line
 
     assert zenoh_error_line(Exception(text)) == "zenoh: Unable to connect to any of [tcp/127.0.0.1:1]. Timeout!"

@@ -18,11 +18,11 @@ import pytest
 
 from conftest import REALTIME_BOUNDS, seven_robot_doc
 from procs import Proc, kernel_has_pidfds, pids_with, wait_until
-from swarm import messages as msg
-from swarm.cli import summary_table
-from swarm.keys import Keys
+from swarm.wire import messages as msg
+from swarm.cli.app import summary_table
+from swarm.wire.keys import Keys
 from swarm.scenario import parse_scenario_data, scenario_to_toml
-from swarm.transport import LEASE_MS, open_client
+from swarm.wire.transport import LEASE_MS, open_client
 from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LAUNCHER_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
@@ -143,8 +143,8 @@ def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
     assert_within_realtime_bounds(m)
 
 
-# a paper scenario's run: topology, reference, 5 robots, and the fork server that started them (agents.forkserver)
-RUN_PROCESSES = (["agent (forked)"] * 5 + ["agents.forkserver", "reference (forked)", "topology (forked)"]
+# a paper scenario's run: topology, reference, 5 robots, and the fork server that started them (agents.runtime.forkserver)
+RUN_PROCESSES = (["agent (forked)"] * 5 + ["agents.runtime.forkserver", "reference (forked)", "topology (forked)"]
                  if kernel_has_pidfds() else ["agent"] * 5 + ["reference", "topology"])
 
 

@@ -22,10 +22,10 @@ import numpy as np
 
 from agents.defaults import HANG_GRACE_S, LINK_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
 from procs import Proc, pids_with, start_router, wait_until
-from swarm import messages as msg
-from swarm.keys import Keys
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
 from swarm.scenario import load_scenario, parse_scenario_text, scenario_to_toml
-from swarm.transport import LEASE_MS, free_loopback_endpoint, open_client
+from swarm.wire.transport import LEASE_MS, free_loopback_endpoint, open_client
 from test_distributed import LOADED_MARGIN_S, assert_same_trajectory, assert_within_realtime_bounds, realtime_run
 
 
@@ -232,8 +232,8 @@ def test_an_external_router_that_does_not_come_back_ends_the_run_naming_it(tmp_p
 LOSE_THE_END = """
 import sys
 sys.path.insert(0, {root!r})
-import agents.launcher as launcher
-from swarm import messages as msg
+import agents.launcher.launcher as launcher
+from swarm.wire import messages as msg
 take_report, take_sample, seen = launcher.Collected.on_report, launcher.Collected.on_sample, set()
 def first_time(what):
     if what in seen:
@@ -249,7 +249,7 @@ def lose_the_first_last_sample(self, sample):  # and its last sample (the end of
         take_sample(self, sample)
 launcher.Collected.on_report = lose_the_first_report
 launcher.Collected.on_sample = lose_the_first_last_sample
-from swarm.cli import app
+from swarm.cli.app import app
 sys.argv = ["swarm", *sys.argv[1:]]
 app()
 """

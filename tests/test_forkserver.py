@@ -1,4 +1,4 @@
-"""The fork server that starts the launcher's robots, topology manager and reference (agents.forkserver): what it
+"""The fork server that starts the launcher's robots, topology manager and reference (agents.runtime.forkserver): what it
 starts is a process like any other to the launcher (its child, its command line, its exit code, its signals).
 
 The checks run in a helper interpreter of their own: becoming a child subreaper changes who adopts orphans, which
@@ -17,8 +17,8 @@ from procs import kernel_has_pidfds
 HELPER = textwrap.dedent('''
     import json, os, subprocess, sys
     from pathlib import Path
-    from agents.supervisor import ForkServer, become_subreaper
-    from swarm.transport import free_loopback_endpoint
+    from agents.supervision.forking import ForkServer, become_subreaper
+    from swarm.wire.transport import free_loopback_endpoint
 
     out = {"subreaper": become_subreaper()}
     logs = Path(sys.argv[1])
@@ -56,7 +56,7 @@ def test_forked_processes_are_the_launchers_children_with_their_own_command_line
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["subreaper"] is True
-    assert out["server_cmdline"][:2] == ["agents.forkserver", "t-label"]
+    assert out["server_cmdline"][:2] == ["agents.runtime.forkserver", "t-label"]
     assert out["cmdline"][:4] == [sys.executable, "-m", "swarm", "agent"]
     assert out["cmdline"][-4:] == ["--namespace", "t-fork", "--robot-id", "1"]
     assert out["ppid_is_us"], "the forked robot was not adopted by the process that asked for it"

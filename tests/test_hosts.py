@@ -215,9 +215,9 @@ def test_the_secure_recipe_across_hosts_keeps_forgers_out(hosts, tmp_path):
 FORGE = """
 import sys, time
 sys.path.insert(0, {root!r})
-from swarm import messages as msg
-from swarm.keys import Keys
-from swarm.transport import open_client
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
+from swarm.wire.transport import open_client
 endpoint, config, ns = sys.argv[1:4]
 keys = Keys(ns)
 with open_client(endpoint, config_file=config) as s:

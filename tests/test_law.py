@@ -204,7 +204,7 @@ def test_numeric_core_imports_only_numpy_and_the_standard_library():
         "import sys; import swarm.law, swarm.graph, swarm.reference, swarm.scenario, swarm.simulate, swarm.metrics,"
         " swarm.planner, swarm.membership;"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('zenoh', 'rerun', 'typer', 'msgpack', 'click', 'rich',"
-        " 'agents') or m in ('swarm.messages', 'swarm.keys', 'swarm.transport')];"
+        " 'agents') or m in ('swarm.wire.messages', 'swarm.wire.keys', 'swarm.wire.transport')];"
         "print(bad)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

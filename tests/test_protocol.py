@@ -6,9 +6,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from agents.supervisor import LockstepCheckpoints, RealtimeCheckpoints, parse_fault
-from swarm import messages as msg
-from swarm.keys import Keys, check_namespace, robot_id_of, step_range
+from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoints
+from agents.supervision.faults import parse_fault
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys, check_namespace, robot_id_of, step_range
 from swarm.law import THETA, UHAT1_PREV, X, Y, ZETA1, ZHAT1, ZHAT2, ZHAT3
 from swarm.planner import Epoch, TopologyPlanner
 from swarm.scenario import ScenarioError, load_scenario
@@ -97,7 +98,7 @@ class _Sample:
 
 
 def test_collector_names_what_is_missing_and_drops_garbage():
-    from agents.launcher import Collected
+    from agents.launcher.launcher import Collected
 
     scn = load_scenario("paper-fixed").with_duration(0.03)  # record steps 0, 10, 20, 30
     c = Collected(scn)
@@ -180,8 +181,8 @@ def test_bad_faults_are_named(text, message):
 
 def test_faults_parse():
     f = parse_fault("stop:robot-3@20.5", [1, 2, 3], 60.0)
-    assert (f.action, f.process, f.at_s, int(f.signal)) == ("stop", "robot 3", 20.5, 19)
-    assert parse_fault("term:topology@0", [1], 1.0).process == "topology"
+    assert (f.action, str(f.process), f.at_s, int(f.signal)) == ("stop", "robot 3", 20.5, 19)
+    assert str(parse_fault("term:topology@0", [1], 1.0).process) == "topology"
 
 
 def test_planner_state_restores_live_changes_and_what_was_handed_out():
@@ -209,7 +210,7 @@ def test_samples_of_a_dead_incarnation_are_dropped_but_not_the_launchers_own_sta
     """A robot restarted (incarnation 1): what its dead predecessor (0) still had in flight is dropped; the
     launcher's own stand-in samples for a robot out of the team are kept whatever their number (they are
     collected, then recorded, and the robot may rejoin in between)."""
-    from agents.launcher import Collected
+    from agents.launcher.launcher import Collected
 
     scn = load_scenario("paper-fixed").with_duration(0.03)
     c = Collected(scn)

@@ -20,8 +20,8 @@ import pytest
 import zenoh
 
 from procs import Proc, start_router, wait_until
-from swarm import ros2
-from swarm.transport import free_loopback_endpoint, open_client
+from swarm.wire import ros2
+from swarm.wire.transport import free_loopback_endpoint, open_client
 
 TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"  # geometry_msgs/msg/Twist
 ODOMETRY_HASH = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"  # nav_msgs/msg/Odometry

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from procs import Proc, start_router
-from swarm import messages as msg
-from swarm.keys import Keys
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
 from swarm.scenario import load_scenario
-from swarm.secure import access_control
-from swarm.transport import JoinError, free_loopback_endpoint, load_config, open_client
+from swarm.wire.secure import access_control
+from swarm.wire.transport import JoinError, free_loopback_endpoint, load_config, open_client
 from test_distributed import assert_same_trajectory
 from test_faults import simulate_to
 

@@ -217,7 +217,7 @@ def _robots_drawn(png: bytes) -> list[int]:
 
     from PIL import Image  # comes with matplotlib
 
-    from agents.viewer import PALETTE
+    from agents.viewer.observer import PALETTE
 
     im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
     h, w, _ = im.shape

@@ -34,8 +34,8 @@ import msgpack
 import zenoh
 
 from swarm.graph import ring_lattice
-from swarm.keys import Keys
-from swarm.transport import free_loopback_endpoint, open_client, open_router
+from swarm.wire.keys import Keys
+from swarm.wire.transport import free_loopback_endpoint, open_client, open_router
 
 
 DELIVERIES = ("direct", "thread", "fifo")

@@ -18,7 +18,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from agents.launcher import Launcher
+from agents.launcher.config import RunConfig
+from agents.launcher.launcher import Launcher
 from swarm.benchmarks.exchange import bare_exchange
 from swarm.generate import generate_scenario_data
 from swarm.metrics import run_metrics
@@ -36,7 +37,7 @@ def chain_scenario(n: int, steps: int):
 
 def swarm_lockstep(scn, on_failure: str = "restart") -> dict:
     with tempfile.TemporaryDirectory() as d:
-        launcher = Launcher(scn, mode="lockstep", work_dir=Path(d), on_failure=on_failure)
+        launcher = Launcher(RunConfig(scn, Path(d), on_failure=on_failure))
         traj, wall, extras = launcher.run()
     return run_metrics(scn, traj, mode="lockstep", wall_seconds=wall, **extras)
 

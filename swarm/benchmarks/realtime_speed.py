@@ -31,7 +31,8 @@ import threading
 import time
 from pathlib import Path
 
-from agents.launcher import Launcher
+from agents.launcher.config import RunConfig
+from agents.launcher.launcher import Launcher
 from swarm.benchmarks.exchange import bare_exchange_stats, exchange_run
 from swarm.generate import generate_scenario_data
 from swarm.metrics import run_metrics
@@ -60,7 +61,7 @@ def measured_run(scn, mode: str, *, warm_s: float) -> tuple[dict, float | None]:
     was too short for two readings)."""
     readings: list[tuple[float, int, float]] = []
     with tempfile.TemporaryDirectory() as d:
-        launcher = Launcher(scn, mode=mode, work_dir=Path(d))
+        launcher = Launcher(RunConfig(scn, Path(d), mode=mode))
         done = threading.Event()
 
         def sample() -> None:

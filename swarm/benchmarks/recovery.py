@@ -18,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.launcher import Launcher
-from agents.supervisor import Fault
+from agents.launcher.config import RunConfig
+from agents.launcher.launcher import Launcher
+from agents.kinds import ProcessId
+from agents.supervision.faults import Fault
 from swarm.metrics import run_metrics
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate
@@ -27,7 +29,7 @@ from swarm.simulate import simulate
 
 def lockstep(scn, faults=(), max_restarts: int = 3) -> tuple[dict, object]:
     with tempfile.TemporaryDirectory() as d:
-        launcher = Launcher(scn, mode="lockstep", work_dir=Path(d), faults=list(faults), max_restarts=max_restarts)
+        launcher = Launcher(RunConfig(scn, Path(d), faults=tuple(faults), max_restarts=max_restarts))
         traj, wall, extras = launcher.run()
     return run_metrics(scn, traj, mode="lockstep", wall_seconds=wall, **extras), traj
 
@@ -40,7 +42,7 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     scn = load_scenario(a.scenario).with_duration(float(a.kills + 1))
     clean, _ = lockstep(scn)
-    faults = [Fault("kill", f"robot {a.robot}", float(t)) for t in range(1, a.kills + 1)]
+    faults = [Fault("kill", ProcessId.robot(a.robot), float(t)) for t in range(1, a.kills + 1)]
     m, traj = lockstep(scn, faults, max_restarts=a.kills)
     ref, _ = simulate(scn)
     diff = max(float(np.abs(getattr(traj, k) - getattr(ref, k)).max()) for k in ("x", "y", "theta"))

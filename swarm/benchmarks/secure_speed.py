@@ -13,14 +13,15 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from agents.launcher import Launcher
+from agents.launcher.config import RunConfig
+from agents.launcher.launcher import Launcher
 from swarm.scenario import load_scenario
-from swarm.secure import init
+from swarm.wire.secure import init
 
 
 def lockstep(scn, secure: Path | None, namespace: str) -> float:
     with tempfile.TemporaryDirectory() as d:
-        launcher = Launcher(scn, mode="lockstep", work_dir=Path(d), secure=secure, namespace=namespace)
+        launcher = Launcher(RunConfig(scn, Path(d), secure=secure, namespace=namespace))
         _, wall, _ = launcher.run()
     return scn.steps / wall
 

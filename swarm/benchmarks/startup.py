@@ -16,14 +16,15 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from agents.launcher import LaunchError, Launcher
+from agents.launcher.config import RunConfig
+from agents.launcher.launcher import LaunchError, Launcher
 from swarm.generate import generate_scenario_data
 from swarm.scenario import parse_scenario_data
 
 
 def launch(scn, env: dict | None) -> tuple[float | None, str]:
     with tempfile.TemporaryDirectory() as d:
-        launcher = Launcher(scn, mode="lockstep", work_dir=Path(d), extra_env=env)
+        launcher = Launcher(RunConfig(scn, Path(d), extra_env=env))
         try:
             launcher.run()
         except LaunchError as exc:

@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm import messages as msg
+from swarm.wire import messages as msg
 from swarm.generate import generate_scenario_data
-from swarm.keys import Keys
+from swarm.wire.keys import Keys
 from swarm.planner import TopologyPlanner
 from swarm.scenario import Scenario, parse_scenario_data, scenario_to_toml
-from swarm.transport import free_loopback_endpoint, open_router
+from swarm.wire.transport import free_loopback_endpoint, open_router
 
 RECORD_S = 0.01
 
@@ -191,7 +191,7 @@ def frame_time_ms(scn: Scenario, frames: int = 200) -> float:
     """The baseline: one frame of this swarm logged by SwarmLogger to an in-memory recording, in this process."""
     import rerun as rr
 
-    from agents.viewer import SwarmLogger
+    from agents.viewer.observer import SwarmLogger
 
     rec = rr.RecordingStream("swarm-bench", recording_id="frame-time")
     memory = rec.memory_recording()

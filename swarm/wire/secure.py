@@ -23,7 +23,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from swarm.keys import Keys
+from swarm.wire.keys import Keys
 from swarm.scenario import Scenario
 
 ROLES = ("router", "launcher", "topology", "reference", "observer")
@@ -48,7 +48,7 @@ def _may(ident: str, **kinds: list[str]) -> list[dict]:
 
 def access_control(scn: Scenario, namespace: str) -> dict:
     """The router's access_control section for this scenario's identities in `namespace`: each role's own puts,
-    declarations and queries, built from the same swarm.keys the processes use."""
+    declarations and queries, built from the same swarm.wire.keys the processes use."""
     k = Keys(namespace)
     alive = {"declare_liveliness_subscriber": [k.alive_all], "liveliness_query": [k.alive_all]}
     grants: dict[str, list[dict]] = {

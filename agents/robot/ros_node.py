@@ -1,7 +1,7 @@
 """A ROS 2 node as rmw_zenoh makes one, on a zenoh session the process already has (no ROS installed).
 
 `RosNode` declares the node's liveliness token, and for each publisher and subscription its own token and its
-zenoh publisher or subscriber on the topic's data key (`swarm.ros2` has the formats). So `ros2 node list` and
+zenoh publisher or subscriber on the topic's data key (`swarm.wire.ros2` has the formats). So `ros2 node list` and
 `ros2 topic list` on the robots' network show the swarm's nodes, and a ROS 2 robot's `cmd_vel` subscription and
 `odom` publisher talk to them directly.
 """
@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from swarm import ros2
+from swarm.wire import ros2
 
 
 class RosPublisher:

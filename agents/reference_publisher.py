@@ -3,9 +3,9 @@ robots. It uses the simulator's own reference table, so both see the very same n
 state: any step can be served again (a queryable, `?from=;to=`), and a restarted reference simply carries on
 from where the launcher says the robots stand.
 
-lockstep: publishes batches of BATCH steps, a few batches ahead of the slowest informed robot (it follows their
+lockstep: publishes batches of REFERENCE_BATCH_STEPS steps, a few batches ahead of the slowest informed robot (it follows their
 samples), so robots never wait on it and nothing floods. realtime: paced by the wall clock, publishes each batch
-PREVIEW_S ahead of time (a preview of the planned trajectory).
+REFERENCE_PREVIEW_S ahead of time (a preview of the planned trajectory).
 """
 
 from __future__ import annotations
@@ -15,14 +15,12 @@ import time
 
 import zenoh
 
-from agents.process import Context, Role, RunAborted, Start, run_role
-from swarm import messages as msg
-from swarm.keys import step_range
+from agents.defaults import REFERENCE_BATCH_STEPS, REFERENCE_MAX_REPLY_STEPS, REFERENCE_PREVIEW_S
+from agents.runtime.process import Context, Role, RunAborted, Start, run_role
+from swarm.wire import messages as msg
+from swarm.wire.keys import step_range
 from swarm.reference import OMEGA0, THETA0, V0, X0, Y0, reference_table, z20_series
 
-BATCH = 50  # steps per message
-PREVIEW_S = 0.5  # realtime: how long ahead of time each batch goes out
-MAX_REPLY_STEPS = 1000  # steps served by one query
 
 
 class Progress:
@@ -84,36 +82,36 @@ class ReferenceProcess(Role):
                 query.reply_err(f"expected ?from=<step>;to=<step> within the run's {self.scn.steps} steps")
                 return
             lo = rng[0]
-            query.reply(self.keys.reference_state, self._batch(lo, min(rng[1], self.scn.steps, lo + MAX_REPLY_STEPS)))
+            query.reply(self.keys.reference_state, self._batch(lo, min(rng[1], self.scn.steps, lo + REFERENCE_MAX_REPLY_STEPS)))
 
     def run(self, start: Start) -> None:
         scn = self.scn
         if start.mode == "lockstep":
             # stay up to `window` steps ahead of the slowest informed robot, whose progress shows in its samples;
             # a restarted reference carries on from the step every robot has checkpointed
-            first = (self.resume.step // BATCH) * BATCH if self.resume.started else 0
-            window = 4 * BATCH + 2 * scn.record_every
+            first = (self.resume.step // REFERENCE_BATCH_STEPS) * REFERENCE_BATCH_STEPS if self.resume.started else 0
+            window = 4 * REFERENCE_BATCH_STEPS + 2 * scn.record_every
             progress = self.progress
-            for k0 in range(first, scn.steps, BATCH):
+            for k0 in range(first, scn.steps, REFERENCE_BATCH_STEPS):
                 deadline = time.monotonic() + self.give_up_s
                 with progress.cond:
-                    while k0 + BATCH > progress.slowest() + window:
+                    while k0 + REFERENCE_BATCH_STEPS > progress.slowest() + window:
                         if time.monotonic() > deadline or self.presence.launcher_gone():
                             raise RunAborted(f"the informed robots did not get past step {progress.slowest()}")
                         progress.cond.wait(0.2)
-                self.pub.put(self._batch(k0, min(k0 + BATCH, scn.steps)))
+                self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
         else:
-            # the reference is a planned trajectory: paced by the wall clock, publish each batch of BATCH steps
-            # PREVIEW_S ahead of time, so an informed robot has q0 of its step when it gets there even if this
+            # the reference is a planned trajectory: paced by the wall clock, publish each batch of REFERENCE_BATCH_STEPS steps
+            # REFERENCE_PREVIEW_S ahead of time, so an informed robot has q0 of its step when it gets there even if this
             # process is held up for a while; a restarted reference starts from the current step
-            ahead = max(BATCH, int(round(PREVIEW_S / scn.dt)))
+            ahead = max(REFERENCE_BATCH_STEPS, int(round(REFERENCE_PREVIEW_S / scn.dt)))
             now_step = int((time.time() - start.wall_s) / scn.dt) if self.resume.started else 0
-            first = (max(0, now_step) // BATCH) * BATCH
-            for k0 in range(first, scn.steps, BATCH):
+            first = (max(0, now_step) // REFERENCE_BATCH_STEPS) * REFERENCE_BATCH_STEPS
+            for k0 in range(first, scn.steps, REFERENCE_BATCH_STEPS):
                 lag = start.wall_s + (k0 - ahead) * scn.dt - time.time()
                 if lag > 0:
                     time.sleep(lag)
-                self.pub.put(self._batch(k0, min(k0 + BATCH, scn.steps)))
+                self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
 
 
 def run_reference(*, endpoint: str, namespace: str, step_timeout_s: float, zenoh_config: str | None = None) -> None:

@@ -8,11 +8,11 @@ fifty at once took 7.5 s of wall time on the 2-core VM before a robot could even
   opens its own, as a process started from scratch does.
 - It forks twice, so that every process it starts is adopted by the launcher, a child subreaper (Linux prctl):
   the launcher waits for it, signals it and reads its exit code as for any child (`ForkedProcess` is the part of
-  `subprocess.Popen` the supervisor uses, in agents.supervisor).
+  `subprocess.Popen` the supervisor uses, in agents.supervision.supervisor).
 - A child writes its own command line over the server's, which was started with room for it, so `ps` and
   /proc/<pid>/cmdline show `python -m swarm agent ... --robot-id 3 ...` as if it had been started so.
 
-The launcher's side (`ForkServer`, `ForkedProcess`) is in agents.supervisor. Protocol on the server's stdin and
+The launcher's side (`ForkServer`, `ForkedProcess`) is in agents.supervision.supervisor. Protocol on the server's stdin and
 stdout: one JSON line per request, {"argv": [swarm arguments], "log": path}, one JSON line per answer,
 {"pid": N} or {"error": text}. End of stdin: the server exits (its children go on).
 """
@@ -58,7 +58,7 @@ def _child(argv: list[str], log: str, ready: int) -> None:
         os.close(null)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         sys.argv = [sys.argv[0], *argv]
-        from swarm.entry import main
+        from swarm.cli.entry import main
 
         try:
             main(argv)
@@ -99,12 +99,12 @@ def _spawn(argv: list[str], log: str) -> int:
 
 def serve() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the launcher, which closes the server's stdin
-    # what the forked processes import, imported once (they must stay light: see agents.robot)
-    import agents.process_cli  # noqa: F401
-    import agents.reference  # noqa: F401
-    import agents.robot  # noqa: F401
-    import agents.topology  # noqa: F401
-    import swarm.entry  # noqa: F401
+    # what the forked processes import, imported once (they must stay light: see agents.robot.agent)
+    import agents.runtime.process_cli  # noqa: F401
+    import agents.reference_publisher  # noqa: F401
+    import agents.robot.agent  # noqa: F401
+    import agents.topology_manager  # noqa: F401
+    import swarm.cli.entry  # noqa: F401
 
     out = os.fdopen(os.dup(1), "wb")
     _ANSWERS.append(out)

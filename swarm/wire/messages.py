@@ -180,7 +180,7 @@ class Report:
     pid: int
     received: dict  # neighbour id (str) -> [[first step, last step], ...] of the state messages heard from it
     held: int  # messages still held at the end (steps not yet consumed): a leak shows here
-    plant: str = "sim"  # what it drove: its own simulated unicycle, or a ROS 2 robot (agents.plant)
+    plant: str = "sim"  # what it drove: its own simulated unicycle, or a ROS 2 robot (agents.robot.plant)
     stale_steps: int = 0  # ros2: steps the robot was stopped because its pose was stale
 
 

@@ -23,8 +23,8 @@ import zenoh
 
 from agents.defaults import (CONNECT_TIMEOUT_S, DONE_TIMEOUT_S, GIVE_UP_FACTOR, JOIN_TIMEOUT_S, LAUNCHER_GRACE_S,
                              QUERY_TIMEOUT_S, START_TIMEOUT_S, STEP_TIMEOUT_S)
-from swarm import messages as msg
-from swarm.keys import ROLES, Keys
+from swarm.wire import messages as msg
+from swarm.wire.keys import ROLES, Keys
 from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
 
 
@@ -99,6 +99,17 @@ class Presence:
             if deadline is not None and time.monotonic() > deadline:
                 raise RunAborted(f"timed out after {timeout_s:g} s waiting for {what}")
 
+    def wait_until(self, predicate, timeout_s: float) -> bool:
+        """Whether predicate(alive set) came to hold within timeout_s (no error: the caller says what it means)."""
+        deadline = time.monotonic() + timeout_s
+        with self.cond:
+            while not predicate(self.alive):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.cond.wait(min(left, 0.1))
+        return True
+
     def start(self, timeout_s: float) -> Start:
         """Wait for the launcher's start token; at once if the run is already under way (a restart)."""
 
@@ -155,6 +166,16 @@ def replies(session: zenoh.Session, selector: str, timeout_s: float = QUERY_TIME
     return [r.ok.payload.to_bytes()
             for r in session.get(selector, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE, **kwargs)
             if r.ok is not None]
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process image (VmHWM). Not getrusage's ru_maxrss: Linux carries that over
+    from the parent across fork and exec, so a child of a big launcher would report the launcher's size."""
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
 
 
 def local_address(endpoint: str) -> str:
@@ -244,7 +265,7 @@ def run_role(make_role: Callable[[Context], Role], *, endpoint: str, namespace: 
     """The skeleton. `role` is the supervised role this process plays ("robot", "reference", "topology") or
     another name (the viewer, which is not supervised and does not resume). The topology manager passes the
     scenario it serves; every other process fetches it."""
-    from swarm.transport import open_client
+    from swarm.wire.transport import open_client
 
     keys = Keys(namespace)
     connect_ms = int(CONNECT_TIMEOUT_S * 1000)
@@ -273,7 +294,7 @@ def run_process(name: str, fn, **kwargs) -> int:
     """Run a swarm process's main function: exit code 0, 130 on Ctrl-C/SIGTERM, 2 for a configuration file it
     cannot use, or 1 with one line `error: <name>: <why>` when the run was aborted, the router could not be
     joined, zenoh failed or the scenario was refused."""
-    from swarm.transport import ConfigError, JoinError
+    from swarm.wire.transport import ConfigError, JoinError
 
     try:
         fn(**kwargs)

@@ -18,8 +18,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 import zenoh
 
-from agents.process import Context, Role, replies, run_role
-from swarm import messages as msg
+from agents.runtime.process import Context, Role, replies, run_role
+from swarm.wire import messages as msg
 from swarm.membership import shifted_offsets
 from swarm.metrics import error_series, wrap_angle
 from swarm.scenario import Scenario, reference_warnings

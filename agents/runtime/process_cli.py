@@ -1,7 +1,7 @@
 """Argument parsing of the robot-side processes (`swarm agent`, `swarm reference`, `swarm topology`).
 
 These are parsed with argparse, not typer: typer pulls in pydantic on every invocation (about 15 MB), and a
-robot process must stay under 50 MB. `swarm.entry` dispatches to these before anything heavy is imported.
+robot process must stay under 50 MB. `swarm.cli.entry` dispatches to these before anything heavy is imported.
 Errors are one line, `error: <option>: <problem>`, with exit code 2.
 """
 
@@ -28,7 +28,7 @@ def endpoint(value: str) -> str:
 
 
 def namespace(value: str) -> str:
-    from swarm.keys import check_namespace
+    from swarm.wire.keys import check_namespace
 
     try:
         return check_namespace(value)
@@ -106,10 +106,10 @@ def parser(prog: str, description: str, step_timeout: bool = True) -> OneLinePar
 
 
 def _ros(check):
-    """An argparse type from a swarm.ros2 check (its message, without a traceback)."""
+    """An argparse type from a swarm.wire.ros2 check (its message, without a traceback)."""
 
     def convert(value: str):
-        from swarm.ros2 import RosWireError
+        from swarm.wire.ros2 import RosWireError
 
         try:
             return check(value)
@@ -120,19 +120,19 @@ def _ros(check):
 
 
 def ros_domain(value: str) -> int:
-    from swarm.ros2 import check_domain
+    from swarm.wire.ros2 import check_domain
 
     return _ros(check_domain)(_number(value, int, lambda x: True, ""))
 
 
 def ros_namespace(value: str) -> str:
-    from swarm.ros2 import check_namespace
+    from swarm.wire.ros2 import check_namespace
 
     return _ros(check_namespace)(value)
 
 
 def ros_topic(value: str) -> str:
-    from swarm.ros2 import check_topic
+    from swarm.wire.ros2 import check_topic
 
     return _ros(check_topic)(value)
 
@@ -175,9 +175,9 @@ def agent_main(argv: list[str]) -> int:
         given = [o for o, v in (("--ros-namespace", a.ros_namespace), ("--pose-topic", a.pose_topic)) if v]
         if given:
             p.error(f"{given[0]}: only with --plant ros2 (a simulated robot has no ROS 2 topics)")
-    from agents.plant import PlantSpec
-    from agents.process import install_signal_handlers, run_process
-    from agents.robot import run_agent
+    from agents.robot.plant import PlantSpec
+    from agents.runtime.process import install_signal_handlers, run_process
+    from agents.robot.agent import run_agent
 
     plant = PlantSpec(kind=a.plant, namespace=a.ros_namespace or f"/robot{a.robot_id}", domain=a.ros_domain,
                       pose_topic=a.pose_topic)
@@ -206,7 +206,7 @@ def ros2_sim_main(argv: list[str]) -> int:
                         "motion-capture system)")
     p.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
     a = p.parse_args(argv)
-    from agents.process import install_signal_handlers, run_process
+    from agents.runtime.process import install_signal_handlers, run_process
     from agents.ros2_sim import run_ros2_sim
 
     install_signal_handlers()
@@ -219,8 +219,8 @@ def ros2_sim_main(argv: list[str]) -> int:
 def reference_main(argv: list[str]) -> int:
     p = parser("reference", "System 0: publishes q0(t), v0, omega0 for the informed robots.")
     a = p.parse_args(argv)
-    from agents.process import install_signal_handlers, run_process
-    from agents.reference import run_reference
+    from agents.runtime.process import install_signal_handlers, run_process
+    from agents.reference_publisher import run_reference
 
     install_signal_handlers()
     return run_process("reference", run_reference, endpoint=a.connect, namespace=a.namespace,
@@ -228,10 +228,12 @@ def reference_main(argv: list[str]) -> int:
 
 
 def topology_main(argv: list[str]) -> int:
+    from swarm.planner import PLAN_HORIZON_STEPS
+
     p = parser("topology", "The switching-topology manager (`swarm topology set --help` for live changes).")
     p.add_argument("--scenario", required=True, help="the scenario (built-in name or TOML file) whose schedule "
                                                       "this manager owns")
-    p.add_argument("--horizon-steps", type=positive_int, default=1000,
+    p.add_argument("--horizon-steps", type=positive_int, default=PLAN_HORIZON_STEPS,
                    help="steps of plan handed out per request; a live change takes effect after them")
     a = p.parse_args(argv)
     from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
@@ -241,8 +243,8 @@ def topology_main(argv: list[str]) -> int:
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from agents.process import install_signal_handlers, run_process
-    from agents.topology import run_topology
+    from agents.runtime.process import install_signal_handlers, run_process
+    from agents.topology_manager import run_topology
 
     install_signal_handlers()
     return run_process("topology", run_topology, endpoint=a.connect, namespace=a.namespace, scenario_text=text,
@@ -275,8 +277,8 @@ def viewer_main(argv: list[str]) -> int:
             p.error(f"--serve: {exc}")
     else:
         sink_name, target = "save", a.save or "recording.rrd"
-    from agents.process import install_signal_handlers, run_process
-    from agents.viewer import run_viewer
+    from agents.runtime.process import install_signal_handlers, run_process
+    from agents.viewer.observer import run_viewer
 
     install_signal_handlers()
     return run_process("viewer", run_viewer, endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target,

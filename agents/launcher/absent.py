@@ -6,9 +6,9 @@ A lost robot leaves the team from a step every robot switches at, as for any mem
 
 * lockstep: the first step not yet handed out to any robot (the topology manager's rule for every change). Until
   then the team still counts on the robot's messages, so the launcher starts its process once more (a restart:
-  it resumes exactly, agents.supervisor); its plan takes it out at that step, and it stays frozen where it left
+  it resumes exactly, agents.supervision.supervisor); its plan takes it out at that step, and it stays frozen where it left
   for the rest of the run. The run stays exactly `swarm simulate` of the scenario recorded in the run folder;
-* realtime: the current wall-clock step and a margin, REALTIME_LEAD_S (every robot is told before it gets
+* realtime: the current wall-clock step and a margin, LOSS_LEAD_S (every robot is told before it gets
   there; meanwhile its neighbours hold its last message). The launcher stands in for its samples, frozen at the
   newest state its neighbours heard.
 
@@ -25,15 +25,13 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agents.defaults import QUERY_TIMEOUT_S
-from agents.process import replies
-from swarm import messages as msg
-from swarm.keys import Keys
+from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
+from agents.runtime.waits import newest_heard, query_until
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
 from swarm.law import THETA, X, Y, ZHAT3
 from swarm.scenario import Scenario
 
-REALTIME_LEAD_S = 0.2  # realtime: a loss takes effect this long after it was noticed (no robot is there yet)
-ACTIVATION_LOOKAHEAD_STEPS = 200  # an absent robot due to become active this close ahead is taken out
 
 
 class DropRefused(RuntimeError):
@@ -71,10 +69,10 @@ class Absentees:
             answer = self._ask_drop(robot_id, None)
             run_until_out()
             return answer
-        newest = self._newest_message(robot_id) if active else None
+        newest = newest_heard(self.session, self.keys, robot_id) if active else None
         state = newest.full_state() if newest is not None else checkpoint[1]
         now_step = int((time.time() - self.start_wall_s) / self.scn.dt)
-        answer = self._ask_drop(robot_id, now_step + int(round(REALTIME_LEAD_S / self.scn.dt)))
+        answer = self._ask_drop(robot_id, now_step + int(round(LOSS_LEAD_S / self.scn.dt)))
         self.stand_in(robot_id, checkpoint[0] + 1, state, incarnation)
         return answer
 
@@ -97,26 +95,11 @@ class Absentees:
 
     def _ask_drop(self, robot_id: int, first: int | None) -> dict:
         payload = msg.encode_membership_request(drop=robot_id, from_step=first, repair=self.repair)
-        deadline = time.monotonic() + 5 * QUERY_TIMEOUT_S
-        while time.monotonic() < deadline:
-            for reply in self.session.get(self.keys.topology_membership, payload=payload, timeout=QUERY_TIMEOUT_S):
-                if reply.ok is not None:
-                    return msg.decode_ack(reply.ok.payload.to_bytes())
-                if reply.err is not None:
-                    raise DropRefused(reply.err.payload.to_string())
+        for reply in query_until(self.session, self.keys.topology_membership, DROP_ASK_S, payload=payload):
+            if reply.ok is not None:
+                return msg.decode_ack(reply.ok.payload.to_bytes())
+            raise DropRefused(reply.err.payload.to_string())
         raise DropRefused(f"no topology manager answered on {self.keys.topology_membership}")
-
-    def _newest_message(self, robot_id: int) -> msg.RobotState | None:
-        """The newest state message of `robot_id` any robot holds (its neighbours keep the last one)."""
-        best = None
-        for payload in replies(self.session, self.keys.heard_of(robot_id)):
-            try:
-                m = msg.decode_state(payload)
-            except msg.MessageError:
-                continue
-            if m.robot_id == robot_id and (best is None or m.step > best.step):
-                best = m
-        return best
 
     # ---- standing in ------------------------------------------------------------------------------------------
     def stand_in(self, robot_id: int, from_step: int, state: list[float], incarnation: int) -> None:

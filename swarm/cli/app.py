@@ -9,7 +9,6 @@ import json
 import re
 import sys
 import time
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -176,7 +175,7 @@ def parse_viewer(value: str | None, run_dir: Path) -> tuple[str, str | None] | N
     if mode == "spawn" and not arg:
         return mode, None
     if mode == "serve":
-        from agents.process_cli import serve_ports
+        from agents.runtime.process_cli import serve_ports
 
         try:
             return "serve", "%d:%d" % serve_ports(arg)
@@ -231,8 +230,8 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
     rec = log_simulation(scn, traj, sink) if sink is not None else None
     emit(metrics, as_json)
     if rec is not None and keep_serving:
-        from agents.process import install_signal_handlers
-        from agents.viewer import serve_line, serve_until_interrupted
+        from agents.runtime.process import install_signal_handlers
+        from agents.viewer.observer import serve_line, serve_until_interrupted
 
         install_signal_handlers()  # SIGTERM ends it like Ctrl-C
         note("viewer", serve_line(sink[1], keep_serving=True))
@@ -246,7 +245,7 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
 def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]):
     """Stream an in-process run to rerun, sample by sample on the simulated-time timeline; returns the stream
     (flushed; the caller disconnects it)."""
-    from agents.viewer import SwarmLogger, log_trajectory, open_recording
+    from agents.viewer.observer import SwarmLogger, log_trajectory, open_recording
 
     rec, where = open_recording(sink[0], sink[1], scn)
     if where:
@@ -362,7 +361,7 @@ def secure_init(
 ) -> None:
     """Write a CA, a certificate per process identity and the zenoh configurations (router.json5 holds the access
     control) of a secure deployment of SCENARIO."""
-    from swarm.secure import SecureError, init
+    from swarm.wire.secure import SecureError, init
 
     scn = load_checked(scenario)
     _namespace(namespace)
@@ -377,25 +376,7 @@ def secure_init(
                f"({len(ids)} identities)")
 
 
-class Mode(str, Enum):
-    lockstep = "lockstep"
-    realtime = "realtime"
-
-
-class OnFailure(str, Enum):
-    restart = "restart"
-    fail = "fail"
-    drop = "drop"
-
-
-class WhenExhausted(str, Enum):
-    fail = "fail"
-    drop = "drop"
-
-
-class Repair(str, Enum):
-    chain = "chain"
-    none = "none"
+from agents.kinds import Mode, OnFailure, Repair, WhenExhausted  # noqa: E402 - the options' choices
 
 
 ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
@@ -413,7 +394,7 @@ StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="
 def _endpoint(value: str, option: str) -> str:
     from argparse import ArgumentTypeError
 
-    from agents.process_cli import endpoint
+    from agents.runtime.process_cli import endpoint
 
     try:
         return endpoint(value)
@@ -422,7 +403,7 @@ def _endpoint(value: str, option: str) -> str:
 
 
 def _namespace(value: str) -> str:
-    from swarm.keys import check_namespace
+    from swarm.wire.keys import check_namespace
 
     try:
         return check_namespace(value)
@@ -433,7 +414,7 @@ def _namespace(value: str) -> str:
 @app.command()
 def run(
     scenario: ScenarioArg,
-    mode: ModeOpt = Mode.lockstep,
+    mode: ModeOpt = Mode.LOCKSTEP,
     duration: DurationOpt = None,
     out: OutOpt = None,
     as_json: JsonOpt = False,
@@ -453,13 +434,13 @@ def run(
                                                   "topology manager that dies or hangs is started again and "
                                                   "resumes where the run stands; drop: a robot that fails leaves "
                                                   "the team for good (the others are restarted); fail: the run "
-                                                  "ends with an error naming it.", case_sensitive=False)] = OnFailure.restart,
+                                                  "ends with an error naming it.", case_sensitive=False)] = OnFailure.RESTART,
     when_exhausted: Annotated[WhenExhausted, typer.Option("--when-exhausted", help="A robot whose restarts ran out: "
                                                           "fail (end the run) or drop (it leaves the team).",
-                                                          case_sensitive=False)] = WhenExhausted.fail,
+                                                          case_sensitive=False)] = WhenExhausted.FAIL,
     repair: Annotated[Repair, typer.Option("--repair", help="A graph that a lost robot would cut: chain (join its "
                                            "former neighbours in id order) or none (the loss ends the run).",
-                                           case_sensitive=False)] = Repair.chain,
+                                           case_sensitive=False)] = Repair.CHAIN,
     max_restarts: Annotated[int, typer.Option("--max-restarts", min=0, help="Restarts allowed per process; one "
                                               "more failure ends the run.")] = MAX_RESTARTS,
     secure: Annotated[Optional[Path], typer.Option("--secure", help="A folder from `swarm secure init`: the "
@@ -486,9 +467,10 @@ def run(
                                                                show_default=False)] = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
-    from agents.launcher import Launcher, LaunchError
-    from agents.process import install_signal_handlers
-    from agents.supervisor import parse_fault
+    from agents.launcher.config import RunConfig
+    from agents.launcher.launcher import Launcher, LaunchError
+    from agents.runtime.process import install_signal_handlers
+    from agents.supervision.faults import parse_fault
     from swarm.metrics import run_metrics
 
     scn = load_checked(scenario, duration)
@@ -499,13 +481,13 @@ def run(
         except ValueError as exc:
             raise fail(str(exc)) from None
     plants = parse_plants(plant, scn, ros_namespace_template, ros_domain, pose_topic_template)
-    if plants and mode is not Mode.realtime:
+    if plants and mode is not Mode.REALTIME:
         raise fail(f"--plant {plant}: a ROS 2 robot runs in real time and cannot wait for lockstep between steps "
                    f"(add --mode realtime)")
     if plants and secure is not None:
         raise fail("--plant ros2 with --secure: the access control of `swarm secure init` grants the swarm's own "
                    "keys only, not the robots' ROS 2 topics (not supported yet)")
-    if external_agents and any(f.process.startswith("robot ") for f in faults):
+    if external_agents and any(f.process.is_robot for f in faults):
         raise fail("--fault: robots started elsewhere (--external-agents) cannot be faulted from here")
     if secure is not None:
         needed = ["router.json5", "launcher.json5", "topology.json5", "reference.json5", "observer.json5",
@@ -517,7 +499,7 @@ def run(
         if namespace is None:
             raise fail("--secure: needs --namespace, the one the folder's access control was made for")
     if zenoh_config is not None:
-        from swarm.transport import ConfigError, load_config
+        from swarm.wire.transport import ConfigError, load_config
 
         try:
             load_config(zenoh_config)
@@ -535,12 +517,13 @@ def run(
     check_keep_serving(keep_serving, sink)
     _viewer_status(sink)
     progress = Progress(scn.steps, f"running ({mode.value})")
-    launcher = Launcher(scn, mode=mode.value, work_dir=work_dir, connect=connect, external_agents=external_agents,
-                        step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
-                        on_failure=on_failure.value, max_restarts=max_restarts, faults=faults,
-                        when_exhausted=when_exhausted.value, repair=repair.value, secure=secure,
-                        zenoh_config=zenoh_config, keep_serving=keep_serving, plants=plants,
-                        progress=progress, status=lambda line: typer.echo(f"swarm run: {line}", err=True))
+    config = RunConfig(scn, work_dir, mode=mode, connect=connect, external_agents=external_agents,
+                       step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
+                       on_failure=on_failure, max_restarts=max_restarts, faults=tuple(faults),
+                       when_exhausted=when_exhausted, repair=repair, secure=secure, zenoh_config=zenoh_config,
+                       keep_serving=keep_serving, plants=plants or {})
+    launcher = Launcher(config, progress=progress,
+                        status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
     except LaunchError as exc:
@@ -557,7 +540,7 @@ def run(
         note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
     emit(metrics, as_json)
     if launcher.keep_serving:
-        from agents.viewer import serve_line
+        from agents.viewer.observer import serve_line
 
         note("viewer", serve_line(sink[1], keep_serving=True))
         launcher.serve_finished_run()
@@ -566,8 +549,8 @@ def run(
 def parse_plants(text: str, scn: Scenario, namespace_template: str, domain: int, pose_template: str | None) -> dict:
     """--plant sim | ros2 | ros2:IDS and the ROS options -> {robot id: PlantSpec} of the robots on ROS 2 (empty:
     every robot simulated). Raises a one-line error naming the option."""
-    from agents.plant import PlantSpec
-    from swarm.ros2 import RosWireError, check_domain, check_namespace, check_topic
+    from agents.robot.plant import PlantSpec
+    from swarm.wire.ros2 import RosWireError, check_domain, check_namespace, check_topic
 
     kind, _, ids_text = text.partition(":")
     if kind not in ("sim", "ros2") or (kind == "sim" and ids_text):
@@ -602,7 +585,7 @@ def parse_plants(text: str, scn: Scenario, namespace_template: str, domain: int,
 
 def _viewer_status(sink) -> None:
     if sink is not None and sink[0] == "serve":
-        from agents.viewer import serve_line
+        from agents.viewer.observer import serve_line
 
         note("viewer", serve_line(sink[1]))
 
@@ -613,7 +596,7 @@ _FORWARD = {"ignore_unknown_options": True, "allow_extra_args": True, "help_opti
 @app.command(context_settings=_FORWARD)
 def agent(ctx: typer.Context) -> None:
     """One robot process: publishes its state, follows its current neighbours, runs the law (--help for options)."""
-    from agents.process_cli import agent_main
+    from agents.runtime.process_cli import agent_main
 
     raise typer.Exit(agent_main(ctx.args))
 
@@ -621,7 +604,7 @@ def agent(ctx: typer.Context) -> None:
 @app.command(name="ros2-sim", context_settings=_FORWARD)
 def ros2_sim(ctx: typer.Context) -> None:
     """A simulated ROS 2 robot on rmw_zenoh: cmd_vel in, odom out (--help for options)."""
-    from agents.process_cli import ros2_sim_main
+    from agents.runtime.process_cli import ros2_sim_main
 
     raise typer.Exit(ros2_sim_main(ctx.args))
 
@@ -629,7 +612,7 @@ def ros2_sim(ctx: typer.Context) -> None:
 @app.command(context_settings=_FORWARD)
 def reference(ctx: typer.Context) -> None:
     """System 0: publishes q0(t), v0, omega0 for the informed robots (--help for options)."""
-    from agents.process_cli import reference_main
+    from agents.runtime.process_cli import reference_main
 
     raise typer.Exit(reference_main(ctx.args))
 
@@ -637,7 +620,7 @@ def reference(ctx: typer.Context) -> None:
 @app.command(context_settings=_FORWARD)
 def viewer(ctx: typer.Context) -> None:
     """Stream a running swarm to the rerun viewer (--help for options)."""
-    from agents.process_cli import viewer_main
+    from agents.runtime.process_cli import viewer_main
 
     raise typer.Exit(viewer_main(ctx.args))
 
@@ -647,7 +630,7 @@ def topology(ctx: typer.Context) -> None:
     """The switching-topology manager (--help for options); `swarm topology set` changes a running one's graph."""
     if ctx.invoked_subcommand is not None:
         return
-    from agents.process_cli import topology_main
+    from agents.runtime.process_cli import topology_main
 
     raise typer.Exit(topology_main(ctx.args))
 
@@ -680,8 +663,8 @@ def topology_set(
                                                  "comma-separated.")] = None,
 ) -> None:
     """Change the communication graph of a running swarm (refused if it would be disconnected)."""
-    from agents.process import RunAborted
-    from agents.topology import set_topology
+    from agents.runtime.process import RunAborted
+    from agents.topology_manager import set_topology
 
     if (graph is None) == (edges is None):
         raise fail("--graph/--edges: give exactly one of them")
@@ -708,11 +691,11 @@ def router(
 
     import zenoh
 
-    from agents.process import install_signal_handlers, zenoh_error_line
-    from swarm.transport import ConfigError, open_router
+    from agents.runtime.process import install_signal_handlers, zenoh_error_line
+    from swarm.wire.transport import DEFAULT_ROUTER_PORT, ConfigError, open_router
 
     if listen is None and zenoh_config is None:
-        listen = [f"tcp/0.0.0.0:{7447}"]
+        listen = [f"tcp/0.0.0.0:{DEFAULT_ROUTER_PORT}"]
     endpoints = None if listen is None else [_endpoint(e, "--listen") for e in listen]
     install_signal_handlers()
     try:
@@ -731,7 +714,7 @@ def _listen_of(config_file: str | None) -> list[str]:
     """The listen endpoints a configuration file gives (for the router's first line)."""
     import json
 
-    from swarm.transport import load_config
+    from swarm.wire.transport import load_config
 
     return json.loads(load_config(config_file).get_json("listen/endpoints")) if config_file else []
 

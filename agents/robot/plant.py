@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 from swarm.law import THETA, X, Y
 
-STALE_PERIODS = 5  # a pose older than this many control periods stops the robot until a fresh one comes
+from agents.defaults import STALE_PERIODS
 
 
 @dataclass(frozen=True)
@@ -77,8 +77,8 @@ class RosPlant:
 
     def __init__(self, session, spec: PlantSpec, *, robot_id: int, initial: tuple[float, float, float], dt: float,
                  say: Callable[[int, str], None]):
-        from agents.ros2 import RosNode
-        from swarm import ros2  # here, not at the top: a simulated robot's process stays under 50 MB
+        from agents.robot.ros_node import RosNode
+        from swarm.wire import ros2  # here, not at the top: a simulated robot's process stays under 50 MB
 
         self.ros2 = ros2
         self.zero_twist = ros2.encode_twist(0.0, 0.0)
@@ -118,7 +118,7 @@ class RosPlant:
     # ---- the robot process's side ----------------------------------------------------------------------------
     def wait_ready(self, timeout_s: float) -> None:
         """Until the first pose is in (called before the robot declares itself present)."""
-        from agents.process import RunAborted
+        from agents.runtime.process import RunAborted
 
         deadline = time.monotonic() + timeout_s
         with self.cond:

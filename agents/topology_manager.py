@@ -16,14 +16,12 @@ import time
 
 import zenoh
 
-from agents.defaults import SET_TIMEOUT_S
-from agents.process import Context, Role, RunAborted, Start, run_role
-from swarm import messages as msg
-from swarm.planner import TopologyPlanner
+from agents.defaults import PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
+from agents.runtime.process import Context, Role, RunAborted, Start, run_role
+from swarm.wire import messages as msg
+from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
 from swarm.scenario import ScenarioError, scenario_to_toml
 
-STATE_REPUBLISH_S = 1.0  # the state again, now and then, for a launcher that missed it (its router restarted)
-PARTITION_POLL_S = 0.2  # how often it looks whether it still hears every robot
 
 
 class TopologyManager(Role):
@@ -152,7 +150,7 @@ class TopologyManager(Role):
                 next_state = time.monotonic() + STATE_REPUBLISH_S
 
 
-def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = 1000,
+def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = PLAN_HORIZON_STEPS,
                  step_timeout_s: float, zenoh_config: str | None = None) -> None:
     run_role(lambda ctx: TopologyManager(ctx, horizon_steps), endpoint=endpoint, namespace=namespace,
              role="topology", scenario_text=scenario_text, step_timeout_s=step_timeout_s, zenoh_config=zenoh_config)
@@ -161,8 +159,8 @@ def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_s
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,
                  timeout_s: float = SET_TIMEOUT_S, zenoh_config: str | None = None) -> dict:
     """Ask a running topology manager for a live change. Returns its ack; raises ValueError with its refusal."""
-    from swarm.keys import Keys
-    from swarm.transport import JoinError, open_client
+    from swarm.wire.keys import Keys
+    from swarm.wire.transport import JoinError, open_client
 
     keys = Keys(namespace)
     try:

@@ -1,0 +1,1 @@
+"""`swarm run`: the orchestration of one run, what it collects, what it answers, how it handles failures."""

@@ -1,0 +1,250 @@
+"""What the launcher collects as the run goes: every robot's samples (the trajectory), their checkpoints (what a
+restarted robot resumes from), the reports, and the watches that tell when a restarted robot has resumed.
+
+No zenoh here: the launcher's subscribers hand it payloads (`take`, `on_sample`, `on_report`), and a test does
+the same with messages it encodes itself.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from agents.defaults import CHECKPOINT_MAX_STEPS
+from agents.kinds import Mode
+from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoints
+from swarm.law import initial_state
+from swarm.reference import THETA0, X0, Y0, reference_table
+from swarm.scenario import Scenario
+from swarm.simulate import Trajectory
+from swarm.wire import messages as msg
+
+
+class Collected:
+    """Samples, checkpoints and reports as they arrive (written from zenoh callbacks, read by the launcher's loop
+    and its resume answers). Every read and change goes through a method, under the one lock."""
+
+    def __init__(self, scn: Scenario, *, mode: Mode = Mode.LOCKSTEP, checkpoints: bool = True):
+        self.scn = scn
+        self.lock = threading.Lock()
+        self.record_steps = scn.record_steps()
+        self.row = {int(k): r for r, k in enumerate(self.record_steps)}
+        m = len(scn.robots)
+        self.pose = np.full((3, len(self.record_steps), m), np.nan)
+        self.filled = 0
+        self.last_step = np.full(m, -1)
+        self.last_active = np.ones(m, dtype=bool)  # the newest sample had the robot in the team
+        self.reports: dict[int, msg.Report] = {}
+        self.excused: set[int] = set()  # robots gone for good: no report expected
+        self.dropped = 0
+        self.on_step = None  # called with each sample's step, outside the lock (fault injection)
+        self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
+        self.checkpoints = None
+        if checkpoints:
+            initial = initial_state(*scn.initial_poses)
+            states = {rid: initial[:, j].tolist() for j, rid in enumerate(scn.robot_ids)}
+            self.checkpoints = (RealtimeCheckpoints if mode == Mode.REALTIME else LockstepCheckpoints)(states)
+
+    def on_sample(self, sample) -> None:
+        self.take(sample.payload.to_bytes())
+
+    def take(self, payload: bytes, own: bool = False) -> None:
+        """One sample message: into the trajectory, the checkpoints, the watches. `own`: the launcher's own
+        stand-in for a robot out of the team, which no incarnation can make stale."""
+        try:
+            s = msg.decode_sample(payload)
+        except msg.MessageError:
+            with self.lock:
+                self.dropped += 1
+            return
+        col = self.scn.index_of.get(s.robot_id)
+        if col is None or s.step > self.scn.steps:
+            with self.lock:
+                self.dropped += 1
+            return
+        row = self.row.get(s.step)  # None: a checkpoint step that is not a record step
+        with self.lock:
+            current = self.checkpoints.incarnation[s.robot_id] if self.checkpoints is not None else 0
+            if s.incarnation < current and not own:
+                return  # what a dead incarnation still had in flight: its successor sends it again
+            if row is not None:
+                if np.isnan(self.pose[0, row, col]):
+                    self.filled += 1
+                self.pose[:, row, col] = s.pose
+            if s.step >= self.last_step[col]:
+                self.last_step[col] = s.step
+                self.last_active[col] = s.active
+            if self.checkpoints is not None:
+                self.checkpoints.add(s.robot_id, s.step, s.full_state(), max(s.incarnation, current) if own
+                                     else s.incarnation)
+            watch = self.watches.get(s.robot_id)
+            if watch is not None and watch[2] is None and s.incarnation >= watch[0] and s.step > watch[1]:
+                self.watches[s.robot_id] = (watch[0], watch[1], time.monotonic())
+        if self.on_step is not None:
+            self.on_step(s.step)
+
+    def on_report(self, sample) -> None:
+        try:
+            r = msg.decode_report(sample.payload.to_bytes())
+        except msg.MessageError:
+            with self.lock:
+                self.dropped += 1
+            return
+        with self.lock:
+            if r.robot_id in self.scn.index_of:
+                self.reports[r.robot_id] = r
+
+    def unreported_finished(self) -> list[int]:
+        """Robots that may have finished but whose report is not in: its put, and perhaps its last samples', may
+        have been lost on the way (a session down at the end). Every robot without a report once another robot
+        has reported (the run has reached its end); before that, those whose newest sample is the last one before
+        the end, or the end."""
+        last_gap = min(self.scn.record_every, CHECKPOINT_MAX_STEPS)  # a robot sends a sample at least this often
+        with self.lock:
+            ended = bool(self.reports)
+            return [rid for col, rid in enumerate(self.scn.robot_ids) if rid not in self.reports
+                    and rid not in self.excused and (ended or self.last_step[col] >= self.scn.steps - last_gap)]
+
+    def swarm_step(self) -> int:
+        """The furthest step any robot has reported a sample for."""
+        return int(self.last_step.max())
+
+    def holes(self, margin_steps: int) -> list[tuple[int, int, int]]:
+        """(robot id, first, last + 1) ranges of record steps missing below each robot's newest sample, and all of
+        them for a robot that has reported (it sends its samples before its report: its last ones too are due)."""
+        out = []
+        with self.lock:
+            missing = np.isnan(self.pose[0])
+            last = self.last_step.copy()
+            reported = set(self.reports)
+        for col in np.flatnonzero(missing.any(axis=0)):
+            below = self.scn.steps + 1 if self.scn.robot_ids[col] in reported else last[col] - margin_steps
+            steps = self.record_steps[missing[:, col] & (self.record_steps < below)]
+            if len(steps):
+                out.append((self.scn.robot_ids[col], int(steps[0]), int(steps[-1]) + 1))
+        return out
+
+    def missing_summary(self) -> str:
+        with self.lock:
+            holes = np.isnan(self.pose[0])
+        parts = []
+        for col in np.flatnonzero(holes.any(axis=0))[:5]:
+            steps = self.record_steps[holes[:, col]]
+            parts.append(f"robot {self.scn.robot_ids[col]} (steps {', '.join(map(str, steps[:5]))}"
+                         f"{' ...' if len(steps) > 5 else ''})")
+        return "; ".join(parts)
+
+    def team_step(self) -> int:
+        """The step the team has reached: the slowest robot in it (every robot's newest sample if none is)."""
+        with self.lock:
+            on = self.last_step[self.last_active]
+            return int(on.min() if len(on) else self.last_step.max())
+
+    def complete(self) -> bool:
+        with self.lock:
+            expected = set(self.scn.robot_ids) - self.excused
+            return self.filled == self.pose[0].size and expected <= set(self.reports)
+
+    def trajectory(self, scn: Scenario | None = None) -> Trajectory:
+        """The run's samples; `scn` (what happened, with the team as it was) says who was active when."""
+        table = reference_table(self.scn.reference, self.scn.dt, self.scn.steps)[self.record_steps]
+        return Trajectory(
+            t=self.record_steps * self.scn.dt,
+            x=self.pose[0].copy(),
+            y=self.pose[1].copy(),
+            theta=self.pose[2].copy(),
+            ref=table[:, [X0, Y0, THETA0]].copy(),
+            active=(scn or self.scn).membership.mask(self.record_steps),
+        )
+
+
+
+    # ---- what the launcher asks and tells, each under the lock ---------------------------------------------
+    @property
+    def restarts_enabled(self) -> bool:
+        """Checkpoints are kept (every failure policy but fail)."""
+        return self.checkpoints is not None
+
+    def newest_step(self, robot_id: int) -> int:
+        """The step of the newest sample of `robot_id` (-1 before its first)."""
+        with self.lock:
+            return int(self.last_step[self.scn.index_of[robot_id]])
+
+    def slowest_step(self) -> int:
+        with self.lock:
+            return int(self.last_step.min())
+
+    def reported(self) -> set[int]:
+        with self.lock:
+            return set(self.reports)
+
+    def ordered_reports(self) -> list[msg.Report]:
+        """The reports in, in the scenario's robot order."""
+        with self.lock:
+            return [self.reports[r] for r in self.scn.robot_ids if r in self.reports]
+
+    def excuse(self, robot_id: int) -> None:
+        """Gone for good (or stood in for): no report is expected from it."""
+        with self.lock:
+            self.excused.add(robot_id)
+
+    def is_excused(self, robot_id: int) -> bool:
+        with self.lock:
+            return robot_id in self.excused
+
+    def watch_resume(self, robot_id: int, past_step: int) -> None:
+        """A restart of `robot_id`: it has resumed once its next incarnation sends a sample past `past_step`."""
+        with self.lock:
+            self.watches[robot_id] = (self.checkpoints.incarnation[robot_id] + 1, past_step, None)
+
+    def resumed_at(self, robot_id: int) -> float | None:
+        """When the watched restart of `robot_id` resumed (monotonic), or None while it has not."""
+        with self.lock:
+            watch = self.watches.get(robot_id)
+        return watch[2] if watch is not None else None
+
+    def standing_of(self, robot_id: int) -> tuple[bool, tuple[int, list[float]], int]:
+        """(in the team at its newest sample, its newest checkpoint (step, state), its incarnation)."""
+        with self.lock:
+            col = self.scn.index_of[robot_id]
+            return (bool(self.last_active[col]), self.checkpoints.newest(robot_id),
+                    self.checkpoints.incarnation[robot_id])
+
+    def take_out_if_gone(self, robot_id: int, out_from: int) -> tuple[int, list[float], int] | None:
+        """A lost robot running once more until it is out: once its samples show it out of the team from
+        `out_from`, it is excused and its newest checkpoint (step, state, incarnation) returned for its stand-in."""
+        with self.lock:
+            col = self.scn.index_of[robot_id]
+            if not (self.last_step[col] >= out_from and not self.last_active[col]):
+                return None
+            step, state = self.checkpoints.newest(robot_id)
+            self.excused.add(robot_id)
+            return step, state, self.checkpoints.incarnation[robot_id]
+
+    def next_incarnation(self, robot_id: int) -> int:
+        with self.lock:
+            return self.checkpoints.incarnation[robot_id] + 1
+
+    def resume(self, robot_id: int, *, rejoining: bool = False) -> tuple[int, list[float], int, int]:
+        """A restart of `robot_id`: (step, state, incarnation) from its checkpoints, and the swarm's step; a robot
+        rejoining the team after a loss is no longer excused."""
+        with self.lock:
+            step, state, incarnation = self.checkpoints.resume(robot_id)
+            if rejoining:
+                self.excused.discard(robot_id)
+            return step, state, incarnation, int(self.last_step.max())
+
+    def resume_floor(self) -> int:
+        """No robot needs anything from before this step to resume (the reference restarts from here)."""
+        with self.lock:
+            return self.checkpoints.floor
+
+    def checkpoints_held(self) -> int:
+        with self.lock:
+            return self.checkpoints.held if self.checkpoints is not None else 0
+
+    def dropped_count(self) -> int:
+        with self.lock:
+            return self.dropped

@@ -1,0 +1,575 @@
+"""`swarm run`: start a distributed swarm, supervise it, collect the run (the orchestration; its parts are the
+modules beside this one).
+
+Embedded (the default): this process is the zenoh router, listening on a free loopback port with multicast
+scouting off; it starts the topology manager, the reference and one `swarm agent` process per robot, waits for all
+of them on liveliness, gives the start signal, records every robot's samples (`collection`), and gives the done
+signal once it has them all. With `connect`, it joins an existing router instead (and with `external_agents`,
+waits for robots started elsewhere, e.g. on other hosts).
+
+It supervises what it started (agents.supervision): a child that exits with an error, is killed or hangs is
+started again with the same role and id and resumes where the run stands (`resume`), or is taken out of the team,
+or ends the run with one error line naming it, as the failure policy says (`policy`). Ctrl-C or SIGTERM stops
+every child within a couple of seconds. The launcher is the one process whose death ends the run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import secrets
+import socket
+import threading
+import time
+from functools import partial
+
+import zenoh
+
+from agents.defaults import (CHECKPOINT_MAX_STEPS, CONNECT_TIMEOUT_S, EXIT_WAIT_S, HOLE_CHECK_S, QUERY_TIMEOUT_S,
+                             SAMPLES_GRACE_S, START_LEAD_S, SUPERVISE_POLL_S, VIEWER_EXIT_WAIT_S, VIEWER_JOIN_S)
+from agents.kinds import REFERENCE, TOPOLOGY, VIEWER, Mode, OnFailure, ProcessId, RoleKind
+from agents.launcher.absent import Absentees, DropRefused
+from agents.launcher.children import Commands
+from agents.launcher.collection import Collected
+from agents.launcher.config import RunConfig
+from agents.launcher.link import RouterLink, RouterLost
+from agents.launcher.policy import Action, FailurePolicy, failure_text
+from agents.launcher.resume import Asker, NotYet, Refused, ResumeService
+from agents.runtime.process import Presence, RunAborted, peak_rss_mb
+from agents.runtime.waits import decoded
+from agents.supervision.supervisor import Child, Failure, SupervisionError, Supervisor
+from swarm.law import initial_state
+from swarm.planner import TopologyPlanner
+from swarm.run_figures import realtime_figures, report_figures
+from swarm.scenario import scenario_to_toml
+from swarm.simulate import Trajectory
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys, range_selector
+
+
+class LaunchError(RuntimeError):
+    """The distributed run failed; the message names the process and what happened."""
+
+
+class Launcher:
+    """One run of `config`. `progress(step)` is told the slowest robot's step as the run goes; `status(line)`
+    every line worth a person's attention (joins, restarts, losses, partitions, warnings)."""
+
+    def __init__(self, config: RunConfig, *, progress=None, status=None):
+        self.config = cfg = config
+        self.scn, self.mode = cfg.scn, cfg.mode
+        self.keys = Keys(cfg.namespace or f"run-{secrets.token_hex(4)}")
+        self.progress = progress
+        self.status = status or (lambda line: None)
+        self.policy = FailurePolicy(cfg.on_failure, cfg.max_restarts, cfg.when_exhausted)
+        self.keep_serving = cfg.serves_after
+        self.finished = False  # the run went to its end (a kept viewer then serves it)
+        self.final_scenario = cfg.scn  # what happened (membership and graph changes), once the run is over
+        self.membership: list[dict] = []
+        self.reports: list[dict] = []
+        self.restarts: list[msg.Restart] = []
+        self.partitions: list[dict] = []  # the robots the topology manager could not hear, and when
+        self.plant_events: list[dict] = []  # what the robots' plants reported (a ROS 2 robot's stale pose)
+        # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **cfg.extra_env}
+        self.supervisor = Supervisor(cfg.work_dir / "logs", env, label=self.keys.ns)
+        self.endpoint = ""
+        self.collected = Collected(cfg.scn, mode=cfg.mode, checkpoints=cfg.keeps_checkpoints)
+        self.collected.on_step = self._fire_faults
+        self.planner_state: dict | None = None
+        self._planner_lock = threading.Lock()
+        self._fault_lock = threading.Lock()
+        self._pending_faults = list(cfg.faults)
+        self._observer_gone = False
+        self._restarted_at: dict[int, float] = {}  # index in self.restarts -> when, until resumed
+        self._remote_gone: dict[int, float] = {}  # remote robot -> since when its token is gone
+        self._presence: Presence | None = None
+        self.absent: Absentees | None = None
+        self.service = ResumeService(cfg.scn, self.collected, is_running=self._is_running, is_child=self._is_child,
+                                     planner_state=lambda: self.planner_state)
+
+    @property
+    def started(self) -> bool:
+        return self.service.started
+
+    # ---- processes ----------------------------------------------------------------------------------------
+    def _start_children(self, commands: Commands, scenario_file) -> None:
+        sup, keys = self.supervisor, self.keys
+        sup.spawn(TOPOLOGY, commands.topology(scenario_file), keys.alive("topology"))
+        sup.spawn(REFERENCE, commands.reference(), keys.alive("reference"))
+        if not self.config.external_agents:
+            for rid in self.scn.robot_ids:
+                self._spawn_robot(rid)
+        if self.config.viewer is not None:
+            sup.spawn(VIEWER, commands.viewer(), keys.alive("viewer"), observer=True)
+
+    def _spawn_robot(self, rid: int) -> Child:
+        """A robot process here (also for a robot started elsewhere that is gone: it runs until the team lets it
+        go)."""
+        return self.supervisor.spawn(ProcessId.robot(rid), self._commands.robot(rid), self.keys.alive("robot", rid))
+
+    def _watch_observer(self) -> None:
+        c = self.supervisor.children.get(VIEWER)
+        if c is not None and not self._observer_gone and c.proc.poll() is not None:
+            self._observer_gone = True
+            self.status(f"warning: the viewer (pid {c.proc.pid}) exited with code {c.proc.returncode}; the run goes on")
+
+    def stop_children(self) -> None:
+        """All of them; a kept web viewer (--keep-serving) only if the run did not finish (it serves a finished one)."""
+        self.supervisor.stop_all(keep=[VIEWER] if self.keep_serving and self.finished else [])
+
+    def serve_finished_run(self) -> None:
+        """--keep-serving: the viewer goes on serving the run's recording; wait for it until Ctrl-C (or its end),
+        then stop it."""
+        c = self.supervisor.children.get(VIEWER)
+        try:
+            if c is not None and c.proc.poll() is None:
+                c.proc.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.supervisor.stop_all()
+
+    # ---- faults and failures ------------------------------------------------------------------------------
+    def _fire_faults(self, step: int) -> None:
+        """From the sample callback: send each injected fault whose time the swarm has reached."""
+        if not self._pending_faults:
+            return
+        with self._fault_lock:
+            due = [f for f in self._pending_faults if step * self.scn.dt >= f.at_s - 1e-9]
+            self._pending_faults = [f for f in self._pending_faults if f not in due]
+        for f in due:
+            self.supervisor.signal(f.process, f.signal)
+
+    def _at_step(self, ident: ProcessId) -> int:
+        """A robot: its newest checkpoint (where it resumes from at the latest); others: how far the swarm got."""
+        if ident.is_robot:
+            return max(0, self.collected.newest_step(ident.robot_id))
+        return max(0, self.collected.swarm_step())
+
+    def _handle(self, failure: Failure, now: float, session: zenoh.Session) -> None:
+        c = failure.child
+        why = failure_text(failure.cause, c.proc.returncode)
+        record = msg.Restart(process=c.name, pid=c.proc.pid, new_pid=None, cause=failure.cause,
+                             at_step=self._at_step(c.ident), detected_after_s=now - failure.symptom_at,
+                             resumed_after_s=None)
+        action = self.policy.for_child(is_robot=c.ident.is_robot, restarts=c.restarts, leaving=c.leaving)
+        if action is Action.LOSE:
+            self._lose(c.ident.robot_id, f"{c.name} (pid {c.proc.pid}) {why}", record, child=c, session=session)
+        elif action is Action.FAIL:
+            self.restarts.append(record)
+            if failure.cause == "hung":
+                c.proc.kill()
+            tail = c.tail()
+            raise LaunchError(f"{c.name} (pid {c.proc.pid}) {why}{self.policy.limit_note(c.restarts)}"
+                              + (f": {tail}" if tail else ""))
+        else:
+            self._restart(c, record, now, session)
+
+    def _restart(self, c: Child, record: msg.Restart, now: float, session: zenoh.Session) -> None:
+        if c.ident.is_robot:  # resumed once its new incarnation reports a step past where it had got
+            self.collected.watch_resume(c.ident.robot_id, record.at_step)
+        try:
+            new_pid = self.supervisor.restart(c)
+        except SupervisionError as exc:
+            raise LaunchError(str(exc)) from None
+        record = dataclasses.replace(record, new_pid=new_pid)
+        self.restarts.append(record)
+        self._restarted_at[len(self.restarts) - 1] = now
+        session.put(self.keys.supervisor_event, msg.encode_restart(record))
+        self.status(f"restart: {c.name} (pid {record.pid} -> {new_pid}) {record.cause} at step {record.at_step}, "
+                    f"detected after {record.detected_after_s:.2f} s ({c.restarts} of {self.config.max_restarts})")
+
+    def _lose(self, rid: int, why: str, record: msg.Restart | None, *, child: Child | None = None,
+              session=None) -> None:
+        """A robot gone for good: out of the team (agents.launcher.absent). In lockstep it runs once more until it
+        is out (its own process restarted, or, for a robot started elsewhere, one started here); in realtime it is
+        out from a moment later and the launcher stands in for its samples."""
+        active, checkpoint, incarnation = self.collected.standing_of(rid)
+
+        def run_until_out() -> None:
+            local = child if child is not None else self._spawn_robot(rid)
+            local.leaving = True
+            if child is not None:
+                self._restart(child, record, time.monotonic(), session)
+
+        if self.mode != Mode.LOCKSTEP:
+            if child is not None:
+                child.dropped = True
+                if child.proc.poll() is None:
+                    child.proc.kill()
+            if record is not None:
+                self.restarts.append(record)
+            self.collected.excuse(rid)
+        try:
+            answer = self.absent.lose(rid, active=active, checkpoint=checkpoint, incarnation=incarnation,
+                                      run_until_out=run_until_out)
+        except DropRefused as exc:
+            raise LaunchError(f"{why}; it cannot be taken out of the team: {exc}") from None
+        if self.mode == Mode.LOCKSTEP and answer["from_step"] < self.scn.steps:
+            self.service.leaving[rid] = answer["from_step"]
+        edges = answer.get("edges_added") or []
+        repaired = f"; repaired with {', '.join(f'{a}-{b}' for a, b, *_ in edges)}" if edges else ""
+        self.status(f"lost: {why}; out of the team from step {answer['from_step']}{repaired}")
+
+    def _resolve_restarts(self, now: float) -> None:
+        """Fill in resumed_after_s: a robot works again once its new incarnation has a sample past the step it
+        had got to; the reference and the topology manager once their token is back."""
+        for i, at in list(self._restarted_at.items()):
+            r = self.restarts[i]
+            ident = ProcessId.parse(r.process)
+            seen = (self.collected.resumed_at(ident.robot_id) if ident.is_robot
+                    else now if self.supervisor.children[ident].token_seen else None)
+            if seen is not None:
+                self.restarts[i] = dataclasses.replace(r, resumed_after_s=max(0.0, seen - at))
+                del self._restarted_at[i]
+
+    # ---- what the children ask and tell the launcher -------------------------------------------------------
+    def _on_resume(self, query: zenoh.Query) -> None:
+        with query:
+            parsed = self.keys.parse_resume(str(query.key_expr))
+            if parsed is None:
+                query.reply_err(f"no such process: {query.key_expr}")
+                return
+            try:
+                payload = self.service.answer(ProcessId(RoleKind(parsed[0]), parsed[1]), _asker(query))
+            except Refused as exc:
+                query.reply_err(str(exc))
+                return
+            except NotYet:
+                return
+            query.reply(str(query.key_expr), payload)
+
+    def _is_running(self, ident: ProcessId) -> bool:
+        return self._presence is not None and self.keys.alive("robot", ident.robot_id) in self._presence.alive
+
+    def _is_child(self, ident: ProcessId, asker: Asker | None) -> bool:
+        """Whether `asker` is the process this launcher runs as `ident`."""
+        child = self.supervisor.children.get(ident)
+        return (asker is not None and child is not None and asker.host == socket.gethostname()
+                and child.proc.pid == asker.pid)
+
+    def _on_partition(self, sample: zenoh.Sample) -> None:
+        unheard = decoded(msg.decode_partition, sample.payload.to_bytes())
+        if unheard is None:
+            return
+        step = self.collected.swarm_step()
+        if self.partitions and self.partitions[-1]["healed_at_step"] is None:
+            self.partitions[-1]["healed_at_step"] = step
+        if unheard:
+            self.partitions.append({"unheard": unheard, "at_step": step, "healed_at_step": None})
+            self.status(f"partition: the topology manager cannot hear robot{'s' if len(unheard) > 1 else ''} "
+                        f"{', '.join(map(str, unheard))} (at step {step})")
+        elif self.partitions:
+            self.status(f"partition healed at step {step}")
+
+    def _on_planner_state(self, sample: zenoh.Sample) -> None:
+        state = decoded(msg.decode_planner_state, sample.payload.to_bytes())
+        if state is None:
+            return
+        with self._planner_lock:
+            old = self.planner_state
+            rank = lambda st: (len(st["changes"]), len(st["overrides"]), st["issued_until"])  # noqa: E731
+            if old is None or rank(state) >= rank(old):
+                self.planner_state = state
+                if self.absent is not None:
+                    for step, rid, kind, _ in state["changes"]:
+                        if kind == "joined":
+                            self.absent.joined(rid, step)
+
+    def _on_robot_event(self, sample: zenoh.Sample) -> None:
+        event = decoded(msg.decode_robot_event, sample.payload.to_bytes())
+        if event is None:
+            return
+        rid, step, text = event
+        self.plant_events.append({"robot": rid, "step": step, "t": step * self.scn.dt, "text": text})
+        self.status(f"robot {rid} at t = {step * self.scn.dt:.2f} s: {text}")
+
+    # ---- the run ------------------------------------------------------------------------------------------
+    def run(self) -> tuple[Trajectory, float, dict]:
+        from swarm.wire.transport import JoinError, free_loopback_endpoint, open_client, open_router
+
+        cfg = self.config
+        self._launched = time.perf_counter()
+        cfg.work_dir.mkdir(parents=True, exist_ok=True)
+        scenario_file = cfg.work_dir / "scenario.toml"
+        scenario_file.write_text(scenario_to_toml(self.scn), encoding="utf-8")
+        try:
+            if cfg.connect:
+                self.endpoint = cfg.connect
+                self._commands = Commands(cfg, self.endpoint, self.keys.ns)
+                own = str(cfg.secure / "launcher.json5") if cfg.secure else cfg.zenoh_config
+                try:
+                    session = open_client(cfg.connect, connect_timeout_ms=int(CONNECT_TIMEOUT_S * 1000),
+                                          config_file=own)
+                except JoinError as exc:
+                    raise LaunchError(f"--connect: {exc}") from None
+                with session:
+                    return self._run_in(session, lambda: self._start_children(self._commands, scenario_file),
+                                        embedded=False)
+            # children first: forking is cheaper before this process has a router's threads and memory, and they
+            # import while the router opens (their connect retries until it is up)
+            self.endpoint = free_loopback_endpoint("tls" if cfg.secure else "tcp")
+            self._commands = Commands(cfg, self.endpoint, self.keys.ns)
+            self._start_children(self._commands, scenario_file)
+            own = str(cfg.secure / "router.json5") if cfg.secure else cfg.zenoh_config
+            with open_router([self.endpoint], config_file=own) as session:
+                return self._run_in(session, lambda: None, embedded=True)
+        except RouterLost as exc:
+            raise LaunchError(str(exc)) from None
+        finally:
+            self.stop_children()
+
+    def _run_in(self, session: zenoh.Session, start_children, *, embedded: bool) -> tuple[Trajectory, float, dict]:
+        """The run's phases in order: declare what the children ask of the launcher, start them, wait for them
+        to join (and for the viewer, briefly), start, supervise until everything is collected, finish."""
+        keys, scn, collected = self.keys, self.scn, self.collected
+        # plain callbacks run on a Python thread of their own: in the embedded router, a callback on zenoh's network
+        # thread would hold up routing for the whole swarm whenever it waits for the GIL
+        decls = [
+            session.declare_queryable(keys.all_resume, self._on_resume),
+            session.declare_subscriber(keys.topology_state, self._on_planner_state),
+            session.declare_subscriber(keys.topology_partition, self._on_partition),
+            session.declare_subscriber(keys.all_samples, collected.on_sample),
+            session.declare_subscriber(keys.all_reports, collected.on_report),
+            session.declare_subscriber(keys.robot_event("*"), self._on_robot_event),
+        ]
+        presence = self._presence = Presence(session, keys, router_timeout_s=self.config.step_timeout_s)
+        record_every = scn.record_every
+        self.absent = self.service.absent = Absentees(
+            session, keys, scn, mode=self.mode, repair=self.config.repair.value,
+            checkpoint_every=lambda k: k % record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0 or k == scn.steps,
+            record=lambda payload: collected.take(payload, own=True))
+        launcher_token = session.liveliness().declare_token(keys.launcher_token(embedded))
+        start_children()
+        self._link = RouterLink(session, embedded, self.endpoint, self.config.step_timeout_s)
+        self._await_joins(session, presence)
+        start_token = self._begin(session, presence)
+        started = time.perf_counter()
+        self.startup_s = started - self._launched
+        self._supervise_until_collected(session, presence)
+        wall = time.perf_counter() - started
+        self._resolve_restarts(time.monotonic())
+        self._record_what_happened()
+        self._watch_observer()
+        done_token = session.liveliness().declare_token(keys.alive("done"))
+        self._await_exits(presence)
+        del decls, launcher_token, start_token, done_token
+        result = collected.trajectory(self.final_scenario), wall, self._figures()
+        self.finished = True
+        return result
+
+    def _await_joins(self, session: zenoh.Session, presence: Presence) -> None:
+        """Every process the start needs (robots started elsewhere that the schedule brings in later need not be
+        there), supervised meanwhile; then the viewer, an observer, for at most VIEWER_JOIN_S so that the
+        recording has the start (it never holds up the run)."""
+        keys, scn = self.keys, self.scn
+        at_start = scn.membership.active_at(0)
+        waited_for = [r for r, a in zip(scn.robot_ids, at_start) if a or not self.config.external_agents]
+        wanted = {keys.alive("topology"), keys.alive("reference")} | {keys.alive("robot", r) for r in waited_for}
+        timeout_s = self.config.join_timeout
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with presence.cond:
+                missing = wanted - presence.alive
+                if not missing:
+                    break
+                presence.cond.wait(0.1)
+            self._supervise(session, presence)
+            if time.monotonic() > deadline:
+                names = sorted(keys.alive_name(k) for k in missing)
+                raise LaunchError(f"timed out after {timeout_s:g} s waiting for {', '.join(names[:10])}"
+                                  f"{' ...' if len(names) > 10 else ''} to join")
+        if self.config.viewer is not None:
+            viewer = self.supervisor.children[VIEWER]
+            joined = presence.wait_until(lambda alive: keys.alive("viewer") in alive or viewer.proc.poll() is not None,
+                                         VIEWER_JOIN_S) and keys.alive("viewer") in presence.alive
+            if not joined:
+                self.status(f"warning: the viewer did not join within {VIEWER_JOIN_S:g} s; starting without it")
+        self.status(f"{len(wanted)} processes joined {time.perf_counter() - self._launched:.2f} s after launch; "
+                    f"running {scn.name} ({self.mode.value}, {len(scn.robots)} robots, namespace {keys.ns})")
+
+    def _begin(self, session: zenoh.Session, presence: Presence):
+        """The start: robots started elsewhere that are not there yet are stood in for (out of the team until
+        they come), then the start token, declared under the resume service's lock."""
+        keys, scn = self.keys, self.scn
+        self.absent.start_wall_s = time.time() + (START_LEAD_S if self.mode == Mode.REALTIME else 0.0)
+        if self.config.external_agents:
+            with presence.cond:
+                missing = [r for r in scn.robot_ids if keys.alive("robot", r) not in presence.alive]
+            initial = initial_state(*scn.initial_poses)
+            for rid in missing:
+                self.absent.stand_in(rid, 0, initial[:, scn.index_of[rid]].tolist(), 0)
+                self.collected.excuse(rid)
+        token_key = keys.start_token(self.mode.value, self.absent.start_wall_s)
+        return self.service.start(lambda: session.liveliness().declare_token(token_key))
+
+    def _supervise_until_collected(self, session: zenoh.Session, presence: Presence) -> None:
+        """The run itself, from the launcher's side: a supervision tick every SUPERVISE_POLL_S until every sample
+        and report is in (the data arrives by callback)."""
+        collected, scn = self.collected, self.scn
+        all_reported_at = None
+        next_hole_check = time.monotonic() + HOLE_CHECK_S
+        while not collected.complete():
+            with presence.cond:
+                presence.cond.wait(SUPERVISE_POLL_S)  # ok-sleep: supervision poll; data arrives by callback
+            reported = collected.reported()
+            for rid in reported:
+                child = self.supervisor.children.get(ProcessId.robot(rid))
+                if child is not None:
+                    child.finished = True
+            if len(reported) == len(scn.robots):
+                # every robot has finished: its samples were sent before its report, so they are due now
+                all_reported_at = all_reported_at or time.monotonic()
+                if time.monotonic() - all_reported_at > SAMPLES_GRACE_S:
+                    raise LaunchError(f"samples never arrived from {collected.missing_summary()} (the robots "
+                                      f"finished {SAMPLES_GRACE_S:g} s ago)")
+            self._supervise(session, presence, reported)
+            self._keep_the_team(session)
+            if time.monotonic() > next_hole_check:
+                self._fetch_missed_samples(session)
+                next_hole_check = time.monotonic() + HOLE_CHECK_S
+            if self.progress is not None:
+                self.progress(max(0, collected.slowest_step()))
+
+    def _await_exits(self, presence: Presence) -> None:
+        """After the done signal: each child gets EXIT_WAIT_S to exit by itself (the viewer longer; a kept web
+        viewer does not exit, it has logged and flushed everything once its token is gone)."""
+        for c in self.supervisor.children.values():
+            if c.ident == VIEWER and self.keep_serving:
+                if not presence.wait_until(lambda alive: self.keys.alive("viewer") not in alive
+                                           or c.proc.poll() is not None, VIEWER_EXIT_WAIT_S):
+                    self.status(f"warning: the viewer did not finish within {VIEWER_EXIT_WAIT_S:g} s; it may lack "
+                                "the end of the run")
+                continue
+            try:
+                c.proc.wait(timeout=VIEWER_EXIT_WAIT_S if c.observer else EXIT_WAIT_S)
+            except Exception:
+                pass
+
+    def _keep_the_team(self, session: zenoh.Session) -> None:
+        """Each supervision tick: the team's progress for robots out of it, a lost robot that has run until it
+        is out (it is stopped, and stood in for), the absent robots' samples, and an absent robot that its
+        schedule is about to bring in (it never came: lost from then)."""
+        for rid, out_from in list(self.service.leaving.items()):
+            out = self.collected.take_out_if_gone(rid, out_from)
+            if out is not None:
+                step, state, incarnation = out
+                child = self.supervisor.children[ProcessId.robot(rid)]
+                child.dropped = True
+                child.proc.terminate()
+                self.absent.stand_in(rid, step + 1, state, incarnation)
+                del self.service.leaving[rid]
+        team = self.collected.team_step()
+        session.put(self.keys.supervisor_progress, msg.encode_progress(team))
+        try:
+            for answer in self.absent.take_out_if_due(team):
+                self.status(f"lost: robot {answer['robot']} never came; out of the team from step "
+                            f"{answer['from_step']}")
+        except DropRefused as exc:
+            raise LaunchError(f"a robot the schedule brings in never came and cannot be taken out: {exc}") from None
+        self.absent.publish_up_to(self.collected.swarm_step() + 2 * self.scn.record_every)
+
+    def _record_what_happened(self) -> None:
+        """The run as it happened: the scenario with its membership and graph changes (swarm simulate replays
+        it), and the membership changes for metrics.json."""
+        if self.planner_state is None:
+            return
+        planner = TopologyPlanner(self.scn)
+        planner.restore(self.planner_state)
+        self.final_scenario = planner.as_scenario()
+        self.membership = planner.membership_records()
+
+    def _supervise(self, session: zenoh.Session, presence: Presence, reported: set[int] = frozenset()) -> None:
+        """One look at everything that can fail: this launcher's router link, its children, remote robots."""
+        now = time.monotonic()
+        self._link.check(now)
+        with presence.cond:
+            alive = set(presence.alive)
+            gone = set(presence.gone)
+        for failure in self.supervisor.failures(alive, now, self._link.ok_since):
+            self._handle(failure, now, session)
+        self._resolve_restarts(now)
+        self._watch_observer()
+        if self.config.external_agents and self.started:
+            self._watch_remote_robots(alive, gone, reported, now)
+
+    def _watch_remote_robots(self, alive, gone, reported, now) -> None:
+        """Robots started elsewhere cannot be restarted from here: one whose token is gone must come back by
+        itself (a restart on its host, a link that returns) within --step-timeout, or the run ends."""
+        timeout_s = self.config.step_timeout_s
+        for rid in self.scn.robot_ids:
+            key = self.keys.alive("robot", rid)
+            if self.collected.is_excused(rid):
+                continue
+            if key in alive or rid in reported or key not in gone or self._link.ok_since is None:
+                self._remote_gone.pop(rid, None)
+                continue
+            since = self._remote_gone.setdefault(rid, now)
+            action = self.policy.for_remote(gone_for_s=now - since, step_timeout_s=timeout_s)
+            if action is Action.LOSE:
+                self._remote_gone.pop(rid, None)
+                extra = "" if self.config.on_failure == OnFailure.FAIL else f" and did not come back within {timeout_s:g} s"
+                self._lose(rid, f"robot {rid} left the swarm{extra}", None)
+            elif action is Action.FAIL and self.config.on_failure == OnFailure.FAIL:
+                raise LaunchError(f"robot {rid} left the swarm before the end of the run (its liveliness token "
+                                  f"disappeared at about step {self.collected.newest_step(rid)})")
+            elif action is Action.FAIL:
+                raise LaunchError(self._unreachable_line())
+
+    def _unreachable_line(self) -> str:
+        """The robots started elsewhere that cannot be reached, with where they joined from."""
+        gone = sorted(self._remote_gone)
+        hosts: dict[str, list[int]] = {}
+        for rid in gone:
+            hosts.setdefault(self.service.robot_addresses.get(rid) or "an unknown host", []).append(rid)
+        where = "; ".join(f"{addr} (robot{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))})"
+                          for addr, ids in hosts.items())
+        return (f"robot{'s' if len(gone) > 1 else ''} {', '.join(map(str, gone))} could not be reached for "
+                f"{self.config.step_timeout_s:g} s (--step-timeout), from the router at {self.endpoint}: joined "
+                f"from {where}")
+
+    def _fetch_missed_samples(self, session: zenoh.Session) -> None:
+        """Samples and reports lost on the way (the router was away for a moment) are asked again from their
+        robot: samples below its newest (all of them once it has reported), and the report of a robot that may
+        have finished."""
+        def on_reply(handle, reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                handle(reply.ok)
+
+        c = self.collected
+        for rid, lo, hi in c.holes(margin_steps=2 * self.scn.record_every):
+            session.get(range_selector(self.keys.robot_sample(rid), lo, hi), partial(on_reply, c.on_sample),
+                        timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
+        for rid in c.unreported_finished():
+            session.get(self.keys.robot_report(rid), partial(on_reply, c.on_report), timeout=QUERY_TIMEOUT_S)
+
+    def _figures(self) -> dict:
+        """The run's own figures for metrics.json (swarm.run_figures), and `reports` for reports.json."""
+        reports = self.collected.ordered_reports()
+        self.reports = [{k: getattr(r, k) for k in msg.Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
+        figures = report_figures(reports, dropped_elsewhere=self.collected.dropped_count())
+        out = {k: figures[k] for k in ("robot_pids", "max_robot_rss_mb")}
+        out["launcher_peak_rss_mb"] = peak_rss_mb()
+        out.update({k: figures[k] for k in ("dropped_messages", "resent_messages")})
+        out.update({
+            "startup_seconds": self.startup_s,
+            "restarts": [dataclasses.asdict(r) for r in self.restarts],
+            "membership": self.membership,
+            "partitions": self.partitions,
+            "checkpoints_held": self.collected.checkpoints_held(),
+            "endpoint": self.endpoint,
+            "namespace": self.keys.ns,
+        })
+        if "plants" in figures:
+            out.update(plants=figures["plants"], stale_pose_steps=figures["stale_pose_steps"],
+                       plant_events=self.plant_events)
+        if self.mode == Mode.REALTIME:
+            out.update(realtime_figures(reports, self.scn.dt))
+        return out
+
+
+def _asker(query: zenoh.Query) -> Asker | None:
+    """Who asks a query (host, pid, address), or None if its payload does not say."""
+    asked = decoded(msg.decode_asker, query.payload.to_bytes() if query.payload is not None else b"")
+    return None if asked is None else Asker(*asked)

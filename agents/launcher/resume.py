@@ -1,0 +1,99 @@
+"""The launcher's resume service: every process of the run asks it where to start (`Resume`) before it joins. A
+fresh start before the run begins; after it, the step and state a robot resumes from (its checkpoints), where the
+reference restarts, the planner state a restarted topology manager takes back.
+
+The decisions are `answer()`, over the run's collected state; the zenoh queryable that calls it is the
+launcher's. The same process asking twice (its first answer came after its query timed out) gets the same answer:
+otherwise a second restart would be counted and its samples taken for an older incarnation's.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from agents.kinds import ProcessId, RoleKind
+from agents.launcher.absent import Absentees
+from agents.launcher.collection import Collected
+from swarm.scenario import Scenario
+from swarm.wire import messages as msg
+
+
+class Refused(Exception):
+    """The question gets an error reply naming why."""
+
+
+class NotYet(Exception):
+    """No answer for now: the asker asks again (a lost robot whose last run is not over)."""
+
+
+@dataclass(frozen=True)
+class Asker:
+    """Who asks: host, pid, and the address it reaches the router from."""
+
+    host: str
+    pid: int
+    address: str
+
+
+class ResumeService:
+    """`is_running(pid)`: another process holds that process's token; `is_child(pid, asker)`: the asker is the
+    process this launcher runs as `pid`; `planner_state()`: the newest planner state the launcher holds."""
+
+    def __init__(self, scn: Scenario, collected: Collected, *, is_running: Callable[[ProcessId], bool],
+                 is_child: Callable[[ProcessId, Asker | None], bool], planner_state: Callable[[], dict | None]):
+        self.scn, self.collected = scn, collected
+        self.is_running, self.is_child, self.planner_state = is_running, is_child, planner_state
+        self.lock = threading.Lock()
+        self.started = False
+        self.absent: Absentees | None = None
+        self.leaving: dict[int, int] = {}  # lost robot running once more (lockstep) -> the step it is out from
+        self.robot_addresses: dict[int, str] = {}  # where each robot joined from (named if it cannot be reached)
+        self._answers: dict[ProcessId, tuple[Asker, bytes]] = {}
+
+    def start(self, declare_start: Callable[[], object]) -> object:
+        """The run starts: from now on, answers resume; `declare_start` (the start token) under the same lock."""
+        with self.lock:
+            self.started = True
+            return declare_start()
+
+    def answer(self, pid: ProcessId, asker: Asker | None) -> bytes:
+        """The encoded Resume for `pid`, asked by `asker`; raises Refused or NotYet."""
+        if pid.is_robot and asker is not None:
+            self.robot_addresses[pid.robot_id] = asker.address
+        with self.lock:
+            earlier = self._answers.get(pid)
+            if asker is not None and earlier is not None and earlier[0] == asker:
+                return earlier[1]
+            payload = msg.encode_resume(self._decide(pid, asker))
+            if asker is not None:
+                self._answers[pid] = (asker, payload)
+            return payload
+
+    def _decide(self, pid: ProcessId, asker: Asker | None) -> msg.Resume:
+        c, started = self.collected, self.started
+        if started and not c.restarts_enabled:
+            raise Refused("this run does not restart processes (--on-failure fail)")
+        if pid.role is RoleKind.REFERENCE:
+            return msg.Resume(started, step=c.resume_floor() if started else 0, swarm_step=c.swarm_step())
+        if pid.role is not RoleKind.ROBOT:
+            return msg.Resume(started, planner=self.planner_state())
+        rid = pid.robot_id
+        if rid not in self.scn.index_of:
+            raise Refused(f"robot {rid} is not a robot of scenario {self.scn.name!r}")
+        if rid in self.leaving and not self.is_child(pid, asker):
+            raise NotYet  # lost, its last run not over: a new process for it is answered once it is out
+        if self.is_running(pid):
+            raise Refused(f"robot {rid} is running already (another process holds its token)")
+        if not started:
+            return msg.Resume(False)
+        out = self.absent is not None and rid in self.absent.standing
+        standing = self.absent.rejoining(rid, c.next_incarnation(rid)) if out else None
+        if standing is not None:
+            # out of the team for good: it may join again (it asks the topology manager next); its stand-in goes
+            # on, as this new incarnation, until it joins
+            _, _, inc, swarm_step = c.resume(rid, rejoining=True)
+            return msg.Resume(True, inc, standing.from_step, list(standing.state), swarm_step, absent=True)
+        step, state, inc, swarm_step = c.resume(rid)
+        return msg.Resume(True, inc, step, list(state), swarm_step)

@@ -1,0 +1,287 @@
+"""How a robot's step waits for its inputs: one declared interface (`StepSync`), one object per mode.
+
+A sync is given what it needs (`Inputs`: the stores, how to fetch a missing message again, how to tell the run is
+over, how long to wait), never the agent, so a test drives it with stores it fills by hand and no zenoh session.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+
+from agents.defaults import (AGE_BIN_S, AGE_BINS, OWN_HISTORY_STEPS, PULL_AFTER_S, RECENT_STEPS, REFERENCE_PULL_STEPS,
+                             REPULL_EVERY_S)
+from agents.kinds import Mode
+from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore
+from agents.runtime.process import RunAborted
+from swarm.law import ZHAT1
+from swarm.wire import messages as msg
+
+Values = list[list[float]]
+
+
+@dataclass
+class Inputs:
+    """What a step sync reads and may ask for: the robot's stores (`reference` None for an uninformed robot),
+    `pull_neighbour(robot_id, lo, hi)` and `pull_reference(lo, hi)` to fetch steps [lo, hi) again, `check()`,
+    which raises RunAborted once the launcher is gone, and `give_up_s`, how long any one wait may last."""
+
+    inbox: Inbox
+    neighbours: NeighbourStore
+    reference: ReferenceStore | None
+    pull_neighbour: Callable[[int, int, int], None]
+    pull_reference: Callable[[int, int], None]
+    check: Callable[[], None]
+    give_up_s: float
+
+
+class StepSync(ABC):
+    """The step loop calls, for each step k: `before(k, own_zhat1)`, then either `idle(k)` (out of the team) or
+    `gather(k, ids, own_zhat1)` for its neighbours' inputs, then `after(k)`. A joiner reads its seed with
+    `seed_values`. `late_steps`, `age_hist` and `pulls` are what the robot reports."""
+
+    mode: Mode
+    late_steps = 0
+    pulls = 0
+
+    def __init__(self, inputs: Inputs):
+        self.inputs = inputs
+        self.age_hist: list[int] = []
+
+    def first_step(self, resume_step: int) -> int:
+        """Where the loop starts, for a robot that resumes at `resume_step`."""
+        return resume_step
+
+    def before(self, k: int, own_zhat1: float) -> None:
+        """Just before step k."""
+
+    def after(self, k: int) -> None:
+        """Just after step k."""
+
+    def idle(self, k: int) -> None:
+        """Step k, with the robot out of the team."""
+
+    @abstractmethod
+    def gather(self, k: int, ids: list[int], own_zhat1: float) -> tuple[Values, msg.ReferenceState | None]:
+        """Step k's inputs from neighbours `ids` (in that order) and the reference (None if uninformed)."""
+
+    @abstractmethod
+    def seed_values(self, k: int, ids: list[int]) -> Values:
+        """What a robot joining at step k seeds its estimates from."""
+
+    @abstractmethod
+    def elapsed(self, first_step: int, started: float) -> float:
+        """The loop's time so far, started at perf_counter() `started`."""
+
+
+class Lockstep(StepSync):
+    """Step k + 1 starts only when the step-k messages of every step-k neighbour (and the reference, for an
+    informed robot) are in. A message still missing after PULL_AFTER_S is fetched from its sender's queryable
+    (a put right after a remote declare can be lost), and at once while a restarted robot re-runs steps the swarm
+    has already done (before `catch_up_until`, fetching up to `keep_sent` steps at once). Out of the team, a robot
+    keeps pace with it (`wait_team(step)`). The result is `swarm simulate`'s, bit for bit."""
+
+    mode = Mode.LOCKSTEP
+
+    def __init__(self, inputs: Inputs, *, catch_up_until: int, keep_sent: int, idle_lag_steps: int,
+                 wait_team: Callable[[int], None]):
+        super().__init__(inputs)
+        self.catch_up_until, self.keep_sent = catch_up_until, keep_sent
+        self.idle_lag_steps, self.wait_team = idle_lag_steps, wait_team
+        inputs.neighbours.keep_by_step = True
+
+    def idle(self, k: int) -> None:
+        """Out of the team, a robot keeps pace with it instead of running ahead (its plan requests would push
+        live changes and joins far into the future)."""
+        self.wait_team(k - self.idle_lag_steps)
+
+    def seed_values(self, k: int, ids: list[int]) -> Values:
+        return self._wait(k, ids, consume=False, reference=False)[0]
+
+    def gather(self, k: int, ids: list[int], own_zhat1: float = 0.0) -> tuple[Values, msg.ReferenceState | None]:
+        return self._wait(k, ids, consume=True, reference=True)
+
+    def elapsed(self, first_step: int, started: float) -> float:
+        return time.perf_counter() - started
+
+    def _complete(self, k: int, ids: list[int], ref: ReferenceStore | None) -> bool:
+        """Step k's inputs are all in (caller holds the lock)."""
+        got = self.inputs.neighbours.by_step.get(k)
+        return (got is not None and all(i in got for i in ids)) and (ref is None or k in ref.by_step)
+
+    def _wait(self, k: int, ids: list[int], *, consume: bool,
+              reference: bool) -> tuple[Values, msg.ReferenceState | None]:
+        """The step-k messages of `ids` (and the reference's, if informed and asked); with consume=False they
+        stay for the step's own gather (a joiner first reads its seed). In lockstep no membership change reaches
+        into a plan already handed out (agents.launcher.absent), so what a step waits for does not change under
+        it. Fetches what is missing (see the class), and ends the run after `give_up_s`: a loop of waits and
+        fetches, so longer than a screen."""
+        inp = self.inputs
+        nb, inbox = inp.neighbours, inp.inbox
+        ref = inp.reference if reference else None
+        started = time.monotonic()
+        pulled_at = None
+        catching_up = k < self.catch_up_until
+        while True:
+            with inbox:
+                got = nb.by_step.get(k, {})
+                missing = [i for i in ids if i not in got]
+                ref_missing = ref is not None and k not in ref.by_step
+                if not missing and not ref_missing:
+                    values = [got[i] for i in ids]
+                    if not consume:
+                        return values, None
+                    nb.floor = k + 1  # later duplicates of step k are ignored
+                    nb.by_step.pop(k, None)
+                    return values, (ref.take(k) if ref is not None else None)
+                waited = time.monotonic() - started
+                if waited < PULL_AFTER_S and not catching_up:
+                    inbox.wait(PULL_AFTER_S - waited, until=partial(self._complete, k, ids, ref))
+                    continue
+            if waited > inp.give_up_s:
+                what = [f"robot {', '.join(map(str, missing))}"] if missing else []
+                what += ["the reference"] if ref_missing else []
+                raise RunAborted(f"no step-{k} message from {' and '.join(what)} within {inp.give_up_s:g} s")
+            inp.check()
+            if pulled_at is None or time.monotonic() - pulled_at > REPULL_EVERY_S:
+                hi = max(k + 1, min(self.catch_up_until + 1, k + self.keep_sent)) if catching_up else k + 1
+                for i in missing:
+                    self.pulls += 1
+                    inp.pull_neighbour(i, k, hi)
+                if ref_missing:
+                    inp.pull_reference(k, k + REFERENCE_PULL_STEPS)
+                pulled_at = time.monotonic()
+                catching_up = False  # what could be fetched in one go has been: wait for the rest as usual
+                continue
+            with inbox:
+                inbox.wait(0.2)
+
+
+class Realtime(StepSync):
+    """Each robot steps at the wall-clock rate 1/dt, with the latest data of each neighbour (zero-order hold).
+
+    Step k's messages get until `receive_window` of a step after the tick (or after now, if the step is late) to
+    arrive; a neighbour whose step-k message is not in by then is used from its newest earlier message, step s.
+    Its zhat1, which ramps with the reference (zhat1 follows theta0 = omega0 t), is shifted by how much this
+    robot's own zhat1 moved since s, so that the law sees their disagreement at one instant instead of a ramp
+    times the age (a uniform delay of 1 step left 0.14 m of centroid error in the paper scenario, 0.03 m with the
+    shift). The sliding variables (zeta1, zhat2) are held as they are: shifting them too freezes their chattering
+    and turns a stalled neighbour into a drift (a 20-step stall then cost 0.4 m instead of nothing). Blocks
+    longer only for a neighbour (or the reference) never heard from yet.
+
+    `clock` is the wall clock (seconds since the epoch, as `start_wall_s`), `sleep` its wait; a test may give
+    its own."""
+
+    mode = Mode.REALTIME
+
+    def __init__(self, inputs: Inputs, *, start_wall_s: float, dt: float, receive_window: float, resumed: bool,
+                 clock: Callable[[], float] = time.time, sleep: Callable[[float], None] = time.sleep):
+        super().__init__(inputs)
+        self.wall0, self.dt, self.resumed = start_wall_s, dt, resumed
+        self.window_s = receive_window * dt
+        self.clock, self.sleep = clock, sleep
+        self.own_history: dict[int, float] = {}  # own zhat1 by step
+        self.age_hist = [0] * AGE_BINS
+        with inputs.inbox:
+            inputs.neighbours.keep_by_step = False
+            inputs.neighbours.by_step.clear()
+
+    def tick(self, k: int) -> float:
+        """The wall-clock time at which step k starts."""
+        return self.wall0 + k * self.dt
+
+    def first_step(self, resume_step: int) -> int:
+        """A restarted robot rejoins at the current wall-clock step (the run went on without it)."""
+        if not self.resumed:
+            return resume_step
+        return max(resume_step, int((self.clock() - self.wall0) / self.dt) + 1)
+
+    def before(self, k: int, own_zhat1: float) -> None:
+        lag = self.tick(k) - self.clock()
+        if lag > 0:
+            self.sleep(lag)
+        self.own_history[k] = own_zhat1
+        self.own_history.pop(k - OWN_HISTORY_STEPS, None)
+
+    def after(self, k: int) -> None:
+        if self.clock() > self.tick(k + 1):
+            self.late_steps += 1
+
+    def elapsed(self, first_step: int, started: float) -> float:
+        """From the tick of its first step (the start's lead time is not stepping)."""
+        return self.clock() - self.tick(first_step)
+
+    def seed_values(self, k: int, ids: list[int]) -> Values:
+        """A joiner's seed in realtime: its neighbours' newest messages (it does not wait for step k's)."""
+        inp = self.inputs
+        nb = inp.neighbours
+        deadline = self.clock() + inp.give_up_s
+        with inp.inbox:
+            while any(not nb.recent.get(i) for i in ids):
+                if self.clock() > deadline:
+                    raise RunAborted(f"nothing from robot {', '.join(map(str, ids))} to join with")
+                inp.inbox.wait(0.05)
+            return [nb.newest_values(i) for i in ids]
+
+    def gather(self, k: int, ids: list[int], own_zhat1: float) -> tuple[Values, msg.ReferenceState | None]:
+        picked, ref = self._wait(k, ids)
+        values = []
+        for step_i, q in picked:
+            self._count_age(k - step_i)
+            own_then = self.own_history.get(step_i) if step_i < k else None
+            if own_then is not None:
+                q = list(q)
+                q[ZHAT1] += own_zhat1 - own_then
+            values.append(q)
+        if ref is not None:
+            self._count_age(k - ref.step)
+        return values, ref
+
+    def _wait(self, k: int, ids: list[int]) -> tuple[list[tuple[int, list[float]]], msg.ReferenceState | None]:
+        """Until step k's inputs are in or the receive window is over, from the tick (or from now when this step
+        is late: after a stall of the machine everyone catches up, and the window keeps the catching up in step
+        instead of racing ahead on old data)."""
+        inp = self.inputs
+        tick_s = self.tick(k)
+        deadline = max(tick_s, self.clock()) + self.window_s
+        nb, ref_store = inp.neighbours, inp.reference
+        with inp.inbox:
+            while True:
+                missing = [i for i in ids if not nb.recent.get(i)]
+                ref = ref_store.at(k) if ref_store is not None else None
+                if not missing and (ref_store is None or ref is not None):
+                    left = deadline - self.clock()
+                    if left <= 0 or self._fresh(k, ids):
+                        return [self._pick(nb, i, k) for i in ids], ref
+                    inp.inbox.wait(left, until=partial(self._fresh, k, ids))
+                    continue
+                if self.clock() - tick_s > inp.give_up_s:
+                    what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
+                    raise RunAborted(f"nothing from {what} within {inp.give_up_s:g} s (step {k})")
+                inp.inbox.wait(0.05)
+                inp.check()
+
+    def _fresh(self, k: int, ids: list[int]) -> bool:
+        """Every step-k message is in, and the reference of step k for an informed robot (caller holds the lock)."""
+        recent, ref = self.inputs.neighbours.recent, self.inputs.reference
+        return all(k in recent.get(i, ()) for i in ids) and (ref is None or k in ref.by_step)
+
+    def _count_age(self, steps: int) -> None:
+        """One more datum used `steps` old, in the age histogram (simulated time)."""
+        self.age_hist[min(AGE_BINS - 1, int(max(0, steps) * self.dt / AGE_BIN_S))] += 1
+
+    @staticmethod
+    def _pick(nb: NeighbourStore, robot_id: int, k: int) -> tuple[int, list[float]]:
+        """The message of step k if in, else the newest earlier one, else the newest there is (caller holds the
+        lock)."""
+        recent = nb.recent[robot_id]
+        if k in recent:
+            return k, recent[k]
+        for s in range(k - 1, k - RECENT_STEPS, -1):
+            if s in recent:
+                return s, recent[s]
+        s = max(recent)
+        return s, recent[s]

@@ -1,0 +1,1 @@
+"""Supervision: children started, watched and restarted; the robots' checkpoints; injected faults."""

@@ -1,0 +1,52 @@
+"""The distributed run's own figures, from the robots' end-of-run reports: memory, dropped and resent messages,
+and in realtime the pace, late steps and the ages of the neighbour data the robots used.
+
+Pure (numpy only): a report is anything with the fields of `swarm.wire.messages.Report`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def hist_quantile(hist: np.ndarray, bin_s: float, q: float) -> float:
+    """The q-quantile [s] of a histogram of ages in bins of `bin_s`."""
+    c = np.cumsum(hist)
+    if c[-1] == 0:
+        return 0.0
+    return float(np.searchsorted(c, q * c[-1]) * bin_s)
+
+
+def report_figures(reports: list, *, dropped_elsewhere: int = 0) -> dict:
+    """What every run reports of its robots."""
+    out = {
+        "robot_pids": {str(r.robot_id): r.pid for r in reports},
+        "max_robot_rss_mb": max(r.peak_rss_mb for r in reports),
+        "dropped_messages": sum(r.dropped for r in reports) + dropped_elsewhere,
+        "resent_messages": sum(r.pulls for r in reports),
+    }
+    if any(r.plant != "sim" for r in reports):
+        out["plants"] = {str(r.robot_id): r.plant for r in reports}
+        out["stale_pose_steps"] = {str(r.robot_id): r.stale_steps for r in reports if r.plant != "sim"}
+    return out
+
+
+def realtime_figures(reports: list, dt: float) -> dict:
+    """A realtime run: its late steps, its pace (the slowest robot's simulated time over its wall time from its
+    first tick: 1 = real time; a robot that falls behind its ticks catches up no faster than it can step) and the
+    ages of the neighbour data used [ms]."""
+    hist = np.sum([np.asarray(r.age_hist, dtype=np.int64) for r in reports], axis=0)
+    bin_s = reports[0].age_bin_s
+    total_steps = sum(r.steps for r in reports)
+    late = sum(r.late_steps for r in reports)
+    paces = [r.steps * dt / r.wall_seconds for r in reports if r.steps > 0 and r.wall_seconds > 0]
+    return {
+        "late_steps": late,
+        "late_fraction": late / total_steps if total_steps else 0.0,
+        "pace": min(paces) if paces else None,
+        "neighbour_age_ms": {"median": hist_quantile(hist, bin_s, 0.5) * 1e3,
+                             "p90": hist_quantile(hist, bin_s, 0.9) * 1e3,
+                             "p99": hist_quantile(hist, bin_s, 0.99) * 1e3,
+                             "max": float(np.flatnonzero(hist)[-1] * bin_s * 1e3) if hist.any() else 0.0},
+        "stale_fraction": float(hist[1:].sum() / hist.sum()) if hist.sum() else 0.0,
+    }

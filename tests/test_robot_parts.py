@@ -1,0 +1,326 @@
+"""The robot's parts held alone, with no zenoh session: its stores, its plan over a fetch the test answers, and
+both step syncs over stores the test fills. Each runs in milliseconds."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore, TeamProgress
+from agents.robot.plan import Plan, PlanRefused
+from agents.robot.sync import Inputs, Lockstep, Realtime
+from agents.runtime.process import RunAborted
+from swarm.law import N_EXCHANGED, ZETA1, ZHAT1, ZHAT2
+from swarm.planner import Epoch
+from swarm.wire import messages as msg
+
+# ---- helpers -------------------------------------------------------------------------------------------------------
+
+
+def state(rid: int, step: int, zhat1: float = 0.0) -> bytes:
+    """A neighbour's step message: zeta1 = its step, zhat2 = its id, zhat1 as given (rows of swarm.law)."""
+    exchanged = [0.0] * N_EXCHANGED
+    exchanged[ZETA1], exchanged[ZHAT1], exchanged[ZHAT2] = float(step), zhat1, float(rid)
+    return msg.encode_state(rid, step, exchanged, (0.0, 0.0, 0.0), 0.5)
+
+
+def reference(step: int) -> bytes:
+    return msg.encode_reference(step, [(0.0, 0.0, 0.1 * step)], [(1.0, 0.2)], [0.0])
+
+
+class FakeManager:
+    """A topology manager the test answers by hand: `asked` lists the from-steps; `reply(i, answer)` answers
+    request i (epochs, or PlanRefused) and ends it."""
+
+    def __init__(self):
+        self.asked: list[int] = []
+        self.pending: list[tuple] = []
+
+    def ask(self, from_step, answer, done):
+        self.asked.append(from_step)
+        self.pending.append((answer, done))
+
+    def reply(self, i: int, answer=None) -> None:
+        give, done = self.pending[i]
+        if answer is not None:
+            give(answer)
+        done()
+
+
+def epochs(*spans, neighbours=((2, 1.0),)):
+    return [Epoch(a, b, tuple(neighbours)) for a, b in spans]
+
+
+def answering(plan_for):
+    """An `ask` that answers at once, on another thread (as zenoh's callbacks come), with plan_for(from_step)."""
+    def ask(from_step, answer, done):
+        def later():
+            answer(plan_for(from_step))
+            done()
+        threading.Thread(target=later).start()
+    return ask
+
+
+def inputs(*, informed=False, pulls=None, check=lambda: None, give_up_s=5.0):
+    inbox = Inbox()
+    nb = NeighbourStore(inbox)
+    ref = ReferenceStore(inbox) if informed else None
+    pulled = pulls if pulls is not None else []
+    return Inputs(inbox, nb, ref, lambda i, lo, hi: pulled.append((i, lo, hi)),
+                  lambda lo, hi: pulled.append(("ref", lo, hi)), check, give_up_s)
+
+
+# ---- stores --------------------------------------------------------------------------------------------------------
+
+
+def test_a_neighbour_store_drops_malformed_and_foreign_messages_and_counts_them():
+    nb = NeighbourStore(Inbox())
+    nb.offer(b"\x00garbage", sender=2)
+    nb.offer(state(3, 0), sender=2)  # robot 3's message on robot 2's key
+    nb.offer(state(2, 0), sender=2)
+    assert nb.dropped == 2
+    assert set(nb.by_step[0]) == {2}
+    assert nb.newest_payload(2) == state(2, 0)
+
+
+def test_a_neighbour_store_keeps_runs_of_steps_heard_and_ignores_steps_below_its_floor():
+    nb = NeighbourStore(Inbox())
+    nb.floor = 1
+    for k in (0, 1, 2, 5):
+        nb.offer(state(2, k), sender=2)
+    assert nb.received[2] == [[0, 2], [5, 5]]
+    assert sorted(nb.by_step) == [1, 2, 5]  # step 0 is below the floor
+    nb.forget(2)
+    assert nb.newest_payload(2) is None
+
+
+def test_the_reference_store_holds_the_newest_earlier_step_in_realtime():
+    ref = ReferenceStore(Inbox())
+    ref.offer(reference(3))
+    ref.offer(b"junk")
+    assert ref.dropped == 1
+    assert ref.at(2) is None
+    assert ref.at(5).step == 3  # zero-order hold
+    assert ref.take(3).step == 3 and ref.floor == 4
+
+
+def test_team_progress_waits_for_a_step_and_gives_up_naming_it():
+    progress = TeamProgress()
+    threading.Timer(0.05, progress.offer, [msg.encode_progress(7)]).start()
+    progress.wait_for(7, 5.0, lambda: None)
+    with pytest.raises(RunAborted, match="the team did not reach step 9 within 0.1 s"):
+        progress.wait_for(9, 0.1, lambda: None)
+
+
+# ---- the plan ------------------------------------------------------------------------------------------------------
+
+
+def test_a_plan_fetches_from_its_start_and_knows_its_epochs():
+    plan = Plan(answering(lambda k: epochs((k, 3000))), steps=3000, timeout_s=5.0)
+    plan.fetch(0)
+    assert plan.until == 3000
+    assert plan.epoch_at(10).neighbours == ((2, 1.0),)
+    with pytest.raises(RunAborted, match="no topology plan covers step 3000"):
+        plan.epoch_at(3000)
+
+
+def test_a_plan_prefetches_ahead_of_need_without_blocking_the_step():
+    mgr = FakeManager()
+    plan = Plan(mgr.ask, steps=5000, timeout_s=5.0)
+    mgr_thread = threading.Timer(0.02, mgr.reply, [0, epochs((0, 1000))])
+    mgr_thread.start()
+    plan.fetch(0)
+    assert plan.ensure(100) is False and mgr.asked == [0]  # far from the end: nothing asked
+    plan.ensure(500)  # PREFETCH_STEPS (500) before the end: the next part is asked, not awaited
+    assert mgr.asked == [0, 1000]
+    assert plan.until == 1000
+    mgr.reply(1, epochs((1000, 2000), neighbours=((3, 0.5),)))
+    assert plan.ensure(501) is True  # merged at the next look
+    assert plan.until == 2000 and plan.epoch_at(1500).neighbours == ((3, 0.5),)
+
+
+def test_a_plan_answer_that_never_comes_is_asked_again_then_given_up_on():
+    mgr = FakeManager()
+    plan = Plan(mgr.ask, steps=5000, timeout_s=0.3)
+    threading.Timer(0.05, mgr.reply, [0]).start()  # ended unanswered: asked again
+    with pytest.raises(RunAborted, match="no plan from the topology manager for step 0 within 0.3 s"):
+        plan.fetch(0)
+    assert mgr.asked[:2] == [0, 0]
+
+
+def test_a_refused_plan_ends_the_run_with_the_managers_words():
+    plan = Plan(answering(lambda k: PlanRefused("topology manager refused the plan: no such robot")), steps=10,
+                timeout_s=5.0)
+    with pytest.raises(RunAborted, match="no such robot"):
+        plan.fetch(0)
+
+
+def test_a_change_arriving_mid_plan_cuts_the_epoch_it_reaches_into():
+    plan = Plan(answering(lambda k: epochs((0, 2000)) if k == 0 else epochs((k, 2000), neighbours=((4, 1.0),))),
+                steps=2000, timeout_s=5.0)
+    plan.fetch(0)
+    plan.revise(700)
+    plan.revise(900)
+    revised = plan.take_revision()
+    assert revised == 700 and plan.take_revision() is None  # the earliest, once
+    plan.fetch(revised)
+    assert plan.epoch_at(699).neighbours == ((2, 1.0),)
+    assert plan.epoch_at(700).neighbours == ((4, 1.0),)
+    assert [(e.start, e.end) for e in plan.epochs] == [(0, 700), (700, 2000)]
+
+
+def test_the_wanted_neighbours_look_ahead_to_a_coming_switch():
+    plan = Plan(answering(lambda k: [Epoch(0, 1000, ((2, 1.0),)), Epoch(1000, 3000, ((3, 1.0),))]), steps=3000,
+                timeout_s=5.0)
+    plan.fetch(0)
+    assert plan.wanted(0) == ({2}, 800)  # robot 3 is subscribed LOOKAHEAD_STEPS (200) before the switch
+    assert plan.wanted(800) == ({2, 3}, 1000)
+    assert plan.wanted(1000) == ({3}, 3000)
+
+
+# ---- lockstep ------------------------------------------------------------------------------------------------------
+
+
+def lockstep(inp, catch_up_until=0):
+    return Lockstep(inp, catch_up_until=catch_up_until, keep_sent=300, idle_lag_steps=20,
+                    wait_team=lambda step: None)
+
+
+def test_lockstep_waits_for_every_step_k_input_and_consumes_it():
+    inp = inputs(informed=True)
+    sync = lockstep(inp)
+    inp.neighbours.offer(state(2, 0), sender=2)
+    threading.Timer(0.05, inp.neighbours.offer, [state(3, 0)], {"sender": 3}).start()
+    threading.Timer(0.08, inp.reference.offer, [reference(0)]).start()
+    values, ref = sync.gather(0, [3, 2])
+    assert [v[ZHAT2] for v in values] == [3.0, 2.0]  # in the order asked (the law's neighbour-sum order)
+    assert ref.step == 0
+    assert 0 not in inp.neighbours.by_step and inp.neighbours.floor == 1
+    inp.neighbours.offer(state(2, 0), sender=2)  # a late duplicate of a consumed step is not kept
+    assert 0 not in inp.neighbours.by_step
+
+
+def test_lockstep_fetches_a_missing_message_again_from_its_sender():
+    pulls = []
+    inp = inputs(pulls=pulls)
+    sync = lockstep(inp)
+
+    def pull(i, lo, hi):
+        pulls.append((i, lo, hi))
+        inp.neighbours.offer(state(i, lo), sender=i)
+
+    inp.pull_neighbour = pull
+    values, _ = sync.gather(4, [2])
+    assert pulls == [(2, 4, 5)] and sync.pulls == 1
+    assert values[0][ZETA1] == 4.0
+
+
+def test_lockstep_catching_up_fetches_the_whole_replay_at_once():
+    pulls = []
+    inp = inputs(pulls=pulls)
+    sync = lockstep(inp, catch_up_until=50)
+
+    def pull(i, lo, hi):
+        pulls.append((i, lo, hi))
+        for k in range(lo, hi):
+            inp.neighbours.offer(state(i, k), sender=i)
+
+    inp.pull_neighbour = pull
+    for k in range(10, 13):
+        sync.gather(k, [2])
+    assert pulls == [(2, 10, 51)]  # once, up to the catch-up step, not once per step
+
+
+def test_lockstep_gives_up_naming_who_is_missing():
+    inp = inputs(informed=True, give_up_s=0.3)
+    inp.neighbours.offer(state(2, 0), sender=2)
+    with pytest.raises(RunAborted, match="no step-0 message from robot 3 and the reference within 0.3 s"):
+        lockstep(inp).gather(0, [2, 3])
+
+
+def test_lockstep_a_joiners_seed_leaves_the_step_for_its_own_gather():
+    inp = inputs()
+    sync = lockstep(inp)
+    inp.neighbours.offer(state(2, 0), sender=2)
+    assert sync.seed_values(0, [2])[0][ZHAT2] == 2.0
+    assert sync.gather(0, [2])[0][0][ZHAT2] == 2.0
+
+
+# ---- realtime ------------------------------------------------------------------------------------------------------
+
+
+class Clock:
+    """A wall clock the test moves: `sleep` advances it."""
+
+    def __init__(self, t: float):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += s
+
+
+def realtime(inp, clock, *, resumed=False, dt=0.01, window=0.5):
+    return Realtime(inp, start_wall_s=1000.0, dt=dt, receive_window=window, resumed=resumed, clock=clock,
+                    sleep=clock.sleep)
+
+
+def test_realtime_sleeps_to_the_tick_and_counts_late_steps():
+    clock = Clock(1000.0)
+    sync = realtime(inputs(), clock)
+    sync.before(3, 0.0)
+    assert clock.t == pytest.approx(1000.03)
+    sync.after(3)
+    assert sync.late_steps == 0
+    clock.t = 1000.05
+    sync.after(3)
+    assert sync.late_steps == 1
+
+
+def test_realtime_holds_a_late_neighbours_newest_message_shifting_its_zhat1():
+    clock = Clock(1000.1)  # step 10's tick, with no receive window: what is in by the tick is used
+    inp = inputs()
+    sync = realtime(inp, clock, window=0.0)
+    inp.neighbours.offer(state(2, 7, zhat1=1.0), sender=2)
+    for k in range(7, 11):
+        sync.own_history[k] = 0.1 * k  # this robot's own zhat1 moved by 0.3 since step 7
+    values, ref = sync.gather(10, [2], own_zhat1=1.0)
+    assert ref is None
+    assert values[0][ZETA1] == 7.0  # step 7's message, held
+    assert values[0][ZHAT1] == pytest.approx(1.0 + (1.0 - 0.7))
+    assert sum(sync.age_hist) == 1 and sync.age_hist[int(3 * 0.01 / 1e-4)] == 1  # 3 steps = 30 ms old
+
+
+def test_realtime_uses_step_k_when_it_is_in_and_ages_it_zero():
+    clock = Clock(1000.1)
+    inp = inputs()
+    sync = realtime(inp, clock)
+    inp.neighbours.offer(state(2, 10, zhat1=5.0), sender=2)
+    values, _ = sync.gather(10, [2], own_zhat1=0.0)
+    assert values[0][ZHAT1] == 5.0 and sync.age_hist[0] == 1
+
+
+def test_realtime_waits_within_the_receive_window_for_a_fresh_message():
+    inp = inputs()
+    sync = Realtime(inp, start_wall_s=time.time(), dt=0.2, receive_window=0.9, resumed=False)
+    inp.neighbours.offer(state(2, 0), sender=2)
+    threading.Timer(0.05, inp.neighbours.offer, [state(2, 1)], {"sender": 2}).start()
+    values, _ = sync.gather(1, [2], own_zhat1=0.0)
+    assert values[0][ZETA1] == 1.0  # came within the window: used fresh, not held
+
+
+def test_realtime_blocks_for_a_neighbour_never_heard_then_gives_up_naming_it():
+    clock = Clock(1000.5)  # half a second past step 0's tick
+    inp = inputs(give_up_s=0.1)
+    with pytest.raises(RunAborted, match=r"nothing from robot 4 within 0.1 s \(step 0\)"):
+        realtime(inp, clock).gather(0, [4], own_zhat1=0.0)
+
+
+def test_a_restarted_realtime_robot_starts_at_the_current_tick():
+    clock = Clock(1000.0 + 12.345)
+    assert realtime(inputs(), clock, resumed=True).first_step(200) == 1235
+    assert realtime(inputs(), clock, resumed=False).first_step(200) == 200
