@@ -8,6 +8,18 @@ from swarm.scenario import builtin_text
 from swarm.wire.transport import free_loopback_endpoint
 
 
+# test modules whose every test starts processes (robots, routers, servers, browsers): the suite's slow part.
+# `python3 -m pytest -m "not processes"` runs the rest (the core, the wire, the parts held alone) in under a minute
+PROCESS_MODULES = {"test_distributed", "test_faults", "test_hosts", "test_membership_runs", "test_secure",
+                   "test_ros2", "test_viewer", "test_forkserver", "test_benchmarks"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if item.module.__name__.rpartition(".")[2] in PROCESS_MODULES:
+            item.add_marker(pytest.mark.processes)
+
+
 def builtin_doc(name: str, duration: float | None = None) -> dict:
     """A built-in scenario as a fresh TOML document (dict) to change, run for `duration` seconds if given."""
     doc = copy.deepcopy(tomllib.loads(builtin_text(name)))

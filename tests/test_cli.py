@@ -65,6 +65,7 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
     assert r.stderr.startswith(message), r.stderr
 
 
+@pytest.mark.processes
 def test_bad_scenario_file_through_the_real_console_script(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(load_scenario_text().replace("id = 3", "id = 2"))
@@ -181,6 +182,7 @@ def test_generate_sets_the_period_and_the_sampling(tmp_path):
          "error: scenario: 'nope' is neither a file nor a built-in scenario"),
     ],
 )
+@pytest.mark.processes
 def test_process_commands_reject_bad_input_in_one_line(args, code, message):
     r = subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True, text=True, timeout=60,
                        env={**os.environ, **ENV})

@@ -25,7 +25,7 @@ HELPER = textwrap.dedent('''
     server = ForkServer(dict(os.environ), "t-label")
     swarm = [sys.executable, "-m", "swarm"]
     out["server_cmdline"] = Path(f"/proc/{server.proc.pid}/cmdline").read_bytes().split(b"\\0")[2:4]
-    out["server_cmdline"] = [a.decode()[:20] for a in out["server_cmdline"]]
+    out["server_cmdline"] = [a.decode()[:40] for a in out["server_cmdline"]]
     # a robot whose router is not there: it tries for a while, long enough to be looked at
     cmd = swarm + ["agent", "--connect", free_loopback_endpoint(), "--namespace", "t-fork", "--robot-id", "1"]
     p = server.spawn(cmd, logs / "robot.log")

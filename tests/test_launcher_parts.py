@@ -1,0 +1,249 @@
+"""The launcher's parts held alone, with no zenoh session and no process: what it collects, its failure policy,
+its resume answers, and the supervisor's handling of a child that will not die."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.kinds import OnFailure, ProcessId, WhenExhausted
+from agents.launcher.collection import Collected
+from agents.launcher.policy import Action, FailurePolicy, failure_text
+from agents.launcher.resume import Asker, NotYet, Refused, ResumeService
+from agents.supervision.supervisor import Child, SupervisionError, Supervisor
+from swarm.law import initial_state
+from swarm.scenario import load_scenario
+from swarm.wire import messages as msg
+
+SCN = load_scenario("paper-fixed")
+IDS = SCN.robot_ids
+
+
+def sample(rid: int, step: int, incarnation: int = 0, active: bool = True, x: float | None = None) -> bytes:
+    j = SCN.index_of[rid]
+    pose = SCN.initial_poses[:, j].tolist()
+    if x is not None:
+        pose[0] = x
+    return msg.encode_sample(rid, step, pose, (0.0, 0.0), [0.0] * 5, incarnation, active)
+
+
+def collected(**kw) -> Collected:
+    return Collected(SCN, **kw)
+
+
+# ---- collection ----------------------------------------------------------------------------------------------------
+
+
+def test_collection_fills_the_trajectory_and_reports_its_holes():
+    c = collected()
+    every = SCN.record_every
+    for rid in IDS:
+        for k in (0, every, 3 * every):  # step 2 * every lost on the way
+            c.take(sample(rid, k, x=float(k)))
+    assert not c.complete()
+    holes = c.holes(margin_steps=0)
+    assert holes == [(rid, 2 * every, 2 * every + 1) for rid in IDS]
+    for rid in IDS:
+        c.take(sample(rid, 2 * every, x=1.0))
+    assert c.holes(margin_steps=0) == []
+    traj = c.trajectory()
+    assert traj.x[1, 0] == float(every) and traj.x[2, 0] == 1.0
+
+
+def test_collection_drops_malformed_foreign_and_stale_samples():
+    c = collected()
+    c.take(b"junk")
+    c.take(msg.encode_sample(999, 0, (0.0, 0.0, 0.0), (0.0, 0.0), [0.0] * 5))  # not a robot of the scenario
+    assert c.dropped_count() == 2
+    rid = IDS[0]
+    c.resume(rid)  # incarnation 1 now
+    c.take(sample(rid, SCN.record_every, incarnation=0, x=42.0))  # what the dead one still had in flight
+    assert np.isnan(c.trajectory().x[1, 0])
+
+
+def test_lockstep_checkpoints_resume_from_the_consistent_cut():
+    c = collected()
+    every = SCN.record_every
+    for rid in IDS:
+        c.take(sample(rid, every))
+    for rid in IDS[:-1]:  # the last robot has not reached 2 * every
+        c.take(sample(rid, 2 * every))
+    step, state, incarnation, swarm_step = c.resume(IDS[0])
+    assert (step, incarnation, swarm_step) == (every, 1, 2 * every)  # every robot has step `every`; not 2 * every
+    assert c.resume_floor() == every
+    assert c.next_incarnation(IDS[0]) == 2
+
+
+def test_the_first_restart_resumes_from_the_initial_state():
+    c = collected()
+    step, state, incarnation, _ = c.resume(IDS[2])
+    assert step == 0 and incarnation == 1
+    assert state == initial_state(*SCN.initial_poses)[:, 2].tolist()
+
+
+def test_a_restarted_robot_counts_as_resumed_once_its_new_incarnation_passes_where_it_was():
+    c = collected()
+    rid = IDS[1]
+    c.watch_resume(rid, past_step=SCN.record_every)
+    c.resume(rid)
+    c.take(sample(rid, SCN.record_every, incarnation=1))
+    assert c.resumed_at(rid) is None  # not past it yet
+    c.take(sample(rid, 2 * SCN.record_every, incarnation=1))
+    assert c.resumed_at(rid) is not None
+
+
+def test_a_lost_robot_is_taken_out_once_its_samples_show_it_out():
+    c = collected()
+    rid = IDS[3]
+    c.take(sample(rid, SCN.record_every))
+    assert c.take_out_if_gone(rid, out_from=2 * SCN.record_every) is None
+    c.take(sample(rid, 2 * SCN.record_every, active=False))
+    step, _, incarnation = c.take_out_if_gone(rid, out_from=2 * SCN.record_every)
+    assert (step, incarnation) == (2 * SCN.record_every, 0)
+    assert c.is_excused(rid)
+
+
+# ---- the failure policy --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("policy, is_robot, restarts, leaving, action", [
+    (FailurePolicy(), True, 0, False, Action.RESTART),
+    (FailurePolicy(), True, 3, False, Action.FAIL),  # exhausted: --max-restarts 3
+    (FailurePolicy(when_exhausted=WhenExhausted.DROP), True, 3, False, Action.LOSE),
+    (FailurePolicy(when_exhausted=WhenExhausted.DROP), False, 3, False, Action.FAIL),  # a service is never lost
+    (FailurePolicy(OnFailure.DROP), True, 0, False, Action.LOSE),
+    (FailurePolicy(OnFailure.DROP), False, 0, False, Action.RESTART),
+    (FailurePolicy(OnFailure.DROP), True, 0, True, Action.RESTART),  # running once more until out: not lost twice
+    (FailurePolicy(OnFailure.FAIL), True, 0, False, Action.FAIL),
+])
+def test_the_failure_policy_for_a_child(policy, is_robot, restarts, leaving, action):
+    assert policy.for_child(is_robot=is_robot, restarts=restarts, leaving=leaving) is action
+
+
+def test_the_failure_policy_for_a_remote_robot_waits_for_the_step_timeout_first():
+    policy = FailurePolicy()
+    assert policy.for_remote(gone_for_s=5.0, step_timeout_s=10.0) is Action.WAIT
+    assert policy.for_remote(gone_for_s=11.0, step_timeout_s=10.0) is Action.FAIL
+    assert FailurePolicy(OnFailure.DROP).for_remote(gone_for_s=11.0, step_timeout_s=10.0) is Action.LOSE
+    assert FailurePolicy(OnFailure.FAIL).for_remote(gone_for_s=0.0, step_timeout_s=10.0) is Action.FAIL
+
+
+def test_failure_lines_name_what_happened():
+    assert failure_text("hung", None).startswith("hung (its liveliness token went away")
+    assert failure_text("exited with 1", 1) == "exited with code 1"
+    assert failure_text("killed by signal 9", -9) == "was killed by signal 9"
+    assert FailurePolicy().limit_note(3) == " (restarted 3 times already: --max-restarts 3)"
+    assert FailurePolicy(OnFailure.FAIL).limit_note(0) == ""
+
+
+# ---- the resume answers --------------------------------------------------------------------------------------------
+
+
+def service(c: Collected, *, running=(), child_pids=()) -> ResumeService:
+    return ResumeService(SCN, c, is_running=lambda pid: pid in running,
+                         is_child=lambda pid, asker: asker is not None and asker.pid in child_pids,
+                         planner_state=lambda: {"issued_until": 7, "overrides": [], "changes": []})
+
+
+ME = Asker("host", 123, "10.0.0.5")
+
+
+def test_before_the_start_every_process_starts_fresh():
+    s = service(collected())
+    r = msg.decode_resume(s.answer(ProcessId.robot(IDS[0]), ME))
+    assert not r.started
+    assert s.robot_addresses[IDS[0]] == "10.0.0.5"
+
+
+def test_after_the_start_a_robot_resumes_from_its_checkpoint_and_the_same_asker_gets_the_same_answer():
+    c = collected()
+    s = service(c)
+    s.start(lambda: None)
+    first = s.answer(ProcessId.robot(IDS[0]), ME)
+    assert s.answer(ProcessId.robot(IDS[0]), ME) == first  # its first answer came late: the same, not a 2nd restart
+    r = msg.decode_resume(first)
+    assert r.started and r.incarnation == 1 and r.step == 0
+    again = msg.decode_resume(s.answer(ProcessId.robot(IDS[0]), Asker("host", 124, "")))
+    assert again.incarnation == 2  # another process: another restart
+
+
+def test_resume_refusals_name_the_reason():
+    c = collected()
+    s = service(c, running={ProcessId.robot(IDS[1])})
+    s.start(lambda: None)
+    with pytest.raises(Refused, match="robot 99 is not a robot of scenario 'paper-fixed'"):
+        s.answer(ProcessId.robot(99), ME)
+    with pytest.raises(Refused, match=f"robot {IDS[1]} is running already"):
+        s.answer(ProcessId.robot(IDS[1]), ME)
+    s_fail = service(collected(checkpoints=False))
+    s_fail.start(lambda: None)
+    with pytest.raises(Refused, match="does not restart processes"):
+        s_fail.answer(ProcessId.robot(IDS[0]), ME)
+
+
+def test_a_lost_robot_still_running_once_more_is_answered_only_for_the_launchers_own_child():
+    s = service(collected(), child_pids={123})
+    s.start(lambda: None)
+    s.leaving[IDS[2]] = 500
+    with pytest.raises(NotYet):
+        s.answer(ProcessId.robot(IDS[2]), Asker("elsewhere", 9, ""))
+    assert msg.decode_resume(s.answer(ProcessId.robot(IDS[2]), ME)).started
+
+
+def test_the_reference_and_the_topology_manager_get_the_floor_and_the_planner_state():
+    c = collected()
+    s = service(c)
+    s.start(lambda: None)
+    from agents.kinds import REFERENCE, TOPOLOGY
+    assert msg.decode_resume(s.answer(REFERENCE, ME)).step == 0
+    assert msg.decode_resume(s.answer(TOPOLOGY, ME)).planner["issued_until"] == 7
+
+
+# ---- the supervisor ------------------------------------------------------------------------------------------------
+
+
+class Stubborn:
+    """A child that outlives its SIGKILL (a stopped process the kernel is slow to reap): `wait` times out
+    `slow` times."""
+
+    def __init__(self, slow: int):
+        self.pid, self.returncode, self.slow, self.kills = 4242, None, slow, 0
+
+    def poll(self):
+        return self.returncode
+
+    def kill(self):
+        self.kills += 1
+
+    def wait(self, timeout=None):
+        if self.slow > 0:
+            self.slow -= 1
+            raise subprocess.TimeoutExpired("stubborn", timeout)
+        self.returncode = -9
+        return -9
+
+
+def stubborn_child(tmp_path: Path, slow: int) -> tuple[Supervisor, Child]:
+    sup = Supervisor(tmp_path, {"SWARM_FORKSERVER": "0"})
+    child = Child(ProcessId.robot(3), ["true"], tmp_path / "robot-3.log", None)
+    child.proc = Stubborn(slow)
+    child.start = lambda forkserver=None: setattr(child, "proc", Stubborn(0))  # its successor
+    return sup, child
+
+
+def test_a_child_slow_to_die_after_sigkill_is_waited_for_again_and_restarted(tmp_path):
+    sup, child = stubborn_child(tmp_path, slow=1)
+    old = child.proc
+    sup.restart(child)
+    assert old.kills == 2 and old.returncode == -9 and child.restarts == 1 and child.dead == [old]
+
+
+def test_a_child_that_outlives_every_sigkill_is_reported_in_one_line_naming_it(tmp_path):
+    sup, child = stubborn_child(tmp_path, slow=5)
+    with pytest.raises(SupervisionError) as err:
+        sup.restart(child)
+    assert str(err.value) == "robot 3 (pid 4242) is still there 10 s after SIGKILL; it cannot be restarted"
+    assert "\n" not in str(err.value)
