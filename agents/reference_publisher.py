@@ -17,10 +17,9 @@ import zenoh
 
 from agents.defaults import REFERENCE_BATCH_STEPS, REFERENCE_MAX_REPLY_STEPS, REFERENCE_PREVIEW_S
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
+from swarm.reference import OMEGA0, THETA0, V0, X0, Y0, reference_table, z20_series
 from swarm.wire import messages as msg
 from swarm.wire.keys import step_range
-from swarm.reference import OMEGA0, THETA0, V0, X0, Y0, reference_table, z20_series
-
 
 
 class Progress:

@@ -17,8 +17,8 @@ import sys
 import threading
 import time
 
-from swarm.wire import ros2
 from swarm.law import ScalarOps, unicycle_step
+from swarm.wire import ros2
 
 
 class SimulatedRobot:

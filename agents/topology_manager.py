@@ -18,10 +18,9 @@ import zenoh
 
 from agents.defaults import PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
-from swarm.wire import messages as msg
 from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
 from swarm.scenario import ScenarioError, scenario_to_toml
-
+from swarm.wire import messages as msg
 
 
 class TopologyManager(Role):

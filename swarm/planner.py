@@ -168,7 +168,7 @@ class TopologyPlanner:
             if start > 0 and active[j]:
                 before = self.active_at(start - 1)
                 if not before[j]:
-                    src = seed_sources(lambda i: nb.row(i)[0].tolist(), before, active)[j]
+                    src = seed_sources(lambda i, nb=nb: nb.row(i)[0].tolist(), before, active)[j]
                     seed = tuple(self.scn.robot_ids[i] for i in src)
             e = Epoch(start, end, nbrs, active[j], shift(self.scn.offsets, active), seed)
             if out and seed is None and (out[-1].neighbours, out[-1].active, out[-1].shift) == (nbrs, e.active, e.shift):

@@ -124,7 +124,7 @@ def write_animation(path: Path, scn, traj, active, cx, cy) -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    t, x, y, th, ref = traj.t, traj.x, traj.y, traj.theta, traj.ref
+    t, x, y, ref = traj.t, traj.x, traj.y, traj.ref
     n, m = x.shape
     rows = np.unique(np.linspace(0, n - 1, min(ANIMATION_FRAMES, n)).round().astype(int))
     trail = max(1, (rows[1] - rows[0]) * 3 if len(rows) > 1 else 1)  # about three frames' worth of motion

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.law import N_EXCHANGED, THETA, X, Y, Neighbourhood, initial_state, law_step
+from swarm.law import N_EXCHANGED, THETA, Neighbourhood, X, Y, initial_state, law_step
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.scenario import Scenario

@@ -2,11 +2,10 @@ import copy
 import tomllib
 
 import pytest
-
 from procs import start_router
+
 from swarm.scenario import builtin_text
 from swarm.wire.transport import free_loopback_endpoint
-
 
 # test modules whose every test starts processes (robots, routers, servers, browsers): the suite's slow part.
 # `python3 -m pytest -m "not processes"` runs the rest (the core, the wire, the parts held alone) in under a minute

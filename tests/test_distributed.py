@@ -15,15 +15,15 @@ import time
 import msgpack
 import numpy as np
 import pytest
-
 from conftest import REALTIME_BOUNDS, seven_robot_doc
 from procs import Proc, kernel_has_pidfds, pids_with, wait_until
-from swarm.wire import messages as msg
-from swarm.cli.app import summary_table
-from swarm.wire.keys import Keys
-from swarm.scenario import parse_scenario_data, scenario_to_toml
-from swarm.wire.transport import LEASE_MS, open_client
+
 from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LAUNCHER_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
+from swarm.cli.app import summary_table
+from swarm.scenario import parse_scenario_data, scenario_to_toml
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
+from swarm.wire.transport import LEASE_MS, open_client
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
 
@@ -279,27 +279,29 @@ def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
 
 
 def test_live_topology_change_and_refusal(tmp_path, router):
-    """A live change takes effect from the first step not yet handed out. The run is long (10 s simulated, 7-15 s
-    of wall time here) so that `swarm topology set`, a process that takes 1-3 s to start, always acts in it."""
+    """A live change takes effect from the first step not yet handed out. It is asked for as soon as the run says
+    its processes have joined, from this test's own process (no interpreter to start: `swarm topology set` takes
+    1-3 s to start, and a loaded machine once let the 10 s run plan to its end first), so it lands well inside the
+    run; the refusal goes through the command line."""
+    from agents.topology_manager import set_topology
+
     ns = f"t{secrets.token_hex(4)}"
     p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "10", "--connect", router, "--namespace", ns,
              "--out", tmp_path, "--json")
     try:
         p.wait_for_line("processes joined")
+        ack = set_topology(endpoint=router, namespace=ns, graph=None, edges=[(1, 3), (3, 5), (5, 2), (2, 4)])
+        from_step = ack["from_step"]
         bad = Proc("topology", "set", "--connect", router, "--namespace", ns, "--edges", "1-2,3-4,4-5")
         code, _, err = bad.finish(timeout_s=20)
         assert code == 2
-        assert err.startswith("error: refused: graph live-1: graph 'live-1' is disconnected (2 components): robots "
+        assert err.startswith("error: refused: graph live-2: graph 'live-2' is disconnected (2 components): robots "
                               "1, 2 are cut off"), err
-        good = Proc("topology", "set", "--connect", router, "--namespace", ns, "--edges", "1-3,3-5,5-2,2-4")
-        code, stdout, err = good.finish(timeout_s=20)
-        assert code == 0, err
-        from_step = int(stdout.split("from step ")[1].split()[0])
         code, _, err = p.finish(timeout_s=60)
     finally:
         p.kill_group()
     assert code == 0, err
-    assert 0 < from_step < 10000
+    assert 0 < from_step < 10000, f"the change took effect from step {from_step} of 10000"
     reports = {r["robot_id"]: r for r in json.loads((tmp_path / "reports.json").read_text())}
     heard = {int(k): v for k, v in reports[1]["received"].items()}
     # robot 1 had only robot 2 (chain 1-2-3-4-5); from the change on only robot 3 (1-3-5-2-4)

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import builtin_doc, realtime_doc
 from hosts import Hosts, ensure_nft, skip_reason, swarm_line, watch_step
-from swarm.scenario import parse_scenario_data, scenario_to_toml
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
 from test_faults import simulate_to
+
+from swarm.scenario import parse_scenario_data, scenario_to_toml
 
 pytestmark = pytest.mark.skipif(skip_reason() is not None, reason=skip_reason() or "")
 

@@ -9,9 +9,9 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import builtin_doc
 
 import swarm.simulate as simulate_module
-from conftest import builtin_doc
 from swarm.membership import seed, seed_sources
 from swarm.metrics import errors, run_metrics
 from swarm.planner import Epoch, TopologyPlanner

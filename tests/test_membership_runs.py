@@ -7,12 +7,12 @@ import json
 import secrets
 
 import numpy as np
-
 from conftest import builtin_doc, realtime_doc, seven_robot_doc
 from procs import Proc
-from swarm.scenario import parse_scenario_data, scenario_to_toml
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds, realtime_run
 from test_faults import run_json, simulate_to
+
+from swarm.scenario import parse_scenario_data, scenario_to_toml
 
 
 def write(tmp_path, name, doc):

@@ -8,11 +8,11 @@ import pytest
 
 from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoints
 from agents.supervision.faults import parse_fault
-from swarm.wire import messages as msg
-from swarm.wire.keys import Keys, check_namespace, robot_id_of, step_range
-from swarm.law import THETA, UHAT1_PREV, X, Y, ZETA1, ZHAT1, ZHAT2, ZHAT3
+from swarm.law import THETA, UHAT1_PREV, ZETA1, ZHAT1, ZHAT2, ZHAT3, X, Y
 from swarm.planner import Epoch, TopologyPlanner
 from swarm.scenario import ScenarioError, load_scenario
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys, check_namespace, robot_id_of, step_range
 
 
 def test_state_round_trip_and_rejections():

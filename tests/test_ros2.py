@@ -18,8 +18,8 @@ import threading
 import numpy as np
 import pytest
 import zenoh
-
 from procs import Proc, start_router, wait_until
+
 from swarm.wire import ros2
 from swarm.wire.transport import free_loopback_endpoint, open_client
 

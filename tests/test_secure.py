@@ -9,15 +9,15 @@ import time
 
 import numpy as np
 import pytest
-
 from procs import Proc, start_router
-from swarm.wire import messages as msg
-from swarm.wire.keys import Keys
-from swarm.scenario import load_scenario
-from swarm.wire.secure import access_control
-from swarm.wire.transport import JoinError, free_loopback_endpoint, load_config, open_client
 from test_distributed import assert_same_trajectory
 from test_faults import simulate_to
+
+from swarm.scenario import load_scenario
+from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
+from swarm.wire.secure import access_control
+from swarm.wire.transport import JoinError, free_loopback_endpoint, load_config, open_client
 
 NS = "sec"
 

@@ -5,24 +5,23 @@ from __future__ import annotations
 import json
 import os
 import secrets
-import shutil
 import signal
 import struct
 import subprocess
+import sys
 import time
 
 import numpy as np
 import pytest
-from rerun.chunk import RrdReader
-
 from procs import Proc, pids_with
+from rerun.chunk import RrdReader
 from test_distributed import assert_same_trajectory
 
 
 def rows_and_texts(path):
     """Rows logged per entity (on the timelines; static ones left out) and the texts of the event log of a saved
     recording, after `rerun rrd verify` has checked that the viewer can load it."""
-    verify = subprocess.run([shutil.which("rerun") or "rerun", "rrd", "verify", str(path)], capture_output=True,
+    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True,
                             text=True)
     assert verify.returncode == 0, f"rerun rrd verify {path}: {verify.stdout}{verify.stderr}"
     chunks = RrdReader(str(path)).stream().to_chunks()

@@ -27,11 +27,10 @@ import zenoh
 
 from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
 from agents.runtime.waits import newest_heard, query_until
+from swarm.law import THETA, ZHAT3, X, Y
+from swarm.scenario import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
-from swarm.law import THETA, X, Y, ZHAT3
-from swarm.scenario import Scenario
-
 
 
 class DropRefused(RuntimeError):

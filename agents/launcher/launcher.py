@@ -25,8 +25,18 @@ from functools import partial
 
 import zenoh
 
-from agents.defaults import (CHECKPOINT_MAX_STEPS, CONNECT_TIMEOUT_S, EXIT_WAIT_S, HOLE_CHECK_S, QUERY_TIMEOUT_S,
-                             SAMPLES_GRACE_S, START_LEAD_S, SUPERVISE_POLL_S, VIEWER_EXIT_WAIT_S, VIEWER_JOIN_S)
+from agents.defaults import (
+    CHECKPOINT_MAX_STEPS,
+    CONNECT_TIMEOUT_S,
+    EXIT_WAIT_S,
+    HOLE_CHECK_S,
+    QUERY_TIMEOUT_S,
+    SAMPLES_GRACE_S,
+    START_LEAD_S,
+    SUPERVISE_POLL_S,
+    VIEWER_EXIT_WAIT_S,
+    VIEWER_JOIN_S,
+)
 from agents.kinds import REFERENCE, TOPOLOGY, VIEWER, Mode, OnFailure, ProcessId, RoleKind
 from agents.launcher.absent import Absentees, DropRefused
 from agents.launcher.children import Commands
@@ -35,7 +45,7 @@ from agents.launcher.config import RunConfig
 from agents.launcher.link import RouterLink, RouterLost
 from agents.launcher.policy import Action, FailurePolicy, failure_text
 from agents.launcher.resume import Asker, NotYet, Refused, ResumeService
-from agents.runtime.process import Presence, RunAborted, peak_rss_mb
+from agents.runtime.process import Presence, peak_rss_mb
 from agents.runtime.waits import decoded
 from agents.supervision.supervisor import Child, Failure, SupervisionError, Supervisor
 from swarm.law import initial_state
@@ -437,7 +447,7 @@ class Launcher:
         viewer does not exit, it has logged and flushed everything once its token is gone)."""
         for c in self.supervisor.children.values():
             if c.ident == VIEWER and self.keep_serving:
-                if not presence.wait_until(lambda alive: self.keys.alive("viewer") not in alive
+                if not presence.wait_until(lambda alive, c=c: self.keys.alive("viewer") not in alive
                                            or c.proc.poll() is not None, VIEWER_EXIT_WAIT_S):
                     self.status(f"warning: the viewer did not finish within {VIEWER_EXIT_WAIT_S:g} s; it may lack "
                                 "the end of the run")

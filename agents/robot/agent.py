@@ -23,8 +23,15 @@ from functools import partial
 
 import zenoh
 
-from agents.defaults import (AGE_BIN_S, CHECKPOINT_MAX_STEPS, KEEP_SAMPLES, QUERY_TIMEOUT_S, RECEIVE_WINDOW,
-                             REFERENCE_PULL_STEPS, keep_sent_steps)
+from agents.defaults import (
+    AGE_BIN_S,
+    CHECKPOINT_MAX_STEPS,
+    KEEP_SAMPLES,
+    QUERY_TIMEOUT_S,
+    RECEIVE_WINDOW,
+    REFERENCE_PULL_STEPS,
+    keep_sent_steps,
+)
 from agents.kinds import Mode, PlantKind, ProcessId
 from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore, TeamProgress
 from agents.robot.plan import Plan, PlanRefused
@@ -32,7 +39,7 @@ from agents.robot.plant import PlantSpec, make_plant
 from agents.robot.sync import Inputs, Lockstep, Realtime, StepSync
 from agents.runtime.process import Context, Role, RunAborted, Start, peak_rss_mb, replies, run_role
 from agents.runtime.waits import decoded, newest_heard, query_until
-from swarm.law import N_EXCHANGED, THETA, X, Y, ZHAT1, ZHAT3, initial_state, law_step_one
+from swarm.law import N_EXCHANGED, THETA, ZHAT1, ZHAT3, X, Y, initial_state, law_step_one
 from swarm.membership import SEEDED_ROWS, seed
 from swarm.planner import Epoch
 from swarm.wire import messages as msg
@@ -233,15 +240,15 @@ class RobotAgent(Role):
         self.sync = sync = self._make_sync(start)
         if self.resumed and not self.absent and start.mode == Mode.REALTIME:
             self._rejoin_state()
-        k = self.first_step = sync.first_step(self.k0)
-        if k > self.k0:  # realtime rejoin: the robot stood still while it was down
-            self._publish_gap_samples(self.checkpoint_step, k)
-            self._follow_plan_from(k)
+        first = self.first_step = sync.first_step(self.k0)
+        if first > self.k0:  # realtime rejoin: the robot stood still while it was down
+            self._publish_gap_samples(self.checkpoint_step, first)
+            self._follow_plan_from(first)
             if self.reference is not None:
-                self._pull_reference(k, k + REFERENCE_PULL_STEPS)
+                self._pull_reference(first, first + REFERENCE_PULL_STEPS)
         self._epoch = None
         started = time.perf_counter()
-        for k in range(k, self.steps):
+        for k in range(first, self.steps):
             self._step(k, sync)
         self.plant.stop()
         self._publish_sample(self.steps, self.state, (0.0, 0.0))

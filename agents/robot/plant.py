@@ -29,9 +29,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from swarm.law import THETA, X, Y
-
 from agents.defaults import STALE_PERIODS
+from swarm.law import THETA, X, Y
 
 
 @dataclass(frozen=True)

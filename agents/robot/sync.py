@@ -12,8 +12,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 
-from agents.defaults import (AGE_BIN_S, AGE_BINS, OWN_HISTORY_STEPS, PULL_AFTER_S, RECENT_STEPS, REFERENCE_PULL_STEPS,
-                             REPULL_EVERY_S)
+from agents.defaults import (
+    AGE_BIN_S,
+    AGE_BINS,
+    OWN_HISTORY_STEPS,
+    PULL_AFTER_S,
+    RECENT_STEPS,
+    REFERENCE_PULL_STEPS,
+    REPULL_EVERY_S,
+)
 from agents.kinds import Mode
 from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore
 from agents.runtime.process import RunAborted

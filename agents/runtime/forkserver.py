@@ -100,9 +100,9 @@ def _spawn(argv: list[str], log: str) -> int:
 def serve() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the launcher, which closes the server's stdin
     # what the forked processes import, imported once (they must stay light: see agents.robot.agent)
-    import agents.runtime.process_cli  # noqa: F401
     import agents.reference_publisher  # noqa: F401
     import agents.robot.agent  # noqa: F401
+    import agents.runtime.process_cli  # noqa: F401
     import agents.topology_manager  # noqa: F401
     import swarm.cli.entry  # noqa: F401
 

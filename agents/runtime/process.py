@@ -21,11 +21,19 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agents.defaults import (CONNECT_TIMEOUT_S, DONE_TIMEOUT_S, GIVE_UP_FACTOR, JOIN_TIMEOUT_S, LAUNCHER_GRACE_S,
-                             QUERY_TIMEOUT_S, START_TIMEOUT_S, STEP_TIMEOUT_S)
+from agents.defaults import (
+    CONNECT_TIMEOUT_S,
+    DONE_TIMEOUT_S,
+    GIVE_UP_FACTOR,
+    JOIN_TIMEOUT_S,
+    LAUNCHER_GRACE_S,
+    QUERY_TIMEOUT_S,
+    START_TIMEOUT_S,
+    STEP_TIMEOUT_S,
+)
+from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
 from swarm.wire import messages as msg
 from swarm.wire.keys import ROLES, Keys
-from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
 
 
 class RunAborted(RuntimeError):

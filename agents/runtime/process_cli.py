@@ -175,9 +175,9 @@ def agent_main(argv: list[str]) -> int:
         given = [o for o, v in (("--ros-namespace", a.ros_namespace), ("--pose-topic", a.pose_topic)) if v]
         if given:
             p.error(f"{given[0]}: only with --plant ros2 (a simulated robot has no ROS 2 topics)")
+    from agents.robot.agent import run_agent
     from agents.robot.plant import PlantSpec
     from agents.runtime.process import install_signal_handlers, run_process
-    from agents.robot.agent import run_agent
 
     plant = PlantSpec(kind=a.plant, namespace=a.ros_namespace or f"/robot{a.robot_id}", domain=a.ros_domain,
                       pose_topic=a.pose_topic)
@@ -206,8 +206,8 @@ def ros2_sim_main(argv: list[str]) -> int:
                         "motion-capture system)")
     p.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
     a = p.parse_args(argv)
-    from agents.runtime.process import install_signal_handlers, run_process
     from agents.ros2_sim import run_ros2_sim
+    from agents.runtime.process import install_signal_handlers, run_process
 
     install_signal_handlers()
     return run_process(f"ros2-sim {a.ros_namespace}", run_ros2_sim, endpoint=a.connect, zenoh_config=a.zenoh_config,
@@ -219,8 +219,8 @@ def ros2_sim_main(argv: list[str]) -> int:
 def reference_main(argv: list[str]) -> int:
     p = parser("reference", "System 0: publishes q0(t), v0, omega0 for the informed robots.")
     a = p.parse_args(argv)
-    from agents.runtime.process import install_signal_handlers, run_process
     from agents.reference_publisher import run_reference
+    from agents.runtime.process import install_signal_handlers, run_process
 
     install_signal_handlers()
     return run_process("reference", run_reference, endpoint=a.connect, namespace=a.namespace,

@@ -19,10 +19,10 @@ import rerun.blueprint as rrb
 import zenoh
 
 from agents.runtime.process import Context, Role, replies, run_role
-from swarm.wire import messages as msg
 from swarm.membership import shifted_offsets
 from swarm.metrics import error_series, wrap_angle
 from swarm.scenario import Scenario, reference_warnings
+from swarm.wire import messages as msg
 
 APP_ID = "swarm"
 
@@ -356,7 +356,7 @@ class LiveViewer:
             self.ready = 0
             if not complete:
                 events, self.events = self.events, []
-                for step, kind, text in events:
+                for step, _kind, text in events:
                     self.logger.event(step, text)
                 return 0
             # keep up: if more than a few are waiting, jump to the newest

@@ -37,7 +37,6 @@ from swarm.graph import ring_lattice
 from swarm.wire.keys import Keys
 from swarm.wire.transport import free_loopback_endpoint, open_client, open_router
 
-
 DELIVERIES = ("direct", "thread", "fifo")
 DELIVERY_SETS = {"both": ("direct", "thread"), "all": DELIVERIES}
 AGE_BINS = 64  # paced: ages of neighbour data counted per step, the last bin holding all older

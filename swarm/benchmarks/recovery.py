@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.kinds import ProcessId
 from agents.launcher.config import RunConfig
 from agents.launcher.launcher import Launcher
-from agents.kinds import ProcessId
 from agents.supervision.faults import Fault
 from swarm.metrics import run_metrics
 from swarm.scenario import load_scenario

@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 
 from agents.launcher.config import RunConfig
-from agents.launcher.launcher import LaunchError, Launcher
+from agents.launcher.launcher import Launcher, LaunchError
 from swarm.generate import generate_scenario_data
 from swarm.scenario import parse_scenario_data
 

@@ -378,7 +378,6 @@ def secure_init(
 
 from agents.kinds import Mode, OnFailure, Repair, WhenExhausted  # noqa: E402 - the options' choices
 
-
 ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
                                        "realtime: each robot at the wall-clock rate 1/dt.", case_sensitive=False)]
 ConnectOpt = Annotated[str, typer.Option("--connect", help="Zenoh router endpoint, e.g. tcp/192.168.1.10:7447.")]

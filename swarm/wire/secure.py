@@ -23,8 +23,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from swarm.wire.keys import Keys
 from swarm.scenario import Scenario
+from swarm.wire.keys import Keys
 
 ROLES = ("router", "launcher", "topology", "reference", "observer")
 MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token",
