@@ -65,6 +65,23 @@ def settling_time(t: np.ndarray, err: np.ndarray, threshold: float, since: float
     return float(t[above[-1] + 1] - since)
 
 
+def residual_band(t: np.ndarray, err: np.ndarray, since: float = 0.0) -> tuple[float, float] | None:
+    """For an error that does not settle within its tolerance but stops shrinking and growing: (band, from_s), a
+    band a quarter above the largest error of the run's last quarter (after `since`), and the time (after `since`)
+    from which the error stays in it. None if its last quarter rises above its third (still growing: not a band).
+    The exact sign's limit cycle, first order in dt, leaves such a residue (docs/equations.md)."""
+    keep = t >= since - 1e-12
+    t, err = t[keep], err[keep]
+    n = len(err)
+    if n < 8:
+        return None
+    third, last = err[n // 2:3 * n // 4], err[3 * n // 4:]
+    if last.max() > 1.1 * third.max():
+        return None
+    band = 1.25 * float(last.max())
+    return band, float(t[0] - since + settling_time(t, err, band, t[0]))
+
+
 def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: float, **extra) -> dict:
     """The metrics object of `swarm simulate --json` and `swarm run --json` (extra keys are appended)."""
     err = errors(scn, traj)
@@ -84,6 +101,9 @@ def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: flo
         "final": {f"{k}_error": float(v[-1]) for k, v in err.items()},
         "settling_time": {k: settling_time(traj.t, err[k], SETTLING_THRESHOLDS[k], since) for k in err},
     }
+    bands = {k: residual_band(traj.t, err[k], since) for k, s in out["settling_time"].items() if s is None}
+    if any(b is not None for b in bands.values()):
+        out["residual_band"] = {k: {"band": b[0], "from_s": b[1]} for k, b in bands.items() if b is not None}
     if not scn.membership.always_all:
         out["last_membership_change_s"] = since
     out.update(extra)

@@ -120,3 +120,28 @@ def test_blocks_on_several_cores_give_the_same_run_bit_for_bit():
     for name in ("x", "y", "theta", "active"):
         assert np.array_equal(getattr(one, name), getattr(three, name)), name
     assert not one.active.all()  # the leave and the join did happen
+
+
+def test_an_error_settling_into_a_band_above_its_tolerance_is_named_with_the_band_and_when():
+    """The honest first run: an error that stops shrinking above the tolerance (the exact sign's limit cycle)
+    reads as a band it stays within from some time, not only as 'never'; a growing error is no band."""
+    from swarm.metrics import residual_band
+
+    t = np.linspace(0.0, 60.0, 601)
+    settled = 3.0 * np.exp(-t / 4.0) + 0.06 + 0.01 * np.sin(7.0 * t)  # decays onto 0.05-0.07
+    band, from_s = residual_band(t, settled)
+    assert 0.07 <= band <= 0.09  # a quarter above the last quarter's largest (0.07)
+    assert np.all(settled[t >= from_s] <= band) and settled[np.searchsorted(t, from_s) - 1] > band
+    assert residual_band(t, 0.01 * t) is None  # still growing
+
+
+def test_the_summary_says_what_a_band_is(tmp_path):
+    from swarm.cli.app import summary_table
+
+    m = {"scenario": "s", "mode": "simulate", "robots": 5, "steps": 10, "dt": 0.001, "duration": 0.01,
+         "wall_seconds": 1.0, "final": {"centroid_error": 0.06, "heading_error": 0.001, "formation_error": 0.01},
+         "settling_time": {"centroid": None, "heading": 1.0, "formation": 2.0},
+         "residual_band": {"centroid": {"band": 0.08, "from_s": 23.8}}}
+    text = summary_table(m)
+    assert "never (0.05 m); stays within 0.08 m from 23.8 s" in text
+    assert "the exact sign's limit cycle, first order in dt: docs/equations.md" in text

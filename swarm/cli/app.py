@@ -110,10 +110,16 @@ def summary_table(metrics: dict) -> str:
 
     rows = [head, f"  {'error':<10}{'final':>12}  {'settles (within)':>24}"]
     units = {"centroid": "m", "heading": "rad", "formation": "m"}
+    bands = m.get("residual_band", {})
     for key, unit in units.items():
         final = m["final"][f"{key}_error"]
         settle = f"{_fmt_time(m['settling_time'][key])} ({SETTLING_THRESHOLDS[key]:g} {unit})"
-        rows.append(f"  {key:<10}{final:>10.4g} {unit:<3}{settle:>22}")
+        band = bands.get(key)
+        extra = f"; stays within {band['band']:.3g} {unit} from {band['from_s']:.1f} s" if band else ""
+        rows.append(f"  {key:<10}{final:>10.4g} {unit:<3}{settle:>22}{extra}")
+    if bands:
+        rows.append("  (a band above the tolerance is the exact sign's limit cycle, first order in dt: "
+                    "docs/equations.md, 'what is left at the end')")
     for r in m.get("restarts", []):
         if r["new_pid"] is None:
             rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")
