@@ -6,7 +6,7 @@ column per robot; graph sums run over directed edge lists in CSR form (`Neighbou
 matrices.
 
 Equation numbers refer to Dong, Ben Ghalia, Farrell, *Distributed Control of Multiple Wheeled Mobile Robots*, with
-the misprints corrected as in `shared/paper/READING-NOTES.md`:
+the misprints corrected (docs/equations.md lists them):
 
 * (21), (22): the `a_j (...)` term inside `sign()` has a plus sign, as in the stacked form (23);
 * (30) defines `u_2j`, and its term is `k3 u̇1j z3j` (it cancels the same term of (10));

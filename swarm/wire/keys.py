@@ -9,7 +9,7 @@
     swarm/<ns>/reference/state          batches of steps: q0, v0, omega0 (system 0); queryable (?from=;to=)
     swarm/<ns>/topology/plan/<id>       queryable: a robot's neighbour sets, epoch by epoch (?from=<step>)
     swarm/<ns>/topology/graph           queryable: the graph epochs as edge lists (?from=<step>), for observers
-    swarm/<ns>/topology/set             queryable: a live topology change (payload: swarm.wire.messages.TopologySet)
+    swarm/<ns>/topology/set             queryable: a live topology change (payload: encode_topology_set)
     swarm/<ns>/topology/event           a publication per accepted live change
     swarm/<ns>/topology/state           the planner's state, kept by the launcher for a restarted manager
     swarm/<ns>/topology/membership      queryable: lose or join a robot at run time; and a publication per change
