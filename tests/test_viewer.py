@@ -216,7 +216,7 @@ def _robots_drawn(png: bytes) -> list[int]:
 
     from PIL import Image  # comes with matplotlib
 
-    from agents.viewer.observer import PALETTE
+    from agents.viewer.recording import PALETTE
 
     im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
     h, w, _ = im.shape

@@ -15,7 +15,6 @@ every child within a couple of seconds. The launcher is the one process whose de
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import secrets
 import socket
@@ -37,28 +36,25 @@ from agents.defaults import (
     VIEWER_EXIT_WAIT_S,
     VIEWER_JOIN_S,
 )
-from agents.kinds import REFERENCE, TOPOLOGY, VIEWER, Mode, OnFailure, ProcessId, RoleKind
-from agents.launcher.absent import Absentees, DropRefused
+from agents.kinds import REFERENCE, TOPOLOGY, VIEWER, Mode, ProcessId, RoleKind
+from agents.launcher.absent import Absentees
 from agents.launcher.children import Commands
 from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
+from agents.launcher.failures import Failures, LaunchError
 from agents.launcher.link import RouterLink, RouterLost
-from agents.launcher.policy import Action, FailurePolicy, failure_text
+from agents.launcher.policy import FailurePolicy
+from agents.launcher.record import RunRecord
 from agents.launcher.resume import Asker, NotYet, Refused, ResumeService
-from agents.runtime.process import Presence, peak_rss_mb
+from agents.runtime.process import Presence
 from agents.runtime.waits import decoded
-from agents.supervision.supervisor import Child, Failure, SupervisionError, Supervisor
+from agents.supervision.supervisor import Child, Supervisor
 from swarm.law import initial_state
 from swarm.planner import TopologyPlanner
-from swarm.run_figures import realtime_figures, report_figures
 from swarm.scenario import scenario_to_toml
 from swarm.simulate import Trajectory
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys, range_selector
-
-
-class LaunchError(RuntimeError):
-    """The distributed run failed; the message names the process and what happened."""
 
 
 class Launcher:
@@ -76,31 +72,37 @@ class Launcher:
         self.finished = False  # the run went to its end (a kept viewer then serves it)
         self.final_scenario = cfg.scn  # what happened (membership and graph changes), once the run is over
         self.membership: list[dict] = []
-        self.reports: list[dict] = []
-        self.restarts: list[msg.Restart] = []
-        self.partitions: list[dict] = []  # the robots the topology manager could not hear, and when
-        self.plant_events: list[dict] = []  # what the robots' plants reported (a ROS 2 robot's stale pose)
         # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **cfg.extra_env}
         self.supervisor = Supervisor(cfg.work_dir / "logs", env, label=self.keys.ns)
         self.endpoint = ""
         self.collected = Collected(cfg.scn, mode=cfg.mode, checkpoints=cfg.keeps_checkpoints)
         self.collected.on_step = self._fire_faults
+        self.record = RunRecord(cfg.scn, self.collected, self.status)
         self.planner_state: dict | None = None
         self._planner_lock = threading.Lock()
         self._fault_lock = threading.Lock()
         self._pending_faults = list(cfg.faults)
         self._observer_gone = False
-        self._restarted_at: dict[int, float] = {}  # index in self.restarts -> when, until resumed
-        self._remote_gone: dict[int, float] = {}  # remote robot -> since when its token is gone
         self._presence: Presence | None = None
         self.absent: Absentees | None = None
         self.service = ResumeService(cfg.scn, self.collected, is_running=self._is_running, is_child=self._is_child,
                                      planner_state=lambda: self.planner_state)
+        self.failures = Failures(cfg, self.keys, supervisor=self.supervisor, collected=self.collected,
+                                 service=self.service, spawn_robot=self._spawn_robot, status=self.status)
 
     @property
     def started(self) -> bool:
         return self.service.started
+
+    @property
+    def restarts(self) -> list[msg.Restart]:
+        return self.failures.restarts
+
+    @property
+    def reports(self) -> list[dict]:
+        """Each robot's report (reports.json), once the run is over."""
+        return self.record.reports
 
     # ---- processes ----------------------------------------------------------------------------------------
     def _start_children(self, commands: Commands, scenario_file) -> None:
@@ -151,89 +153,6 @@ class Launcher:
         for f in due:
             self.supervisor.signal(f.process, f.signal)
 
-    def _at_step(self, ident: ProcessId) -> int:
-        """A robot: its newest checkpoint (where it resumes from at the latest); others: how far the swarm got."""
-        if ident.is_robot:
-            return max(0, self.collected.newest_step(ident.robot_id))
-        return max(0, self.collected.swarm_step())
-
-    def _handle(self, failure: Failure, now: float, session: zenoh.Session) -> None:
-        c = failure.child
-        why = failure_text(failure.cause, c.proc.returncode)
-        record = msg.Restart(process=c.name, pid=c.proc.pid, new_pid=None, cause=failure.cause,
-                             at_step=self._at_step(c.ident), detected_after_s=now - failure.symptom_at,
-                             resumed_after_s=None)
-        action = self.policy.for_child(is_robot=c.ident.is_robot, restarts=c.restarts, leaving=c.leaving)
-        if action is Action.LOSE:
-            self._lose(c.ident.robot_id, f"{c.name} (pid {c.proc.pid}) {why}", record, child=c, session=session)
-        elif action is Action.FAIL:
-            self.restarts.append(record)
-            if failure.cause == "hung":
-                c.proc.kill()
-            tail = c.tail()
-            raise LaunchError(f"{c.name} (pid {c.proc.pid}) {why}{self.policy.limit_note(c.restarts)}"
-                              + (f": {tail}" if tail else ""))
-        else:
-            self._restart(c, record, now, session)
-
-    def _restart(self, c: Child, record: msg.Restart, now: float, session: zenoh.Session) -> None:
-        if c.ident.is_robot:  # resumed once its new incarnation reports a step past where it had got
-            self.collected.watch_resume(c.ident.robot_id, record.at_step)
-        try:
-            new_pid = self.supervisor.restart(c)
-        except SupervisionError as exc:
-            raise LaunchError(str(exc)) from None
-        record = dataclasses.replace(record, new_pid=new_pid)
-        self.restarts.append(record)
-        self._restarted_at[len(self.restarts) - 1] = now
-        session.put(self.keys.supervisor_event, msg.encode_restart(record))
-        self.status(f"restart: {c.name} (pid {record.pid} -> {new_pid}) {record.cause} at step {record.at_step}, "
-                    f"detected after {record.detected_after_s:.2f} s ({c.restarts} of {self.config.max_restarts})")
-
-    def _lose(self, rid: int, why: str, record: msg.Restart | None, *, child: Child | None = None,
-              session=None) -> None:
-        """A robot gone for good: out of the team (agents.launcher.absent). In lockstep it runs once more until it
-        is out (its own process restarted, or, for a robot started elsewhere, one started here); in realtime it is
-        out from a moment later and the launcher stands in for its samples."""
-        active, checkpoint, incarnation = self.collected.standing_of(rid)
-
-        def run_until_out() -> None:
-            local = child if child is not None else self._spawn_robot(rid)
-            local.leaving = True
-            if child is not None:
-                self._restart(child, record, time.monotonic(), session)
-
-        if self.mode != Mode.LOCKSTEP:
-            if child is not None:
-                child.dropped = True
-                if child.proc.poll() is None:
-                    child.proc.kill()
-            if record is not None:
-                self.restarts.append(record)
-            self.collected.excuse(rid)
-        try:
-            answer = self.absent.lose(rid, active=active, checkpoint=checkpoint, incarnation=incarnation,
-                                      run_until_out=run_until_out)
-        except DropRefused as exc:
-            raise LaunchError(f"{why}; it cannot be taken out of the team: {exc}") from None
-        if self.mode == Mode.LOCKSTEP and answer["from_step"] < self.scn.steps:
-            self.service.leaving[rid] = answer["from_step"]
-        edges = answer.get("edges_added") or []
-        repaired = f"; repaired with {', '.join(f'{a}-{b}' for a, b, *_ in edges)}" if edges else ""
-        self.status(f"lost: {why}; out of the team from step {answer['from_step']}{repaired}")
-
-    def _resolve_restarts(self, now: float) -> None:
-        """Fill in resumed_after_s: a robot works again once its new incarnation has a sample past the step it
-        had got to; the reference and the topology manager once their token is back."""
-        for i, at in list(self._restarted_at.items()):
-            r = self.restarts[i]
-            ident = ProcessId.parse(r.process)
-            seen = (self.collected.resumed_at(ident.robot_id) if ident.is_robot
-                    else now if self.supervisor.children[ident].token_seen else None)
-            if seen is not None:
-                self.restarts[i] = dataclasses.replace(r, resumed_after_s=max(0.0, seen - at))
-                del self._restarted_at[i]
-
     # ---- what the children ask and tell the launcher -------------------------------------------------------
     def _on_resume(self, query: zenoh.Query) -> None:
         with query:
@@ -259,20 +178,6 @@ class Launcher:
         return (asker is not None and child is not None and asker.host == socket.gethostname()
                 and child.proc.pid == asker.pid)
 
-    def _on_partition(self, sample: zenoh.Sample) -> None:
-        unheard = decoded(msg.decode_partition, sample.payload.to_bytes())
-        if unheard is None:
-            return
-        step = self.collected.swarm_step()
-        if self.partitions and self.partitions[-1]["healed_at_step"] is None:
-            self.partitions[-1]["healed_at_step"] = step
-        if unheard:
-            self.partitions.append({"unheard": unheard, "at_step": step, "healed_at_step": None})
-            self.status(f"partition: the topology manager cannot hear robot{'s' if len(unheard) > 1 else ''} "
-                        f"{', '.join(map(str, unheard))} (at step {step})")
-        elif self.partitions:
-            self.status(f"partition healed at step {step}")
-
     def _on_planner_state(self, sample: zenoh.Sample) -> None:
         state = decoded(msg.decode_planner_state, sample.payload.to_bytes())
         if state is None:
@@ -286,14 +191,6 @@ class Launcher:
                     for step, rid, kind, _ in state["changes"]:
                         if kind == "joined":
                             self.absent.joined(rid, step)
-
-    def _on_robot_event(self, sample: zenoh.Sample) -> None:
-        event = decoded(msg.decode_robot_event, sample.payload.to_bytes())
-        if event is None:
-            return
-        rid, step, text = event
-        self.plant_events.append({"robot": rid, "step": step, "t": step * self.scn.dt, "text": text})
-        self.status(f"robot {rid} at t = {step * self.scn.dt:.2f} s: {text}")
 
     # ---- the run ------------------------------------------------------------------------------------------
     def run(self) -> tuple[Trajectory, float, dict]:
@@ -339,14 +236,14 @@ class Launcher:
         decls = [
             session.declare_queryable(keys.all_resume, self._on_resume),
             session.declare_subscriber(keys.topology_state, self._on_planner_state),
-            session.declare_subscriber(keys.topology_partition, self._on_partition),
+            session.declare_subscriber(keys.topology_partition, self.record.on_partition),
             session.declare_subscriber(keys.all_samples, collected.on_sample),
             session.declare_subscriber(keys.all_reports, collected.on_report),
-            session.declare_subscriber(keys.robot_event("*"), self._on_robot_event),
+            session.declare_subscriber(keys.robot_event("*"), self.record.on_robot_event),
         ]
         presence = self._presence = Presence(session, keys, router_timeout_s=self.config.step_timeout_s)
         record_every = scn.record_every
-        self.absent = self.service.absent = Absentees(
+        self.absent = self.service.absent = self.failures.absent = Absentees(
             session, keys, scn, mode=self.mode, repair=self.config.repair.value,
             checkpoint_every=lambda k: k % record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0 or k == scn.steps,
             record=lambda payload: collected.take(payload, own=True))
@@ -359,13 +256,15 @@ class Launcher:
         self.startup_s = started - self._launched
         self._supervise_until_collected(session, presence)
         wall = time.perf_counter() - started
-        self._resolve_restarts(time.monotonic())
+        self.failures.resolve_restarts(time.monotonic())
         self._record_what_happened()
         self._watch_observer()
         done_token = session.liveliness().declare_token(keys.alive("done"))
         self._await_exits(presence)
         del decls, launcher_token, start_token, done_token
-        result = collected.trajectory(self.final_scenario), wall, self._figures()
+        figures = self.record.figures(mode=self.mode, restarts=self.restarts, membership=self.membership,
+                                      startup_s=self.startup_s, endpoint=self.endpoint, namespace=keys.ns)
+        result = collected.trajectory(self.final_scenario), wall, figures
         self.finished = True
         return result
 
@@ -435,7 +334,7 @@ class Launcher:
                     raise LaunchError(f"samples never arrived from {collected.missing_summary()} (the robots "
                                       f"finished {SAMPLES_GRACE_S:g} s ago)")
             self._supervise(session, presence, reported)
-            self._keep_the_team(session)
+            self.failures.keep_the_team(session)
             if time.monotonic() > next_hole_check:
                 self._fetch_missed_samples(session)
                 next_hole_check = time.monotonic() + HOLE_CHECK_S
@@ -457,29 +356,6 @@ class Launcher:
             except Exception:
                 pass
 
-    def _keep_the_team(self, session: zenoh.Session) -> None:
-        """Each supervision tick: the team's progress for robots out of it, a lost robot that has run until it
-        is out (it is stopped, and stood in for), the absent robots' samples, and an absent robot that its
-        schedule is about to bring in (it never came: lost from then)."""
-        for rid, out_from in list(self.service.leaving.items()):
-            out = self.collected.take_out_if_gone(rid, out_from)
-            if out is not None:
-                step, state, incarnation = out
-                child = self.supervisor.children[ProcessId.robot(rid)]
-                child.dropped = True
-                child.proc.terminate()
-                self.absent.stand_in(rid, step + 1, state, incarnation)
-                del self.service.leaving[rid]
-        team = self.collected.team_step()
-        session.put(self.keys.supervisor_progress, msg.encode_progress(team))
-        try:
-            for answer in self.absent.take_out_if_due(team):
-                self.status(f"lost: robot {answer['robot']} never came; out of the team from step "
-                            f"{answer['from_step']}")
-        except DropRefused as exc:
-            raise LaunchError(f"a robot the schedule brings in never came and cannot be taken out: {exc}") from None
-        self.absent.publish_up_to(self.collected.swarm_step() + 2 * self.scn.record_every)
-
     def _record_what_happened(self) -> None:
         """The run as it happened: the scenario with its membership and graph changes (swarm simulate replays
         it), and the membership changes for metrics.json."""
@@ -498,46 +374,12 @@ class Launcher:
             alive = set(presence.alive)
             gone = set(presence.gone)
         for failure in self.supervisor.failures(alive, now, self._link.ok_since):
-            self._handle(failure, now, session)
-        self._resolve_restarts(now)
+            self.failures.handle(failure, now, session)
+        self.failures.resolve_restarts(now)
         self._watch_observer()
         if self.config.external_agents and self.started:
-            self._watch_remote_robots(alive, gone, reported, now)
-
-    def _watch_remote_robots(self, alive, gone, reported, now) -> None:
-        """Robots started elsewhere cannot be restarted from here: one whose token is gone must come back by
-        itself (a restart on its host, a link that returns) within --step-timeout, or the run ends."""
-        timeout_s = self.config.step_timeout_s
-        for rid in self.scn.robot_ids:
-            key = self.keys.alive("robot", rid)
-            if self.collected.is_excused(rid):
-                continue
-            if key in alive or rid in reported or key not in gone or self._link.ok_since is None:
-                self._remote_gone.pop(rid, None)
-                continue
-            since = self._remote_gone.setdefault(rid, now)
-            action = self.policy.for_remote(gone_for_s=now - since, step_timeout_s=timeout_s)
-            if action is Action.LOSE:
-                self._remote_gone.pop(rid, None)
-                extra = "" if self.config.on_failure == OnFailure.FAIL else f" and did not come back within {timeout_s:g} s"
-                self._lose(rid, f"robot {rid} left the swarm{extra}", None)
-            elif action is Action.FAIL and self.config.on_failure == OnFailure.FAIL:
-                raise LaunchError(f"robot {rid} left the swarm before the end of the run (its liveliness token "
-                                  f"disappeared at about step {self.collected.newest_step(rid)})")
-            elif action is Action.FAIL:
-                raise LaunchError(self._unreachable_line())
-
-    def _unreachable_line(self) -> str:
-        """The robots started elsewhere that cannot be reached, with where they joined from."""
-        gone = sorted(self._remote_gone)
-        hosts: dict[str, list[int]] = {}
-        for rid in gone:
-            hosts.setdefault(self.service.robot_addresses.get(rid) or "an unknown host", []).append(rid)
-        where = "; ".join(f"{addr} (robot{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))})"
-                          for addr, ids in hosts.items())
-        return (f"robot{'s' if len(gone) > 1 else ''} {', '.join(map(str, gone))} could not be reached for "
-                f"{self.config.step_timeout_s:g} s (--step-timeout), from the router at {self.endpoint}: joined "
-                f"from {where}")
+            self.failures.watch_remote_robots(alive, gone, reported, now, link_up=self._link.ok_since is not None,
+                                              endpoint=self.endpoint)
 
     def _fetch_missed_samples(self, session: zenoh.Session) -> None:
         """Samples and reports lost on the way (the router was away for a moment) are asked again from their
@@ -553,30 +395,6 @@ class Launcher:
                         timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
         for rid in c.unreported_finished():
             session.get(self.keys.robot_report(rid), partial(on_reply, c.on_report), timeout=QUERY_TIMEOUT_S)
-
-    def _figures(self) -> dict:
-        """The run's own figures for metrics.json (swarm.run_figures), and `reports` for reports.json."""
-        reports = self.collected.ordered_reports()
-        self.reports = [{k: getattr(r, k) for k in msg.Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
-        figures = report_figures(reports, dropped_elsewhere=self.collected.dropped_count())
-        out = {k: figures[k] for k in ("robot_pids", "max_robot_rss_mb")}
-        out["launcher_peak_rss_mb"] = peak_rss_mb()
-        out.update({k: figures[k] for k in ("dropped_messages", "resent_messages")})
-        out.update({
-            "startup_seconds": self.startup_s,
-            "restarts": [dataclasses.asdict(r) for r in self.restarts],
-            "membership": self.membership,
-            "partitions": self.partitions,
-            "checkpoints_held": self.collected.checkpoints_held(),
-            "endpoint": self.endpoint,
-            "namespace": self.keys.ns,
-        })
-        if "plants" in figures:
-            out.update(plants=figures["plants"], stale_pose_steps=figures["stale_pose_steps"],
-                       plant_events=self.plant_events)
-        if self.mode == Mode.REALTIME:
-            out.update(realtime_figures(reports, self.scn.dt))
-        return out
 
 
 def _asker(query: zenoh.Query) -> Asker | None:

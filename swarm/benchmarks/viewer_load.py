@@ -191,7 +191,7 @@ def frame_time_ms(scn: Scenario, frames: int = 200) -> float:
     """The baseline: one frame of this swarm logged by SwarmLogger to an in-memory recording, in this process."""
     import rerun as rr
 
-    from agents.viewer.observer import SwarmLogger
+    from agents.viewer.recording import SwarmLogger
 
     rec = rr.RecordingStream("swarm-bench", recording_id="frame-time")
     memory = rec.memory_recording()

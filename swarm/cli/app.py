@@ -237,7 +237,7 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
     emit(metrics, as_json)
     if rec is not None and keep_serving:
         from agents.runtime.process import install_signal_handlers
-        from agents.viewer.observer import serve_line, serve_until_interrupted
+        from agents.viewer.recording import serve_line, serve_until_interrupted
 
         install_signal_handlers()  # SIGTERM ends it like Ctrl-C
         note("viewer", serve_line(sink[1], keep_serving=True))
@@ -251,7 +251,7 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
 def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]):
     """Stream an in-process run to rerun, sample by sample on the simulated-time timeline; returns the stream
     (flushed; the caller disconnects it)."""
-    from agents.viewer.observer import SwarmLogger, log_trajectory, open_recording
+    from agents.viewer.recording import SwarmLogger, log_trajectory, open_recording
 
     rec, where = open_recording(sink[0], sink[1], scn)
     if where:
@@ -545,7 +545,7 @@ def run(
         note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
     emit(metrics, as_json)
     if launcher.keep_serving:
-        from agents.viewer.observer import serve_line
+        from agents.viewer.recording import serve_line
 
         note("viewer", serve_line(sink[1], keep_serving=True))
         launcher.serve_finished_run()
@@ -590,7 +590,7 @@ def parse_plants(text: str, scn: Scenario, namespace_template: str, domain: int,
 
 def _viewer_status(sink) -> None:
     if sink is not None and sink[0] == "serve":
-        from agents.viewer.observer import serve_line
+        from agents.viewer.recording import serve_line
 
         note("viewer", serve_line(sink[1]))
 

@@ -1,0 +1,73 @@
+"""What a run records besides the trajectory: the partitions the topology manager saw, the robots' plant events,
+and the run's own figures for metrics.json (with `swarm.run_figures`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import zenoh
+
+from agents.kinds import Mode
+from agents.launcher.collection import Collected
+from agents.runtime.process import peak_rss_mb
+from agents.runtime.waits import decoded
+from swarm.run_figures import realtime_figures, report_figures
+from swarm.scenario import Scenario
+from swarm.wire import messages as msg
+
+
+class RunRecord:
+    """`status(line)` is told what a person should see (a partition, a plant's event)."""
+
+    def __init__(self, scn: Scenario, collected: Collected, status):
+        self.scn, self.collected, self.status = scn, collected, status
+        self.partitions: list[dict] = []  # the robots the topology manager could not hear, and when
+        self.plant_events: list[dict] = []  # what the robots' plants reported (a ROS 2 robot's stale pose)
+        self.reports: list[dict] = []
+
+    def on_partition(self, sample: zenoh.Sample) -> None:
+        unheard = decoded(msg.decode_partition, sample.payload.to_bytes())
+        if unheard is None:
+            return
+        step = self.collected.swarm_step()
+        if self.partitions and self.partitions[-1]["healed_at_step"] is None:
+            self.partitions[-1]["healed_at_step"] = step
+        if unheard:
+            self.partitions.append({"unheard": unheard, "at_step": step, "healed_at_step": None})
+            self.status(f"partition: the topology manager cannot hear robot{'s' if len(unheard) > 1 else ''} "
+                        f"{', '.join(map(str, unheard))} (at step {step})")
+        elif self.partitions:
+            self.status(f"partition healed at step {step}")
+
+    def on_robot_event(self, sample: zenoh.Sample) -> None:
+        event = decoded(msg.decode_robot_event, sample.payload.to_bytes())
+        if event is None:
+            return
+        rid, step, text = event
+        self.plant_events.append({"robot": rid, "step": step, "t": step * self.scn.dt, "text": text})
+        self.status(f"robot {rid} at t = {step * self.scn.dt:.2f} s: {text}")
+
+    def figures(self, *, mode: Mode, restarts: list[msg.Restart], membership: list[dict], startup_s: float,
+                endpoint: str, namespace: str) -> dict:
+        """The run's own figures for metrics.json (swarm.run_figures), and `reports` for reports.json."""
+        reports = self.collected.ordered_reports()
+        self.reports = [{k: getattr(r, k) for k in msg.Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
+        figures = report_figures(reports, dropped_elsewhere=self.collected.dropped_count())
+        out = {k: figures[k] for k in ("robot_pids", "max_robot_rss_mb")}
+        out["launcher_peak_rss_mb"] = peak_rss_mb()
+        out.update({k: figures[k] for k in ("dropped_messages", "resent_messages")})
+        out.update({
+            "startup_seconds": startup_s,
+            "restarts": [dataclasses.asdict(r) for r in restarts],
+            "membership": membership,
+            "partitions": self.partitions,
+            "checkpoints_held": self.collected.checkpoints_held(),
+            "endpoint": endpoint,
+            "namespace": namespace,
+        })
+        if "plants" in figures:
+            out.update(plants=figures["plants"], stale_pose_steps=figures["stale_pose_steps"],
+                       plant_events=self.plant_events)
+        if mode == Mode.REALTIME:
+            out.update(realtime_figures(reports, self.scn.dt))
+        return out

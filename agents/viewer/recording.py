@@ -1,0 +1,234 @@
+"""The rerun recording of a swarm: the blueprint, the logging of one frame (`SwarmLogger`), a recording stream on
+one sink, a whole trajectory logged after the run. No zenoh: `swarm simulate --viewer` uses it in its own process,
+and the live observer (`agents.viewer.observer`) frame by frame. Robot processes never import it (rerun costs
+~60 MB).
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from swarm.membership import shifted_offsets
+from swarm.metrics import error_series, wrap_angle
+from swarm.scenario import Scenario
+
+APP_ID = "swarm"
+
+
+def serve_url(ports: str) -> str:
+    """The web viewer's address for `--viewer serve=WEB_PORT:GRPC_PORT`."""
+    web, grpc = ports.split(":")
+    return f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
+
+
+def serve_line(ports: str, keep_serving: bool = False) -> str:
+    return f"web viewer: {serve_url(ports)} ({'until Ctrl-C' if keep_serving else 'for as long as the run lasts'})"
+
+
+GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
+SAVE_FLUSH_S = 2.0  # a saved recording is written in chunks of at most this much wall time (or 2 MiB)
+BACKLOG_FRAMES = 50  # a viewer this many complete samples behind jumps to the newest (skipping the others)
+TRAIL_S = 3.0  # simulated seconds of each robot's trail that are drawn
+PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
+                    [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
+
+
+def _since(seconds: float | None, dt: float) -> rrb.VisibleTimeRanges:
+    """What a view shows of an entity's past, on both timelines: the last `seconds` before the time cursor, or all
+    of it (None)."""
+    inf, cursor = rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.cursor_relative
+    return rrb.VisibleTimeRanges([
+        rrb.VisibleTimeRange("sim_time", start=inf if seconds is None else cursor(seconds=-seconds), end=cursor()),
+        rrb.VisibleTimeRange("step", start=inf if seconds is None else cursor(seq=-round(seconds / dt)),
+                             end=cursor()),
+    ])
+
+
+def blueprint(dt: float) -> rrb.Blueprint:
+    """The 2D view beside the time series of the paper's figures and the event log. The trails and paths are
+    short segments logged once each; the view draws the recent ones (trails) or all up to the cursor (paths)."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="robots (Figs. 6 and 11)", origin="/world",
+                              overrides={"/world/trails": _since(TRAIL_S, dt), "/world/paths": _since(None, dt)}),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="centroid x vs x0 (Figs. 3, 8)", origin="/plots/centroid_x"),
+                rrb.TimeSeriesView(name="centroid y vs y0 (Figs. 4, 9)", origin="/plots/centroid_y"),
+                rrb.TimeSeriesView(name="theta_i - theta0 (Figs. 5, 10)", origin="/plots/heading"),
+                rrb.TimeSeriesView(name="errors (4)-(7)", origin="/plots/errors"),
+                rrb.TextLogView(name="events", origin="/events"),
+                row_shares=[2, 2, 2, 2, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
+        collapse_panels=True,
+    )
+
+
+class SwarmLogger:
+    """Logs frames of a swarm (poses of all robots at one step) to a rerun recording.
+
+    Each sample is logged once: the robots are one entity (m points, m arrows); their trails and the paths of the
+    centroid and the reference are the segments from the previous frame to this one (the blueprint shows their
+    past); the reference q0 is a moving frame holding its marker and the desired pattern, which are logged when
+    the team changes, like the colours and labels; each plot is one row of series per frame."""
+
+    def __init__(self, rec: rr.RecordingStream, scn: Scenario):
+        self.rec, self.scn = rec, scn
+        self.ids = scn.robot_ids
+        self.offsets = scn.offsets.T  # (m, 2)
+        self.colors = PALETTE[np.arange(len(self.ids)) % len(PALETTE)]
+        self.last_xy: np.ndarray | None = None
+        self.last_paths: list | None = None  # the centroid's and the reference's previous points
+        self.shown_team: np.ndarray | None = None
+        self.team_offsets: np.ndarray | None = None
+        self.edges: list[tuple[int, int]] = []
+        self.frames = 0
+        rec.set_log_time_enabled(False)  # deterministic files: only the simulated-time timelines
+        order = np.argsort(np.arctan2(self.offsets[:, 1], self.offsets[:, 0]))
+        self.pattern_order = np.append(order, order[0])
+        rec.log("plots/heading", rr.SeriesLines(names=[f"theta_{rid} - theta0" for rid in self.ids],
+                                                colors=self.colors), static=True)
+        centroid_and_ref = [[31, 119, 180], [220, 20, 20]]
+        for path, names, colors in [
+                ("plots/centroid_x", ["mean x_i", "x0"], centroid_and_ref),
+                ("plots/centroid_y", ["mean y_i", "y0"], centroid_and_ref),
+                ("plots/errors", ["centroid error [m]", "heading error [rad]", "formation error [m]"],
+                 [[31, 119, 180], [255, 127, 14], [44, 160, 44]])]:
+            rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+        rec.log("world/robots", rr.Points2D.from_fields(radii=0.15), static=True)
+        # a visible time range joins each segment with the components logged at its own time: static colours
+        rec.log("world/trails", rr.LineStrips2D.from_fields(radii=0.02, colors=self.colors), static=True)
+        rec.log("world/graph", rr.LineStrips2D.from_fields(colors=[[120, 120, 120]], radii=0.03), static=True)
+        # strip 0: the team's centroid (Figs. 6, 11), strip 1: the reference q0
+        rec.log("world/paths", rr.LineStrips2D.from_fields(colors=[[0, 0, 0], [220, 20, 20]], radii=[0.03, 0.02]),
+                static=True)
+        rec.log("world/reference/q0", rr.Points2D([[0.0, 0.0]], radii=0.2, colors=[[220, 20, 20]], labels=["q0"]),
+                static=True)
+        rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(colors=[[230, 30, 30]], radii=0.03),
+                static=True)
+
+    def _time(self, step: int) -> None:
+        self.rec.set_time("step", sequence=step)
+        self.rec.set_time("sim_time", duration=step * self.scn.dt)
+
+    def set_graph(self, step: int, name: str, edges: list) -> None:
+        """The communication graph from `step` on (robot id pairs)."""
+        self.edges = [(int(e[0]), int(e[1])) for e in edges]
+        self.event(step, f"topology: graph {name!r} from step {step} (t = {step * self.scn.dt:g} s)")
+
+    def event(self, step: int, text: str, level: str = "INFO") -> None:
+        self._time(step)
+        self.rec.log("events", rr.TextLog(text, level=level))
+
+    def _team(self, on: np.ndarray) -> None:
+        """Colours, labels and the desired pattern of the robots present (the paper's red pentagon, placed at the
+        reference): logged at the first frame and whenever the team changes."""
+        if self.shown_team is not None and np.array_equal(self.shown_team, on):
+            return
+        self.shown_team = on.copy()
+        colors = np.where(on[:, None], self.colors, GREY)
+        labels = [str(rid) if on[j] else f"{rid} (out)" for j, rid in enumerate(self.ids)]
+        self.rec.log("world/robots", rr.Points2D.from_fields(colors=colors, labels=labels))
+        self.rec.log("world/robots/heading", rr.Arrows2D.from_fields(colors=colors))
+        self.team_offsets = offsets = shifted_offsets(self.scn.offsets, on).T  # (m, 2), used by every frame's errors
+        ring = [j for j in self.pattern_order[:-1] if on[j]]
+        self.rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(strips=[offsets[ring + ring[:1]]]))
+
+    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None, active=None) -> None:
+        """poses (m, 3): x, y, theta of every robot in file order at `step`; ref (3,): x0, y0, theta0 or None;
+        `active` (m,) bool: who is in the team (the others are drawn grey where they were left), None: all."""
+        rec = self.rec
+        self._time(step)
+        on = np.ones(len(self.ids), dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        self._team(on)
+        xy = np.asarray(poses[:, :2], dtype=np.float64)
+        heading = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+        rec.log("world/robots", rr.Points2D.from_fields(positions=xy))
+        rec.log("world/robots/heading", rr.Arrows2D.from_fields(origins=xy, vectors=0.6 * heading))
+        if self.last_xy is not None:
+            rec.log("world/trails", rr.LineStrips2D.from_fields(strips=np.stack([self.last_xy, xy], axis=1)))
+        self.last_xy = xy
+        index = self.scn.index_of
+        segs = [[xy[index[i]], xy[index[j]]] for i, j in self.edges if i in index and j in index]
+        rec.log("world/graph", rr.LineStrips2D.from_fields(strips=segs))
+        centroid = xy[on].mean(axis=0)  # the team's
+        points = [centroid] if ref is None else [centroid, np.asarray(ref[:2], dtype=np.float64)]
+        if self.last_paths is not None:
+            rec.log("world/paths", rr.LineStrips2D.from_fields(strips=[[a, b] for a, b in zip(self.last_paths, points)]))
+        self.last_paths = points
+        if ref is None:  # the last step has no reference sample
+            rec.log("plots/centroid_x", rr.Scalars(centroid[:1]))
+            rec.log("plots/centroid_y", rr.Scalars(centroid[1:]))
+        else:
+            rec.log("world/reference", rr.Transform3D(translation=[float(ref[0]), float(ref[1]), 0.0]))
+            offsets = self.team_offsets  # the pattern of the robots present
+            rec.log("plots/centroid_x", rr.Scalars([centroid[0], ref[0]]))
+            rec.log("plots/centroid_y", rr.Scalars([centroid[1], ref[1]]))
+            rec.log("plots/heading", rr.Scalars(wrap_angle(poses[:, 2] - ref[2])))
+            err = error_series(poses[None, :, 0], poses[None, :, 1], poses[None, :, 2], ref[None, :3],
+                               offsets[:, 0], offsets[:, 1], on[None, :])
+            rec.log("plots/errors", rr.Scalars([float(err[name][0]) for name in ("centroid", "heading", "formation")]))
+        self.frames += 1
+
+
+def open_recording(sink: str, target: str | None, scn: Scenario) -> tuple[rr.RecordingStream, str | None]:
+    """A recording stream on one sink: save (target = .rrd path), spawn, connect (target = URL or None), serve.
+    Returns (stream, a line telling the user where to look, or None)."""
+    # a file is read later: larger chunks. rerun's default flushes every 0.2 s, and each chunk carries its schema
+    # (~1.5 kB, at 100 frames/s most of the file). Longer than 2 s buys nothing: the file is no smaller, and the
+    # batch waiting to be written costs memory (10 s: ~50 MB more for 50 robots). A viewer watching live gets the
+    # default
+    batching = rr.ChunkBatcherConfig(flush_tick=SAVE_FLUSH_S) if sink == "save" else None
+    rec = rr.RecordingStream(APP_ID, recording_id=f"{scn.name}-{uuid.uuid4().hex[:8]}", batcher_config=batching)
+    bp = blueprint(scn.dt)
+    if sink == "save":
+        rec.save(target, default_blueprint=bp)
+        return rec, f"recording: {target} (open it with: rerun {target})"
+    if sink == "spawn":
+        rec.spawn(default_blueprint=bp)
+        return rec, None
+    if sink == "connect":
+        if target:
+            rec.connect_grpc(target, default_blueprint=bp)
+        else:
+            rec.connect_grpc(default_blueprint=bp)
+        return rec, None
+    if sink == "serve":  # target: "WEB_PORT:GRPC_PORT", checked free by the caller
+        web, grpc = (int(p) for p in target.split(":"))
+        url = rec.serve_grpc(grpc_port=grpc, default_blueprint=bp)
+        rr.serve_web_viewer(web_port=web, open_browser=False, connect_to=url)
+        return rec, serve_line(target)
+    raise ValueError(f"--viewer: unknown sink {sink!r}")
+
+
+def log_trajectory(logger: SwarmLogger, traj, record_steps: np.ndarray, graph_at) -> None:
+    """Log an in-process run (swarm simulate) sample by sample; `graph_at(step)` -> (name, edges) of the graph
+    in use (over the robots in the team)."""
+    current = None
+    for r, step in enumerate(record_steps):
+        name, edges = graph_at(int(step))
+        if (name, edges) != current:
+            logger.set_graph(int(step), name, edges)
+            current = (name, edges)
+        poses = np.stack([traj.x[r], traj.y[r], traj.theta[r]], axis=1)
+        logger.frame(int(step), poses, traj.ref[r], None if traj.active is None else traj.active[r])
+
+
+# ---- the live observer process --------------------------------------------------------------------------------
+
+
+def serve_until_interrupted(rec: rr.RecordingStream) -> None:
+    """Keep a served recording up (the gRPC server lives as long as its stream) until Ctrl-C or SIGTERM."""
+    try:
+        threading.Event().wait()  # ends with the KeyboardInterrupt of Ctrl-C or SIGTERM (install_signal_handlers)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rec.disconnect()
