@@ -19,7 +19,7 @@ from conftest import REALTIME_BOUNDS, seven_robot_doc
 from procs import Proc, kernel_has_pidfds, pids_with, wait_until
 
 from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LAUNCHER_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
-from swarm.cli.app import summary_table
+from swarm.cli.common import summary_table
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys

@@ -136,7 +136,7 @@ def test_an_error_settling_into_a_band_above_its_tolerance_is_named_with_the_ban
 
 
 def test_the_summary_says_what_a_band_is(tmp_path):
-    from swarm.cli.app import summary_table
+    from swarm.cli.common import summary_table
 
     m = {"scenario": "s", "mode": "simulate", "robots": 5, "steps": 10, "dt": 0.001, "duration": 0.01,
          "wall_seconds": 1.0, "final": {"centroid_error": 0.06, "heading_error": 0.001, "formation_error": 0.01},

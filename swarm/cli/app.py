@@ -7,22 +7,41 @@ from __future__ import annotations
 
 import json
 import re
-import sys
-import time
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from agents.defaults import MAX_RESTARTS, RECEIVE_WINDOW, STEP_TIMEOUT_S
+from swarm.cli.common import (
+    EXIT_FAILED,
+    ConnectOpt,
+    DurationOpt,
+    JsonOpt,
+    KeepServingOpt,
+    NamespaceOpt,
+    OutOpt,
+    Progress,
+    ScenarioArg,
+    ViewerOpt,
+    ZenohConfigOpt,
+    _endpoint,
+    _namespace,
+    check_keep_serving,
+    emit,
+    fail,
+    load_checked,
+    note,
+    parse_viewer,
+    run_folder,
+    write_out,
+)
+from swarm.cli.run import run
 from swarm.scenario import (
     Scenario,
     ScenarioError,
     builtin_names,
     builtin_text,
-    load_scenario,
     parse_scenario_data,
-    reference_warnings,
     scenario_to_toml,
 )
 
@@ -37,182 +56,6 @@ app.add_typer(scenario_app, name="scenario")
 topology_app = typer.Typer(help="The switching-topology manager (and live changes to a running one).")
 app.add_typer(topology_app, name="topology")
 
-EXIT_BAD_INPUT = 2
-EXIT_FAILED = 1
-
-
-def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code)
-
-
-def note(kind: str, message: str) -> None:
-    typer.echo(f"{kind}: {message}", err=True)
-
-
-def load_checked(spec: str, duration: float | None = None) -> Scenario:
-    """Load and validate; print notices and warnings on stderr. Raises typer.Exit(2) on a bad scenario."""
-    try:
-        scn = load_scenario(spec).with_duration(duration)
-        warnings = reference_warnings(scn)
-    except ScenarioError as exc:
-        raise fail(str(exc)) from None
-    for n in scn.notices:
-        note("notice", n)
-    for w in warnings:
-        note("warning", w)
-    return scn
-
-
-class Progress:
-    """A progress bar on stderr, shown only on a terminal and only once a run has taken more than a moment."""
-
-    def __init__(self, total: int, label: str, delay_s: float = 0.7):
-        self.total, self.label, self.delay_s = total, label, delay_s
-        self.started = time.monotonic()
-        self.bar = None
-        self.done = 0
-        self.enabled = sys.stderr.isatty()
-
-    def __call__(self, done: int) -> None:
-        if not self.enabled:
-            return
-        if self.bar is None:
-            if time.monotonic() - self.started < self.delay_s or done >= self.total:
-                return
-            self.bar = typer.progressbar(length=self.total, label=self.label, file=sys.stderr)
-            self.bar.__enter__()
-        self.bar.update(done - self.done)
-        self.done = done
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(None, None, None)
-            self.bar = None
-
-
-def _fmt_time(t: float | None) -> str:
-    return "never" if t is None else f"{t:.2f} s"
-
-
-def summary_table(metrics: dict) -> str:
-    """The short human-readable summary of a run."""
-    m = metrics
-    head = (
-        f"{m['scenario']} [{m['mode']}]: {m['robots']} robots, {m['steps']} steps of {m['dt'] * 1000:g} ms "
-        f"({m['duration']:g} s simulated) in {m['wall_seconds']:.2f} s wall"
-    )
-    if m.get("pace") is not None:  # realtime
-        head += f", pace {m['pace']:.3f} of real time (slowest robot), {m['late_fraction']:.0%} of steps late"
-    elif m.get("robot_steps_per_second"):
-        head += f", {m['steps_per_second']:,.0f} steps/s, {m['robot_steps_per_second']:,.0f} robot-steps/s"
-    from swarm.metrics import SETTLING_THRESHOLDS
-
-    rows = [head, f"  {'error':<10}{'final':>12}  {'settles (within)':>24}"]
-    units = {"centroid": "m", "heading": "rad", "formation": "m"}
-    bands = m.get("residual_band", {})
-    for key, unit in units.items():
-        final = m["final"][f"{key}_error"]
-        settle = f"{_fmt_time(m['settling_time'][key])} ({SETTLING_THRESHOLDS[key]:g} {unit})"
-        band = bands.get(key)
-        extra = f"; stays within {band['band']:.3g} {unit} from {band['from_s']:.1f} s" if band else ""
-        rows.append(f"  {key:<10}{final:>10.4g} {unit:<3}{settle:>22}{extra}")
-    if bands:
-        rows.append("  (a band above the tolerance is the exact sign's limit cycle, first order in dt: "
-                    "docs/equations.md, 'what is left at the end')")
-    for r in m.get("restarts", []):
-        if r["new_pid"] is None:
-            rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")
-            continue
-        resumed = "not resumed" if r["resumed_after_s"] is None else f"resumed after {r['resumed_after_s']:.2f} s"
-        rows.append(f"  restart: {r['process']} (pid {r['pid']} -> {r['new_pid']}) {r['cause']} at step "
-                    f"{r['at_step']}, detected after {r['detected_after_s']:.2f} s, {resumed}")
-    for c in m.get("membership", []):
-        edges = f" (edges {', '.join(f'{a}-{b}' for a, b in c['edges_added'])})" if c["edges_added"] else ""
-        rows.append(f"  team: robot {c['robot']} {c['change']} at step {c['step']}{edges}")
-    return "\n".join(rows)
-
-
-def emit(metrics: dict, as_json: bool) -> None:
-    if as_json:
-        typer.echo(json.dumps(metrics))
-    else:
-        typer.echo(summary_table(metrics))
-
-
-def write_out(out: Path, scn: Scenario, traj, metrics: dict) -> None:
-    from swarm.artifacts import write_run_folder
-
-    try:
-        write_run_folder(out, scn, traj, metrics)
-    except OSError as exc:
-        raise fail(f"--out: cannot write the run folder {str(out)!r}: {exc.strerror or exc}") from None
-
-
-ScenarioArg = Annotated[str, typer.Argument(help="A built-in scenario name (see `swarm scenario list`) or a TOML file.")]
-DurationOpt = Annotated[
-    Optional[float], typer.Option("--duration", help="Override the scenario's duration [s].", show_default=False)
-]
-OutOpt = Annotated[
-    Optional[Path],
-    typer.Option("--out", help="Write metrics.json, scenario.toml and trajectory.npz into this folder.", file_okay=False),
-]
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print the metrics as one JSON object on the last line.")]
-ViewerOpt = Annotated[Optional[str], typer.Option("--viewer", help="spawn (desktop viewer), connect[=URL] (a running "
-                                                  "viewer), serve[=WEB_PORT:GRPC_PORT] (web viewer, default "
-                                                  "9090:9876), save (recording.rrd in the run folder), none. "
-                                                  "Default: spawn with a display, else save.",
-                                                  show_default=False)]
-KeepServingOpt = Annotated[bool, typer.Option("--keep-serving", help="With --viewer serve: go on serving the "
-                                              "finished run to the web viewer until Ctrl-C.")]
-
-
-def parse_viewer(value: str | None, run_dir: Path) -> tuple[str, str | None] | None:
-    """--viewer MODE -> (sink, target) or None."""
-    import os
-
-    if value is None:
-        value = "spawn" if (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) else "save"
-    mode, _, arg = value.partition("=")
-    if mode == "none" and not arg:
-        return None
-    if mode == "save" and not arg:
-        return "save", str(run_dir / "recording.rrd")
-    if mode == "spawn" and not arg:
-        return mode, None
-    if mode == "serve":
-        from agents.runtime.process_cli import serve_ports
-
-        try:
-            return "serve", "%d:%d" % serve_ports(arg)
-        except ValueError as exc:
-            raise fail(f"--viewer: serve: {exc}") from None
-    if mode == "connect":
-        return "connect", arg or None
-    raise fail(f"--viewer: {value!r} is not a viewer mode (spawn, connect[=URL], serve[=WEB_PORT:GRPC_PORT], save, "
-               "none)")
-
-
-def check_keep_serving(keep_serving: bool, sink) -> None:
-    if keep_serving and (sink is None or sink[0] != "serve"):
-        raise fail("--keep-serving: needs --viewer serve (it keeps the web viewer's data after the run)")
-
-
-def run_folder(out: Path | None, scn: Scenario) -> Path:
-    """--out, or runs/<timestamp>-<scenario>/ (git-ignored)."""
-    if out is not None:
-        return out
-    import re
-    from datetime import datetime
-
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    name = re.sub(r"[^A-Za-z0-9_.-]+", "-", scn.name).strip("-") or "run"
-    path = Path("runs") / f"{stamp}-{name}"
-    k = 1
-    while path.exists():
-        k += 1
-        path = Path("runs") / f"{stamp}-{name}-{k}"
-    return path
 
 
 @app.command()
@@ -382,217 +225,8 @@ def secure_init(
                f"({len(ids)} identities)")
 
 
-from agents.kinds import Mode, OnFailure, Repair, WhenExhausted  # noqa: E402 - the options' choices
 
-ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
-                                       "realtime: each robot at the wall-clock rate 1/dt.", case_sensitive=False)]
-ConnectOpt = Annotated[str, typer.Option("--connect", help="Zenoh router endpoint, e.g. tcp/192.168.1.10:7447.")]
-NamespaceOpt = Annotated[str, typer.Option("--namespace", help="The run's key namespace: swarm/<namespace>/...")]
-ZenohConfigOpt = Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file "
-                                                       "(JSON5, as zenohd reads); --connect/--listen replace its "
-                                                       "endpoints.", show_default=False)]
-StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="End the run, naming what is "
-                                               "missing, when a robot or the router has been missing this long [s] "
-                                               "(a process waiting for another gives up after twice that).")]
-
-
-def _endpoint(value: str, option: str) -> str:
-    from argparse import ArgumentTypeError
-
-    from agents.runtime.process_cli import endpoint
-
-    try:
-        return endpoint(value)
-    except ArgumentTypeError as exc:
-        raise fail(f"{option}: {exc}") from None
-
-
-def _namespace(value: str) -> str:
-    from swarm.wire.keys import check_namespace
-
-    try:
-        return check_namespace(value)
-    except ValueError as exc:
-        raise fail(str(exc)) from None
-
-
-@app.command()
-def run(
-    scenario: ScenarioArg,
-    mode: ModeOpt = Mode.LOCKSTEP,
-    duration: DurationOpt = None,
-    out: OutOpt = None,
-    as_json: JsonOpt = False,
-    connect: Annotated[Optional[str], typer.Option("--connect", help="Join this zenoh router instead of starting "
-                                                   "one on loopback.")] = None,
-    external_agents: Annotated[bool, typer.Option("--external-agents", help="Do not start the robots: wait for "
-                                                  "`swarm agent` processes started elsewhere (needs --connect).")] = False,
-    namespace: Annotated[Optional[str], typer.Option("--namespace", help="Key namespace (default: a fresh "
-                                                     "random one).")] = None,
-    step_timeout: StepTimeoutOpt = STEP_TIMEOUT_S,
-    receive_window: Annotated[float, typer.Option("--receive-window", min=0.0, max=1.0, help="realtime: how long "
-                                                  "after its tick (in steps) a step waits for its neighbours' "
-                                                  "messages before using the latest it has.")] = RECEIVE_WINDOW,
-    viewer: ViewerOpt = None,
-    keep_serving: KeepServingOpt = False,
-    on_failure: Annotated[OnFailure, typer.Option("--on-failure", help="restart: a robot, the reference or the "
-                                                  "topology manager that dies or hangs is started again and "
-                                                  "resumes where the run stands; drop: a robot that fails leaves "
-                                                  "the team for good (the others are restarted); fail: the run "
-                                                  "ends with an error naming it.", case_sensitive=False)] = OnFailure.RESTART,
-    when_exhausted: Annotated[WhenExhausted, typer.Option("--when-exhausted", help="A robot whose restarts ran out: "
-                                                          "fail (end the run) or drop (it leaves the team).",
-                                                          case_sensitive=False)] = WhenExhausted.FAIL,
-    repair: Annotated[Repair, typer.Option("--repair", help="A graph that a lost robot would cut: chain (join its "
-                                           "former neighbours in id order) or none (the loss ends the run).",
-                                           case_sensitive=False)] = Repair.CHAIN,
-    max_restarts: Annotated[int, typer.Option("--max-restarts", min=0, help="Restarts allowed per process; one "
-                                              "more failure ends the run.")] = MAX_RESTARTS,
-    secure: Annotated[Optional[Path], typer.Option("--secure", help="A folder from `swarm secure init`: the "
-                                                   "router (embedded, or the one --connect names) holds its access "
-                                                   "control, and every process joins with its own certificate.",
-                                                   file_okay=False, show_default=False)] = None,
-    zenoh_config: ZenohConfigOpt = None,
-    fault: Annotated[Optional[list[str]], typer.Option("--fault", help="Inject a fault, ACTION:PROCESS@T "
-                                                       "(repeatable): kill, stop or term robot-N, reference or "
-                                                       "topology when the swarm reaches T simulated seconds.",
-                                                       show_default=False)] = None,
-    plant: Annotated[str, typer.Option("--plant", help="sim: every robot process integrates its own unicycle; "
-                                       "ros2: each drives a ROS 2 robot over rmw_zenoh (odometry in, cmd_vel "
-                                       "out; --mode realtime only); ros2:IDS (e.g. ros2:1,3): those robots only, "
-                                       "the others simulated.")] = "sim",
-    ros_namespace_template: Annotated[str, typer.Option("--ros-namespace-template", help="The ROS 2 namespace of "
-                                                        "robot {id}.")] = "/robot{id}",
-    ros_domain: Annotated[int, typer.Option("--ros-domain", help="The ROS 2 domain id (ROS_DOMAIN_ID) of the "
-                                            "robots.")] = 0,
-    pose_topic_template: Annotated[Optional[str], typer.Option("--pose-topic-template", help="Take each ROS 2 "
-                                                               "robot's pose from this world-frame "
-                                                               "geometry_msgs/msg/PoseStamped topic (e.g. "
-                                                               "/mocap/robot{id}/pose) instead of its odometry.",
-                                                               show_default=False)] = None,
-) -> None:
-    """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
-    from agents.launcher.config import RunConfig
-    from agents.launcher.launcher import Launcher, LaunchError
-    from agents.runtime.process import install_signal_handlers
-    from agents.supervision.faults import parse_fault
-    from swarm.metrics import run_metrics
-
-    scn = load_checked(scenario, duration)
-    faults = []
-    for text in fault or []:
-        try:
-            faults.append(parse_fault(text, scn.robot_ids, scn.duration))
-        except ValueError as exc:
-            raise fail(str(exc)) from None
-    plants = parse_plants(plant, scn, ros_namespace_template, ros_domain, pose_topic_template)
-    if plants and mode is not Mode.REALTIME:
-        raise fail(f"--plant {plant}: a ROS 2 robot runs in real time and cannot wait for lockstep between steps "
-                   f"(add --mode realtime)")
-    if plants and secure is not None:
-        raise fail("--plant ros2 with --secure: the access control of `swarm secure init` grants the swarm's own "
-                   "keys only, not the robots' ROS 2 topics (not supported yet)")
-    if external_agents and any(f.process.is_robot for f in faults):
-        raise fail("--fault: robots started elsewhere (--external-agents) cannot be faulted from here")
-    if secure is not None:
-        needed = ["router.json5", "launcher.json5", "topology.json5", "reference.json5", "observer.json5",
-                  *(f"robot-{r}.json5" for r in scn.robot_ids)]
-        missing = [n for n in needed if not (secure / n).is_file()]
-        if missing:
-            raise fail(f"--secure: {str(secure)!r} has no {missing[0]} (make the folder with: swarm secure init "
-                       f"--scenario ... --namespace ... --out {secure})")
-        if namespace is None:
-            raise fail("--secure: needs --namespace, the one the folder's access control was made for")
-    if zenoh_config is not None:
-        from swarm.wire.transport import ConfigError, load_config
-
-        try:
-            load_config(zenoh_config)
-        except ConfigError as exc:
-            raise fail(str(exc)) from None
-    if connect is not None:
-        _endpoint(connect, "--connect")
-    if external_agents and connect is None:
-        raise fail("--external-agents: needs --connect (the router the remote agents join)")
-    if namespace is not None:
-        _namespace(namespace)
-    install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
-    work_dir = run_folder(out, scn)
-    sink = parse_viewer(viewer, work_dir.resolve())
-    check_keep_serving(keep_serving, sink)
-    _viewer_status(sink)
-    progress = Progress(scn.steps, f"running ({mode.value})")
-    config = RunConfig(scn, work_dir, mode=mode, connect=connect, external_agents=external_agents,
-                       step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
-                       on_failure=on_failure, max_restarts=max_restarts, faults=tuple(faults),
-                       when_exhausted=when_exhausted, repair=repair, secure=secure, zenoh_config=zenoh_config,
-                       keep_serving=keep_serving, plants=plants or {})
-    launcher = Launcher(config, progress=progress,
-                        status=lambda line: typer.echo(f"swarm run: {line}", err=True))
-    try:
-        traj, wall, extras = launcher.run()
-    except LaunchError as exc:
-        raise fail(str(exc), EXIT_FAILED) from None
-    except KeyboardInterrupt:
-        raise fail("interrupted; every process of the run was stopped", 130) from None
-    finally:
-        progress.close()
-    scn = launcher.final_scenario  # as it happened: the team's changes and live graph changes included
-    metrics = run_metrics(scn, traj, mode=mode.value, wall_seconds=wall, **extras)
-    write_out(work_dir, scn, traj, metrics)
-    (work_dir / "reports.json").write_text(json.dumps(launcher.reports, indent=1) + "\n", encoding="utf-8")
-    if sink is not None and sink[0] == "save":
-        note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
-    emit(metrics, as_json)
-    if launcher.keep_serving:
-        from agents.viewer.recording import serve_line
-
-        note("viewer", serve_line(sink[1], keep_serving=True))
-        launcher.serve_finished_run()
-
-
-def parse_plants(text: str, scn: Scenario, namespace_template: str, domain: int, pose_template: str | None) -> dict:
-    """--plant sim | ros2 | ros2:IDS and the ROS options -> {robot id: PlantSpec} of the robots on ROS 2 (empty:
-    every robot simulated). Raises a one-line error naming the option."""
-    from agents.robot.plant import PlantSpec
-    from swarm.wire.ros2 import RosWireError, check_domain, check_namespace, check_topic
-
-    kind, _, ids_text = text.partition(":")
-    if kind not in ("sim", "ros2") or (kind == "sim" and ids_text):
-        raise fail(f"--plant: {text!r} is not sim, ros2 or ros2:IDS (e.g. ros2:1,3)")
-    if kind == "sim":
-        return {}
-    ids = list(scn.robot_ids)
-    if ids_text:
-        try:
-            ids = [int(i) for i in ids_text.split(",")]
-        except ValueError:
-            raise fail(f"--plant: {text!r}: expected ros2:IDS with robot ids separated by commas, e.g. ros2:1,3") from None
-        unknown = [i for i in ids if i not in scn.index_of]
-        if unknown:
-            raise fail(f"--plant: robot {unknown[0]} is not a robot of scenario {scn.name!r} (ids: "
-                       f"{', '.join(map(str, scn.robot_ids[:20]))})")
-    for name, template in (("--ros-namespace-template", namespace_template),
-                           ("--pose-topic-template", pose_template)):
-        if template is not None and len(ids) > 1 and "{id}" not in template:
-            raise fail(f"{name}: {template!r} has no {{id}}: every robot would share the same topics")
-    try:
-        check_domain(domain)
-        out = {}
-        for rid in ids:
-            ns = check_namespace(namespace_template.replace("{id}", str(rid)))
-            topic = None if pose_template is None else check_topic(pose_template.replace("{id}", str(rid)))
-            out[rid] = PlantSpec(kind="ros2", namespace=ns, domain=domain, pose_topic=topic)
-    except RosWireError as exc:
-        raise fail(f"--plant ros2: {exc}") from None
-    return out
-
-
-def _viewer_status(sink) -> None:
-    if sink is not None and sink[0] == "serve":
-        from agents.viewer.recording import serve_line
-
-        note("viewer", serve_line(sink[1]))
+app.command()(run)
 
 
 _FORWARD = {"ignore_unknown_options": True, "allow_extra_args": True, "help_option_names": []}
@@ -717,7 +351,6 @@ def router(
 
 def _listen_of(config_file: str | None) -> list[str]:
     """The listen endpoints a configuration file gives (for the router's first line)."""
-    import json
 
     from swarm.wire.transport import load_config
 

@@ -1,0 +1,223 @@
+"""What the `swarm` commands share: the one-line failure, notices, the checked scenario, the progress line, the
+run's summary and output folder, the options used by several commands and their checks."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from agents.kinds import Mode
+from swarm.scenario import Scenario, ScenarioError, load_scenario, reference_warnings
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
+
+def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+def note(kind: str, message: str) -> None:
+    typer.echo(f"{kind}: {message}", err=True)
+
+
+def load_checked(spec: str, duration: float | None = None) -> Scenario:
+    """Load and validate; print notices and warnings on stderr. Raises typer.Exit(2) on a bad scenario."""
+    try:
+        scn = load_scenario(spec).with_duration(duration)
+        warnings = reference_warnings(scn)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+    for n in scn.notices:
+        note("notice", n)
+    for w in warnings:
+        note("warning", w)
+    return scn
+
+
+class Progress:
+    """A progress bar on stderr, shown only on a terminal and only once a run has taken more than a moment."""
+
+    def __init__(self, total: int, label: str, delay_s: float = 0.7):
+        self.total, self.label, self.delay_s = total, label, delay_s
+        self.started = time.monotonic()
+        self.bar = None
+        self.done = 0
+        self.enabled = sys.stderr.isatty()
+
+    def __call__(self, done: int) -> None:
+        if not self.enabled:
+            return
+        if self.bar is None:
+            if time.monotonic() - self.started < self.delay_s or done >= self.total:
+                return
+            self.bar = typer.progressbar(length=self.total, label=self.label, file=sys.stderr)
+            self.bar.__enter__()
+        self.bar.update(done - self.done)
+        self.done = done
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+def _fmt_time(t: float | None) -> str:
+    return "never" if t is None else f"{t:.2f} s"
+
+
+def summary_table(metrics: dict) -> str:
+    """The short human-readable summary of a run."""
+    m = metrics
+    head = (
+        f"{m['scenario']} [{m['mode']}]: {m['robots']} robots, {m['steps']} steps of {m['dt'] * 1000:g} ms "
+        f"({m['duration']:g} s simulated) in {m['wall_seconds']:.2f} s wall"
+    )
+    if m.get("pace") is not None:  # realtime
+        head += f", pace {m['pace']:.3f} of real time (slowest robot), {m['late_fraction']:.0%} of steps late"
+    elif m.get("robot_steps_per_second"):
+        head += f", {m['steps_per_second']:,.0f} steps/s, {m['robot_steps_per_second']:,.0f} robot-steps/s"
+    from swarm.metrics import SETTLING_THRESHOLDS
+
+    rows = [head, f"  {'error':<10}{'final':>12}  {'settles (within)':>24}"]
+    units = {"centroid": "m", "heading": "rad", "formation": "m"}
+    bands = m.get("residual_band", {})
+    for key, unit in units.items():
+        final = m["final"][f"{key}_error"]
+        settle = f"{_fmt_time(m['settling_time'][key])} ({SETTLING_THRESHOLDS[key]:g} {unit})"
+        band = bands.get(key)
+        extra = f"; stays within {band['band']:.3g} {unit} from {band['from_s']:.1f} s" if band else ""
+        rows.append(f"  {key:<10}{final:>10.4g} {unit:<3}{settle:>22}{extra}")
+    if bands:
+        rows.append("  (a band above the tolerance is the exact sign's limit cycle, first order in dt: "
+                    "docs/equations.md, 'what is left at the end')")
+    for r in m.get("restarts", []):
+        if r["new_pid"] is None:
+            rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")
+            continue
+        resumed = "not resumed" if r["resumed_after_s"] is None else f"resumed after {r['resumed_after_s']:.2f} s"
+        rows.append(f"  restart: {r['process']} (pid {r['pid']} -> {r['new_pid']}) {r['cause']} at step "
+                    f"{r['at_step']}, detected after {r['detected_after_s']:.2f} s, {resumed}")
+    for c in m.get("membership", []):
+        edges = f" (edges {', '.join(f'{a}-{b}' for a, b in c['edges_added'])})" if c["edges_added"] else ""
+        rows.append(f"  team: robot {c['robot']} {c['change']} at step {c['step']}{edges}")
+    return "\n".join(rows)
+
+
+def emit(metrics: dict, as_json: bool) -> None:
+    if as_json:
+        typer.echo(json.dumps(metrics))
+    else:
+        typer.echo(summary_table(metrics))
+
+
+def write_out(out: Path, scn: Scenario, traj, metrics: dict) -> None:
+    from swarm.artifacts import write_run_folder
+
+    try:
+        write_run_folder(out, scn, traj, metrics)
+    except OSError as exc:
+        raise fail(f"--out: cannot write the run folder {str(out)!r}: {exc.strerror or exc}") from None
+
+
+ScenarioArg = Annotated[str, typer.Argument(help="A built-in scenario name (see `swarm scenario list`) or a TOML file.")]
+DurationOpt = Annotated[
+    Optional[float], typer.Option("--duration", help="Override the scenario's duration [s].", show_default=False)
+]
+OutOpt = Annotated[
+    Optional[Path],
+    typer.Option("--out", help="Write metrics.json, scenario.toml and trajectory.npz into this folder.", file_okay=False),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the metrics as one JSON object on the last line.")]
+ViewerOpt = Annotated[Optional[str], typer.Option("--viewer", help="spawn (desktop viewer), connect[=URL] (a running "
+                                                  "viewer), serve[=WEB_PORT:GRPC_PORT] (web viewer, default "
+                                                  "9090:9876), save (recording.rrd in the run folder), none. "
+                                                  "Default: spawn with a display, else save.",
+                                                  show_default=False)]
+KeepServingOpt = Annotated[bool, typer.Option("--keep-serving", help="With --viewer serve: go on serving the "
+                                              "finished run to the web viewer until Ctrl-C.")]
+
+
+def parse_viewer(value: str | None, run_dir: Path) -> tuple[str, str | None] | None:
+    """--viewer MODE -> (sink, target) or None."""
+    import os
+
+    if value is None:
+        value = "spawn" if (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) else "save"
+    mode, _, arg = value.partition("=")
+    if mode == "none" and not arg:
+        return None
+    if mode == "save" and not arg:
+        return "save", str(run_dir / "recording.rrd")
+    if mode == "spawn" and not arg:
+        return mode, None
+    if mode == "serve":
+        from agents.runtime.process_cli import serve_ports
+
+        try:
+            return "serve", "%d:%d" % serve_ports(arg)
+        except ValueError as exc:
+            raise fail(f"--viewer: serve: {exc}") from None
+    if mode == "connect":
+        return "connect", arg or None
+    raise fail(f"--viewer: {value!r} is not a viewer mode (spawn, connect[=URL], serve[=WEB_PORT:GRPC_PORT], save, "
+               "none)")
+
+
+def check_keep_serving(keep_serving: bool, sink) -> None:
+    if keep_serving and (sink is None or sink[0] != "serve"):
+        raise fail("--keep-serving: needs --viewer serve (it keeps the web viewer's data after the run)")
+
+
+def run_folder(out: Path | None, scn: Scenario) -> Path:
+    """--out, or runs/<timestamp>-<scenario>/ (git-ignored)."""
+    if out is not None:
+        return out
+    import re
+    from datetime import datetime
+
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "-", scn.name).strip("-") or "run"
+    path = Path("runs") / f"{stamp}-{name}"
+    k = 1
+    while path.exists():
+        k += 1
+        path = Path("runs") / f"{stamp}-{name}-{k}"
+    return path
+
+
+ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
+                                       "realtime: each robot at the wall-clock rate 1/dt.", case_sensitive=False)]
+ConnectOpt = Annotated[str, typer.Option("--connect", help="Zenoh router endpoint, e.g. tcp/192.168.1.10:7447.")]
+NamespaceOpt = Annotated[str, typer.Option("--namespace", help="The run's key namespace: swarm/<namespace>/...")]
+ZenohConfigOpt = Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file "
+                                                       "(JSON5, as zenohd reads); --connect/--listen replace its "
+                                                       "endpoints.", show_default=False)]
+StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="End the run, naming what is "
+                                               "missing, when a robot or the router has been missing this long [s] "
+                                               "(a process waiting for another gives up after twice that).")]
+
+
+def _endpoint(value: str, option: str) -> str:
+    from argparse import ArgumentTypeError
+
+    from agents.runtime.process_cli import endpoint
+
+    try:
+        return endpoint(value)
+    except ArgumentTypeError as exc:
+        raise fail(f"{option}: {exc}") from None
+
+
+def _namespace(value: str) -> str:
+    from swarm.wire.keys import check_namespace
+
+    try:
+        return check_namespace(value)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
