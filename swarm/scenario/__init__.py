@@ -1,0 +1,29 @@
+"""Scenarios: one TOML file describes the swarm (robots, pattern, gains, reference, graphs and their schedule).
+
+`model` holds the frozen dataclasses and the invariants every scenario keeps; `parse` reads and validates a file
+at the boundary (`ScenarioError`, a `ValueError`, names the field, the value and what would be valid);
+`builtins` finds a built-in scenario (the TOML files in `builtin/`) or a file; `to_toml` writes one back.
+"""
+
+from swarm.scenario.builtins import builtin_names, builtin_text, load_scenario, parse_scenario_text, resolve_text
+from swarm.scenario.model import (
+                                  DEFAULT_RECORD_INTERVAL_S,
+                                  DEFAULT_WEIGHT,
+                                  Graph,
+                                  RobotSpec,
+                                  Scenario,
+                                  ScenarioError,
+                                  Schedule,
+                                  Topology,
+                                  check_connected,
+                                  check_membership,
+                                  membership_notices,
+                                  steps_of,
+)
+from swarm.scenario.parse import parse_edges, parse_scenario_data, reference_warnings
+from swarm.scenario.to_toml import scenario_to_toml
+
+__all__ = ["DEFAULT_RECORD_INTERVAL_S", "DEFAULT_WEIGHT", "Graph", "RobotSpec", "Scenario", "ScenarioError",
+           "Schedule", "Topology", "builtin_names", "builtin_text", "check_connected", "check_membership",
+           "load_scenario", "membership_notices", "parse_edges", "parse_scenario_data", "parse_scenario_text",
+           "reference_warnings", "resolve_text", "scenario_to_toml", "steps_of"]
