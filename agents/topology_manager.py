@@ -90,7 +90,7 @@ class TopologyManager(Role):
             try:
                 body = msg.decode_topology_set(query.payload.to_bytes() if query.payload is not None else b"")
                 with self.lock:
-                    start, name = self.planner.set_live(graph=body.get("graph"), edges=body.get("edges"))
+                    start, name = self.planner.set_live(graph=body.graph, edges=body.edges)
                     edges = [list(e) for e in self.planner.graphs[name].edges]
                     self._publish_state()
             except (msg.MessageError, ScenarioError) as exc:
@@ -108,12 +108,12 @@ class TopologyManager(Role):
             try:
                 body = msg.decode_membership_request(query.payload.to_bytes() if query.payload is not None else b"")
                 with self.lock:
-                    if body.get("drop") is not None:
-                        rid = body["drop"]
-                        step, added = self.planner.drop(rid, body.get("from"), body.get("repair") or "chain")
+                    if body.drop is not None:
+                        rid = body.drop
+                        step, added = self.planner.drop(rid, body.from_step, body.repair)
                         change = msg.MembershipChange(step, rid, "lost", added)
                     else:
-                        rid = body["join"]
+                        rid = body.join
                         change = msg.MembershipChange(self.planner.join(rid), rid, "joined", [])
                     self._publish_state()
             except (msg.MessageError, ScenarioError) as exc:
@@ -157,7 +157,7 @@ def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_s
 
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,
                  timeout_s: float = SET_TIMEOUT_S, zenoh_config: str | None = None) -> dict:
-    """Ask a running topology manager for a live change. Returns its ack; raises ValueError with its refusal."""
+    """Ask a running topology manager for a live change. Returns its Ack; raises ValueError with its refusal."""
     from swarm.wire.keys import Keys
     from swarm.wire.transport import JoinError, open_client
 

@@ -291,7 +291,7 @@ def test_live_topology_change_and_refusal(tmp_path, router):
     try:
         p.wait_for_line("processes joined")
         ack = set_topology(endpoint=router, namespace=ns, graph=None, edges=[(1, 3), (3, 5), (5, 2), (2, 4)])
-        from_step = ack["from_step"]
+        from_step = ack.from_step
         bad = Proc("topology", "set", "--connect", router, "--namespace", ns, "--edges", "1-2,3-4,4-5")
         code, _, err = bad.finish(timeout_s=20)
         assert code == 2

@@ -12,11 +12,12 @@ import pytest
 from agents.kinds import OnFailure, ProcessId, WhenExhausted
 from agents.launcher.collection import Collected
 from agents.launcher.policy import Action, FailurePolicy, failure_text
-from agents.launcher.resume import Asker, NotYet, Refused, ResumeService
+from agents.launcher.resume import NotYet, Refused, ResumeService
 from agents.supervision.supervisor import Child, SupervisionError, Supervisor
 from swarm.law import initial_state
 from swarm.scenario import load_scenario
 from swarm.wire import messages as msg
+from swarm.wire.messages import Asker
 
 SCN = load_scenario("paper-fixed")
 IDS = SCN.robot_ids

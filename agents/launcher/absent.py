@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import zenoh
 
 from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
+from agents.kinds import Mode
 from agents.runtime.waits import newest_heard, query_until
 from swarm.law import THETA, ZHAT3, X, Y
 from swarm.scenario import Scenario
@@ -60,11 +61,11 @@ class Absentees:
 
     # ---- a robot lost --------------------------------------------------------------------------------------
     def lose(self, robot_id: int, *, active: bool, checkpoint: tuple[int, list[float]], incarnation: int,
-             run_until_out) -> dict:
+             run_until_out) -> msg.Ack:
         """Take `robot_id` out of the team for good. `active`: whether its newest sample had it in the team;
         `checkpoint`: its newest checkpoint (step, state); `run_until_out()` starts its process once more
         (lockstep). Returns the topology manager's answer. Raises DropRefused."""
-        if self.mode == "lockstep":
+        if self.mode == Mode.LOCKSTEP:
             answer = self._ask_drop(robot_id, None)
             run_until_out()
             return answer
@@ -75,7 +76,7 @@ class Absentees:
         self.stand_in(robot_id, checkpoint[0] + 1, state, incarnation)
         return answer
 
-    def take_out_if_due(self, swarm_step: int) -> list[dict]:
+    def take_out_if_due(self, swarm_step: int) -> list[msg.Ack]:
         """Absent robots whose schedule brings them into the team soon: lost from that step (they never came)."""
         out = []
         for rid, s in list(self.standing.items()):
@@ -92,7 +93,7 @@ class Absentees:
         starts = [a for a, _ in self.scn.membership.intervals[j] if a >= after]
         return min(starts) if starts else None
 
-    def _ask_drop(self, robot_id: int, first: int | None) -> dict:
+    def _ask_drop(self, robot_id: int, first: int | None) -> msg.Ack:
         payload = msg.encode_membership_request(drop=robot_id, from_step=first, repair=self.repair)
         for reply in query_until(self.session, self.keys.topology_membership, DROP_ASK_S, payload=payload):
             if reply.ok is not None:

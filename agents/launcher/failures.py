@@ -106,11 +106,11 @@ class Failures:
                                       run_until_out=run_until_out)
         except DropRefused as exc:
             raise LaunchError(f"{why}; it cannot be taken out of the team: {exc}") from None
-        if self.mode == Mode.LOCKSTEP and answer["from_step"] < self.scn.steps:
-            self.service.leaving[rid] = answer["from_step"]
-        edges = answer.get("edges_added") or []
+        if self.mode == Mode.LOCKSTEP and answer.from_step < self.scn.steps:
+            self.service.leaving[rid] = answer.from_step
+        edges = answer.edges_added or []
         repaired = f"; repaired with {', '.join(f'{a}-{b}' for a, b, *_ in edges)}" if edges else ""
-        self.status(f"lost: {why}; out of the team from step {answer['from_step']}{repaired}")
+        self.status(f"lost: {why}; out of the team from step {answer.from_step}{repaired}")
 
     def resolve_restarts(self, now: float) -> None:
         """Fill in resumed_after_s: a robot works again once its new incarnation has a sample past the step it
@@ -141,8 +141,8 @@ class Failures:
         session.put(self.keys.supervisor_progress, msg.encode_progress(team))
         try:
             for answer in self.absent.take_out_if_due(team):
-                self.status(f"lost: robot {answer['robot']} never came; out of the team from step "
-                            f"{answer['from_step']}")
+                self.status(f"lost: robot {answer.robot} never came; out of the team from step "
+                            f"{answer.from_step}")
         except DropRefused as exc:
             raise LaunchError(f"a robot the schedule brings in never came and cannot be taken out: {exc}") from None
         self.absent.publish_up_to(self.collected.swarm_step() + 2 * self.scn.record_every)

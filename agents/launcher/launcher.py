@@ -399,5 +399,4 @@ class Launcher:
 
 def _asker(query: zenoh.Query) -> Asker | None:
     """Who asks a query (host, pid, address), or None if its payload does not say."""
-    asked = decoded(msg.decode_asker, query.payload.to_bytes() if query.payload is not None else b"")
-    return None if asked is None else Asker(*asked)
+    return decoded(msg.decode_asker, query.payload.to_bytes() if query.payload is not None else b"")

@@ -43,7 +43,7 @@ class RunRecord:
         event = decoded(msg.decode_robot_event, sample.payload.to_bytes())
         if event is None:
             return
-        rid, step, text = event
+        rid, step, text = event.robot_id, event.step, event.text
         self.plant_events.append({"robot": rid, "step": step, "t": step * self.scn.dt, "text": text})
         self.status(f"robot {rid} at t = {step * self.scn.dt:.2f} s: {text}")
 

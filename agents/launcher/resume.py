@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from agents.kinds import ProcessId, RoleKind
 from agents.launcher.absent import Absentees
 from agents.launcher.collection import Collected
 from swarm.scenario import Scenario
 from swarm.wire import messages as msg
+from swarm.wire.messages import Asker
 
 
 class Refused(Exception):
@@ -26,15 +26,6 @@ class Refused(Exception):
 
 class NotYet(Exception):
     """No answer for now: the asker asks again (a lost robot whose last run is not over)."""
-
-
-@dataclass(frozen=True)
-class Asker:
-    """Who asks: host, pid, and the address it reaches the router from."""
-
-    host: str
-    pid: int
-    address: str
 
 
 class ResumeService:

@@ -211,7 +211,7 @@ class RobotAgent(Role):
         request = msg.encode_membership_request(join=self.robot_id)
         for reply in query_until(self.session, self.keys.topology_membership, self.give_up_s, payload=request):
             if reply.ok is not None:
-                return msg.decode_ack(reply.ok.payload.to_bytes())["from_step"]
+                return msg.decode_ack(reply.ok.payload.to_bytes()).from_step
             raise RunAborted(f"cannot join: {reply.err.payload.to_string()}")
         raise RunAborted(f"no topology manager answered on {self.keys.topology_membership}")
 

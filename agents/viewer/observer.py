@@ -91,7 +91,7 @@ class LiveViewer:
         except msg.MessageError:
             return
         with self.lock:
-            self.events.append((int(body["from"]), "live change", str(body["graph"])))
+            self.events.append((body.from_step, "live change", body.graph))
 
     def _on_restart(self, sample: zenoh.Sample) -> None:
         try:
@@ -126,11 +126,11 @@ class LiveViewer:
     def _on_robot_event(self, sample: zenoh.Sample) -> None:
         """What a robot's plant says (a ROS 2 robot stopped on a stale pose, resumed), at its own step."""
         try:
-            rid, step, text = msg.decode_robot_event(sample.payload.to_bytes())
+            event = msg.decode_robot_event(sample.payload.to_bytes())
         except msg.MessageError:
             return
         with self.lock:
-            self.events.append((step, "robot", f"robot {rid}: {text}"))
+            self.events.append((event.step, "robot", f"robot {event.robot_id}: {event.text}"))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = self.keys.alive_role(str(sample.key_expr))
@@ -176,20 +176,20 @@ class LiveViewer:
             replan, self.replan_from = self.replan_from, None
         if replan is not None and replan < self.graph_until:
             self.graph_until = max(replan, self.logged_until + 1 if not frames else frames[0][0])
-            self.pending_epochs = [e for e in self.pending_epochs if int(e[0]) < self.graph_until]
+            self.pending_epochs = [e for e in self.pending_epochs if e.start < self.graph_until]
         for k, by_robot, q0 in frames:
             while k >= self.graph_until:
                 epochs = self._graph_epochs(self.graph_until)
                 if not epochs:
                     break
-                self.pending_epochs += [e for e in epochs if int(e[1]) > self.graph_until]
-                self.graph_until = int(epochs[-1][1])
-            while self.pending_epochs and int(self.pending_epochs[0][1]) <= k:
+                self.pending_epochs += [e for e in epochs if e.end > self.graph_until]
+                self.graph_until = epochs[-1].end
+            while self.pending_epochs and self.pending_epochs[0].end <= k:
                 self.pending_epochs.pop(0)
             current = self.pending_epochs[0] if self.pending_epochs else None
-            if current is not None and int(current[0]) <= k and current is not self.shown_epoch:
+            if current is not None and current.start <= k and current is not self.shown_epoch:
                 self.shown_epoch = current
-                self.logger.set_graph(int(current[0]), current[2], current[3])
+                self.logger.set_graph(current.start, current.graph, current.edges)
             poses = np.zeros((self.m, 3))
             active = np.ones(self.m, dtype=bool)
             for rid, (pose, on) in by_robot.items():

@@ -315,7 +315,7 @@ def topology_set(
         raise fail(f"refused: {exc}") from None
     except RunAborted as exc:
         raise fail(str(exc), EXIT_FAILED) from None
-    typer.echo(f"ok: graph {ack['graph']!r} from step {ack['from_step']} (t = {ack['from_time']:g} s)")
+    typer.echo(f"ok: graph {ack.graph!r} from step {ack.from_step} (t = {ack.from_time:g} s)")
 
 
 @app.command()

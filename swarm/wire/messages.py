@@ -237,38 +237,80 @@ def encode_topology_set(*, graph: str | None = None, edges: list | None = None) 
     return _pack(body)
 
 
-def decode_topology_set(payload: bytes) -> dict:
+@dataclass(frozen=True)
+class TopologySet:
+    """A live change asked of the topology manager: a graph of the scenario by name, or edges [[i, j(, w)], ...]."""
+
+    graph: str | None
+    edges: list | None
+
+
+def decode_topology_set(payload: bytes) -> TopologySet:
     o = _unpack(payload, "set")
     if ("graph" in o) == ("edges" in o):
         raise MessageError("set: give exactly one of 'graph' (a name) or 'edges' (a list of [i, j] or [i, j, w])")
-    return o
+    return TopologySet(o.get("graph"), o.get("edges"))
 
 
 def encode_topology_event(from_step: int, graph: str, edges: list) -> bytes:
     return _pack({"v": VERSION, "t": "event", "from": from_step, "graph": graph, "edges": edges})
 
 
+@dataclass(frozen=True)
+class Ack:
+    """The topology manager's yes: to a live change (graph, from_step, from_time) or to a membership request
+    (robot, change, from_step, edges_added); the fields that do not apply are None."""
+
+    from_step: int
+    graph: str | None = None
+    from_time: float | None = None
+    robot: int | None = None
+    change: str | None = None
+    edges_added: list | None = None
+
+
 def encode_ack(**fields) -> bytes:
     return _pack({"v": VERSION, "t": "ack", **fields})
 
 
-def decode_ack(payload: bytes) -> dict:
-    return _unpack(payload, "ack")
+def decode_ack(payload: bytes) -> Ack:
+    o = _unpack(payload, "ack")
+    return Ack(_int(o, "from_step"), **{k: o.get(k) for k in ("graph", "from_time", "robot", "change", "edges_added")})
 
 
-def decode_graph_epochs(payload: bytes) -> list[tuple[int, int, str, list]]:
+@dataclass(frozen=True)
+class GraphEpoch:
+    """Observers' view of the graph from `start` to `end`: its name, its edges [[i, j, b], ...], the robots active."""
+
+    start: int
+    end: int
+    graph: str
+    edges: list
+    active: list
+
+
+def decode_graph_epochs(payload: bytes) -> list[GraphEpoch]:
     o = _unpack(payload, "graph")
     epochs = o.get("epochs")
-    if not isinstance(epochs, list):
-        raise MessageError("epochs: expected a list")
-    return [tuple(e) for e in epochs]
+    if not isinstance(epochs, list) or not all(isinstance(e, list) and len(e) == 5 for e in epochs):
+        raise MessageError("epochs: expected a list of [start, end, graph, edges, active]")
+    return [GraphEpoch(int(e[0]), int(e[1]), str(e[2]), e[3], e[4]) for e in epochs]
 
 
-def decode_topology_event(payload: bytes) -> dict:
+@dataclass(frozen=True)
+class TopologyEvent:
+    """An accepted live change: graph `graph` with `edges` from step `from_step`."""
+
+    from_step: int
+    graph: str
+    edges: list
+
+
+def decode_topology_event(payload: bytes) -> TopologyEvent:
     o = _unpack(payload, "event")
     if not isinstance(o.get("from"), int) or not isinstance(o.get("graph"), str):
         raise MessageError("event: expected 'from' (a step) and 'graph' (a name)")
-    return o
+    return TopologyEvent(o["from"], o["graph"], o.get("edges") or [])
 
 
 # ---- supervision ------------------------------------------------------------------------------------------------
@@ -388,14 +430,24 @@ def encode_membership_request(*, drop: int | None = None, join: int | None = Non
     return _pack({"v": VERSION, "t": "member?", "drop": drop, "join": join, "from": from_step, "repair": repair})
 
 
-def decode_membership_request(payload: bytes) -> dict:
+@dataclass(frozen=True)
+class MembershipRequest:
+    """Lose robot `drop` from `from_step` (None: the first step not yet handed out), or let robot `join` join."""
+
+    drop: int | None
+    join: int | None
+    from_step: int | None
+    repair: str
+
+
+def decode_membership_request(payload: bytes) -> MembershipRequest:
     o = _unpack(payload, "member?")
     if (o.get("drop") is None) == (o.get("join") is None):
         raise MessageError("member?: give exactly one of drop (a robot id) or join (a robot id)")
     for key in ("drop", "join", "from"):
         if o.get(key) is not None and (not isinstance(o[key], int) or isinstance(o[key], bool) or o[key] < 0):
             raise MessageError(f"member?.{key}: expected a non-negative integer, got {o[key]!r}")
-    return o
+    return MembershipRequest(o.get("drop"), o.get("join"), o.get("from"), o.get("repair") or "chain")
 
 
 def encode_robot_event(robot_id: int, step: int, text: str) -> bytes:
@@ -403,12 +455,19 @@ def encode_robot_event(robot_id: int, step: int, text: str) -> bytes:
     return _pack({"v": VERSION, "t": "robot_event", "id": robot_id, "k": step, "text": text})
 
 
-def decode_robot_event(payload: bytes) -> tuple[int, int, str]:
+@dataclass(frozen=True)
+class RobotEvent:
+    robot_id: int
+    step: int
+    text: str
+
+
+def decode_robot_event(payload: bytes) -> RobotEvent:
     o = _unpack(payload, "robot_event")
     text = o.get("text")
     if not isinstance(text, str):
         raise MessageError(f"text: expected a string, got {text!r}")
-    return _int(o, "id"), _int(o, "k"), text
+    return RobotEvent(_int(o, "id"), _int(o, "k"), text)
 
 
 def encode_progress(step: int) -> bytes:
@@ -425,11 +484,20 @@ def encode_asker(host: str, pid: int, address: str = "") -> bytes:
     return _pack({"v": VERSION, "t": "asker", "host": host, "pid": pid, "addr": address})
 
 
-def decode_asker(payload: bytes) -> tuple[str, int, str]:
+@dataclass(frozen=True)
+class Asker:
+    """Who asks the launcher where to resume: host, pid, and the address it reaches the router from."""
+
+    host: str
+    pid: int
+    address: str
+
+
+def decode_asker(payload: bytes) -> Asker:
     o = _unpack(payload, "asker")
     if not isinstance(o.get("host"), str) or not isinstance(o.get("addr", ""), str):
         raise MessageError("asker: expected host (a name) and addr (an address)")
-    return o["host"], _int(o, "pid"), o.get("addr", "")
+    return Asker(o["host"], _int(o, "pid"), o.get("addr", ""))
 
 
 def encode_partition(unheard: list[int]) -> bytes:
