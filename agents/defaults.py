@@ -38,6 +38,11 @@ RECENT_STEPS = 256  # realtime: messages kept per neighbour, so a robot that fel
 OWN_HISTORY_STEPS = 2000  # realtime: a robot's own zhat1 kept, for the zero-order-hold shift
 AGE_BIN_S = 1e-4  # realtime: width of a bin of the neighbour-age histogram a robot reports [s]
 AGE_BINS = 10_000  # ... and how many bins (ages past 1 s go in the last)
+# realtime: a robot this far behind its tick (it was frozen, or down while it restarted) jumps to the current tick
+# and takes its estimates from its neighbours', as a joiner does, instead of replaying the steps it missed late (a
+# VM's stalls of 50-100 ms are caught up as before)
+FREEZE_JUMP_S = 0.25
+FRESH_SEED_WAIT_S = 0.5  # ... waiting this long at most for a neighbour's message of the current tick to seed from
 
 # ---- supervision (the launcher) --------------------------------------------------------------------------------
 SUPERVISE_POLL_S = 0.05  # how often the launcher looks at its children

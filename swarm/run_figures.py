@@ -49,4 +49,13 @@ def realtime_figures(reports: list, dt: float) -> dict:
                              "p99": hist_quantile(hist, bin_s, 0.99) * 1e3,
                              "max": float(np.flatnonzero(hist)[-1] * bin_s * 1e3) if hist.any() else 0.0},
         "stale_fraction": float(hist[1:].sum() / hist.sum()) if hist.sum() else 0.0,
+        "recoveries": recoveries(reports, dt),
     }
+
+
+def recoveries(reports: list, dt: float) -> list[dict]:
+    """Each jump of a realtime robot to the wall clock (after a freeze, or its restart): the robot, the step its
+    state was frozen at, the step it rejoined at, and how many steps behind the wall clock it was then."""
+    out = [{"process": f"robot {r.robot_id}", "frozen_from_s": a * dt, "rejoined_at_s": b * dt,
+            "steps_behind": b - a} for r in reports for a, b in r.rejoins]
+    return sorted(out, key=lambda x: x["rejoined_at_s"])

@@ -165,7 +165,7 @@ def test_realtime_checkpoints_keep_each_robot_newest():
 
 @pytest.mark.parametrize("text,message", [
     ("kill-robot-3@1", "--fault: 'kill-robot-3@1' is not ACTION:PROCESS@T (e.g. kill:robot-3@20)"),
-    ("nuke:robot-3@1", "--fault: 'nuke:robot-3@1': action 'nuke' is not one of kill, stop, term"),
+    ("nuke:robot-3@1", "--fault: 'nuke:robot-3@1': action 'nuke' is not one of kill, stop, term, cont"),
     ("kill:robot-9@1", "--fault: 'kill:robot-9@1': process 'robot-9' is not robot-N (N one of 1, 2, 3, 4, 5), "
                        "reference or topology"),
     ("kill:launcher@1", "--fault: 'kill:launcher@1': process 'launcher' is not robot-N"),

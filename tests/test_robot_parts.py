@@ -264,8 +264,8 @@ class Clock:
         self.t += s
 
 
-def realtime(inp, clock, *, resumed=False, dt=0.01, window=0.5):
-    return Realtime(inp, start_wall_s=1000.0, dt=dt, receive_window=window, resumed=resumed, clock=clock,
+def realtime(inp, clock, *, dt=0.01, window=0.5):
+    return Realtime(inp, start_wall_s=1000.0, dt=dt, receive_window=window, clock=clock,
                     sleep=clock.sleep)
 
 
@@ -306,7 +306,7 @@ def test_realtime_uses_step_k_when_it_is_in_and_ages_it_zero():
 
 def test_realtime_waits_within_the_receive_window_for_a_fresh_message():
     inp = inputs()
-    sync = Realtime(inp, start_wall_s=time.time(), dt=0.2, receive_window=0.9, resumed=False)
+    sync = Realtime(inp, start_wall_s=time.time(), dt=0.2, receive_window=0.9)
     inp.neighbours.offer(state(2, 0), sender=2)
     threading.Timer(0.05, inp.neighbours.offer, [state(2, 1)], {"sender": 2}).start()
     values, _ = sync.gather(1, [2], own_zhat1=0.0)
@@ -320,7 +320,61 @@ def test_realtime_blocks_for_a_neighbour_never_heard_then_gives_up_naming_it():
         realtime(inp, clock).gather(0, [4], own_zhat1=0.0)
 
 
-def test_a_restarted_realtime_robot_starts_at_the_current_tick():
-    clock = Clock(1000.0 + 12.345)
-    assert realtime(inputs(), clock, resumed=True).first_step(200) == 1235
-    assert realtime(inputs(), clock, resumed=False).first_step(200) == 200
+
+
+def test_realtime_a_restart_far_behind_its_tick_jumps_to_the_wall_clock_but_never_ahead_of_its_team():
+    clock = Clock(1000.0 + 12.345)  # step 1234's tick has passed; the robot resumes from step 200
+    inp = inputs()
+    sync = realtime(inp, clock)
+    assert sync.behind(200) == 1234
+    inp.neighbours.offer(state(2, 1234), sender=2)
+    assert sync.rejoined(1234, [2], after=200) == 1234 and sync.own_history == {}
+    clock.t += 0.05  # the jump's own work took 5 steps, and the neighbour kept up
+    inp.neighbours.offer(state(2, 1238), sender=2)
+    assert sync.rejoined(1234, [2], after=200) == 1239
+    clock.t += 3.0  # the neighbour is 3 s behind the wall clock (a machine too slow for the rate)
+    assert sync.rejoined(1234, [2], after=200) == 1239  # it rejoins where its team is, not ahead of it
+    assert sync.rejoined(1234, [], after=200) == int(round((clock.t - 1000.0) / 0.01))  # alone: the wall clock
+
+
+def test_realtime_a_freeze_jumps_but_a_robot_falling_behind_step_by_step_keeps_stepping():
+    clock = Clock(1000.0)
+    sync = realtime(inputs(), clock)  # dt = 10 ms
+    assert sync.behind(0) is None  # on time
+    for k in range(300):  # each step takes 11 ms: 0.3 s behind after 300 steps, no step paused
+        sync.before(k, 0.0)
+        clock.t += 0.011
+        sync.after(k)
+        assert sync.behind(k + 1) is None  # caught up step by step, as on a machine too slow for the rate
+    sync.before(300, 0.0)
+    clock.t += 0.2  # a stall of 0.2 s: caught up step by step too
+    assert sync.behind(301) is None
+    sync.sleep(0.6)  # then a freeze of 0.6 s, in its sleep to the next tick or in its work
+    assert sync.behind(302) == int(round((clock.t - 1000.0) / 0.01))
+
+
+def test_lockstep_never_jumps():
+    assert lockstep(inputs()).behind(10**6) is None
+
+
+def test_a_thawed_robot_seeds_from_messages_of_its_tick_not_from_what_it_held_before():
+    inp = inputs()
+    sync = Realtime(inp, start_wall_s=time.time(), dt=0.01, receive_window=0.5)
+    inp.neighbours.offer(state(2, 5, zhat1=1.0), sender=2)  # held from before the freeze
+    threading.Timer(0.05, inp.neighbours.offer, [state(2, 90, zhat1=4.0)], {"sender": 2}).start()
+    assert sync.seed_values(90, [2], fresh=True)[0][ZHAT1] == 4.0
+    assert sync.seed_values(95, [2], fresh=False)[0][ZHAT1] == 4.0  # a joiner takes the newest at once
+
+
+def test_realtime_does_not_wait_for_a_step_its_neighbour_has_gone_past():
+    """A robot behind its neighbours (restarted, or slow) would wait a whole window every step for a message
+    that was sent before it listened: it steps at once instead, and so catches up."""
+    inp = inputs()
+    clock = Clock(1003.0)  # at step 3's tick, with a window of 0.9 of a step still to run
+    sync = realtime(inp, clock, dt=1.0, window=0.9)
+    inp.neighbours.offer(state(2, 9, zhat1=1.0), sender=2)
+    waits = []
+    inp.inbox.wait = lambda timeout=None, until=None: waits.append(timeout)
+    values, _ = sync.gather(3, [2], own_zhat1=0.0)
+    assert waits == []  # it did not wait at all
+    assert values[0][ZETA1] == 9.0

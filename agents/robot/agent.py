@@ -75,6 +75,7 @@ class RobotAgent(Role):
         self.first_step = self.k0
         self.sync: StepSync | None = None
         self.wall_s = 0.0
+        self.rejoins: list[list[int]] = []  # realtime: [from step, to step] of each jump to the wall clock
         self._report: bytes | None = None  # once it is sent, answered again on its key (the put may be lost)
         self._declare(plant, scn.robots[j].initial, scn.dt)
 
@@ -222,8 +223,7 @@ class RobotAgent(Role):
             wait_team = partial(self.progress.wait_for, timeout_s=self.give_up_s, check=self.check_launcher)
             return Lockstep(inputs, catch_up_until=self.catch_up_until, keep_sent=self.keep_sent,
                             idle_lag_steps=2 * self.record_every, wait_team=wait_team)
-        return Realtime(inputs, start_wall_s=start.wall_s, dt=self.scn.dt, receive_window=self.receive_window,
-                        resumed=self.resumed)
+        return Realtime(inputs, start_wall_s=start.wall_s, dt=self.scn.dt, receive_window=self.receive_window)
 
     def _rejoin_state(self) -> None:
         """Realtime restart: take the newest state any neighbour heard from this robot, if it is newer than the
@@ -240,19 +240,58 @@ class RobotAgent(Role):
         self.sync = sync = self._make_sync(start)
         if self.resumed and not self.absent and start.mode == Mode.REALTIME:
             self._rejoin_state()
-        first = self.first_step = sync.first_step(self.k0)
-        if first > self.k0:  # realtime rejoin: the robot stood still while it was down
-            self._publish_gap_samples(self.checkpoint_step, first)
-            self._follow_plan_from(first)
-            if self.reference is not None:
-                self._pull_reference(first, first + REFERENCE_PULL_STEPS)
         self._epoch = None
         started = time.perf_counter()
-        for k in range(first, self.steps):
+        k, stepped = self.k0, False
+        while k < self.steps:
+            jump = sync.behind(k)
+            if jump is not None:  # realtime, frozen or restarted: on to the wall clock's step
+                # the samples it owes: after its last step, or after the checkpoint it resumed from
+                after = k - 1 if stepped else self.checkpoint_step if self.resumed else -1
+                k = self._jump(k, jump, sync, after)
+                if k >= self.steps:
+                    break
+            if not stepped:
+                self.first_step, stepped = k, True
             self._step(k, sync)
+            k += 1
         self.plant.stop()
         self._publish_sample(self.steps, self.state, (0.0, 0.0))
         self.wall_s = sync.elapsed(self.first_step, started)
+
+    def _jump(self, k: int, to: int, sync: StepSync, after: int) -> int:
+        """Realtime: the robot stood still from step k (it was frozen, or down while it restarted) and the wall
+        clock is at step `to`. It does not replay the steps it missed: its samples say where it stood, its plan,
+        subscriptions and reference are brought to the step it rejoins at, and its estimates are taken from its
+        neighbours' newest messages, as a joiner's are (its own are as old as its freeze: they would pull the team
+        back). It rejoins at the wall clock's step once that is done, or where its neighbours are if they are
+        behind it (a machine too slow for the rate): never ahead of the team. `after`: the last step whose sample
+        it has sent. Returns the step to run."""
+        if to >= self.steps:
+            self._publish_gap_samples(after, to)
+            return to
+        self._plan_for(to)
+        epoch = self._epoch_at(to)
+        if epoch.active and self._ids:
+            self.state[:SEEDED_ROWS] = seed(sync.seed_values(to, self._ids, fresh=True))
+        self.plant.hold()
+        now = min(self.steps, sync.rejoined(to, self._ids if epoch.active else [], after=k))
+        if now != to and now < self.steps:
+            self._plan_for(now)
+        if self.reference is not None and now < self.steps:
+            self._pull_reference(now, now + REFERENCE_PULL_STEPS)
+        self._publish_gap_samples(after, now)
+        self.rejoins.append([k, now])
+        return now
+
+    def _plan_for(self, k: int) -> None:
+        """The plan covering step k (fetched if it does not), and the subscriptions it asks for there."""
+        if self.plan.covers(k):
+            wanted, self._sync_at = self.plan.wanted(k)
+            self._hear(wanted)
+        else:
+            self._follow_plan_from(k)
+        self._epoch = None
 
     def _step(self, k: int, sync: StepSync) -> None:
         """One step: the plan kept ahead, then either idle (out of the team) or publish, gather, law, command."""
@@ -340,7 +379,7 @@ class RobotAgent(Role):
             peak_rss_mb=peak_rss_mb(), wall_seconds=self.wall_s, pid=os.getpid(),
             received={str(i): runs for i, runs in self.neighbours.received.items()},
             held=len(self.neighbours.by_step) + (len(self.reference.by_step) if self.reference else 0),
-            plant=self.plant.kind, stale_steps=self.plant.stale_steps,
+            plant=self.plant.kind, stale_steps=self.plant.stale_steps, rejoins=self.rejoins,
         )
         self._report = msg.encode_report(r)
         self.session.put(self.keys.robot_report(self.robot_id), self._report,

@@ -120,6 +120,9 @@ class Plan:
         self.next_check = step + 1 if self._in_flight is not None else self.until - PREFETCH_STEPS
         return changed
 
+    def covers(self, step: int) -> bool:
+        return any(e.start <= step < e.end for e in self.epochs)
+
     def epoch_at(self, step: int) -> Epoch:
         for e in self.epochs:
             if e.start <= step < e.end:

@@ -15,6 +15,8 @@ from functools import partial
 from agents.defaults import (
     AGE_BIN_S,
     AGE_BINS,
+    FREEZE_JUMP_S,
+    FRESH_SEED_WAIT_S,
     OWN_HISTORY_STEPS,
     PULL_AFTER_S,
     RECENT_STEPS,
@@ -58,9 +60,14 @@ class StepSync(ABC):
         self.inputs = inputs
         self.age_hist: list[int] = []
 
-    def first_step(self, resume_step: int) -> int:
-        """Where the loop starts, for a robot that resumes at `resume_step`."""
-        return resume_step
+    def behind(self, k: int) -> int | None:
+        """The step to jump to instead of step k, if the robot has fallen out of its mode's pace (None: step k)."""
+        return None
+
+    def rejoined(self, k: int, ids: list[int], *, after: int) -> int:
+        """The robot jumped to step k, from step `after`, with estimates taken from neighbours `ids` (what it
+        remembers of its own is void); returns the step to run now."""
+        return k
 
     def before(self, k: int, own_zhat1: float) -> None:
         """Just before step k."""
@@ -76,8 +83,9 @@ class StepSync(ABC):
         """Step k's inputs from neighbours `ids` (in that order) and the reference (None if uninformed)."""
 
     @abstractmethod
-    def seed_values(self, k: int, ids: list[int]) -> Values:
-        """What a robot joining at step k seeds its estimates from."""
+    def seed_values(self, k: int, ids: list[int], *, fresh: bool = False) -> Values:
+        """What a robot joining at step k seeds its estimates from; `fresh`: messages of step k or later wanted
+        (a robot coming back from a freeze, whose inbox holds what was sent before it)."""
 
     @abstractmethod
     def elapsed(self, first_step: int, started: float) -> float:
@@ -105,7 +113,7 @@ class Lockstep(StepSync):
         live changes and joins far into the future)."""
         self.wait_team(k - self.idle_lag_steps)
 
-    def seed_values(self, k: int, ids: list[int]) -> Values:
+    def seed_values(self, k: int, ids: list[int], *, fresh: bool = False) -> Values:
         return self._wait(k, ids, consume=False, reference=False)[0]
 
     def gather(self, k: int, ids: list[int], own_zhat1: float = 0.0) -> tuple[Values, msg.ReferenceState | None]:
@@ -184,13 +192,14 @@ class Realtime(StepSync):
 
     mode = Mode.REALTIME
 
-    def __init__(self, inputs: Inputs, *, start_wall_s: float, dt: float, receive_window: float, resumed: bool,
+    def __init__(self, inputs: Inputs, *, start_wall_s: float, dt: float, receive_window: float,
                  clock: Callable[[], float] = time.time, sleep: Callable[[float], None] = time.sleep):
         super().__init__(inputs)
-        self.wall0, self.dt, self.resumed = start_wall_s, dt, resumed
+        self.wall0, self.dt = start_wall_s, dt
         self.window_s = receive_window * dt
         self.clock, self.sleep = clock, sleep
         self.own_history: dict[int, float] = {}  # own zhat1 by step
+        self._last_look: float | None = None  # when the loop last asked `behind`, at the start of a step
         self.age_hist = [0] * AGE_BINS
         with inputs.inbox:
             inputs.neighbours.keep_by_step = False
@@ -200,11 +209,37 @@ class Realtime(StepSync):
         """The wall-clock time at which step k starts."""
         return self.wall0 + k * self.dt
 
-    def first_step(self, resume_step: int) -> int:
-        """A restarted robot rejoins at the current wall-clock step (the run went on without it)."""
-        if not self.resumed:
-            return resume_step
-        return max(resume_step, int((self.clock() - self.wall0) / self.dt) + 1)
+    def now_step(self) -> int:
+        """The step whose tick the wall clock has passed last."""
+        return int((self.clock() - self.wall0) / self.dt + 1e-9)  # a tick just reached counts, whatever the rounding
+
+    def behind(self, k: int) -> int | None:
+        """The current step, which the robot jumps to, when its last step took FREEZE_JUMP_S longer than a period
+        (its process was frozen) or this is a restart's first step, and it is more than FREEZE_JUMP_S behind step
+        k's tick.
+        Shorter pauses (a machine's stall) are caught up step by step, and so is a robot that falls behind little
+        by little on a machine too slow for the rate: it keeps stepping, as it always has."""
+        now, last = self.clock(), self._last_look
+        self._last_look = now
+        # a step lasts at most a period (its sleep to the tick, then its work): more is a pause
+        paused = last is None or now - last > FREEZE_JUMP_S + self.dt
+        if not paused or now - self.tick(k) <= FREEZE_JUMP_S:
+            return None
+        return max(k + 1, self.now_step())
+
+    def rejoined(self, k: int, ids: list[int], *, after: int) -> int:
+        """Its own zhat1 history is void. The step to run: the wall clock's (the jump's work took time), or, if
+        its neighbours are behind that (a machine too slow for the rate), the one after their newest; never back
+        to or before `after`, the step it stood still from."""
+        self.own_history.clear()
+        self._last_look = self.clock()  # the jump's own work is no pause
+        step = self.now_step()
+        newest = self.inputs.neighbours.newest
+        with self.inputs.inbox:
+            heard = [newest[i][0] for i in ids if i in newest]
+        if heard:
+            step = min(step, max(heard) + 1)
+        return max(after + 1, step)
 
     def before(self, k: int, own_zhat1: float) -> None:
         lag = self.tick(k) - self.clock()
@@ -221,14 +256,24 @@ class Realtime(StepSync):
         """From the tick of its first step (the start's lead time is not stepping)."""
         return self.clock() - self.tick(first_step)
 
-    def seed_values(self, k: int, ids: list[int]) -> Values:
-        """A joiner's seed in realtime: its neighbours' newest messages (it does not wait for step k's)."""
+    def seed_values(self, k: int, ids: list[int], *, fresh: bool = False) -> Values:
+        """A joiner's seed in realtime: its neighbours' newest messages (it does not wait for step k's). `fresh`:
+        for up to FRESH_SEED_WAIT_S, each neighbour's newest must be within FREEZE_JUMP_S of step k, so that a
+        robot that thaws does not seed from what it received before its freeze."""
         inp = self.inputs
         nb = inp.neighbours
-        deadline = self.clock() + inp.give_up_s
+        deadline = time.monotonic() + inp.give_up_s
+        fresh_until = time.monotonic() + (FRESH_SEED_WAIT_S if fresh else 0.0)
+        recent_steps = int(FREEZE_JUMP_S / self.dt)
+
+        def ready() -> bool:
+            if any(not nb.recent.get(i) for i in ids):
+                return False
+            return time.monotonic() > fresh_until or all(nb.newest[i][0] >= k - recent_steps for i in ids)
+
         with inp.inbox:
-            while any(not nb.recent.get(i) for i in ids):
-                if self.clock() > deadline:
+            while not ready():
+                if time.monotonic() > deadline:
                     raise RunAborted(f"nothing from robot {', '.join(map(str, ids))} to join with")
                 inp.inbox.wait(0.05)
             return [nb.newest_values(i) for i in ids]
@@ -272,9 +317,13 @@ class Realtime(StepSync):
                 inp.check()
 
     def _fresh(self, k: int, ids: list[int]) -> bool:
-        """Every step-k message is in, and the reference of step k for an informed robot (caller holds the lock)."""
-        recent, ref = self.inputs.neighbours.recent, self.inputs.reference
-        return all(k in recent.get(i, ()) for i in ids) and (ref is None or k in ref.by_step)
+        """Every step-k message is in, or will not come (its sender has sent a later step already: a robot running
+        behind, or restarted, does not wait for what was sent before it subscribed), and the reference of step k
+        for an informed robot (caller holds the lock)."""
+        nb, ref = self.inputs.neighbours, self.inputs.reference
+        recent, newest = nb.recent, nb.newest
+        return (all(k in recent.get(i, ()) or newest.get(i, (-1,))[0] > k for i in ids)
+                and (ref is None or k in ref.by_step))
 
     def _count_age(self, steps: int) -> None:
         """One more datum used `steps` old, in the age histogram (simulated time)."""

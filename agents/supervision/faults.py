@@ -9,14 +9,14 @@ from dataclasses import dataclass
 
 from agents.kinds import REFERENCE, TOPOLOGY, ProcessId
 
-FAULT_SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "term": signal.SIGTERM}
+FAULT_SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "term": signal.SIGTERM, "cont": signal.SIGCONT}
 
 
 @dataclass(frozen=True)
 class Fault:
     """`--fault ACTION:PROCESS@T`: send ACTION's signal to PROCESS when the swarm reaches T simulated seconds."""
 
-    action: str  # kill | stop | term
+    action: str  # kill | stop (a freeze) | term | cont (the end of a freeze)
     process: ProcessId  # robot N, the reference or the topology manager
     at_s: float
 

@@ -103,6 +103,9 @@ def summary_table(metrics: dict) -> str:
         resumed = "not resumed" if r["resumed_after_s"] is None else f"resumed after {r['resumed_after_s']:.2f} s"
         rows.append(f"  restart: {r['process']} (pid {r['pid']} -> {r['new_pid']}) {r['cause']} at step "
                     f"{r['at_step']}, detected after {r['detected_after_s']:.2f} s, {resumed}")
+    for r in m.get("recoveries", []):
+        rows.append(f"  recovery: {r['process']} frozen from {r['frozen_from_s']:.2f} s, back at the wall clock at "
+                    f"{r['rejoined_at_s']:.2f} s ({r['steps_behind']} steps skipped)")
     for c in m.get("membership", []):
         edges = f" (edges {', '.join(f'{a}-{b}' for a, b in c['edges_added'])})" if c["edges_added"] else ""
         rows.append(f"  team: robot {c['robot']} {c['change']} at step {c['step']}{edges}")

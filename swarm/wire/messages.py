@@ -7,7 +7,7 @@ version or type, or has a field of the wrong shape raises MessageError; receiver
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, field
 
 import msgpack
 
@@ -182,6 +182,7 @@ class Report:
     held: int  # messages still held at the end (steps not yet consumed): a leak shows here
     plant: str = "sim"  # what it drove: its own simulated unicycle, or a ROS 2 robot (agents.robot.plant)
     stale_steps: int = 0  # ros2: steps the robot was stopped because its pose was stale
+    rejoins: list = field(default_factory=list)  # realtime: [from step, to step] of each jump to the wall clock
 
 
 def encode_report(r: Report) -> bytes:
@@ -190,10 +191,11 @@ def encode_report(r: Report) -> bytes:
 
 def decode_report(payload: bytes) -> Report:
     o = _unpack(payload, "report")
-    try:
-        return Report(**{k: o[k] for k in Report.__dataclass_fields__})
-    except KeyError as exc:
-        raise MessageError(f"report: missing {exc}") from None
+    fields = Report.__dataclass_fields__
+    missing = [k for k, f in fields.items() if k not in o and f.default is MISSING and f.default_factory is MISSING]
+    if missing:
+        raise MessageError(f"report: missing {missing[0]!r}")
+    return Report(**{k: o[k] for k in fields if k in o})
 
 
 # ---- topology ---------------------------------------------------------------------------------------------------
