@@ -37,8 +37,8 @@ from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore, TeamProgre
 from agents.robot.plan import Plan, PlanRefused
 from agents.robot.plant import PlantSpec, make_plant
 from agents.robot.sync import Inputs, Lockstep, Realtime, StepSync
-from agents.runtime.process import Context, Role, RunAborted, Start, peak_rss_mb, replies, run_role
-from agents.runtime.waits import decoded, newest_heard, query_until
+from agents.runtime.process import Context, Role, RunAborted, Start, peak_rss_mb, run_role
+from agents.runtime.waits import decoded, newest_heard, query_until, replies
 from swarm.law import N_EXCHANGED, THETA, ZHAT1, ZHAT3, X, Y, initial_state, law_step_one
 from swarm.membership import SEEDED_ROWS, seed
 from swarm.planner import Epoch

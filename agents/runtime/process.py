@@ -27,10 +27,10 @@ from agents.defaults import (
     GIVE_UP_FACTOR,
     JOIN_TIMEOUT_S,
     LAUNCHER_GRACE_S,
-    QUERY_TIMEOUT_S,
     START_TIMEOUT_S,
     STEP_TIMEOUT_S,
 )
+from agents.runtime.waits import replies_until
 from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
 from swarm.wire import messages as msg
 from swarm.wire.keys import ROLES, Keys
@@ -167,15 +167,6 @@ class Presence:
         return now - self._launcher_absent_at > LAUNCHER_GRACE_S
 
 
-def replies(session: zenoh.Session, selector: str, timeout_s: float = QUERY_TIMEOUT_S, payload=None) -> list[bytes]:
-    """The payloads of the successful replies to one get, every one of them (zenoh would otherwise keep only the
-    latest reply per key: a range of steps comes back as many replies on one key)."""
-    kwargs = {} if payload is None else {"payload": payload}
-    return [r.ok.payload.to_bytes()
-            for r in session.get(selector, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE, **kwargs)
-            if r.ok is not None]
-
-
 def peak_rss_mb() -> float:
     """Peak resident memory of this process image (VmHWM). Not getrusage's ru_maxrss: Linux carries that over
     from the parent across fork and exec, so a child of a big launcher would report the launcher's size."""
@@ -202,10 +193,8 @@ def local_address(endpoint: str) -> str:
 def fetch_scenario(session: zenoh.Session, keys: Keys, presence: Presence, timeout_s: float) -> Scenario:
     """The resolved scenario, as served by the topology manager."""
     presence.wait_for(lambda alive: keys.alive("topology") in alive, timeout_s, "the topology manager")
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for payload in replies(session, keys.scenario):
-            return parse_scenario_text(payload.decode("utf-8"), source=keys.scenario)
+    for payload in replies_until(session, keys.scenario, timeout_s):
+        return parse_scenario_text(payload.decode("utf-8"), source=keys.scenario)
     raise RunAborted(f"the topology manager did not answer on {keys.scenario}")
 
 
@@ -214,16 +203,14 @@ def ask_resume(session: zenoh.Session, keys: Keys, presence: Presence, role: str
     """Where this process starts: asked of the launcher, which answers every process of its run (a fresh start
     before the run begins, the step and state to resume from after)."""
     presence.wait_for(lambda alive: presence.launcher_present(), timeout_s, "the launcher")
-    deadline = time.monotonic() + timeout_s
     key = keys.resume(role, robot_id)
     # the launcher tells its own children from others, and names this host's address if it cannot be reached
     me = msg.encode_asker(socket.gethostname(), os.getpid(), local_address(endpoint))
-    while time.monotonic() < deadline:
-        for payload in replies(session, key, payload=me):
-            try:
-                return msg.decode_resume(payload)
-            except msg.MessageError as exc:
-                raise RunAborted(f"malformed answer on {key}: {exc}") from None
+    for payload in replies_until(session, key, timeout_s, payload=me):
+        try:
+            return msg.decode_resume(payload)
+        except msg.MessageError as exc:
+            raise RunAborted(f"malformed answer on {key}: {exc}") from None
     raise RunAborted(f"the launcher did not answer on {key} within {timeout_s:g} s")
 
 

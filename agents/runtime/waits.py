@@ -10,11 +10,27 @@ from typing import TypeVar
 import zenoh
 
 from agents.defaults import QUERY_TIMEOUT_S
-from agents.runtime.process import replies
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
 
 T = TypeVar("T")
+
+
+def replies(session: zenoh.Session, selector: str, timeout_s: float = QUERY_TIMEOUT_S, payload=None) -> list[bytes]:
+    """The payloads of the successful replies to one get, every one of them (zenoh would otherwise keep only the
+    latest reply per key: a range of steps comes back as many replies on one key)."""
+    kwargs = {} if payload is None else {"payload": payload}
+    return [r.ok.payload.to_bytes()
+            for r in session.get(selector, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE, **kwargs)
+            if r.ok is not None]
+
+
+def replies_until(session: zenoh.Session, selector: str, timeout_s: float, *, payload: bytes | None = None):
+    """The payloads of every successful reply to `selector` (see `replies`), asked again until `timeout_s` has
+    passed: a caller takes the first it can use and stops; one that runs out has had no answer in time."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        yield from replies(session, selector, payload=payload)
 
 
 def decoded(decode: Callable[[bytes], T], payload: bytes) -> T | None:

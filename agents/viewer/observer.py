@@ -15,7 +15,8 @@ import threading
 import numpy as np
 import zenoh
 
-from agents.runtime.process import Context, Role, replies, run_role
+from agents.runtime.process import Context, Role, run_role
+from agents.runtime.waits import replies
 from agents.viewer.recording import (
     BACKLOG_FRAMES,
     SwarmLogger,
