@@ -264,8 +264,8 @@ class Clock:
         self.t += s
 
 
-def realtime(inp, clock, *, dt=0.01, window=0.5):
-    return Realtime(inp, start_wall_s=1000.0, dt=dt, receive_window=window, clock=clock,
+def realtime(inp, clock, *, dt=0.01, window=0.5, resumed=False):
+    return Realtime(inp, start_wall_s=1000.0, dt=dt, receive_window=window, resumed=resumed, clock=clock,
                     sleep=clock.sleep)
 
 
@@ -325,7 +325,7 @@ def test_realtime_blocks_for_a_neighbour_never_heard_then_gives_up_naming_it():
 def test_realtime_a_restart_far_behind_its_tick_jumps_to_the_wall_clock_but_never_ahead_of_its_team():
     clock = Clock(1000.0 + 12.345)  # step 1234's tick has passed; the robot resumes from step 200
     inp = inputs()
-    sync = realtime(inp, clock)
+    sync = realtime(inp, clock, resumed=True)
     assert sync.behind(200) == 1234
     inp.neighbours.offer(state(2, 1234), sender=2)
     assert sync.rejoined(1234, [2], after=200) == 1234 and sync.own_history == {}
@@ -351,6 +351,12 @@ def test_realtime_a_freeze_jumps_but_a_robot_falling_behind_step_by_step_keeps_s
     assert sync.behind(301) is None
     sync.sleep(0.6)  # then a freeze of 0.6 s, in its sleep to the next tick or in its work
     assert sync.behind(302) == int(round((clock.t - 1000.0) / 0.01))
+
+
+def test_a_restart_a_step_behind_rejoins_at_once_but_a_fresh_start_a_step_late_catches_up():
+    clock = Clock(1000.0 + 0.055)  # step 5's tick has passed
+    assert realtime(inputs(), clock, resumed=True).behind(3) == 5  # the run went on without it
+    assert realtime(inputs(), clock).behind(3) is None  # the start itself: caught up step by step
 
 
 def test_lockstep_never_jumps():

@@ -26,6 +26,7 @@ import zenoh
 from agents.defaults import (
     AGE_BIN_S,
     CHECKPOINT_MAX_STEPS,
+    FREEZE_JUMP_S,
     KEEP_SAMPLES,
     QUERY_TIMEOUT_S,
     RECEIVE_WINDOW,
@@ -223,7 +224,8 @@ class RobotAgent(Role):
             wait_team = partial(self.progress.wait_for, timeout_s=self.give_up_s, check=self.check_launcher)
             return Lockstep(inputs, catch_up_until=self.catch_up_until, keep_sent=self.keep_sent,
                             idle_lag_steps=2 * self.record_every, wait_team=wait_team)
-        return Realtime(inputs, start_wall_s=start.wall_s, dt=self.scn.dt, receive_window=self.receive_window)
+        return Realtime(inputs, start_wall_s=start.wall_s, dt=self.scn.dt, receive_window=self.receive_window,
+                        resumed=self.resumed)
 
     def _rejoin_state(self) -> None:
         """Realtime restart: take the newest state any neighbour heard from this robot, if it is newer than the
@@ -262,9 +264,9 @@ class RobotAgent(Role):
     def _jump(self, k: int, to: int, sync: StepSync, after: int) -> int:
         """Realtime: the robot stood still from step k (it was frozen, or down while it restarted) and the wall
         clock is at step `to`. It does not replay the steps it missed: its samples say where it stood, its plan,
-        subscriptions and reference are brought to the step it rejoins at, and its estimates are taken from its
-        neighbours' newest messages, as a joiner's are (its own are as old as its freeze: they would pull the team
-        back). It rejoins at the wall clock's step once that is done, or where its neighbours are if they are
+        subscriptions and reference are brought to the step it rejoins at, and after a gap of more than
+        FREEZE_JUMP_S its estimates are taken from its neighbours' newest messages, as a joiner's are (its own are
+        as old as its freeze: they would pull the team back). It rejoins at the wall clock's step once that is done, or where its neighbours are if they are
         behind it (a machine too slow for the rate): never ahead of the team. `after`: the last step whose sample
         it has sent. Returns the step to run."""
         if to >= self.steps:
@@ -272,7 +274,7 @@ class RobotAgent(Role):
             return to
         self._plan_for(to)
         epoch = self._epoch_at(to)
-        if epoch.active and self._ids:
+        if epoch.active and self._ids and (to - k) * self.scn.dt > FREEZE_JUMP_S:  # a short gap's are still good
             self.state[:SEEDED_ROWS] = seed(sync.seed_values(to, self._ids, fresh=True))
         self.plant.hold()
         now = min(self.steps, sync.rejoined(to, self._ids if epoch.active else [], after=k))

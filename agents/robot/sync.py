@@ -192,10 +192,10 @@ class Realtime(StepSync):
 
     mode = Mode.REALTIME
 
-    def __init__(self, inputs: Inputs, *, start_wall_s: float, dt: float, receive_window: float,
+    def __init__(self, inputs: Inputs, *, start_wall_s: float, dt: float, receive_window: float, resumed: bool = False,
                  clock: Callable[[], float] = time.time, sleep: Callable[[float], None] = time.sleep):
         super().__init__(inputs)
-        self.wall0, self.dt = start_wall_s, dt
+        self.wall0, self.dt, self.resumed = start_wall_s, dt, resumed
         self.window_s = receive_window * dt
         self.clock, self.sleep = clock, sleep
         self.own_history: dict[int, float] = {}  # own zhat1 by step
@@ -214,16 +214,20 @@ class Realtime(StepSync):
         return int((self.clock() - self.wall0) / self.dt + 1e-9)  # a tick just reached counts, whatever the rounding
 
     def behind(self, k: int) -> int | None:
-        """The current step, which the robot jumps to, when its last step took FREEZE_JUMP_S longer than a period
-        (its process was frozen) or this is a restart's first step, and it is more than FREEZE_JUMP_S behind step
-        k's tick.
-        Shorter pauses (a machine's stall) are caught up step by step, and so is a robot that falls behind little
-        by little on a machine too slow for the rate: it keeps stepping, as it always has."""
+        """The current step, which the robot jumps to, when it is behind step k's tick: by a period or more at a
+        restarted robot's first step (the run went on without it); by more than FREEZE_JUMP_S after a pause of
+        that long (its process was frozen). Shorter pauses (a machine's stall) are caught up step by step, and so
+        is a robot that falls behind little by little on a machine too slow for the rate: it keeps stepping, as
+        it always has."""
         now, last = self.clock(), self._last_look
         self._last_look = now
-        # a step lasts at most a period (its sleep to the tick, then its work): more is a pause
-        paused = last is None or now - last > FREEZE_JUMP_S + self.dt
-        if not paused or now - self.tick(k) <= FREEZE_JUMP_S:
+        if last is None and self.resumed:
+            limit = self.dt
+        elif last is None or now - last > FREEZE_JUMP_S + self.dt:  # a step lasts a period at most: a pause
+            limit = FREEZE_JUMP_S
+        else:
+            return None
+        if now - self.tick(k) < limit:
             return None
         return max(k + 1, self.now_step())
 
