@@ -24,12 +24,12 @@ from swarm.cli.common import (
     ScenarioArg,
     ViewerOpt,
     ZenohConfigOpt,
-    _endpoint,
-    _namespace,
     check_keep_serving,
     emit,
+    endpoint_option,
     fail,
     load_checked,
+    namespace_option,
     note,
     parse_viewer,
     run_folder,
@@ -213,7 +213,7 @@ def secure_init(
     from swarm.wire.secure import SecureError, init
 
     scn = load_checked(scenario)
-    _namespace(namespace)
+    namespace_option(namespace)
     try:
         ids = init(scn, namespace, out, router_hosts=router_host or [], days=days)
     except SecureError as exc:
@@ -309,7 +309,7 @@ def topology_set(
         raise fail("--graph/--edges: give exactly one of them")
     edge_list = _parse_edge_list(edges) if edges is not None else None
     try:
-        ack = set_topology(endpoint=_endpoint(connect, "--connect"), namespace=_namespace(namespace), graph=graph,
+        ack = set_topology(endpoint=endpoint_option(connect, "--connect"), namespace=namespace_option(namespace), graph=graph,
                            edges=edge_list, zenoh_config=zenoh_config)
     except ValueError as exc:
         raise fail(f"refused: {exc}") from None
@@ -335,7 +335,7 @@ def router(
 
     if listen is None and zenoh_config is None:
         listen = [f"tcp/0.0.0.0:{DEFAULT_ROUTER_PORT}"]
-    endpoints = None if listen is None else [_endpoint(e, "--listen") for e in listen]
+    endpoints = None if listen is None else [endpoint_option(e, "--listen") for e in listen]
     install_signal_handlers()
     try:
         with open_router(endpoints, config_file=zenoh_config):

@@ -206,7 +206,7 @@ StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="
                                                "(a process waiting for another gives up after twice that).")]
 
 
-def _endpoint(value: str, option: str) -> str:
+def endpoint_option(value: str, option: str) -> str:
     from argparse import ArgumentTypeError
 
     from agents.runtime.process_cli import endpoint
@@ -217,7 +217,7 @@ def _endpoint(value: str, option: str) -> str:
         raise fail(f"{option}: {exc}") from None
 
 
-def _namespace(value: str) -> str:
+def namespace_option(value: str) -> str:
     from swarm.wire.keys import check_namespace
 
     try:

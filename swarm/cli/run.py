@@ -23,12 +23,12 @@ from swarm.cli.common import (
     StepTimeoutOpt,
     ViewerOpt,
     ZenohConfigOpt,
-    _endpoint,
-    _namespace,
     check_keep_serving,
     emit,
+    endpoint_option,
     fail,
     load_checked,
+    namespace_option,
     note,
     parse_viewer,
     run_folder,
@@ -131,11 +131,11 @@ def run(
         except ConfigError as exc:
             raise fail(str(exc)) from None
     if connect is not None:
-        _endpoint(connect, "--connect")
+        endpoint_option(connect, "--connect")
     if external_agents and connect is None:
         raise fail("--external-agents: needs --connect (the router the remote agents join)")
     if namespace is not None:
-        _namespace(namespace)
+        namespace_option(namespace)
     install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
     work_dir = run_folder(out, scn)
     sink = parse_viewer(viewer, work_dir.resolve())

@@ -21,12 +21,12 @@ DEFAULT_WEIGHT = 2.0
 _STEP_TOLERANCE = 1e-6  # how far from an integer number of steps a time may be (in steps)
 
 
-_TOP = ("name", "duration", "dt", "record_interval", "gains", "limits", "reference", "robots", "topology")
-_LIMITS = ("v_max", "omega_max")
-_GAINS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
-_REFERENCE = ("v0", "omega0", "initial")
-_ROBOT = ("id", "offset", "initial", "informed", "active")
-_TOPOLOGY = ("weight", "schedule", "period", "graphs")
+TOP_FIELDS = ("name", "duration", "dt", "record_interval", "gains", "limits", "reference", "robots", "topology")
+LIMITS_FIELDS = ("v_max", "omega_max")
+GAINS_FIELDS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
+REFERENCE_FIELDS = ("v0", "omega0", "initial")
+ROBOT_FIELDS = ("id", "offset", "initial", "informed", "active")
+TOPOLOGY_FIELDS = ("weight", "schedule", "period", "graphs")
 
 
 class ScenarioError(ValueError):
@@ -183,7 +183,7 @@ class Scenario:
         """The same scenario run for `duration` seconds (active intervals cut at the new end)."""
         if duration is None:
             return self
-        duration = _positive(duration, "--duration")
+        duration = positive(duration, "--duration")
         steps_of(duration, self.dt, "--duration")
         robots = tuple(r if r.active is None else replace(r, active=_clip(r.active, duration)) for r in self.robots)
         out = replace(self, duration=duration, robots=robots)
@@ -291,12 +291,12 @@ def check_connected(graph: Graph, robots: tuple[RobotSpec, ...], where: str) -> 
 
 # ---- the validation primitives the parser and the model share: each names its field
 
-def _is_number(v: Any) -> bool:
+def is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _number(v: Any, name: str) -> float:
-    if not _is_number(v):
+def number(v: Any, name: str) -> float:
+    if not is_number(v):
         raise ScenarioError(f"{name}: expected a number, got {v!r}")
     v = float(v)
     if not math.isfinite(v):
@@ -304,15 +304,15 @@ def _number(v: Any, name: str) -> float:
     return v
 
 
-def _positive(v: Any, name: str) -> float:
-    x = _number(v, name)
+def positive(v: Any, name: str) -> float:
+    x = number(v, name)
     if x <= 0.0:
         raise ScenarioError(f"{name}: must be > 0, got {v!r}")
     return x
 
 
-def _nonnegative(v: Any, name: str) -> float:
-    x = _number(v, name)
+def nonnegative(v: Any, name: str) -> float:
+    x = number(v, name)
     if x < 0.0:
         raise ScenarioError(f"{name}: must be >= 0, got {v!r}")
     return x

@@ -15,27 +15,27 @@ import numpy as np
 from swarm.law import Gains, Limits
 from swarm.reference import ReferenceSpec, Signal
 from swarm.scenario.model import (
-    _GAINS,
-    _LIMITS,
-    _REFERENCE,
-    _ROBOT,
-    _TOP,
-    _TOPOLOGY,
     DEFAULT_RECORD_INTERVAL_S,
     DEFAULT_WEIGHT,
+    GAINS_FIELDS,
+    LIMITS_FIELDS,
+    REFERENCE_FIELDS,
+    ROBOT_FIELDS,
+    TOP_FIELDS,
+    TOPOLOGY_FIELDS,
     Graph,
     RobotSpec,
     Scenario,
     ScenarioError,
     Topology,
     _id_list,
-    _is_number,
-    _nonnegative,
-    _number,
-    _positive,
     check_connected,
     check_membership,
+    is_number,
     membership_notices,
+    nonnegative,
+    number,
+    positive,
     steps_of,
 )
 
@@ -43,7 +43,7 @@ from swarm.scenario.model import (
 def _vector(v: Any, name: str, labels: tuple[str, ...]) -> tuple[float, ...]:
     if not isinstance(v, list) or len(v) != len(labels):
         raise ScenarioError(f"{name}: expected {len(labels)} numbers [{', '.join(labels)}], got {v!r}")
-    return tuple(_number(x, f"{name}[{k}]") for k, x in enumerate(v))
+    return tuple(number(x, f"{name}[{k}]") for k, x in enumerate(v))
 
 
 def _table(v: Any, name: str) -> dict:
@@ -60,11 +60,11 @@ def _no_unknown(table: dict, allowed: tuple[str, ...], name: str) -> None:
 
 
 def _signal(v: Any, name: str) -> Signal:
-    if _is_number(v):
-        return Signal(mean=_number(v, name))
+    if is_number(v):
+        return Signal(mean=number(v, name))
     if isinstance(v, dict):
         _no_unknown(v, ("mean", "terms"), name)
-        mean = _number(v.get("mean", 0.0), f"{name}.mean")
+        mean = number(v.get("mean", 0.0), f"{name}.mean")
         raw = v.get("terms", [])
         if not isinstance(raw, list):
             raise ScenarioError(f"{name}.terms: expected a list of [amplitude, frequency_rad_s, phase_rad], got {raw!r}")
@@ -86,17 +86,17 @@ def _robot_id(v: Any, name: str) -> int:
 
 def parse_scenario_data(data: dict) -> Scenario:
     """A TOML document (as a dict) -> a validated Scenario. Raises ScenarioError."""
-    _no_unknown(data, _TOP, "")
+    _no_unknown(data, TOP_FIELDS, "")
     for key in ("name", "duration", "dt", "reference", "robots", "topology"):
         if key not in data:
-            raise ScenarioError(f"{key}: missing (a scenario needs {', '.join(_TOP)})")
+            raise ScenarioError(f"{key}: missing (a scenario needs {', '.join(TOP_FIELDS)})")
     name = data["name"]
     if not isinstance(name, str) or not name.strip():
         raise ScenarioError(f"name: expected a non-empty string, got {name!r}")
-    dt = _positive(data["dt"], "dt")
-    duration = _positive(data["duration"], "duration")
+    dt = positive(data["dt"], "dt")
+    duration = positive(data["duration"], "duration")
     steps_of(duration, dt, "duration")
-    record_interval = _positive(data.get("record_interval", DEFAULT_RECORD_INTERVAL_S), "record_interval")
+    record_interval = positive(data.get("record_interval", DEFAULT_RECORD_INTERVAL_S), "record_interval")
     if record_interval < dt:
         raise ScenarioError(f"record_interval: {record_interval!r} s is shorter than dt = {dt!r} s")
     steps_of(record_interval, dt, "record_interval")
@@ -153,21 +153,21 @@ def _check_intervals(intervals, name: str, duration: float, dt: float) -> None:
 
 
 def _parse_gains(g: dict) -> Gains:
-    _no_unknown(g, _GAINS, "gains")
-    values = {k: _positive(g[k], f"gains.{k}") for k in ("k1", "k2", "k3", "rho1", "rho2") if k in g}
+    _no_unknown(g, GAINS_FIELDS, "gains")
+    values = {k: positive(g[k], f"gains.{k}") for k in ("k1", "k2", "k3", "rho1", "rho2") if k in g}
     if "boundary_layer" in g:
-        values["boundary_layer"] = _nonnegative(g["boundary_layer"], "gains.boundary_layer")
+        values["boundary_layer"] = nonnegative(g["boundary_layer"], "gains.boundary_layer")
     return Gains(**values)
 
 
 def _parse_limits(t: dict) -> Limits:
-    _no_unknown(t, _LIMITS, "limits")
-    return Limits(**{k: _positive(t[k], f"limits.{k}") for k in _LIMITS if k in t})
+    _no_unknown(t, LIMITS_FIELDS, "limits")
+    return Limits(**{k: positive(t[k], f"limits.{k}") for k in LIMITS_FIELDS if k in t})
 
 
 def _parse_reference(r: dict) -> ReferenceSpec:
-    _no_unknown(r, _REFERENCE, "reference")
-    for key in _REFERENCE:
+    _no_unknown(r, REFERENCE_FIELDS, "reference")
+    for key in REFERENCE_FIELDS:
         if key not in r:
             raise ScenarioError(f"reference.{key}: missing (the reference needs v0, omega0 and initial)")
     return ReferenceSpec(
@@ -185,7 +185,7 @@ def _parse_robots(raw: Any) -> tuple[tuple[RobotSpec, ...], tuple[str, ...]]:
     for k, r in enumerate(raw):
         where = f"robots[{k}]"
         r = _table(r, where)
-        _no_unknown(r, _ROBOT, where)
+        _no_unknown(r, ROBOT_FIELDS, where)
         for key in ("id", "offset", "initial"):
             if key not in r:
                 raise ScenarioError(f"{where}.{key}: missing (a robot needs id, offset and initial)")
@@ -198,7 +198,7 @@ def _parse_robots(raw: Any) -> tuple[tuple[RobotSpec, ...], tuple[str, ...]]:
                 id=rid,
                 offset=_vector(r["offset"], f"{where}.offset", ("p_x_m", "p_y_m")),
                 initial=_vector(r["initial"], f"{where}.initial", ("x_m", "y_m", "theta_rad")),
-                informed=_nonnegative(r.get("informed", 0.0), f"{where}.informed"),
+                informed=nonnegative(r.get("informed", 0.0), f"{where}.informed"),
                 active=_parse_active(r["active"], f"{where}.active") if "active" in r else None,
             )
         )
@@ -233,7 +233,7 @@ def parse_edges(raw: Any, gname: str, ids: dict[int, int], weight: float) -> tup
                 raise ScenarioError(f"{ew}: edge {e!r} names robot {rid}, which is not among the robots ({_id_list(ids)})")
         if i == j:
             raise ScenarioError(f"{ew}: self-loop {e!r} (an edge must join two different robots)")
-        w = _positive(e[2], f"{ew}[2] (weight)") if len(e) == 3 else weight
+        w = positive(e[2], f"{ew}[2] (weight)") if len(e) == 3 else weight
         pair = (min(i, j), max(i, j))
         if pair in seen:
             raise ScenarioError(f"{ew}: duplicate edge {e!r} (the pair {pair[0]}-{pair[1]} is already {where}[{seen[pair]}])")
@@ -243,8 +243,8 @@ def parse_edges(raw: Any, gname: str, ids: dict[int, int], weight: float) -> tup
 
 
 def _parse_topology(t: dict, robots: tuple[RobotSpec, ...], dt: float) -> Topology:
-    _no_unknown(t, _TOPOLOGY, "topology")
-    weight = _positive(t.get("weight", DEFAULT_WEIGHT), "topology.weight")
+    _no_unknown(t, TOPOLOGY_FIELDS, "topology")
+    weight = positive(t.get("weight", DEFAULT_WEIGHT), "topology.weight")
     graphs_raw = _table(t.get("graphs", {}), "topology.graphs")
     if not graphs_raw:
         raise ScenarioError("topology.graphs: missing or empty (define at least one graph, e.g. chain = [[1, 2], [2, 3]])")
@@ -261,7 +261,7 @@ def _parse_topology(t: dict, robots: tuple[RobotSpec, ...], dt: float) -> Topolo
             ew = f"topology.schedule[{k}]"
             if not isinstance(entry, list) or len(entry) != 2 or not isinstance(entry[1], str):
                 raise ScenarioError(f"{ew}: expected [start_s, graph name], got {entry!r}")
-            start = _nonnegative(entry[0], f"{ew}[0]")
+            start = nonnegative(entry[0], f"{ew}[0]")
             if entry[1] not in names:
                 raise ScenarioError(f"{ew}: graph {entry[1]!r} is not defined in topology.graphs (defined: {', '.join(names)})")
             if schedule and start <= schedule[-1][0]:
@@ -277,7 +277,7 @@ def _parse_topology(t: dict, robots: tuple[RobotSpec, ...], dt: float) -> Topolo
 
     period = None
     if "period" in t:
-        period = _positive(t["period"], "topology.period")
+        period = positive(t["period"], "topology.period")
         if period <= schedule[-1][0]:
             raise ScenarioError(
                 f"topology.period: {period!r} s must be longer than the last schedule start {schedule[-1][0]!r} s"

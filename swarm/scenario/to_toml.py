@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from swarm.reference import Signal
-from swarm.scenario.model import _GAINS, _LIMITS, Scenario
+from swarm.scenario.model import GAINS_FIELDS, LIMITS_FIELDS, Scenario
 
 
 def _toml_float(x: float) -> str:
@@ -38,9 +38,9 @@ def scenario_to_toml(scn: Scenario) -> str:
         f"record_interval = {_toml_float(scn.record_interval)}",
         "",
         "[gains]",
-        *(f"{k} = {_toml_float(getattr(g, k))}" for k in _GAINS),
+        *(f"{k} = {_toml_float(getattr(g, k))}" for k in GAINS_FIELDS),
         "",
-        *(["[limits]", *(f"{k} = {_toml_float(getattr(scn.limits, k))}" for k in _LIMITS
+        *(["[limits]", *(f"{k} = {_toml_float(getattr(scn.limits, k))}" for k in LIMITS_FIELDS
                          if math.isfinite(getattr(scn.limits, k))), ""] if scn.limits.bounded else []),
         "[reference]",
         f"v0 = {_toml_signal(scn.reference.v0)}",
