@@ -93,10 +93,8 @@ def run(
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
     from agents.launcher.config import RunConfig
-    from agents.launcher.launcher import Launcher, LaunchError
     from agents.runtime.process import install_signal_handlers
     from agents.supervision.faults import parse_fault
-    from swarm.metrics import run_metrics
 
     scn = load_checked(scenario, duration)
     faults = []
@@ -106,6 +104,24 @@ def run(
         except ValueError as exc:
             raise fail(str(exc)) from None
     plants = parse_plants(plant, scn, ros_namespace_template, ros_domain, pose_topic_template)
+    _check_options(scn, faults=faults, plants=plants, mode=mode, secure=secure, namespace=namespace,
+                   zenoh_config=zenoh_config, connect=connect, external_agents=external_agents, plant=plant)
+    install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
+    work_dir = run_folder(out, scn)
+    sink = parse_viewer(viewer, work_dir.resolve())
+    check_keep_serving(keep_serving, sink)
+    _viewer_status(sink)
+    config = RunConfig(scn, work_dir, mode=mode, connect=connect, external_agents=external_agents,
+                       step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
+                       on_failure=on_failure, max_restarts=max_restarts, faults=tuple(faults),
+                       when_exhausted=when_exhausted, repair=repair, secure=secure, zenoh_config=zenoh_config,
+                       keep_serving=keep_serving, plants=plants or {})
+    _launch(config, as_json)
+
+
+def _check_options(scn: Scenario, *, faults, plants, mode: Mode, secure, namespace, zenoh_config, connect,
+                   external_agents: bool, plant: str) -> None:
+    """The options that depend on one another or on the scenario, each refused in one line."""
     if plants and mode is not Mode.REALTIME:
         raise fail(f"--plant {plant}: a ROS 2 robot runs in real time and cannot wait for lockstep between steps "
                    f"(add --mode realtime)")
@@ -136,17 +152,15 @@ def run(
         raise fail("--external-agents: needs --connect (the router the remote agents join)")
     if namespace is not None:
         namespace_option(namespace)
-    install_signal_handlers()  # SIGTERM unwinds like Ctrl-C, so the children are stopped too
-    work_dir = run_folder(out, scn)
-    sink = parse_viewer(viewer, work_dir.resolve())
-    check_keep_serving(keep_serving, sink)
-    _viewer_status(sink)
-    progress = Progress(scn.steps, f"running ({mode.value})")
-    config = RunConfig(scn, work_dir, mode=mode, connect=connect, external_agents=external_agents,
-                       step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
-                       on_failure=on_failure, max_restarts=max_restarts, faults=tuple(faults),
-                       when_exhausted=when_exhausted, repair=repair, secure=secure, zenoh_config=zenoh_config,
-                       keep_serving=keep_serving, plants=plants or {})
+
+
+def _launch(config, as_json: bool) -> None:
+    """The run itself, its folder and its summary (and, with --keep-serving, the web viewer until Ctrl-C)."""
+    from agents.launcher.launcher import Launcher, LaunchError
+    from swarm.metrics import run_metrics
+
+    mode, sink, work_dir = config.mode, config.viewer, config.work_dir
+    progress = Progress(config.scn.steps, f"running ({mode.value})")
     launcher = Launcher(config, progress=progress,
                         status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
