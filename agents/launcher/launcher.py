@@ -43,9 +43,8 @@ from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
 from agents.launcher.failures import Failures, LaunchError
 from agents.launcher.link import RouterLink, RouterLost
-from agents.launcher.policy import FailurePolicy
 from agents.launcher.record import RunRecord
-from agents.launcher.resume import Asker, NotYet, Refused, ResumeService
+from agents.launcher.resume import NotYet, Refused, ResumeService
 from agents.runtime.process import Presence
 from agents.runtime.waits import decoded
 from agents.supervision.supervisor import Child, Supervisor
@@ -55,6 +54,7 @@ from swarm.scenario import scenario_to_toml
 from swarm.simulate import Trajectory
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys, range_selector
+from swarm.wire.messages import Asker
 
 
 class Launcher:
@@ -67,7 +67,6 @@ class Launcher:
         self.keys = Keys(cfg.namespace or f"run-{secrets.token_hex(4)}")
         self.progress = progress
         self.status = status or (lambda line: None)
-        self.policy = FailurePolicy(cfg.on_failure, cfg.max_restarts, cfg.when_exhausted)
         self.keep_serving = cfg.serves_after
         self.finished = False  # the run went to its end (a kept viewer then serves it)
         self.final_scenario = cfg.scn  # what happened (membership and graph changes), once the run is over
@@ -75,7 +74,11 @@ class Launcher:
         # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **cfg.extra_env}
         self.supervisor = Supervisor(cfg.work_dir / "logs", env, label=self.keys.ns)
-        self.endpoint = ""
+        self.endpoint = ""  # the router every child joins, once chosen (run)
+        self._commands: Commands | None = None  # their command lines, once the endpoint is known
+        self._link: RouterLink | None = None  # this process's own router link, once its session is open
+        self._launched = 0.0  # perf_counter at run()'s start
+        self.startup_s = 0.0  # from then to the start signal
         self.collected = Collected(cfg.scn, mode=cfg.mode, checkpoints=cfg.keeps_checkpoints)
         self.collected.on_step = self._fire_faults
         self.record = RunRecord(cfg.scn, self.collected, self.status)
