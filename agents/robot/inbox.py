@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 from agents.defaults import RECENT_STEPS
 from agents.runtime.process import RunAborted
+from agents.runtime.waits import decoded
 from swarm.wire import messages as msg
 
 
@@ -62,10 +63,7 @@ class NeighbourStore:
     def offer(self, payload: bytes, *, sender: int | None = None, steps: range | None = None) -> None:
         """One payload from the wire: kept if it decodes and comes from `sender` (its key's robot), counted as
         dropped otherwise; a fetched one outside `steps` is ignored."""
-        try:
-            m = msg.decode_state(payload)
-        except msg.MessageError:
-            m = None
+        m = decoded(msg.decode_state, payload)
         with self.inbox:
             if m is None or (sender is not None and m.robot_id != sender):
                 self.dropped += 1
@@ -117,10 +115,7 @@ class ReferenceStore:
         self.dropped = 0
 
     def offer(self, payload: bytes) -> None:
-        try:
-            batch = msg.decode_reference(payload)
-        except msg.MessageError:
-            batch = None
+        batch = decoded(msg.decode_reference, payload)
         with self.inbox:
             if not batch:
                 self.dropped += 1
@@ -158,9 +153,8 @@ class TeamProgress:
         self.step = -1
 
     def offer(self, payload: bytes) -> None:
-        try:
-            step = msg.decode_progress(payload)
-        except msg.MessageError:
+        step = decoded(msg.decode_progress, payload)
+        if step is None:
             return
         with self.cond:
             if step > self.step:

@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 
 from agents.runtime.process import Context, Role, run_role
-from agents.runtime.waits import replies
+from agents.runtime.waits import decoded, replies
 from agents.viewer.recording import (
     BACKLOG_FRAMES,
     SwarmLogger,
@@ -57,9 +57,8 @@ class LiveViewer:
         ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            s = msg.decode_sample(sample.payload.to_bytes())
-        except msg.MessageError:
+        s = decoded(msg.decode_sample, sample.payload.to_bytes())
+        if s is None:
             return
         if s.step % self.scn.record_every and s.step != self.scn.steps:
             return  # a checkpoint between record steps: not a frame
@@ -77,9 +76,8 @@ class LiveViewer:
             self.lock.wait_for(lambda: self.ready > 0, timeout_s)
 
     def _on_reference(self, sample: zenoh.Sample) -> None:
-        try:
-            batch = msg.decode_reference(sample.payload.to_bytes())
-        except msg.MessageError:
+        batch = decoded(msg.decode_reference, sample.payload.to_bytes())
+        if batch is None:
             return
         with self.lock:
             for r in batch:
@@ -87,26 +85,23 @@ class LiveViewer:
                     self.refs[r.step] = r.q0
 
     def _on_event(self, sample: zenoh.Sample) -> None:
-        try:
-            body = msg.decode_topology_event(sample.payload.to_bytes())
-        except msg.MessageError:
+        body = decoded(msg.decode_topology_event, sample.payload.to_bytes())
+        if body is None:
             return
         with self.lock:
             self.events.append((body.from_step, "live change", body.graph))
 
     def _on_restart(self, sample: zenoh.Sample) -> None:
-        try:
-            r = msg.decode_restart(sample.payload.to_bytes())
-        except msg.MessageError:
+        r = decoded(msg.decode_restart, sample.payload.to_bytes())
+        if r is None:
             return
         text = f"restart: {r.process} {r.cause} at step {r.at_step} (pid {r.pid} -> {r.new_pid})"
         with self.lock:
             self.events.append((max(self.logged_until, 0), "restart", text))
 
     def _on_membership(self, sample: zenoh.Sample) -> None:
-        try:
-            c = msg.decode_membership(sample.payload.to_bytes())
-        except msg.MessageError:
+        c = decoded(msg.decode_membership, sample.payload.to_bytes())
+        if c is None:
             return
         edges = f"; repaired with {', '.join(f'{e[0]}-{e[1]}' for e in c.edges_added)}" if c.edges_added else ""
         with self.lock:
@@ -115,9 +110,8 @@ class LiveViewer:
             self.replan_from = c.step if self.replan_from is None else min(self.replan_from, c.step)
 
     def _on_partition(self, sample: zenoh.Sample) -> None:
-        try:
-            unheard = msg.decode_partition(sample.payload.to_bytes())
-        except msg.MessageError:
+        unheard = decoded(msg.decode_partition, sample.payload.to_bytes())
+        if unheard is None:
             return
         text = (f"partition: the topology manager cannot hear robots {', '.join(map(str, unheard))}" if unheard
                 else "partition healed: every robot is heard again")
@@ -126,9 +120,8 @@ class LiveViewer:
 
     def _on_robot_event(self, sample: zenoh.Sample) -> None:
         """What a robot's plant says (a ROS 2 robot stopped on a stale pose, resumed), at its own step."""
-        try:
-            event = msg.decode_robot_event(sample.payload.to_bytes())
-        except msg.MessageError:
+        event = decoded(msg.decode_robot_event, sample.payload.to_bytes())
+        if event is None:
             return
         with self.lock:
             self.events.append((event.step, "robot", f"robot {event.robot_id}: {event.text}"))
