@@ -3,9 +3,9 @@ robots. It uses the simulator's own reference table, so both see the very same n
 state: any step can be served again (a queryable, `?from=;to=`), and a restarted reference simply carries on
 from where the launcher says the robots stand.
 
-lockstep: publishes batches of REFERENCE_BATCH_STEPS steps, a few batches ahead of the slowest informed robot (it follows their
-samples), so robots never wait on it and nothing floods. realtime: paced by the wall clock, publishes each batch
-REFERENCE_PREVIEW_S ahead of time (a preview of the planned trajectory).
+lockstep: publishes batches of REFERENCE_BATCH_STEPS steps, a few batches ahead of the slowest informed robot
+(it follows their samples), so robots never wait on it and nothing floods. realtime: paced by the wall clock,
+publishes each batch REFERENCE_PREVIEW_S ahead of time (a preview of the planned trajectory).
 """
 
 from __future__ import annotations
@@ -81,7 +81,8 @@ class ReferenceProcess(Role):
                 query.reply_err(f"expected ?from=<step>;to=<step> within the run's {self.scn.steps} steps")
                 return
             lo = rng[0]
-            query.reply(self.keys.reference_state, self._batch(lo, min(rng[1], self.scn.steps, lo + REFERENCE_MAX_REPLY_STEPS)))
+            hi = min(rng[1], self.scn.steps, lo + REFERENCE_MAX_REPLY_STEPS)
+            query.reply(self.keys.reference_state, self._batch(lo, hi))
 
     def run(self, start: Start) -> None:
         scn = self.scn
@@ -100,9 +101,10 @@ class ReferenceProcess(Role):
                         progress.cond.wait(0.2)
                 self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
         else:
-            # the reference is a planned trajectory: paced by the wall clock, publish each batch of REFERENCE_BATCH_STEPS steps
-            # REFERENCE_PREVIEW_S ahead of time, so an informed robot has q0 of its step when it gets there even if this
-            # process is held up for a while; a restarted reference starts from the current step
+            # the reference is a planned trajectory: paced by the wall clock, publish each batch of
+            # REFERENCE_BATCH_STEPS steps REFERENCE_PREVIEW_S ahead of time, so an informed robot has q0 of its
+            # step when it gets there even if this process is held up for a while; a restarted reference starts
+            # from the current step
             ahead = max(REFERENCE_BATCH_STEPS, int(round(REFERENCE_PREVIEW_S / scn.dt)))
             now_step = int((time.time() - start.wall_s) / scn.dt) if self.resume.started else 0
             first = (max(0, now_step) // REFERENCE_BATCH_STEPS) * REFERENCE_BATCH_STEPS

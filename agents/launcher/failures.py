@@ -162,7 +162,8 @@ class Failures:
             action = self.policy.for_remote(gone_for_s=now - since, step_timeout_s=timeout_s)
             if action is Action.LOSE:
                 self._remote_gone.pop(rid, None)
-                extra = "" if self.config.on_failure == OnFailure.FAIL else f" and did not come back within {timeout_s:g} s"
+                fail_at_once = self.config.on_failure == OnFailure.FAIL
+                extra = "" if fail_at_once else f" and did not come back within {timeout_s:g} s"
                 self.lose(rid, f"robot {rid} left the swarm{extra}", None)
             elif action is Action.FAIL and self.config.on_failure == OnFailure.FAIL:
                 raise LaunchError(f"robot {rid} left the swarm before the end of the run (its liveliness token "

@@ -266,9 +266,9 @@ class RobotAgent(Role):
         clock is at step `to`. It does not replay the steps it missed: its samples say where it stood, its plan,
         subscriptions and reference are brought to the step it rejoins at, and after a gap of more than
         FREEZE_JUMP_S its estimates are taken from its neighbours' newest messages, as a joiner's are (its own are
-        as old as its freeze: they would pull the team back). It rejoins at the wall clock's step once that is done, or where its neighbours are if they are
-        behind it (a machine too slow for the rate): never ahead of the team. `after`: the last step whose sample
-        it has sent. Returns the step to run."""
+        as old as its freeze: they would pull the team back). It rejoins at the wall clock's step once that is
+        done, or where its neighbours are if they are behind it (a machine too slow for the rate): never ahead of
+        the team. `after`: the last step whose sample it has sent. Returns the step to run."""
         if to >= self.steps:
             self._publish_gap_samples(after, to)
             return to

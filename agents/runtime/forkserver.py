@@ -4,8 +4,8 @@ Started as its own interpreter, a Python process imports what those processes ne
 request. Fifty robots then pay one interpreter start and one import instead of fifty (about 0.2 s of CPU each:
 fifty at once took 7.5 s of wall time on the 2-core VM before a robot could even join its router).
 
-- The server never opens a zenoh session: a fork after one leaves the child hung (zenoh's runtime threads do not survive a fork). Each child
-  opens its own, as a process started from scratch does.
+- The server never opens a zenoh session: a fork after one leaves the child hung (zenoh's runtime threads do
+  not survive a fork). Each child opens its own, as a process started from scratch does.
 - It forks twice, so that every process it starts is adopted by the launcher, a child subreaper (Linux prctl):
   the launcher waits for it, signals it and reads its exit code as for any child (`ForkedProcess` is the part of
   `subprocess.Popen` the supervisor uses, in agents.supervision.supervisor).
