@@ -380,7 +380,11 @@ def test_realtime_does_not_wait_for_a_step_its_neighbour_has_gone_past():
     sync = realtime(inp, clock, dt=1.0, window=0.9)
     inp.neighbours.offer(state(2, 9, zhat1=1.0), sender=2)
     waits = []
-    inp.inbox.wait = lambda timeout=None, until=None: waits.append(timeout)
+    def wait(timeout=None, until=None):  # a wait that lets the test's clock run (so that a regression ends)
+        waits.append(timeout)
+        clock.sleep(timeout or 0.05)
+
+    inp.inbox.wait = wait
     values, _ = sync.gather(3, [2], own_zhat1=0.0)
     assert waits == []  # it did not wait at all
     assert values[0][ZETA1] == 9.0
