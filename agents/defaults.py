@@ -77,3 +77,7 @@ def keep_sent_steps(robots: int, checkpoint_every: int) -> int:
     one step apart, so no live robot is more than (robots + checkpoint_every) steps past that point, twice that
     while a restarted robot replays."""
     return max(256, 2 * (robots + checkpoint_every) + 64)
+
+# ---- the safety filter's sensing (agents.robot.sensing) ----------------------------------------------------------
+TRACK_LEAD_S = 2.0  # a robot is tracked (waited for, in lockstep) from this far out: sensing_range + 2 v_max x this
+SENSE_MAX_AGE_S = 0.5  # realtime: a sensed pose older than this [s] of the run's time is dropped, and counted

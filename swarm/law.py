@@ -21,6 +21,8 @@ from functools import cached_property
 
 import numpy as np
 
+from swarm.safety import Safety, Sensed, filter_commands
+
 # Rows of a robot state array (shape (N_STATE, n), one column per robot). The first N_EXCHANGED rows are exactly
 # what a neighbour needs from a robot each step, in this order (see `neighbour_sums`).
 ZETA1, ZHAT1, ZHAT2, UHAT1_PREV, ZHAT3, X, Y, THETA = range(8)
@@ -244,6 +246,8 @@ def law_step(
     dt_s: float,
     limits: Limits = NO_LIMITS,
     out: np.ndarray | None = None,
+    safety: Safety | None = None,
+    sensed: Sensed | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One control step of every robot in `state` (N_STATE, n); returns (next state, v [m/s], omega [rad/s]).
 
@@ -251,11 +255,13 @@ def law_step(
     of the neighbours at the same step (zeta1, zhat1, zhat2, and uhat1 of the step before); the simulator passes
     `state[:N_EXCHANGED]` itself. `informed` is a_j (0 for a robot that does not hear the reference);
     (theta0, omega0, z20) is the reference at this step and is ignored where a_j = 0. v and omega are the
-    commands after the actuator `limits`. The next state is written to `out` if given (an (N_STATE, n) array
-    or a view of one, not `state` itself).
+    commands after the actuator `limits` and, with `safety`, after the safety filter over what the robots
+    `sensed` (swarm.safety; it writes back which robots it acted on). The next state is written to `out` if given
+    (an (N_STATE, n) array or a view of one, not `state` itself).
     """
     sums = neighbour_sums(nb, neighbour_values)
-    rows, v, omega = _law(np, state, sums, nb.degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits)
+    rows, v, omega = _law(np, state, sums, nb.degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits,
+                          safety, sensed)
     nxt = np.empty_like(state) if out is None else out
     for i, row in enumerate(rows):
         nxt[i] = row
@@ -264,24 +270,37 @@ def law_step(
 
 def law_step_one(
     state, neighbour_values, weights, informed: float, theta0: float, omega0: float, z20: float, px: float,
-    py: float, gains: Gains, dt_s: float, limits: Limits = NO_LIMITS,
+    py: float, gains: Gains, dt_s: float, limits: Limits = NO_LIMITS, safety: Safety | None = None,
+    sensed: Sensed | None = None,
 ) -> tuple[list[float], float, float]:
     """The same step for one robot, on Python floats: `state` is its N_STATE values, `neighbour_values` one
     sequence of N_EXCHANGED values per neighbour (its message), `weights` the b_ji in the same order.
 
     The neighbour sums add left to right exactly as `neighbour_sums` does, so the estimator comes out
-    bit-identical to the robot's column of `law_step`."""
+    bit-identical to the robot's column of `law_step`; so is the safety filter's command (`sensed`: one row)."""
     sums = [0.0] * N_EXCHANGED
     degree = 0.0
     for values, w in zip(neighbour_values, weights):
         degree += w
         for q in range(N_EXCHANGED):
             sums[q] += values[q] * w
-    rows, v, omega = _law(ScalarOps, state, sums, degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits)
+    rows, v, omega = _law(ScalarOps, state, sums, degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits,
+                          safety, sensed)
     return list(rows), v, omega
 
 
-def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s: float, limits: Limits):
+def _guarded(xp, safety: Safety, sensed: Sensed, limits: Limits, x, y, cos_t, sin_t, v, omega):
+    """The safety filter on the commands (swarm.safety): on arrays as they are, on floats as one-row arrays (the
+    same element-by-element arithmetic, so the same bits)."""
+    if xp is np:
+        return filter_commands(safety, limits.v_max, limits.omega_max, x, y, cos_t, sin_t, v, omega, sensed)
+    one = [np.array([q], dtype=np.float64) for q in (x, y, cos_t, sin_t, v, omega)]
+    v1, w1 = filter_commands(safety, limits.v_max, limits.omega_max, *one, sensed)
+    return float(v1[0]), float(w1[0])
+
+
+def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s: float, limits: Limits,
+         safety: Safety | None = None, sensed: Sensed | None = None):
     """The body of the law, eqs. (8), (16)-(22), (29)-(30), on numpy arrays (xp = numpy) or floats (ScalarOps).
     Derivatives are held over the step: zeta1, zhat1, zhat2 advance by Euler steps of their (piecewise-constant)
     rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc."""
@@ -303,7 +322,8 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
     s2 = l_zh2 + a * (zh2 - z20)
     uh2 = -s2 - gains.rho2 * sgn(s2, gains.boundary_layer, xp)
 
-    along, z3 = body_frame(x - px, y - py, xp.cos(theta), xp.sin(theta))  # eq. (8)
+    cos_t, sin_t = xp.cos(theta), xp.sin(theta)
+    along, z3 = body_frame(x - px, y - py, cos_t, sin_t)  # eq. (8)
     u1 = -k1 * (theta - zh1) + uh1  # eq. (29), z1j = theta_j
     z2 = along + k3 * u1 * z3  # eq. (8)
 
@@ -322,6 +342,8 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
         v = xp.clip(v, -limits.v_max, limits.v_max)
     if limits.omega_max < math.inf:
         omega = xp.clip(omega, -limits.omega_max, limits.omega_max)
+    if safety is not None:  # the least change that keeps every barrier; the estimators do not see it either
+        v, omega = _guarded(xp, safety, sensed, limits, x, y, cos_t, sin_t, v, omega)
 
     # eq. (18) over the step with uhat1, zhat2 held: zh3' = -c zh3 + uh1 zh2, c = k3 uh1^2 >= 0, solved exactly:
     # zh3 e^{-c dt} + uh1 zh2 (1 - e^{-c dt}) / c  (the limit dt as c -> 0 comes out of the 1e-300 floor)

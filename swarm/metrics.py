@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from swarm.membership import shifted_offsets
+from swarm.safety import SafetyLog, near_pairs
 from swarm.scenario import Scenario
 from swarm.simulate import Trajectory
 
@@ -106,5 +109,36 @@ def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: flo
         out["residual_band"] = {k: {"band": b[0], "from_s": b[1]} for k, b in bands.items() if b is not None}
     if not scn.membership.always_all:
         out["last_membership_change_s"] = since
+    if scn.safety is not None and traj.safety is not None:
+        out["safety"] = safety_figures(scn, traj.safety)
     out.update(extra)
+    return out
+
+
+def safety_figures(scn: Scenario, log: SafetyLog) -> dict:
+    """metrics.json's `safety`: the least centre distance between two robots within sensing range (every step,
+    not only the samples), when and which pair; the steps each robot's filter acted; the steps without a safe
+    command."""
+    ids = scn.robot_ids
+    found = math.isfinite(log.min_distance)
+    return {
+        "radius": scn.safety.radius,
+        "sensing_range": scn.safety.sensing_range,
+        "min_distance": log.min_distance if found else None,
+        "min_distance_time": log.min_step * scn.dt if found else None,
+        "min_distance_pair": [ids[log.min_pair[0]], ids[log.min_pair[1]]] if found else None,
+        "filter_active_steps": {str(rid): int(n) for rid, n in zip(ids, log.acting)},
+        "infeasible_steps": int(log.infeasible.sum()),
+    }
+
+
+def least_distance_series(traj: Trajectory, reach: float) -> np.ndarray:
+    """The least centre distance between two robots of the team at each sample [m] (a cell list of `reach`;
+    NaN where no two are within it)."""
+    out = np.full(len(traj.t), np.nan)
+    for k in range(len(traj.t)):
+        among = None if traj.active is None else traj.active[k]
+        d2 = near_pairs(traj.x[k], traj.y[k], reach, among)[2]
+        if len(d2):
+            out[k] = math.sqrt(float(d2.min()))
     return out

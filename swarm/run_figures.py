@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm.safety import SafetyLog
+
 
 def hist_quantile(hist: np.ndarray, bin_s: float, q: float) -> float:
     """The q-quantile [s] of a histogram of ages in bins of `bin_s`."""
@@ -59,3 +61,28 @@ def recoveries(reports: list, dt: float) -> list[dict]:
     out = [{"process": f"robot {r.robot_id}", "frozen_from_s": a * dt, "rejoined_at_s": b * dt,
             "steps_behind": b - a} for r in reports for a, b in r.rejoins]
     return sorted(out, key=lambda x: x["rejoined_at_s"])
+
+
+def safety_log(reports: list, index_of: dict[int, int]) -> SafetyLog:
+    """The run's safety filter as `swarm simulate` counts it, from what each robot saw of its own: the least
+    distance any robot sensed (each pair is seen by both), and each robot's steps."""
+    log = SafetyLog(len(index_of))
+    for r in reports:
+        s = r.safety or {}
+        j = index_of[r.robot_id]
+        log.acting[j] += s.get("acting", 0)
+        log.infeasible[j] += s.get("infeasible", 0)
+        d = s.get("min_distance")
+        if d is not None and (d < log.min_distance or (d == log.min_distance and s["min_step"] < log.min_step)):
+            other = index_of.get(s["min_with"], j)
+            log.min_distance, log.min_step, log.min_pair = d, s["min_step"], (min(j, other), max(j, other))
+    return log
+
+
+def sensing_figures(reports: list, dt: float) -> dict:
+    """What the robots' sensing did in a distributed run: robots first heard too late (lockstep: the run may then
+    differ from simulate), and in realtime the poses dropped as too old and the oldest used [ms]."""
+    safe = [r.safety or {} for r in reports]
+    return {"sensing_misses": sum(s.get("misses", 0) for s in safe),
+            "stale_poses": sum(s.get("stale", 0) for s in safe),
+            "max_pose_age_ms": max((s.get("max_age_steps", 0) for s in safe), default=0) * dt * 1e3}

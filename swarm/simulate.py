@@ -22,6 +22,7 @@ import numpy as np
 from swarm.law import N_EXCHANGED, THETA, Neighbourhood, X, Y, initial_state, law_step
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
+from swarm.safety import SafetyLog, Sensed, lookahead_points, near_pairs, sensed_arrays
 from swarm.scenario import Scenario
 
 
@@ -36,6 +37,7 @@ class Trajectory:
     theta: np.ndarray
     ref: np.ndarray
     active: np.ndarray | None = None
+    safety: SafetyLog | None = None  # what the safety filter did, when the scenario has [safety]
 
 
 class Recorder:
@@ -108,24 +110,42 @@ class BlockStepper:
                 part.slots, part.degree  # noqa: B018
         return nb
 
-    def step(self, state, nb: Neighbourhood, informed, theta0, omega0, z20, px, py, gains, dt, limits) -> np.ndarray:
+    def step(self, state, nb: Neighbourhood, informed, theta0, omega0, z20, px, py, gains, dt, limits,
+             safety=None, sensed: Sensed | None = None) -> np.ndarray:
+        """One step of every robot; with `safety`, the filter over `sensed` acts (and says where in `sensed`)."""
         if self.pool is None:
             return law_step(state, state[:N_EXCHANGED], nb, informed, theta0, omega0, z20, px, py, gains, dt,
-                            limits)[0]
+                            limits, safety=safety, sensed=sensed)[0]
         self.prepare(nb)
         nxt = np.empty_like(state)
         source = state[:N_EXCHANGED]
+        if sensed is not None:
+            sensed.acting, sensed.infeasible = (np.zeros(state.shape[1], dtype=bool) for _ in range(2))
 
         def block(b: int) -> None:
             lo, hi = self.bounds[b]
+            part = None if sensed is None else sensed.block(lo, hi)
             law_step(state[:, lo:hi], source, self._parts[b], informed[lo:hi], theta0, omega0, z20, px[lo:hi],
-                     py[lo:hi], gains, dt, limits, out=nxt[:, lo:hi])
+                     py[lo:hi], gains, dt, limits, out=nxt[:, lo:hi], safety=safety, sensed=part)
+            if part is not None:
+                sensed.acting[lo:hi], sensed.infeasible[lo:hi] = part.acting, part.infeasible
 
         others = [self.pool.submit(block, b) for b in range(1, len(self.bounds))]
         block(0)
         for f in others:
             f.result()
         return nxt
+
+
+def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int, log: SafetyLog) -> Sensed:
+    """What every robot senses at a step: the look-ahead points of the robots in the team whose centres are
+    within its sensing range (a cell list); the log keeps the least distance among them."""
+    safety = scn.safety
+    x, y, theta = state[X], state[Y], state[THETA]
+    i, j, d2 = near_pairs(x, y, safety.sensing_range, active)
+    log.near(step, i, j, d2)
+    px, py = lookahead_points(x, y, np.cos(theta), np.sin(theta), safety.lookahead)
+    return sensed_arrays(state.shape[1], i, j, px, py)
 
 
 def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
@@ -145,6 +165,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     epochs = scn.epochs()
     was_active = tuple(True for _ in scn.robots)
     frozen = None  # columns of the robots not in the team: their state does not move
+    log = None if scn.safety is None else SafetyLog(len(scn.robots))
     stepper = BlockStepper(len(scn.robots)) if stepper is None else stepper
 
     switch_at = 0
@@ -172,10 +193,13 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
             if k == switch_at and k > 0:
                 enter_epoch(k)
             old = state
+            sensed = None if log is None else sense(state, scn, None if frozen is None else ~frozen, k, log)
             state = stepper.step(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py,
-                                 scn.gains, scn.dt, scn.limits)
+                                 scn.gains, scn.dt, scn.limits, scn.safety, sensed)
             if frozen is not None:
                 state[:, frozen] = old[:, frozen]
+            if log is not None:
+                log.filtered(sensed, None if frozen is None else ~frozen)
             if progress is not None and k % report_every == 0:
                 progress(k)
     finally:
@@ -184,4 +208,6 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     rec.record(state)
     if progress is not None:
         progress(steps)
-    return rec.trajectory(), wall
+    traj = rec.trajectory()
+    traj.safety = log
+    return traj, wall

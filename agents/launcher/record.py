@@ -11,7 +11,8 @@ from agents.kinds import Mode
 from agents.launcher.collection import Collected
 from agents.runtime.process import peak_rss_mb
 from agents.runtime.waits import decoded
-from swarm.run_figures import realtime_figures, report_figures
+from swarm.metrics import safety_figures
+from swarm.run_figures import realtime_figures, report_figures, safety_log, sensing_figures
 from swarm.scenario import Scenario
 from swarm.wire import messages as msg
 
@@ -70,4 +71,7 @@ class RunRecord:
                        plant_events=self.plant_events)
         if mode == Mode.REALTIME:
             out.update(realtime_figures(reports, self.scn.dt))
+        if self.scn.safety is not None:
+            out["safety"] = {**safety_figures(self.scn, safety_log(reports, self.scn.index_of)),
+                             **sensing_figures(reports, self.scn.dt)}
         return out

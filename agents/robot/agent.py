@@ -34,6 +34,7 @@ from agents.defaults import (
     keep_sent_steps,
 )
 from agents.kinds import Mode, PlantKind, ProcessId
+from agents.robot.cells import Sensing
 from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore, TeamProgress
 from agents.robot.plan import Plan, PlanRefused
 from agents.robot.plant import PlantSpec, make_plant
@@ -78,6 +79,8 @@ class RobotAgent(Role):
         self.wall_s = 0.0
         self.rejoins: list[list[int]] = []  # realtime: [from step, to step] of each jump to the wall clock
         self._report: bytes | None = None  # once it is sent, answered again on its key (the put may be lost)
+        self.sensing = None if scn.safety is None else Sensing(session, keys, scn, robot_id, self.inbox)
+        self.filter_acting = self.filter_infeasible = 0
         self._declare(plant, scn.robots[j].initial, scn.dt)
 
     def _resume(self, resume: msg.Resume, initial: list[float]) -> None:
@@ -201,6 +204,11 @@ class RobotAgent(Role):
         if self.reference is not None:
             self.reference.floor = self.k0
         self._follow_plan_from(self.k0)
+        if self.sensing is not None:
+            if self.k0 > 0:
+                self.sensing.resumed(self.k0, self.state)
+            else:
+                self.sensing.follow(self.state)
         self.plant.wait_ready(self.give_up_s)
 
     def _follow_plan_from(self, k: int, now: int | None = None) -> None:
@@ -324,8 +332,14 @@ class RobotAgent(Role):
             if ref.step != k:  # realtime, the preview ran out: carry theta0 on with omega0
                 theta0 += (k - ref.step) * self.scn.dt * omega0
         before = self.state
+        sensed = None if self.sensing is None else self._sensed(k, sync)
         self.state, v, w = law_step_one(before, values, self._weights, self.informed, theta0, omega0, z20,
-                                        self.px, self.py, self.scn.gains, self.scn.dt, self.scn.limits)
+                                        self.px, self.py, self.scn.gains, self.scn.dt, self.scn.limits,
+                                        self.scn.safety, sensed)
+        if sensed is not None:
+            self.filter_acting += int(sensed.acting[0])
+            self.filter_infeasible += int(sensed.infeasible[0])
+            self.sensing.follow(self.state)
         if fresh:
             self.plant.command(v, w)
         else:  # stale pose: the robot stands still where it was last seen
@@ -335,6 +349,11 @@ class RobotAgent(Role):
         if self._is_checkpoint(k):
             self._publish_sample(k, before, (v, w))
         sync.after(k)
+
+    def _sensed(self, k: int, sync: StepSync):
+        """What the safety filter senses at step k (agents.robot.sensing)."""
+        return self.sensing.sensed(k, self.state, lockstep=sync.mode == Mode.LOCKSTEP, check=self.check_launcher,
+                                   give_up_s=self.give_up_s)
 
     def _epoch_at(self, k: int) -> Epoch:
         """This robot's part at step k (cached for the epoch): neighbours, weights, pattern offset in use."""
@@ -355,6 +374,8 @@ class RobotAgent(Role):
         self.sent[k] = payload
         self.sent.pop(k - self.keep_sent, None)
         self.pub_state.put(payload)
+        if self.sensing is not None:
+            self.sensing.publish(s, payload)
 
     def _publish_sample(self, k: int, state: list[float], command, active: bool = True) -> None:
         payload = msg.encode_sample(self.robot_id, k, (state[X], state[Y], state[THETA]), command,
@@ -382,6 +403,8 @@ class RobotAgent(Role):
             received={str(i): runs for i, runs in self.neighbours.received.items()},
             held=len(self.neighbours.by_step) + (len(self.reference.by_step) if self.reference else 0),
             plant=self.plant.kind, stale_steps=self.plant.stale_steps, rejoins=self.rejoins,
+            safety=None if self.sensing is None else self.sensing.figures(self.filter_acting,
+                                                                          self.filter_infeasible),
         )
         self._report = msg.encode_report(r)
         self.session.put(self.keys.robot_report(self.robot_id), self._report,

@@ -96,6 +96,18 @@ def summary_table(metrics: dict) -> str:
     if bands:
         rows.append("  (a band above the tolerance is the exact sign's limit cycle, first order in dt: "
                     "docs/equations.md, 'what is left at the end')")
+    safe = m.get("safety")
+    if safe is not None:
+        if safe["min_distance"] is None:
+            rows.append(f"  safety: no two robots came within sensing range ({safe['sensing_range']:g} m)")
+        else:
+            a, b = safe["min_distance_pair"]
+            acting = sum(safe["filter_active_steps"].values())
+            rows.append(f"  safety: least distance {safe['min_distance']:.4g} m (robots {a} and {b} at "
+                        f"{safe['min_distance_time']:.2f} s; radius {safe['radius']:g} m), filter acting in "
+                        f"{acting} robot-steps, {safe['infeasible_steps']} without a safe command")
+        if safe.get("sensing_misses"):
+            rows.append(f"  safety: {safe['sensing_misses']} robots first heard within sensing range (late)")
     for r in m.get("restarts", []):
         if r["new_pid"] is None:
             rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")

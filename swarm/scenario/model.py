@@ -15,18 +15,21 @@ from swarm.graph import components, neighbourhood
 from swarm.law import NO_LIMITS, Gains, Limits, Neighbourhood
 from swarm.membership import Membership, shift
 from swarm.reference import ReferenceBounds, ReferenceSpec, reference_bounds
+from swarm.safety import Safety
 
 DEFAULT_RECORD_INTERVAL_S = 0.01
 DEFAULT_WEIGHT = 2.0
 _STEP_TOLERANCE = 1e-6  # how far from an integer number of steps a time may be (in steps)
 
 
-TOP_FIELDS = ("name", "duration", "dt", "record_interval", "gains", "limits", "reference", "robots", "topology")
+TOP_FIELDS = ("name", "duration", "dt", "record_interval", "gains", "limits", "reference", "robots", "topology",
+              "safety")
 LIMITS_FIELDS = ("v_max", "omega_max")
 GAINS_FIELDS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
 REFERENCE_FIELDS = ("v0", "omega0", "initial")
 ROBOT_FIELDS = ("id", "offset", "initial", "informed", "active")
 TOPOLOGY_FIELDS = ("weight", "schedule", "period", "graphs")
+SAFETY_FIELDS = ("radius", "sensing_range", "gain", "lookahead", "arena")
 
 
 class ScenarioError(ValueError):
@@ -67,6 +70,7 @@ class Scenario:
     robots: tuple[RobotSpec, ...]
     topology: Topology
     limits: Limits = NO_LIMITS  # actuator limits (saturation of the law's v and omega); none by default
+    safety: Safety | None = None  # the safety filter (swarm.safety); None: the paper's law alone
     notices: tuple[str, ...] = field(default=(), compare=False)  # what was changed on loading (re-centring)
 
     # ---- derived, computed once ----

@@ -38,6 +38,7 @@ from swarm.scenario.model import (
     positive,
     steps_of,
 )
+from swarm.scenario.safety_section import parse_safety
 
 
 def _vector(v: Any, name: str, labels: tuple[str, ...]) -> tuple[float, ...]:
@@ -114,6 +115,7 @@ def parse_scenario_data(data: dict) -> Scenario:
     for k, r in enumerate(robots):
         if r.active is not None:
             _check_intervals(r.active, f"robots[{k}].active", duration, dt)
+    safety = parse_safety(_table(data["safety"], "safety"), robots, limits, _no_unknown) if "safety" in data else None
     scn = Scenario(
         name=name,
         duration=duration,
@@ -124,6 +126,7 @@ def parse_scenario_data(data: dict) -> Scenario:
         robots=robots,
         topology=topology,
         limits=limits,
+        safety=safety,
         notices=notices,
     )
     check_membership(scn)

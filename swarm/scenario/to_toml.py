@@ -8,6 +8,17 @@ from swarm.reference import Signal
 from swarm.scenario.model import GAINS_FIELDS, LIMITS_FIELDS, Scenario
 
 
+def _toml_safety(scn: Scenario) -> list[str]:
+    s = scn.safety
+    if s is None:
+        return []
+    out = ["", "[safety]", *(f"{k} = {_toml_float(getattr(s, k))}" for k in ("radius", "sensing_range", "gain",
+                                                                            "lookahead"))]
+    if s.arena is not None:
+        out.append("arena = [" + ", ".join(_toml_float(v) for v in s.arena) + "]")
+    return out
+
+
 def _toml_float(x: float) -> str:
     r = repr(float(x))
     return r if ("." in r or "e" in r or "n" in r) else r + ".0"
@@ -67,4 +78,5 @@ def scenario_to_toml(scn: Scenario) -> str:
     for gr in t.graphs:
         edges = ", ".join(f"[{i}, {j}, {_toml_float(w)}]" for i, j, w in gr.edges)
         lines.append(f"{_toml_key(gr.name)} = [{edges}]")
+    lines += _toml_safety(scn)
     return "\n".join(lines) + "\n"

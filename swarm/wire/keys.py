@@ -46,6 +46,14 @@ class Keys:
     def robot_state(self, robot_id: int) -> str:
         return f"{self.root}/robot/{robot_id}/state"
 
+    def pose_cell(self, cx: int, cy: int, robot_id: int | str = "*") -> str:
+        """A robot's state message again, on the key of the grid cell its centre is in (the safety filter's
+        sensing: a robot subscribes to the cells around it, not to every robot)."""
+        return f"{self.root}/pose/{cx}/{cy}/{robot_id}"
+
+    def all_states(self) -> str:
+        return f"{self.root}/robot/*/state"
+
     def robot_sample(self, robot_id: int) -> str:
         return f"{self.root}/robot/{robot_id}/sample"
 

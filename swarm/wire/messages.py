@@ -183,6 +183,9 @@ class Report:
     plant: str = "sim"  # what it drove: its own simulated unicycle, or a ROS 2 robot (agents.robot.plant)
     stale_steps: int = 0  # ros2: steps the robot was stopped because its pose was stale
     rejoins: list = field(default_factory=list)  # realtime: [from step, to step] of each jump to the wall clock
+    # with [safety]: min_distance [m] (None: nobody sensed), min_step, min_with (robot id), acting and infeasible
+    # (steps), misses (robots first heard within range of a step done), stale and max_age_steps (realtime poses)
+    safety: dict | None = None
 
 
 def encode_report(r: Report) -> bytes:

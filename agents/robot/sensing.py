@@ -1,0 +1,156 @@
+"""What a robot senses of the robots near it, for the safety filter (swarm.safety): their poses, from the state
+messages they also put on the key of their grid cell. A plain store with no zenoh session; the agent feeds it
+(`offer`) and follows its cells (`cells`).
+
+What a robot senses at step k (docs/safety.md): in lockstep, the step-k poses of every robot of the team whose
+centre is within `sensing_range` of its own at step k, exactly as `swarm simulate` does. To know whom to wait for,
+it tracks every robot it has heard within `track_range` (sensing_range plus what two robots at v_max close in
+TRACK_LEAD_S), starting from the scenario's initial poses: a robot can reach sensing range only by crossing that
+band, while its messages reach the cells this robot listens to. A robot first heard already within sensing range
+of a step this robot has done is a `miss` (counted and reported: the run is then no longer that of simulate).
+In realtime, the newest pose of each robot heard, if no older than SENSE_MAX_AGE_S; older ones are counted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+from agents.defaults import PULL_AFTER_S, SENSE_MAX_AGE_S, TRACK_LEAD_S
+from agents.robot.inbox import Inbox
+from agents.runtime.process import RunAborted
+from agents.runtime.waits import decoded
+from swarm.safety import Safety, Sensed
+from swarm.wire import messages as msg
+
+KEEP_POSE_STEPS = 64  # poses kept per robot behind the step being done
+
+
+def track_range(safety: Safety, v_max: float) -> float:
+    """How far out a robot is tracked: sensing range plus what two robots at top speed close in TRACK_LEAD_S."""
+    return safety.sensing_range + 2.0 * v_max * TRACK_LEAD_S
+
+
+class Proximity:
+    """The poses of the robots near robot `me` by step, who is tracked, and what was sensed. `order` maps a robot
+    id to its column in the scenario (sensed robots go to the filter in that order); `active(rid, k)` says whether
+    a robot is in the team at step k (the scenario's schedule); `initial` the poses at step 0 of every robot."""
+
+    def __init__(self, inbox: Inbox, *, me: int, safety: Safety, v_max: float, dt: float,
+                 order: dict[int, int], active: Callable[[int, int], bool], initial: dict[int, tuple]):
+        self.inbox, self.me, self.safety, self.dt = inbox, me, safety, dt
+        self.order, self.active = order, active
+        self.reach = track_range(safety, v_max)
+        self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self.own: dict[int, tuple[float, float]] = {}
+        x0, y0 = initial[me][:2]
+        self.tracked = {rid for rid, p in initial.items()
+                        if rid != me and math.hypot(p[0] - x0, p[1] - y0) <= self.reach}
+        self.done = -1  # the last step this robot has filtered
+        self.misses = 0
+        self.stale = 0  # realtime: poses dropped for their age
+        self.max_age_steps = 0
+        self.dropped = 0
+        self.least = (math.inf, -1, -1)  # (centre distance [m], step, robot id)
+
+    # ---- what arrives ---------------------------------------------------------------------------------------
+    def offer(self, payload: bytes) -> None:
+        m = decoded(msg.decode_state, payload)
+        with self.inbox:
+            if m is None or m.robot_id not in self.order:
+                self.dropped += 1
+                return
+            if m.robot_id == self.me or m.step <= self.done - KEEP_POSE_STEPS:
+                return
+            self.poses.setdefault(m.robot_id, {})[m.step] = tuple(m.pose)
+            if m.robot_id not in self.tracked:
+                self._discovered(m.robot_id, m.step, m.pose)
+            self.inbox.arrived()
+
+    def _discovered(self, rid: int, step: int, pose) -> None:
+        """A robot heard for the first time (or again after it went out of reach): tracked if near."""
+        mine = self.own.get(step)
+        if mine is None:
+            mine = self.own.get(self.done)
+        if mine is None or math.hypot(pose[0] - mine[0], pose[1] - mine[1]) > self.reach:
+            return
+        self.tracked.add(rid)
+        if step <= self.done and step in self.own:
+            ox, oy = self.own[step]
+            if math.hypot(pose[0] - ox, pose[1] - oy) <= self.safety.sensing_range:
+                self.misses += 1  # it was within range at a step already done without it
+
+    # ---- lockstep -------------------------------------------------------------------------------------------
+    def wait(self, k: int, pull: Callable[[int, int], None], check: Callable[[], None], give_up_s: float) -> None:
+        """Until the step-k pose of every tracked robot in the team at step k is in; a missing one is fetched
+        again after PULL_AFTER_S; RunAborted after `give_up_s`."""
+        started = pulled = time.monotonic()
+
+        def missing() -> list[int]:
+            return [r for r in self.tracked if self.active(r, k) and k not in self.poses.get(r, ())]
+
+        with self.inbox:
+            while True:
+                lacking = missing()
+                if not lacking:
+                    return
+                now = time.monotonic()
+                if now - started > give_up_s:
+                    raise RunAborted(f"sensing: no pose of step {k} from robot {lacking[0]} within {give_up_s:g} s")
+                if now - pulled > PULL_AFTER_S:
+                    self.inbox.cond.release()
+                    try:
+                        for r in lacking:
+                            pull(r, k)
+                        check()
+                    finally:
+                        self.inbox.cond.acquire()
+                    pulled = time.monotonic()
+                    continue
+                self.inbox.wait(PULL_AFTER_S, until=lambda: not missing())
+
+    # ---- what the filter gets -------------------------------------------------------------------------------
+    def sense(self, k: int, x: float, y: float, *, realtime: bool) -> Sensed:
+        """The look-ahead points of the robots within sensing range of (x, y) at step k, in scenario order; their
+        least centre distance is kept. Lockstep: their step-k poses; realtime: their newest (aged at most
+        SENSE_MAX_AGE_S). Trackers out of reach are let go."""
+        ell, r2 = self.safety.lookahead, self.safety.sensing_range * self.safety.sensing_range
+        found = []
+        with self.inbox:
+            self.own[k] = (x, y)
+            self.own.pop(k - KEEP_POSE_STEPS, None)
+            self.done = k
+            for rid, by_step in self.poses.items():
+                pose = self._pose_at(k, by_step, realtime)
+                if pose is None:
+                    continue
+                dx, dy = x - pose[0], y - pose[1]
+                d2 = dx * dx + dy * dy
+                if d2 > self.reach * self.reach:
+                    self.tracked.discard(rid)
+                elif d2 <= r2:
+                    found.append((self.order[rid], rid, d2, pose))
+                for old in [s for s in by_step if s <= k - KEEP_POSE_STEPS]:
+                    del by_step[old]
+        found.sort()
+        for _, rid, d2, _ in found:
+            d = math.sqrt(d2)
+            if d < self.least[0]:
+                self.least = (d, k, rid)
+        return Sensed.of_one([(p[0] + ell * math.cos(p[2]), p[1] + ell * math.sin(p[2])) for *_, p in found])
+
+    def _pose_at(self, k: int, by_step: dict, realtime: bool):
+        if not realtime:
+            return by_step.get(k)
+        if not by_step:
+            return None
+        newest = max(s for s in by_step if s <= k) if any(s <= k for s in by_step) else None
+        if newest is None:
+            return None
+        age = k - newest
+        if age * self.dt > SENSE_MAX_AGE_S:
+            self.stale += 1
+            return None
+        self.max_age_steps = max(self.max_age_steps, age)
+        return by_step[newest]

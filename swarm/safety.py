@@ -1,0 +1,266 @@
+"""The safety filter: control barrier functions on look-ahead points, the least change to the law's (v, omega)
+that keeps every barrier non-negative, and the cell list that finds who is near whom (numpy only, no I/O).
+
+docs/safety.md has the equations. In short: robot i's look-ahead point p_i = (x_i, y_i) + l (cos theta_i,
+sin theta_i) moves as p_i' = v_i e_i + (l omega_i) e_i^perp, which (v, l omega) sets directly. Each pair of robots
+within sensing range has the barrier h_ij = |p_i - p_j|^2 - D^2, D = radius + 2 l (then the centres stay at least
+`radius` apart), and each robot takes its half of h_ij' >= -gain h_ij:  2 (p_i - p_j) . p_i' >= -gain h_ij / 2.
+Each wall of the arena has h = (distance of p_i to the wall) - (radius / 2 + l), and p_i' along the wall's normal
+>= -gain h. Over z = (v, l omega) these are half-planes; with the actuator limits as a box, the filter solves
+
+    min |z - z0|^2  over the intersection of the half-planes,  z0 = the law's command after the limits,
+
+exactly, by enumeration: the optimum of a strictly convex quadratic over a polygon in the plane is z0, the
+projection of z0 on one constraint's line, or a vertex where two lines cross; the filter takes the feasible
+candidate nearest z0 (the first of them in a fixed order on a tie). If there is none (a barrier already broken, a
+squeeze), the robot stops: v = omega = 0, counted as infeasible. A robot whose z0 is feasible keeps it unchanged,
+bit for bit.
+
+One body for every caller: arrays have a row per robot and a column per sensed robot, padded at the end; every
+operation is element by element, so a robot process filtering its own command on a one-row array gets the bits
+of its row in the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+DEFAULT_GAIN = 2.0  # [1/s] barrier rate: two robots close in at most about gain x (gap to the barrier)
+DEFAULT_LOOKAHEAD_FRACTION = 0.25  # lookahead l = this x radius when a scenario does not set it
+FEASIBLE_TOL = 1e-9  # a candidate breaking a half-plane by less than this (relative) still counts as on it
+PARALLEL_TOL = 1e-12  # two constraint lines this close to parallel (relative |det|) do not give a vertex
+
+
+@dataclass(frozen=True)
+class Safety:
+    """A scenario's `[safety]`: the least centre-to-centre distance `radius` [m], the `sensing_range` [m] within
+    which a robot takes another into account, the barrier `gain` [1/s], the `lookahead` distance l [m] of the
+    point the barriers are put on, and the `arena` walls (xmin, xmax, ymin, ymax) [m] or None."""
+
+    radius: float
+    sensing_range: float
+    gain: float = DEFAULT_GAIN
+    lookahead: float = 0.0  # 0: DEFAULT_LOOKAHEAD_FRACTION x radius (resolved by the parser)
+    arena: tuple[float, float, float, float] | None = None
+
+    @property
+    def barrier(self) -> float:
+        """D: the least distance between two look-ahead points that keeps the centres `radius` apart."""
+        return self.radius + 2.0 * self.lookahead
+
+    @property
+    def wall_margin(self) -> float:
+        """How far a look-ahead point stays from a wall: the centre then stays radius / 2 from it."""
+        return 0.5 * self.radius + self.lookahead
+
+
+def lookahead_points(x, y, cos_t, sin_t, lookahead: float):
+    """The point the barriers are put on, `lookahead` ahead of the robot's centre (arrays or floats)."""
+    return x + lookahead * cos_t, y + lookahead * sin_t
+
+
+@dataclass
+class Sensed:
+    """What the robots being stepped sense at this step: the look-ahead points of the robots within their sensing
+    range, (n, K) with `valid` False on the padding (padding last in each row; rows in ascending robot order).
+    The step writes back, per robot, whether the filter changed the command (`acting`) and whether no command
+    kept every barrier (`infeasible`)."""
+
+    px: np.ndarray
+    py: np.ndarray
+    valid: np.ndarray
+    acting: np.ndarray | None = field(default=None)
+    infeasible: np.ndarray | None = field(default=None)
+
+    def block(self, lo: int, hi: int) -> Sensed:
+        """Rows lo..hi-1 alone (one core's block of robots)."""
+        return Sensed(px=self.px[lo:hi], py=self.py[lo:hi], valid=self.valid[lo:hi])
+
+    @classmethod
+    def of_one(cls, points) -> Sensed:
+        """One robot sensing the look-ahead points `points` [(px, py), ...] (already in ascending robot order)."""
+        k = len(points)
+        arr = np.array(points, dtype=np.float64).reshape(1, k, 2) if k else np.zeros((1, 0, 2))
+        return cls(px=arr[:, :, 0].copy(), py=arr[:, :, 1].copy(), valid=np.ones((1, k), dtype=bool))
+
+
+def _constraints(safety: Safety, v_max: float, omega_max: float, px, py, cos_t, sin_t, sensed: Sensed):
+    """Every half-plane g1 z1 + g2 z2 >= b over z = (v, l omega), as (n, R) arrays, and which rows are real: the
+    actuator box, then the walls, then one per sensed robot (padding: 0 >= -1, never a candidate)."""
+    n = px.shape[0]
+    ell = safety.lookahead
+    one, zero = np.ones(n), np.zeros(n)
+    rows = [(-one, zero, np.full(n, -v_max)), (one, zero, np.full(n, -v_max))]
+    if omega_max < math.inf:
+        rows += [(zero, -one, np.full(n, -ell * omega_max)), (zero, one, np.full(n, -ell * omega_max))]
+    if safety.arena is not None:
+        xmin, xmax, ymin, ymax = safety.arena
+        m, gain = safety.wall_margin, safety.gain
+        # p' = z1 e + z2 e_perp, e = (cos, sin), e_perp = (-sin, cos): the wall normal n gives (n.e, n.e_perp)
+        for nx, ny, h in ((1.0, 0.0, px - (xmin + m)), (-1.0, 0.0, (xmax - m) - px),
+                          (0.0, 1.0, py - (ymin + m)), (0.0, -1.0, (ymax - m) - py)):
+            rows.append((nx * cos_t + ny * sin_t, ny * cos_t - nx * sin_t, -gain * h))
+    fixed = len(rows)
+    g1, g2, b = (np.stack([r[q] for r in rows], axis=1) for q in range(3))
+    if sensed.px.shape[1]:
+        dx, dy = px[:, None] - sensed.px, py[:, None] - sensed.py
+        h = dx * dx + dy * dy - safety.barrier * safety.barrier
+        c, s = cos_t[:, None], sin_t[:, None]
+        pg1 = np.where(sensed.valid, 2.0 * (dx * c + dy * s), 0.0)
+        pg2 = np.where(sensed.valid, 2.0 * (dy * c - dx * s), 0.0)
+        pb = np.where(sensed.valid, (-0.5 * safety.gain) * h, -1.0)
+        g1, g2, b = np.concatenate([g1, pg1], 1), np.concatenate([g2, pg2], 1), np.concatenate([b, pb], 1)
+    real = np.concatenate([np.ones((n, fixed), dtype=bool), sensed.valid], axis=1)
+    return g1, g2, b, real
+
+
+def _pairs(r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair of constraint rows (a < b), in lexicographic order."""
+    a, b = np.triu_indices(r, 1)
+    return a, b
+
+
+def _solve(g1, g2, b, real, z01, z02):
+    """The QP by enumeration for rows that need it: (z1, z2, feasible) of the nearest feasible candidate."""
+    n, r = g1.shape
+    viol = b - (g1 * z01[:, None] + g2 * z02[:, None])
+    norm2 = g1 * g1 + g2 * g2
+    ok1 = real & (norm2 > 0.0)
+    t = np.where(ok1, viol / np.where(ok1, norm2, 1.0), 0.0)
+    c1 = [z01[:, None] + t * g1, z02[:, None] + t * g2]
+    ia, ib = _pairs(r)
+    det = g1[:, ia] * g2[:, ib] - g2[:, ia] * g1[:, ib]
+    scale = np.sqrt(norm2[:, ia] * norm2[:, ib])
+    ok2 = real[:, ia] & real[:, ib] & (np.abs(det) > PARALLEL_TOL * scale)
+    safe_det = np.where(ok2, det, 1.0)
+    c2 = [(b[:, ia] * g2[:, ib] - b[:, ib] * g2[:, ia]) / safe_det,
+          (g1[:, ia] * b[:, ib] - g1[:, ib] * b[:, ia]) / safe_det]
+    z1 = np.concatenate([c1[0], c2[0]], axis=1)
+    z2 = np.concatenate([c1[1], c2[1]], axis=1)
+    feasible = np.concatenate([ok1, ok2], axis=1)
+    for q in range(r):
+        slack = g1[:, q:q + 1] * z1 + g2[:, q:q + 1] * z2 - b[:, q:q + 1]
+        feasible &= slack >= -FEASIBLE_TOL * (1.0 + np.abs(b[:, q:q + 1]))
+    d1, d2 = z1 - z01[:, None], z2 - z02[:, None]
+    dist = np.where(feasible, d1 * d1 + d2 * d2, np.inf)
+    best = np.argmin(dist, axis=1)  # the first nearest: the same choice whatever padding follows
+    rows = np.arange(n)
+    return z1[rows, best], z2[rows, best], feasible[rows, best]
+
+
+def filter_commands(safety: Safety, v_max: float, omega_max: float, x, y, cos_t, sin_t, v, omega,
+                    sensed: Sensed):
+    """The least change to (v, omega) that keeps every barrier of the robots in rows non-negative, within the
+    actuator limits (v, omega are the law's commands after them). Arrays (n,); returns (v, omega) and writes
+    `sensed.acting` and `sensed.infeasible`."""
+    ell = safety.lookahead
+    px, py = lookahead_points(x, y, cos_t, sin_t, ell)
+    g1, g2, b, real = _constraints(safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
+    z02 = ell * omega
+    slack = g1 * v[:, None] + g2 * z02[:, None] - b
+    need = np.flatnonzero(~np.all(slack >= -FEASIBLE_TOL * (1.0 + np.abs(b)), axis=1))
+    acting = np.zeros(len(v), dtype=bool)
+    infeasible = np.zeros(len(v), dtype=bool)
+    v_out, omega_out = v.copy(), omega.copy()
+    if len(need):
+        z1, z2, ok = _solve(g1[need], g2[need], b[need], real[need], v[need], z02[need])
+        v_out[need] = np.where(ok, z1, 0.0)
+        omega_out[need] = np.where(ok, z2 / ell, 0.0)
+        acting[need] = True
+        infeasible[need] = ~ok
+    sensed.acting, sensed.infeasible = acting, infeasible
+    return v_out, omega_out
+
+
+# ---- proximity: a cell list, no loop over all pairs ------------------------------------------------------------
+
+def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | None = None):
+    """Every ordered pair (i, j), i != j, of robots whose centres are at most `reach` apart, found through a grid
+    of cells `reach` wide (each robot looks in its own cell and the eight around it). `among`: a mask of the
+    robots that take part (None: all). Returns (i, j, d2) sorted by i then j, d2 = squared distance."""
+    idx = np.arange(len(x)) if among is None else np.flatnonzero(among)
+    if len(idx) < 2:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0)
+    xs, ys = x[idx], y[idx]
+    cx = np.floor(xs / reach).astype(np.int64)
+    cy = np.floor(ys / reach).astype(np.int64)
+    cx -= cx.min() - 1
+    cy -= cy.min() - 1
+    width = int(cy.max()) + 2
+    key = cx * width + cy
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    out_i, out_j = [], []
+    for ox in (-1, 0, 1):
+        for oy in (-1, 0, 1):
+            target = key + ox * width + oy
+            lo = np.searchsorted(skey, target, "left")
+            hi = np.searchsorted(skey, target, "right")
+            count = hi - lo
+            for t in range(int(count.max()) if len(count) else 0):
+                has = np.flatnonzero(count > t)
+                out_i.append(has)
+                out_j.append(order[lo[has] + t])
+    i = np.concatenate(out_i)
+    j = np.concatenate(out_j)
+    keep = i != j
+    i, j = i[keep], j[keep]
+    dx, dy = xs[i] - xs[j], ys[i] - ys[j]
+    d2 = dx * dx + dy * dy
+    keep = d2 <= reach * reach
+    i, j, d2 = idx[i[keep]], idx[j[keep]], d2[keep]
+    order = np.lexsort((j, i))
+    return i[order], j[order], d2[order]
+
+
+def sensed_arrays(n: int, i: np.ndarray, j: np.ndarray, px: np.ndarray, py: np.ndarray) -> Sensed:
+    """The (n, K) look-ahead points each robot senses from the pairs (i, j) sorted by i then j: row i holds its
+    j's in ascending order, padding after."""
+    counts = np.bincount(i, minlength=n)
+    width = int(counts.max()) if len(i) else 0
+    starts = np.zeros(n, dtype=np.int64)
+    np.cumsum(counts[:-1], out=starts[1:])
+    col = np.arange(len(i)) - starts[i]
+    spx, spy = np.zeros((n, width)), np.zeros((n, width))
+    valid = np.zeros((n, width), dtype=bool)
+    spx[i, col], spy[i, col], valid[i, col] = px[j], py[j], True
+    return Sensed(px=spx, py=spy, valid=valid)
+
+
+@dataclass
+class SafetyLog:
+    """What a run's safety filter did: the least centre distance seen between two robots within sensing range
+    (at which step, which pair of robot indices), and per robot the steps the filter acted and those it found no
+    safe command for."""
+
+    m: int
+    min_distance: float = math.inf
+    min_step: int = -1
+    min_pair: tuple[int, int] = (-1, -1)
+    acting: np.ndarray = field(default=None)
+    infeasible: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        self.acting = np.zeros(self.m, dtype=np.int64) if self.acting is None else self.acting
+        self.infeasible = np.zeros(self.m, dtype=np.int64) if self.infeasible is None else self.infeasible
+
+    def near(self, step: int, i: np.ndarray, j: np.ndarray, d2: np.ndarray) -> None:
+        """The pairs within sensing range at `step` (squared centre distances)."""
+        if len(d2):
+            q = int(np.argmin(d2))
+            d = math.sqrt(float(d2[q]))
+            if d < self.min_distance:
+                self.min_distance, self.min_step = d, step
+                self.min_pair = (int(min(i[q], j[q])), int(max(i[q], j[q])))
+
+    def filtered(self, sensed: Sensed, among: np.ndarray | None = None) -> None:
+        """The filter's outcome at one step, counted for the robots in the team (`among`; None: all)."""
+        acting, infeasible = sensed.acting, sensed.infeasible
+        if among is not None:
+            acting, infeasible = acting & among, infeasible & among
+        self.acting += acting
+        self.infeasible += infeasible
