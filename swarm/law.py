@@ -290,13 +290,8 @@ def law_step_one(
 
 
 def _guarded(xp, safety: Safety, sensed: Sensed, limits: Limits, x, y, cos_t, sin_t, v, omega):
-    """The safety filter on the commands (swarm.safety): on arrays as they are, on floats as one-row arrays (the
-    same element-by-element arithmetic, so the same bits)."""
-    if xp is np:
-        return filter_commands(safety, limits.v_max, limits.omega_max, x, y, cos_t, sin_t, v, omega, sensed)
-    one = [np.array([q], dtype=np.float64) for q in (x, y, cos_t, sin_t, v, omega)]
-    v1, w1 = filter_commands(safety, limits.v_max, limits.omega_max, *one, sensed)
-    return float(v1[0]), float(w1[0])
+    """The safety filter on the commands (swarm.safety), on arrays or on one robot's floats alike."""
+    return filter_commands(xp, safety, limits.v_max, limits.omega_max, x, y, cos_t, sin_t, v, omega, sensed)
 
 
 def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s: float, limits: Limits,

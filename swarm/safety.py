@@ -75,6 +75,11 @@ class Sensed:
     acting: np.ndarray | None = field(default=None)
     infeasible: np.ndarray | None = field(default=None)
 
+    def col(self, q: int, axis: int, xp):
+        """Column q of the sensed points' x (axis 0) or y (axis 1): the robots' array, or one robot's float."""
+        a = self.px if axis == 0 else self.py
+        return a[:, q] if xp is np else float(a[0, q])
+
     def block(self, lo: int, hi: int) -> Sensed:
         """Rows lo..hi-1 alone (one core's block of robots)."""
         return Sensed(px=self.px[lo:hi], py=self.py[lo:hi], valid=self.valid[lo:hi])
@@ -87,51 +92,46 @@ class Sensed:
         return cls(px=arr[:, :, 0].copy(), py=arr[:, :, 1].copy(), valid=np.ones((1, k), dtype=bool))
 
 
-def _constraints(safety: Safety, v_max: float, omega_max: float, px, py, cos_t, sin_t, sensed: Sensed):
-    """Every half-plane g1 z1 + g2 z2 >= b over z = (v, l omega), as (n, R) arrays, and which rows are real: the
-    actuator box, then the walls, then one per sensed robot (padding: 0 >= -1, never a candidate)."""
-    n = px.shape[0]
-    ell = safety.lookahead
-    one, zero = np.ones(n), np.zeros(n)
-    rows = [(-one, zero, np.full(n, -v_max)), (one, zero, np.full(n, -v_max))]
+def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, cos_t, sin_t, sensed: Sensed):
+    """Every half-plane g1 z1 + g2 z2 >= b over z = (v, l omega), as a list of (g1, g2, b, real): the actuator
+    box, then the walls, then one per column of `sensed` (padding: 0 >= -1, never a candidate). On arrays (xp =
+    numpy, a row per robot) or on one robot's floats (xp = swarm.law.ScalarOps): the same arithmetic."""
+    ell, gain = safety.lookahead, safety.gain
+    rows = [(-1.0, 0.0, -v_max, True), (1.0, 0.0, -v_max, True)]
     if omega_max < math.inf:
-        rows += [(zero, -one, np.full(n, -ell * omega_max)), (zero, one, np.full(n, -ell * omega_max))]
+        rows += [(0.0, -1.0, -ell * omega_max, True), (0.0, 1.0, -ell * omega_max, True)]
     if safety.arena is not None:
         xmin, xmax, ymin, ymax = safety.arena
-        m, gain = safety.wall_margin, safety.gain
+        m = safety.wall_margin
         # p' = z1 e + z2 e_perp, e = (cos, sin), e_perp = (-sin, cos): the wall normal n gives (n.e, n.e_perp)
         for nx, ny, h in ((1.0, 0.0, px - (xmin + m)), (-1.0, 0.0, (xmax - m) - px),
                           (0.0, 1.0, py - (ymin + m)), (0.0, -1.0, (ymax - m) - py)):
-            rows.append((nx * cos_t + ny * sin_t, ny * cos_t - nx * sin_t, -gain * h))
-    fixed = len(rows)
-    g1, g2, b = (np.stack([r[q] for r in rows], axis=1) for q in range(3))
-    if sensed.px.shape[1]:
-        dx, dy = px[:, None] - sensed.px, py[:, None] - sensed.py
-        h = dx * dx + dy * dy - safety.barrier * safety.barrier
-        c, s = cos_t[:, None], sin_t[:, None]
-        pg1 = np.where(sensed.valid, 2.0 * (dx * c + dy * s), 0.0)
-        pg2 = np.where(sensed.valid, 2.0 * (dy * c - dx * s), 0.0)
-        pb = np.where(sensed.valid, (-0.5 * safety.gain) * h, -1.0)
-        g1, g2, b = np.concatenate([g1, pg1], 1), np.concatenate([g2, pg2], 1), np.concatenate([b, pb], 1)
-    real = np.concatenate([np.ones((n, fixed), dtype=bool), sensed.valid], axis=1)
-    return g1, g2, b, real
+            rows.append((nx * cos_t + ny * sin_t, ny * cos_t - nx * sin_t, -gain * h, True))
+    d2 = safety.barrier * safety.barrier
+    for q in range(sensed.px.shape[1]):
+        valid = sensed.valid[:, q] if xp is np else True
+        dx, dy = px - sensed.col(q, 0, xp), py - sensed.col(q, 1, xp)
+        h = dx * dx + dy * dy - d2
+        rows.append((xp.where(valid, 2.0 * (dx * cos_t + dy * sin_t), 0.0),
+                     xp.where(valid, 2.0 * (dy * cos_t - dx * sin_t), 0.0),
+                     xp.where(valid, (-0.5 * gain) * h, -1.0), valid))
+    return rows
 
 
-def _pairs(r: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every pair of constraint rows (a < b), in lexicographic order."""
-    a, b = np.triu_indices(r, 1)
-    return a, b
+def _holds(g1, g2, b, z1, z2):
+    """Whether z = (z1, z2) keeps the half-plane (to FEASIBLE_TOL), element by element."""
+    return g1 * z1 + g2 * z2 - b >= -FEASIBLE_TOL * (1.0 + abs(b))
 
 
 def _solve(g1, g2, b, real, z01, z02):
-    """The QP by enumeration for rows that need it: (z1, z2, feasible) of the nearest feasible candidate."""
+    """The QP by enumeration over (n, R) rows: (z1, z2, feasible) of the nearest feasible candidate."""
     n, r = g1.shape
     viol = b - (g1 * z01[:, None] + g2 * z02[:, None])
     norm2 = g1 * g1 + g2 * g2
     ok1 = real & (norm2 > 0.0)
     t = np.where(ok1, viol / np.where(ok1, norm2, 1.0), 0.0)
     c1 = [z01[:, None] + t * g1, z02[:, None] + t * g2]
-    ia, ib = _pairs(r)
+    ia, ib = np.triu_indices(r, 1)  # every pair of rows, in lexicographic order
     det = g1[:, ia] * g2[:, ib] - g2[:, ia] * g1[:, ib]
     scale = np.sqrt(norm2[:, ia] * norm2[:, ib])
     ok2 = real[:, ia] & real[:, ib] & (np.abs(det) > PARALLEL_TOL * scale)
@@ -142,8 +142,7 @@ def _solve(g1, g2, b, real, z01, z02):
     z2 = np.concatenate([c1[1], c2[1]], axis=1)
     feasible = np.concatenate([ok1, ok2], axis=1)
     for q in range(r):
-        slack = g1[:, q:q + 1] * z1 + g2[:, q:q + 1] * z2 - b[:, q:q + 1]
-        feasible &= slack >= -FEASIBLE_TOL * (1.0 + np.abs(b[:, q:q + 1]))
+        feasible &= _holds(g1[:, q:q + 1], g2[:, q:q + 1], b[:, q:q + 1], z1, z2)
     d1, d2 = z1 - z01[:, None], z2 - z02[:, None]
     dist = np.where(feasible, d1 * d1 + d2 * d2, np.inf)
     best = np.argmin(dist, axis=1)  # the first nearest: the same choice whatever padding follows
@@ -151,19 +150,29 @@ def _solve(g1, g2, b, real, z01, z02):
     return z1[rows, best], z2[rows, best], feasible[rows, best]
 
 
-def filter_commands(safety: Safety, v_max: float, omega_max: float, x, y, cos_t, sin_t, v, omega,
+def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, cos_t, sin_t, v, omega,
                     sensed: Sensed):
-    """The least change to (v, omega) that keeps every barrier of the robots in rows non-negative, within the
-    actuator limits (v, omega are the law's commands after them). Arrays (n,); returns (v, omega) and writes
-    `sensed.acting` and `sensed.infeasible`."""
+    """The least change to (v, omega) that keeps every barrier non-negative, within the actuator limits (v,
+    omega are the law's commands after them). Arrays (n,) with xp = numpy, or one robot's floats with xp =
+    ScalarOps (a robot whose command is already safe never builds an array). Returns (v, omega) and writes
+    `sensed.acting` and `sensed.infeasible` (one entry per robot)."""
     ell = safety.lookahead
     px, py = lookahead_points(x, y, cos_t, sin_t, ell)
-    g1, g2, b, real = _constraints(safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
+    rows = constraint_rows(xp, safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
     z02 = ell * omega
-    slack = g1 * v[:, None] + g2 * z02[:, None] - b
-    need = np.flatnonzero(~np.all(slack >= -FEASIBLE_TOL * (1.0 + np.abs(b)), axis=1))
-    acting = np.zeros(len(v), dtype=bool)
-    infeasible = np.zeros(len(v), dtype=bool)
+    if xp is not np:
+        if all(_holds(g1, g2, b, v, z02) for g1, g2, b, _ in rows):
+            sensed.acting, sensed.infeasible = np.zeros(1, dtype=bool), np.zeros(1, dtype=bool)
+            return v, omega
+        one = [np.array([[q[c] for q in rows]], dtype=bool if c == 3 else np.float64) for c in range(4)]
+        z1, z2, ok = _solve(*one, np.array([v]), np.array([z02]))
+        sensed.acting, sensed.infeasible = np.ones(1, dtype=bool), ~ok
+        return (float(z1[0]), float(z2[0]) / ell) if ok[0] else (0.0, 0.0)
+    n = len(v)
+    g1, g2, b, real = (np.stack([np.broadcast_to(q[c], (n,)) for q in rows], axis=1) for c in range(4))
+    need = np.flatnonzero(~np.all(_holds(g1, g2, b, v[:, None], z02[:, None]), axis=1))
+    acting = np.zeros(n, dtype=bool)
+    infeasible = np.zeros(n, dtype=bool)
     v_out, omega_out = v.copy(), omega.copy()
     if len(need):
         z1, z2, ok = _solve(g1[need], g2[need], b[need], real[need], v[need], z02[need])
@@ -264,3 +273,13 @@ class SafetyLog:
             acting, infeasible = acting & among, infeasible & among
         self.acting += acting
         self.infeasible += infeasible
+
+
+def discretisation_bound(safety: Safety, v_max: float, omega_max: float, dt: float) -> float:
+    """How far below `radius` two centres (or below radius / 2 a centre and a wall) may come at most, because the
+    commands are held over a step of `dt` while the barriers are kept in continuous time: a look-ahead point's
+    velocity turns with omega over the step, so it strays from its straight-line prediction by at most
+    dt^2 omega_max (v_max + l omega_max) / 2, which the barrier's gain takes back at rate gain (docs/safety.md)."""
+    if not math.isfinite(omega_max):
+        return math.inf  # a robot that may turn arbitrarily fast within a step has no such bound
+    return dt * omega_max * (v_max + safety.lookahead * omega_max) / safety.gain

@@ -38,6 +38,7 @@ class Trajectory:
     ref: np.ndarray
     active: np.ndarray | None = None
     safety: SafetyLog | None = None  # what the safety filter did, when the scenario has [safety]
+    filtering: np.ndarray | None = None  # (n, m) bool, with [safety]: whose filter changed the sample step's command
 
 
 class Recorder:
@@ -51,12 +52,18 @@ class Recorder:
         self.next = 0
         self.dt = scn.dt
         self.active = scn.membership.mask(self.steps)
+        self.filtering: np.ndarray | None = None
 
     def due(self, step: int) -> bool:
         return self.next < len(self.steps) and self.steps[self.next] == step
 
-    def record(self, state: np.ndarray) -> None:
+    def record(self, state: np.ndarray, filtering: np.ndarray | None = None) -> None:
+        """The pose of every robot at the due step; `filtering`: whose safety filter acted on that step."""
         self.pose[:, self.next, :] = state[[X, Y, THETA]]
+        if filtering is not None:
+            if self.filtering is None:
+                self.filtering = np.zeros(self.pose.shape[1:], dtype=bool)
+            self.filtering[self.next] = filtering
         self.next += 1
 
     def trajectory(self) -> Trajectory:
@@ -68,6 +75,7 @@ class Recorder:
             theta=self.pose[2],
             ref=self.table[k][:, [X0, Y0, THETA0]].copy(),
             active=self.active,
+            filtering=self.filtering,
         )
 
 
@@ -188,7 +196,8 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     started = time.perf_counter()
     try:
         for k in range(steps):
-            if rec.due(k):
+            due = rec.due(k)
+            if due and log is None:
                 rec.record(state)
             if k == switch_at and k > 0:
                 enter_epoch(k)
@@ -199,7 +208,10 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
             if frozen is not None:
                 state[:, frozen] = old[:, frozen]
             if log is not None:
-                log.filtered(sensed, None if frozen is None else ~frozen)
+                among = None if frozen is None else ~frozen
+                log.filtered(sensed, among)
+                if due:  # the pose before the step, and whether the filter changed its command
+                    rec.record(old, sensed.acting if among is None else sensed.acting & among)
             if progress is not None and k % report_every == 0:
                 progress(k)
     finally:

@@ -55,7 +55,7 @@ def test_simulate_summary_table(tmp_path):
         (["simulate", "nope"], "error: scenario: 'nope' is neither a file nor a built-in scenario"),
         (["simulate", "paper-fixed", "--duration", "-2"], "error: --duration: must be > 0, got -2.0"),
         (["simulate", "paper-fixed", "--duration", "0.0005"], "error: --duration: 0.0005 s is not a whole number of steps"),
-        (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: paper-fixed, paper-switching, turtlebot)"),
+        (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: crossing, paper-fixed, paper-switching, turtlebot)"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message):

@@ -18,8 +18,8 @@ from swarm.scenario import (
 )
 
 
-def test_builtins_are_the_paper_scenarios_and_the_turtlebot_one():
-    assert builtin_names() == ["paper-fixed", "paper-switching", "turtlebot"]
+def test_builtins_are_the_paper_scenarios_the_turtlebot_one_and_the_crossing():
+    assert builtin_names() == ["crossing", "paper-fixed", "paper-switching", "turtlebot"]
     for name in ("paper-fixed", "paper-switching"):
         scn = load_scenario(name)
         assert len(scn.robots) == 5
@@ -30,9 +30,11 @@ def test_builtins_are_the_paper_scenarios_and_the_turtlebot_one():
         assert scn.gains.boundary_layer == 0.0
         assert reference_warnings(scn) == []
         assert scn.limits == NO_LIMITS
+        assert scn.safety is None  # the paper's law alone: no filter, no sensing
     tb = load_scenario("turtlebot")
     assert (tb.dt, tb.limits, len(tb.robots)) == (0.02, Limits(v_max=0.22, omega_max=2.84), 5)
     assert reference_warnings(tb) == []
+    assert (tb.safety.radius, tb.safety.lookahead, tb.safety.arena) == (0.3, 0.05, (-2.0, 2.0, -3.2, 1.8))
 
 
 def test_limits_are_parsed_validated_and_written_back(paper_doc):

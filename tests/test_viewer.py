@@ -284,3 +284,36 @@ def test_the_viewer_keeps_up_with_50_robots_and_its_memory_stays_flat(tmp_path):
     assert late - early < 10.0, f"the viewer's RSS grew from {early:.1f} to {late:.1f} MB: {r['memory']}"
     rows, _ = rows_and_texts(tmp_path / "recording.rrd")
     assert rows["/world/robots"] == r["logged"] + 1
+
+
+def safety_discs(path) -> tuple[int, set]:
+    """Rows of the safety discs of a saved recording, and the (step, robot index) whose disc is orange."""
+    from agents.viewer.recording import DISC_ACTING
+
+    orange = int.from_bytes(bytes(DISC_ACTING.tolist()), "big")
+    rows, acting = 0, set()
+    for c in RrdReader(str(path)).stream().to_chunks():
+        if c.entity_path == "/world/safety" and not c.is_static:
+            rb = c.to_record_batch()
+            rows += c.num_rows
+            steps = rb.column("step").to_pylist()
+            for col in [n for n in rb.schema.names if n.endswith("Points2D:colors")]:
+                for k, v in zip(steps, rb.column(col).to_pylist()):
+                    acting |= {(k, j) for j, colour in enumerate(v or []) if colour == orange}
+    return rows, acting
+
+
+def test_each_robot_has_a_safety_disc_that_turns_orange_while_its_filter_acts(tmp_path):
+    """`swarm simulate crossing`: a disc per robot and sample, orange exactly at the samples whose step the
+    filter changed the command of (the trajectory's own record of it)."""
+    from swarm.scenario import load_scenario
+    from swarm.simulate import simulate
+
+    code, _, err = Proc("simulate", "crossing", "--duration", "30", "--viewer", "save", "--out", tmp_path).finish()
+    assert code == 0, err
+    rows, acting = safety_discs(tmp_path / "recording.rrd")
+    traj, _ = simulate(load_scenario("crossing").with_duration(30.0))
+    assert rows == len(traj.t)
+    want = {(int(k), int(j)) for r, k in enumerate(load_scenario("crossing").with_duration(30.0).record_steps())
+            for j in np.flatnonzero(traj.filtering[r])}
+    assert len(want) > 100 and acting == want

@@ -81,6 +81,7 @@ class RobotAgent(Role):
         self._report: bytes | None = None  # once it is sent, answered again on its key (the put may be lost)
         self.sensing = None if scn.safety is None else Sensing(session, keys, scn, robot_id, self.inbox)
         self.filter_acting = self.filter_infeasible = 0
+        self._filtering = False  # whether the filter changed the command of the step just done
         self._declare(plant, scn.robots[j].initial, scn.dt)
 
     def _resume(self, resume: msg.Resume, initial: list[float]) -> None:
@@ -336,6 +337,7 @@ class RobotAgent(Role):
         self.state, v, w = law_step_one(before, values, self._weights, self.informed, theta0, omega0, z20,
                                         self.px, self.py, self.scn.gains, self.scn.dt, self.scn.limits,
                                         self.scn.safety, sensed)
+        self._filtering = sensed is not None and bool(sensed.acting[0])
         if sensed is not None:
             self.filter_acting += int(sensed.acting[0])
             self.filter_infeasible += int(sensed.infeasible[0])
@@ -379,7 +381,7 @@ class RobotAgent(Role):
 
     def _publish_sample(self, k: int, state: list[float], command, active: bool = True) -> None:
         payload = msg.encode_sample(self.robot_id, k, (state[X], state[Y], state[THETA]), command,
-                                    state[:ZHAT3 + 1], self.incarnation, active)
+                                    state[:ZHAT3 + 1], self.incarnation, active, active and self._filtering)
         self.samples_sent[k] = payload
         if len(self.samples_sent) > KEEP_SAMPLES:
             del self.samples_sent[next(iter(self.samples_sent))]

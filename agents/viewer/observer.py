@@ -65,7 +65,7 @@ class LiveViewer:
         with self.lock:
             if s.step > self.logged_until:
                 by_robot = self.samples.setdefault(s.step, {})
-                by_robot[s.robot_id] = (s.pose, s.active)
+                by_robot[s.robot_id] = (s.pose, s.active, s.filtering)
                 if len(by_robot) == self.m:
                     self.ready += 1
                     self.lock.notify()
@@ -186,10 +186,12 @@ class LiveViewer:
                 self.logger.set_graph(current.start, current.graph, current.edges)
             poses = np.zeros((self.m, 3))
             active = np.ones(self.m, dtype=bool)
-            for rid, (pose, on) in by_robot.items():
+            filtering = np.zeros(self.m, dtype=bool)
+            for rid, (pose, on, acting) in by_robot.items():
                 poses[index[rid]] = pose
                 active[index[rid]] = on
-            self.logger.frame(k, poses, None if q0 is None else np.asarray(q0), active)
+                filtering[index[rid]] = acting
+            self.logger.frame(k, poses, None if q0 is None else np.asarray(q0), active, filtering)
         return len(frames)
 
 

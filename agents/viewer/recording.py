@@ -31,6 +31,8 @@ def serve_line(ports: str, keep_serving: bool = False) -> str:
 
 
 GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
+DISC_IDLE = np.array([120, 120, 120, 50], dtype=np.uint8)  # a robot's safety disc, translucent
+DISC_ACTING = np.array([255, 140, 0, 140], dtype=np.uint8)  # ... while its safety filter changes its command
 SAVE_FLUSH_S = 2.0  # a saved recording is written in chunks of at most this much wall time (or 2 MiB)
 BACKLOG_FRAMES = 50  # a viewer this many complete samples behind jumps to the newest (skipping the others)
 TRAIL_S = 3.0  # simulated seconds of each robot's trail that are drawn
@@ -113,6 +115,16 @@ class SwarmLogger:
                 static=True)
         rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(colors=[[230, 30, 30]], radii=0.03),
                 static=True)
+        if scn.safety is not None:
+            self._safety_static(scn.safety)
+
+    def _safety_static(self, safety) -> None:
+        """Each robot's safety disc (radius / 2: two discs touch at the least distance) and the arena's walls."""
+        self.rec.log("world/safety", rr.Points2D.from_fields(radii=0.5 * safety.radius), static=True)
+        if safety.arena is not None:
+            x0, x1, y0, y1 = safety.arena
+            self.rec.log("world/arena", rr.LineStrips2D([[[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]],
+                                                        colors=[[90, 90, 90]], radii=0.03), static=True)
 
     def _time(self, step: int) -> None:
         self.rec.set_time("step", sequence=step)
@@ -141,9 +153,10 @@ class SwarmLogger:
         ring = [j for j in self.pattern_order[:-1] if on[j]]
         self.rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(strips=[offsets[ring + ring[:1]]]))
 
-    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None, active=None) -> None:
+    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None, active=None, filtering=None) -> None:
         """poses (m, 3): x, y, theta of every robot in file order at `step`; ref (3,): x0, y0, theta0 or None;
-        `active` (m,) bool: who is in the team (the others are drawn grey where they were left), None: all."""
+        `active` (m,) bool: who is in the team (the others are drawn grey where they were left), None: all;
+        `filtering` (m,) bool: whose safety filter changed its command (its disc turns orange), None: nobody."""
         rec = self.rec
         self._time(step)
         on = np.ones(len(self.ids), dtype=bool) if active is None else np.asarray(active, dtype=bool)
@@ -155,6 +168,10 @@ class SwarmLogger:
         if self.last_xy is not None:
             rec.log("world/trails", rr.LineStrips2D.from_fields(strips=np.stack([self.last_xy, xy], axis=1)))
         self.last_xy = xy
+        if self.scn.safety is not None:
+            acting = np.zeros(len(xy), dtype=bool) if filtering is None else np.asarray(filtering, dtype=bool)
+            rec.log("world/safety", rr.Points2D.from_fields(positions=xy, colors=np.where(
+                acting[:, None], DISC_ACTING, DISC_IDLE)))
         index = self.scn.index_of
         segs = [[xy[index[i]], xy[index[j]]] for i, j in self.edges if i in index and j in index]
         rec.log("world/graph", rr.LineStrips2D.from_fields(strips=segs))
@@ -218,7 +235,8 @@ def log_trajectory(logger: SwarmLogger, traj, record_steps: np.ndarray, graph_at
             logger.set_graph(int(step), name, edges)
             current = (name, edges)
         poses = np.stack([traj.x[r], traj.y[r], traj.theta[r]], axis=1)
-        logger.frame(int(step), poses, traj.ref[r], None if traj.active is None else traj.active[r])
+        filtering = None if traj.filtering is None else traj.filtering[r]
+        logger.frame(int(step), poses, traj.ref[r], None if traj.active is None else traj.active[r], filtering)
 
 
 # ---- the live observer process --------------------------------------------------------------------------------

@@ -142,15 +142,17 @@ class Sample:
     rest: list[float]  # zeta1, zhat1, zhat2, uhat1 of the step before, zhat3: swarm.law rows 0-4
     incarnation: int = 0
     active: bool = True  # in the team at this step (else its state is frozen where it left)
+    filtering: bool = False  # with [safety]: the safety filter changed the command of this step
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order (rows 0-4, then x, y, theta)."""
         return [*self.rest, *self.pose]
 
 
-def encode_sample(robot_id: int, step: int, pose, command, rest, incarnation: int = 0, active: bool = True) -> bytes:
+def encode_sample(robot_id: int, step: int, pose, command, rest, incarnation: int = 0, active: bool = True,
+                  filtering: bool = False) -> bytes:
     return _pack({"v": VERSION, "t": "sample", "id": robot_id, "k": step, "p": list(pose), "u": list(command),
-                  "s": list(rest), "n": incarnation, "a": bool(active)})
+                  "s": list(rest), "n": incarnation, "a": bool(active), "f": bool(filtering)})
 
 
 def decode_sample(payload: bytes) -> Sample:
@@ -159,7 +161,7 @@ def decode_sample(payload: bytes) -> Sample:
     if step < 0 or n < 0:
         raise MessageError(f"k, n: expected a step and an incarnation >= 0, got {step}, {n}")
     return Sample(_int(o, "id"), step, _floats(o, "p", 3), _floats(o, "u", 2), _floats(o, "s", 5), n,
-                  bool(o.get("a", True)))
+                  bool(o.get("a", True)), bool(o.get("f", False)))
 
 
 @dataclass(frozen=True)
