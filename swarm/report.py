@@ -1,5 +1,6 @@
 """`swarm report RUN_DIR`: PNG figures in the style of the paper's Figs. 3-6 (fixed graph) or 8-11 (switching
-graph) from a run folder's trajectory.npz and scenario.toml, plus the formation error (4), which the paper omits.
+graph) from a run folder's trajectory.npz and scenario.toml, plus the formation error (4), which the paper omits,
+and with [safety] the least distance between two robots against time.
 matplotlib is imported here only (Agg backend, no display needed)."""
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ import numpy as np
 
 from swarm.artifacts import load_trajectory
 from swarm.membership import shifted_offsets
-from swarm.metrics import errors, team, wrap_angle
+from swarm.metrics import errors, least_distance_series, team, wrap_angle
+from swarm.safety import discretisation_bound
 from swarm.scenario import ScenarioError, load_scenario
 
 SIZE_IN, DPI = (6.4, 4.8), 100  # 640 x 480 px
@@ -24,6 +26,7 @@ def figure_names(switching: bool) -> dict[str, str]:
         "heading": f"fig{n + 2}_heading_error.png",
         "path": f"fig{n + 3}_path.png",
         "formation": "formation_error.png",
+        "least_distance": "least_distance.png",
     }
 
 
@@ -108,8 +111,30 @@ def write_report(run_dir: Path) -> list[Path]:
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     save(fig, "formation")
+    if scn.safety is not None:
+        save(_least_distance_figure(plt, scn, traj), "least_distance")
     written.append(write_animation(run_dir / ANIMATION, scn, traj, active, cx, cy))
     return written
+
+
+def _least_distance_figure(plt, scn, traj):
+    """With [safety]: the least centre distance between two robots at each sample, against the radius (and the
+    radius less the filter's discretisation bound, docs/safety.md)."""
+    safety, lim = scn.safety, scn.limits
+    d = least_distance_series(traj, safety.sensing_range)
+    fig, ax = plt.subplots(figsize=SIZE_IN)
+    ax.plot(traj.t, d, "-", label="least distance between two robots [m]")
+    ax.axhline(safety.radius, color="tab:red", ls="--", label=f"radius {safety.radius:g} m")
+    bound = discretisation_bound(safety, lim.v_max, lim.omega_max, scn.dt)
+    if bound < safety.radius:
+        ax.axhline(safety.radius - bound, color="tab:red", ls=":", lw=1, label="radius - discretisation bound")
+    ax.set_ylim(0.0, safety.sensing_range)
+    ax.set_xlim(0.0, float(traj.t[-1]))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m] (blank: nobody within sensing range)")
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3)
+    return fig
 
 
 ANIMATION = "swarm.gif"

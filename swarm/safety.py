@@ -123,6 +123,21 @@ def _holds(g1, g2, b, z1, z2):
     return g1 * z1 + g2 * z2 - b >= -FEASIBLE_TOL * (1.0 + abs(b))
 
 
+def _essential(g1, g2, b, real, box_v: float, box_w: float):
+    """The rows that can bind: a barrier kept at every corner of the actuator box holds wherever the box does, so
+    it goes; the others move left, in order (every robot's candidates keep their order, so does the choice)."""
+    keep = real & ~(-np.abs(g1) * box_v - np.abs(g2) * box_w - b >= 0.0)
+    keep[:, :4 if math.isfinite(box_w) else 2] = True  # the box itself
+    n = len(keep)
+    width = int(keep.sum(axis=1).max())
+    col = np.cumsum(keep, axis=1) - 1
+    rows, cols = np.nonzero(keep)
+    out = [np.zeros((n, width)), np.zeros((n, width)), np.full((n, width), -1.0), np.zeros((n, width), dtype=bool)]
+    for dst, src in zip(out, (g1, g2, b, real)):
+        dst[rows, col[rows, cols]] = src[rows, cols]
+    return out
+
+
 def _solve(g1, g2, b, real, z01, z02):
     """The QP by enumeration over (n, R) rows: (z1, z2, feasible) of the nearest feasible candidate."""
     n, r = g1.shape
@@ -165,7 +180,7 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
             sensed.acting, sensed.infeasible = np.zeros(1, dtype=bool), np.zeros(1, dtype=bool)
             return v, omega
         one = [np.array([[q[c] for q in rows]], dtype=bool if c == 3 else np.float64) for c in range(4)]
-        z1, z2, ok = _solve(*one, np.array([v]), np.array([z02]))
+        z1, z2, ok = _solve(*_essential(*one, v_max, ell * omega_max), np.array([v]), np.array([z02]))
         sensed.acting, sensed.infeasible = np.ones(1, dtype=bool), ~ok
         return (float(z1[0]), float(z2[0]) / ell) if ok[0] else (0.0, 0.0)
     n = len(v)
@@ -175,7 +190,8 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
     infeasible = np.zeros(n, dtype=bool)
     v_out, omega_out = v.copy(), omega.copy()
     if len(need):
-        z1, z2, ok = _solve(g1[need], g2[need], b[need], real[need], v[need], z02[need])
+        rows_need = _essential(g1[need], g2[need], b[need], real[need], v_max, ell * omega_max)
+        z1, z2, ok = _solve(*rows_need, v[need], z02[need])
         v_out[need] = np.where(ok, z1, 0.0)
         omega_out[need] = np.where(ok, z2 / ell, 0.0)
         acting[need] = True
@@ -185,6 +201,9 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
 
 
 # ---- proximity: a cell list, no loop over all pairs ------------------------------------------------------------
+
+CELLS_PER_ROBOT = 8  # a dense table of cells while it has at most this many cells per robot, else a sorted search
+
 
 def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | None = None):
     """Every ordered pair (i, j), i != j, of robots whose centres are at most `reach` apart, found through a grid
@@ -197,18 +216,27 @@ def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | N
     xs, ys = x[idx], y[idx]
     cx = np.floor(xs / reach).astype(np.int64)
     cy = np.floor(ys / reach).astype(np.int64)
-    cx -= cx.min() - 1
+    cx -= cx.min() - 1  # a free ring of cells around the occupied ones
     cy -= cy.min() - 1
     width = int(cy.max()) + 2
     key = cx * width + cy
     order = np.argsort(key, kind="stable")
-    skey = key[order]
+    cells = (int(cx.max()) + 2) * width
+    if cells <= CELLS_PER_ROBOT * len(idx):  # start of each cell in `order`, by table
+        first = np.zeros(cells + 1, dtype=np.int64)
+        np.cumsum(np.bincount(key, minlength=cells), out=first[1:])
+
+        def span(target):
+            return first[target], first[target + 1]
+    else:
+        skey = key[order]
+
+        def span(target):
+            return np.searchsorted(skey, target, "left"), np.searchsorted(skey, target, "right")
     out_i, out_j = [], []
     for ox in (-1, 0, 1):
         for oy in (-1, 0, 1):
-            target = key + ox * width + oy
-            lo = np.searchsorted(skey, target, "left")
-            hi = np.searchsorted(skey, target, "right")
+            lo, hi = span(key + (ox * width + oy))
             count = hi - lo
             for t in range(int(count.max()) if len(count) else 0):
                 has = np.flatnonzero(count > t)

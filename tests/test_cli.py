@@ -124,6 +124,27 @@ def test_generate_writes_a_valid_large_scenario(tmp_path):
     assert r.exit_code == 2
 
 
+def test_generate_a_dense_crowd_that_needs_the_safety_filter(tmp_path):
+    """`--safety`: a crowd whose paths cross, valid as written (every barrier holds at the start); simulated, the
+    filter acts and keeps every pair at least the radius (less the discretisation bound) apart."""
+    from swarm.metrics import run_metrics
+    from swarm.safety import discretisation_bound
+    from swarm.simulate import simulate
+
+    f = tmp_path / "dense.toml"
+    r = swarm("scenario", "generate", "--robots", "400", "--safety", "--dt", "0.01", "--duration", "3",
+              "--out", str(f))
+    assert r.exit_code == 0, r.output
+    scn = parse_scenario_text(f.read_text())
+    assert scn.safety is not None and scn.limits.bounded and len(scn.robots) == 400
+    traj, wall = simulate(scn)
+    safe = run_metrics(scn, traj, mode="simulate", wall_seconds=wall)["safety"]
+    acting = sum(safe["filter_active_steps"].values())
+    assert acting > 0.05 * 400 * scn.steps and safe["infeasible_steps"] == 0
+    bound = discretisation_bound(scn.safety, scn.limits.v_max, scn.limits.omega_max, scn.dt)
+    assert safe["min_distance"] >= scn.safety.radius - bound
+
+
 def test_generate_sets_the_period_and_the_sampling(tmp_path):
     """The scale scenarios of the benchmarks in one command: 50 robots at 100 Hz, sampled every 50 ms."""
     f = tmp_path / "s.toml"

@@ -105,6 +105,20 @@ def test_turtlebot_converges_within_its_limits_and_its_lab():
     assert speed.max() > 0.9 * scn.limits.v_max  # and the limits were reached (it saturated at the start)
 
 
+def test_blocks_with_the_safety_filter_give_the_same_run_bit_for_bit():
+    """The filter senses the whole swarm and each block filters its own robots: the same bits as one block, and
+    the same safety figures."""
+    from swarm.generate import dense_scenario_data
+
+    scn = parse_scenario_data(dense_scenario_data(1200, duration_s=0.5, dt_s=0.01))
+    one, _ = simulate(scn, stepper=BlockStepper(1200, workers=1))
+    three, _ = simulate(scn, stepper=BlockStepper(1200, workers=3, min_robots=400))
+    for name in ("x", "y", "theta", "filtering"):
+        assert np.array_equal(getattr(one, name), getattr(three, name)), name
+    assert one.safety.acting.sum() > 100 and np.array_equal(one.safety.acting, three.safety.acting)
+    assert one.safety.min_distance == three.safety.min_distance
+
+
 def test_blocks_on_several_cores_give_the_same_run_bit_for_bit():
     """A large swarm is stepped in one block of columns per core; every robot's numbers are those of the one-block
     run, through a graph switch and with a robot leaving and coming back (the frozen columns, the joiner's seed)."""

@@ -162,6 +162,22 @@ def test_report_writes_the_paper_figures(tmp_path, scenario, first):
     assert (tmp_path / "swarm.gif").stat().st_size < 1_000_000
 
 
+def test_report_plots_the_least_distance_with_the_radius_when_there_is_safety(tmp_path):
+    """With [safety] the report adds the least distance between two robots against time; its curve (blue) stays
+    above the radius' line (red) in the plot: the pixel rows of the curve are all above the line's."""
+    from PIL import Image
+
+    assert Proc("simulate", "crossing", "--duration", "40", "--out", tmp_path).finish()[0] == 0
+    code, stdout, err = Proc("report", tmp_path).finish()
+    assert code == 0, err
+    assert "least_distance.png" in [os.path.basename(line) for line in stdout.split()]
+    im = np.asarray(Image.open(tmp_path / "least_distance.png").convert("RGB")).astype(int)
+    blue = np.nonzero((np.abs(im - [31, 119, 180]).sum(axis=2) < 30))[0]
+    red = np.nonzero((np.abs(im - [214, 39, 40]).sum(axis=2) < 30))[0]
+    assert len(blue) > 500 and len(red) > 100
+    assert blue.max() < np.median(red)  # image rows grow downwards: the curve is above the radius
+
+
 def test_report_on_a_folder_that_is_not_a_run(tmp_path):
     code, _, err = Proc("report", tmp_path).finish()
     assert code == 2

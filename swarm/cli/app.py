@@ -177,13 +177,17 @@ def scenario_generate(
     record_interval: Annotated[Optional[float], typer.Option(
         "--record-interval", help="Sampling period of the trajectory [s], a whole number of steps (default: "
         "10 ms, or dt if longer).")] = None,
+    safety: Annotated[bool, typer.Option(
+        "--safety", help="A dense crowd that needs the safety filter: a grid 1 m apart, starts shuffled within "
+        "4 x 4 blocks, [safety] for Burger-sized robots, limits and a slow reference.")] = False,
 ) -> None:
     """Write a valid large scenario (ring lattice, random centred pattern, a few informed robots)."""
-    from swarm.generate import generate_scenario_data
+    from swarm.generate import dense_scenario_data, generate_scenario_data
 
+    make = dense_scenario_data if safety else generate_scenario_data
     try:
-        scn = parse_scenario_data(generate_scenario_data(robots, seed=seed, duration_s=duration, dt_s=dt,
-                                                         record_interval_s=record_interval))
+        scn = parse_scenario_data(make(robots, seed=seed, duration_s=duration, dt_s=dt,
+                                       record_interval_s=record_interval))
     except ScenarioError as exc:  # the scenario's field names, as the options that set them
         text = re.sub(r"^(duration|dt|record_interval):", lambda m: "--" + m[1].replace("_", "-") + ":", str(exc))
         raise fail(text) from None
