@@ -165,6 +165,14 @@ def scenario_check(scenario: ScenarioArg) -> None:
         f"Assumption 1: min over t of the integral of omega0^2 over {b.excitation_window_s:.3g} s = "
         f"{b.min_excitation:.4g}"
     )
+    s = scn.safety
+    if s is not None:
+        from swarm.safety import discretisation_bound
+
+        bound = discretisation_bound(s, scn.limits.v_max, scn.limits.omega_max, scn.dt)
+        typer.echo(f"safety: radius {s.radius:g} m, sensing range {s.sensing_range:g} m, gain {s.gain:g} /s, "
+                   f"lookahead {s.lookahead:g} m{'' if s.arena is None else ', arena ' + str(list(s.arena))}; "
+                   f"least distance at least radius - {bound:.3g} m (the discretisation bound, docs/safety.md)")
 
 
 @scenario_app.command("generate")
