@@ -32,7 +32,8 @@ N_EXCHANGED = 4
 
 @dataclass(frozen=True)
 class Gains:
-    """Control gains of Lemma 4 and Theorem 1 (the paper's simulation uses 2.0 for each)."""
+    """Control gains of Lemma 4 and Theorem 1 (the paper's simulation uses 2.0 for each). A batch of variants
+    (swarm.sweep) holds one value per column (robot) instead: arrays the law broadcasts, element by element."""
 
     k1: float = 2.0  # heading tracking, eq. (29)
     k2: float = 2.0  # z2 tracking, eq. (30)
@@ -49,12 +50,20 @@ class Limits:
     saturation: they depend on the neighbours and the reference only. Infinite (the default): no saturation, and
     the law's numbers are exactly those of the paper's law."""
 
-    v_max: float = math.inf  # [m/s]
+    v_max: float = math.inf  # [m/s] (a batch of variants: one per column)
     omega_max: float = math.inf  # [rad/s]
 
     @property
     def bounded(self) -> bool:
-        return self.v_max < math.inf or self.omega_max < math.inf
+        return self.limits_v or self.limits_omega
+
+    @cached_property
+    def limits_v(self) -> bool:
+        return bool(np.any(np.asarray(self.v_max) < math.inf))
+
+    @cached_property
+    def limits_omega(self) -> bool:
+        return bool(np.any(np.asarray(self.omega_max) < math.inf))
 
 
 NO_LIMITS = Limits()
@@ -128,6 +137,20 @@ class Neighbourhood:
         return cls(indptr=indptr, src=src, weight=ww)
 
     @classmethod
+    def stacked(cls, parts: list[Neighbourhood]) -> Neighbourhood:
+        """Several swarms side by side as one (a batch of variants): part b's robots are columns after those of
+        the parts before it, and each robot's neighbours (in its own part) keep their summing order."""
+        indptr, src, weight, rows, cols = [np.zeros(1, dtype=np.int64)], [], [], 0, 0
+        for p in parts:
+            indptr.append(p.indptr[1:] + rows)
+            src.append(p.src + cols)
+            weight.append(p.weight)
+            rows += len(p.src)
+            cols += p.n
+        return cls(indptr=np.concatenate(indptr), src=np.concatenate(src).astype(np.int64),
+                   weight=np.concatenate(weight))
+
+    @classmethod
     def single(cls, weights) -> Neighbourhood:
         """One robot whose neighbours are the columns of its stacked neighbour values, in that order."""
         w = np.asarray(weights, dtype=np.float64).reshape(-1)
@@ -176,7 +199,10 @@ class ScalarOps:
 
 
 def sgn(s, boundary_layer: float, xp=np):
-    """sign(s) of eqs. (21)-(22), or sat(s / boundary_layer) when a boundary layer is set."""
+    """sign(s) of eqs. (21)-(22), or sat(s / boundary_layer) when a boundary layer is set (a batch: per column)."""
+    if isinstance(boundary_layer, np.ndarray):
+        layered = boundary_layer > 0.0
+        return np.where(layered, np.clip(s / np.where(layered, boundary_layer, 1.0), -1.0, 1.0), np.sign(s))
     if boundary_layer > 0.0:
         return xp.clip(s / boundary_layer, -1.0, 1.0)
     return xp.sign(s)
@@ -333,9 +359,9 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
     u2 = -k2 * (z2 - zh2) + uh2 + k3 * z3 * (k3 * u1_sq * u1 - du1) - k3 * u1_sq * z2
     v = u2 + u1 * z3  # eq. (8): u2 = v - u1 z3
     omega = u1
-    if limits.v_max < math.inf:  # the actuators saturate what drives the robot; the law's own variables do not
+    if limits.limits_v:  # the actuators saturate what drives the robot; the law's own variables do not
         v = xp.clip(v, -limits.v_max, limits.v_max)
-    if limits.omega_max < math.inf:
+    if limits.limits_omega:
         omega = xp.clip(omega, -limits.omega_max, limits.omega_max)
     if safety is not None:  # the least change that keeps every barrier; the estimators do not see it either
         v, omega = _guarded(xp, safety, sensed, limits, x, y, cos_t, sin_t, v, omega)

@@ -11,15 +11,17 @@ column, and each robot's neighbour sums add in the same order).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
-from swarm.law import N_EXCHANGED, THETA, Neighbourhood, X, Y, initial_state, law_step
+from swarm.law import N_EXCHANGED, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.safety import SafetyLog, Sensed, lookahead_points, near_pairs, sensed_arrays
@@ -39,6 +41,7 @@ class Trajectory:
     active: np.ndarray | None = None
     safety: SafetyLog | None = None  # what the safety filter did, when the scenario has [safety]
     filtering: np.ndarray | None = None  # (n, m) bool, with [safety]: whose filter changed the sample step's command
+    max_command: tuple[float, float] | None = None  # (max |v| [m/s], max |omega| [rad/s]) over the run, if tracked
 
 
 class Recorder:
@@ -121,11 +124,19 @@ class BlockStepper:
     def step(self, state, nb: Neighbourhood, informed, theta0, omega0, z20, px, py, gains, dt, limits,
              safety=None, sensed: Sensed | None = None) -> np.ndarray:
         """One step of every robot; with `safety`, the filter over `sensed` acts (and says where in `sensed`)."""
+        return self.step_commands(state, nb, informed, theta0, omega0, z20, px, py, gains, dt, limits, safety,
+                                  sensed)[0]
+
+    def step_commands(self, state, nb: Neighbourhood, informed, theta0, omega0, z20, px, py, gains, dt, limits,
+                      safety=None, sensed: Sensed | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`step`, and the commands (v, omega) every robot drove with. The reference, gains and limits may be
+        one value per column (a batch of variants, swarm.batch)."""
         if self.pool is None:
             return law_step(state, state[:N_EXCHANGED], nb, informed, theta0, omega0, z20, px, py, gains, dt,
-                            limits, safety=safety, sensed=sensed)[0]
+                            limits, safety=safety, sensed=sensed)
         self.prepare(nb)
         nxt = np.empty_like(state)
+        v, w = np.empty(state.shape[1]), np.empty(state.shape[1])
         source = state[:N_EXCHANGED]
         if sensed is not None:
             sensed.acting, sensed.infeasible = (np.zeros(state.shape[1], dtype=bool) for _ in range(2))
@@ -133,8 +144,10 @@ class BlockStepper:
         def block(b: int) -> None:
             lo, hi = self.bounds[b]
             part = None if sensed is None else sensed.block(lo, hi)
-            law_step(state[:, lo:hi], source, self._parts[b], informed[lo:hi], theta0, omega0, z20, px[lo:hi],
-                     py[lo:hi], gains, dt, limits, out=nxt[:, lo:hi], safety=safety, sensed=part)
+            cut = partial(_columns, lo=lo, hi=hi)
+            _, v[lo:hi], w[lo:hi] = law_step(
+                state[:, lo:hi], source, self._parts[b], informed[lo:hi], cut(theta0), cut(omega0), cut(z20),
+                px[lo:hi], py[lo:hi], cut(gains), dt, cut(limits), out=nxt[:, lo:hi], safety=safety, sensed=part)
             if part is not None:
                 sensed.acting[lo:hi], sensed.infeasible[lo:hi] = part.acting, part.infeasible
 
@@ -142,7 +155,18 @@ class BlockStepper:
         block(0)
         for f in others:
             f.result()
-        return nxt
+        return nxt, v, w
+
+
+def _columns(value, lo: int, hi: int):
+    """Columns lo..hi-1 of a per-column value (an array, or Gains and Limits of arrays); a scalar as it is."""
+    if isinstance(value, np.ndarray):
+        return value[lo:hi]
+    if isinstance(value, (Gains, Limits)) and any(isinstance(getattr(value, f.name), np.ndarray)
+                                                   for f in dataclasses.fields(value)):
+        return dataclasses.replace(value, **{f.name: _columns(getattr(value, f.name), lo, hi)
+                                             for f in dataclasses.fields(value)})
+    return value
 
 
 def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int, log: SafetyLog) -> Sensed:
@@ -157,10 +181,11 @@ def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int
 
 
 def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
-             stepper: BlockStepper | None = None) -> tuple[Trajectory, float]:
+             stepper: BlockStepper | None = None, track_commands: bool = False) -> tuple[Trajectory, float]:
     """Run the scenario in-process. Returns the sampled trajectory and the wall time of the integration loop [s].
     `progress(step)` is called now and then with the number of steps done. `stepper`: how the steps are spread
-    over the cores (default: one block per core for a large swarm); closed when the run ends."""
+    over the cores (default: one block per core for a large swarm); closed when the run ends. `track_commands`:
+    keep the largest |v| and |omega| any robot drove with (the trajectory's `max_command`)."""
     steps = scn.steps
     table = reference_table(scn.reference, scn.dt, steps)
     z20 = z20_series(table, scn.gains.k3)
@@ -174,6 +199,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     was_active = tuple(True for _ in scn.robots)
     frozen = None  # columns of the robots not in the team: their state does not move
     log = None if scn.safety is None else SafetyLog(len(scn.robots))
+    peak = (0.0, 0.0)
     stepper = BlockStepper(len(scn.robots)) if stepper is None else stepper
 
     switch_at = 0
@@ -203,8 +229,12 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
                 enter_epoch(k)
             old = state
             sensed = None if log is None else sense(state, scn, None if frozen is None else ~frozen, k, log)
-            state = stepper.step(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px, py,
-                                 scn.gains, scn.dt, scn.limits, scn.safety, sensed)
+            state, v, w = stepper.step_commands(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px,
+                                                py, scn.gains, scn.dt, scn.limits, scn.safety, sensed)
+            if track_commands:
+                on = slice(None) if frozen is None else ~frozen
+                peak = (max(peak[0], float(np.abs(v[on]).max(initial=0.0))),
+                        max(peak[1], float(np.abs(w[on]).max(initial=0.0))))
             if frozen is not None:
                 state[:, frozen] = old[:, frozen]
             if log is not None:
@@ -222,4 +252,6 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
         progress(steps)
     traj = rec.trajectory()
     traj.safety = log
+    if track_commands:
+        traj.max_command = peak
     return traj, wall

@@ -90,7 +90,7 @@ def load_scenario_text():
 
 def test_scenario_list_show_check():
     r = swarm("scenario", "list")
-    assert r.exit_code == 0 and r.stdout.split()[0] == "paper-fixed" and "paper-switching" in r.stdout
+    assert r.exit_code == 0 and r.stdout.split()[:4] == ["crossing", "paper-fixed", "paper-switching", "turtlebot"]
     r = swarm("scenario", "show", "paper-switching")
     assert r.exit_code == 0
     assert tomllib.loads(r.stdout)["topology"]["schedule"] == [[0.0, "fig2"], [0.5, "fig7"]]

@@ -36,6 +36,7 @@ from swarm.cli.common import (
     write_out,
 )
 from swarm.cli.run import run
+from swarm.cli.sweep import sweep_command, sweep_show
 from swarm.scenario import (
     Scenario,
     ScenarioError,
@@ -51,6 +52,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+app.command("sweep")(sweep_command)
+app.command("sweep-show", hidden=True)(sweep_show)  # `swarm sweep show DIR ROW` (swarm.cli.entry)
 scenario_app = typer.Typer(help="List, show, check and generate scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
 topology_app = typer.Typer(help="The switching-topology manager (and live changes to a running one).")

@@ -14,6 +14,8 @@ def main(argv: list[str] | None = None) -> None:
         from agents.runtime.process_cli import LIGHT_COMMANDS
 
         sys.exit(LIGHT_COMMANDS[argv[0]](argv[1:]))
+    if argv[:2] == ["sweep", "show"]:  # a sweep's row, not a scenario named "show"
+        argv = ["sweep-show", *argv[2:]]
     from swarm.cli.app import app
 
     try:

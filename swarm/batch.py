@@ -1,0 +1,103 @@
+"""Many variants of a scenario in one vectorised run: their robots side by side as the columns of one state array,
+each variant's graph a block of one block-diagonal neighbourhood, its gains, limits and reference one value per
+column. The law is the one body of `swarm.law`, called once per step for the whole batch; every column's numbers
+are those `swarm simulate` gives its variant alone, bit for bit (the law is element by element, and each robot's
+neighbour sums add in the same order), which the tests check.
+
+A batch holds variants that step alike: the same number of robots, dt, steps, sampling and switching schedule,
+every robot in the team for the whole run, no safety filter (`batchable`, `batch_key`). Others run alone through
+`swarm.simulate.simulate`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from swarm.law import THETA, Gains, Limits, Neighbourhood, X, Y, initial_state
+from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
+from swarm.scenario import Scenario
+from swarm.simulate import BlockStepper, Trajectory, simulate
+
+
+def batchable(scn: Scenario) -> bool:
+    return scn.safety is None and scn.membership.always_all
+
+
+def batch_key(scn: Scenario) -> tuple:
+    """Variants with equal keys can share a batch."""
+    s = scn.schedule
+    return (len(scn.robots), scn.dt, scn.steps, scn.record_every, s.starts, s.names, s.period)
+
+
+def _per_column(scns: list[Scenario], values) -> np.ndarray:
+    m = len(scns[0].robots)
+    return np.repeat(np.asarray(values, dtype=np.float64), m)
+
+
+def _gains(scns: list[Scenario]) -> Gains:
+    return Gains(**{f.name: _per_column(scns, [getattr(s.gains, f.name) for s in scns])
+                    for f in dataclasses.fields(Gains)})
+
+
+def _limits(scns: list[Scenario]) -> Limits:
+    return Limits(v_max=_per_column(scns, [s.limits.v_max for s in scns]),
+                  omega_max=_per_column(scns, [s.limits.omega_max for s in scns]))
+
+
+def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list[Trajectory]:
+    """Run variants that share a `batch_key` together; returns each one's trajectory (with `max_command` if
+    `track_commands`)."""
+    if len({batch_key(s) for s in scns}) != 1 or not all(batchable(s) for s in scns):
+        raise ValueError("simulate_batch: the variants do not share a batch key (swarm.batch.batch_key)")
+    if len(scns) == 1:
+        return [simulate(scns[0], track_commands=track_commands)[0]]
+    first = scns[0]
+    m, steps = len(first.robots), first.steps
+    tables = [reference_table(s.reference, s.dt, steps) for s in scns]
+    z20 = np.stack([z20_series(t, s.gains.k3) for t, s in zip(tables, scns)], axis=1)  # (steps, B)
+    theta0 = np.stack([t[:, THETA0] for t in tables], axis=1)
+    omega0 = np.stack([t[:, OMEGA0] for t in tables], axis=1)
+    state = np.concatenate([initial_state(*s.initial_poses) for s in scns], axis=1)
+    informed = np.concatenate([s.informed for s in scns])
+    px = np.concatenate([s.offsets[0] for s in scns])
+    py = np.concatenate([s.offsets[1] for s in scns])
+    gains, limits = _gains(scns), _limits(scns)
+    record = first.record_steps()
+    pose = np.empty((3, len(record), state.shape[1]))
+    peak = np.zeros((2, state.shape[1]))
+    stepper = BlockStepper(state.shape[1])
+    graphs: dict[str, Neighbourhood] = {}
+
+    def graph(name: str) -> Neighbourhood:
+        if name not in graphs:
+            graphs[name] = stepper.prepare(Neighbourhood.stacked([s.neighbourhood(name) for s in scns]))
+        return graphs[name]
+
+    sched, r = first.schedule, 0
+    try:
+        for k in range(steps):
+            if r < len(record) and record[r] == k:
+                pose[:, r] = state[[X, Y, THETA]]
+                r += 1
+            nb = graph(sched.graph_at(k))
+            state, v, w = stepper.step_commands(state, nb, informed, np.repeat(theta0[k], m),
+                                                np.repeat(omega0[k], m), np.repeat(z20[k], m), px, py, gains,
+                                                first.dt, limits)
+            if track_commands:
+                np.maximum(peak[0], np.abs(v), out=peak[0])
+                np.maximum(peak[1], np.abs(w), out=peak[1])
+    finally:
+        stepper.close()
+    pose[:, r] = state[[X, Y, THETA]]
+    out = []
+    for b, (s, table) in enumerate(zip(scns, tables)):
+        cols = slice(b * m, (b + 1) * m)
+        traj = Trajectory(t=record * s.dt, x=pose[0][:, cols].copy(), y=pose[1][:, cols].copy(),
+                          theta=pose[2][:, cols].copy(), ref=table[record][:, [X0, Y0, THETA0]].copy(),
+                          active=s.membership.mask(record))
+        if track_commands:
+            traj.max_command = (float(peak[0, cols].max()), float(peak[1, cols].max()))
+        out.append(traj)
+    return out

@@ -1,0 +1,96 @@
+"""Running a sweep: rows grouped into batches that step alike (swarm.batch), cut into chunks of bounded memory,
+spread over worker processes (or a Dask cluster), each chunk's rows written as soon as it is done.
+
+A chunk is a list of row indices; a worker rebuilds their scenarios from the sweep's definition, runs them in one
+vectorised call per batch, and returns one result per row: its figures, or why its variant is not a scenario.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+
+from swarm.batch import batch_key, batchable, simulate_batch
+from swarm.metrics import run_metrics
+from swarm.scenario import parse_scenario_text
+from swarm.simulate import simulate
+from swarm.sweep.spec import Row, Sweep, check_variant
+
+CHUNK_SAMPLE_BYTES = 48 * 2**20  # a chunk's trajectories (all its rows' samples) stay under this
+CHUNK_MAX_COLUMNS = 20_000  # and it steps at most this many robots at once
+FIGURES = ("final_centroid_error", "final_heading_error", "final_formation_error", "settling_centroid",
+           "settling_heading", "settling_formation", "max_abs_v", "max_abs_omega")
+
+
+def figures_of(scn, traj) -> dict:
+    """A row's figures: those of `swarm simulate`'s metrics, the largest commands, and with [safety] the least
+    distance."""
+    m = run_metrics(scn, traj, mode="simulate", wall_seconds=0.0)
+    out = {f"final_{k}": v for k, v in m["final"].items()}
+    out.update({f"settling_{k}": v for k, v in m["settling_time"].items()})
+    out["max_abs_v"], out["max_abs_omega"] = traj.max_command
+    if "safety" in m:
+        out["min_distance"] = m["safety"]["min_distance"]
+    return out
+
+
+def run_chunk(definition: dict, indices: list[int]) -> list[dict]:
+    """Rows `indices` of the sweep `definition` (sweep.json's object): one result per row, in that order."""
+    sweep = Sweep.from_json(definition)
+    results: dict[int, dict] = {}
+    groups: dict[tuple, list[tuple[Row, object]]] = {}
+    for i in indices:
+        row = sweep.rows[i]
+        scn, error = check_variant(sweep, row)
+        if scn is None:
+            results[i] = {"row": i, "status": f"invalid: {error}"}
+        elif batchable(scn):
+            groups.setdefault(batch_key(scn), []).append((row, scn))
+        else:
+            traj, _ = simulate(scn, track_commands=True)
+            results[i] = {"row": i, "status": "ok", **figures_of(scn, traj)}
+    for members in groups.values():
+        trajs = simulate_batch([scn for _, scn in members])
+        for (row, scn), traj in zip(members, trajs):
+            results[row.index] = {"row": row.index, "status": "ok", **figures_of(scn, traj)}
+    return [results[i] for i in indices]
+
+
+def chunks(sweep: Sweep, todo: Iterable[int]) -> list[list[int]]:
+    """The rows to run, cut so that a chunk's samples fit CHUNK_SAMPLE_BYTES and its robots CHUNK_MAX_COLUMNS
+    (sized on the base scenario; rows that vary the duration or the sampling are sized on the base too)."""
+    base = parse_scenario_text(sweep.base_toml)
+    todo = list(todo)
+    m = len(base.robots)
+    sample_bytes = len(base.record_steps()) * m * 3 * 8
+    per = max(1, min(CHUNK_SAMPLE_BYTES // sample_bytes, CHUNK_MAX_COLUMNS // m))
+    return [todo[i:i + per] for i in range(0, len(todo), per)]
+
+
+def run_rows(sweep: Sweep, todo: list[int], *, workers: int, submit: Callable | None = None,
+             done: Callable[[list[dict]], None]) -> None:
+    """Run rows `todo`, `done(results)` called with each chunk's as it finishes. Local processes by default
+    (`workers`; 1: in this process), or `submit(fn, *args) -> future` (a Dask client's)."""
+    definition = sweep.to_json()
+    parts = chunks(sweep, todo)
+    if workers > 1 and submit is None and len(parts) < workers:  # enough chunks to keep every worker busy
+        per = max(1, math.ceil(len(todo) / workers))
+        parts = [todo[i:i + per] for i in range(0, len(todo), per)]
+    if submit is None and workers <= 1:
+        for part in parts:
+            done(run_chunk(definition, part))
+        return
+    if submit is None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(run_chunk, definition, part) for part in parts]
+            for f in as_completed(futures):
+                done(f.result())
+        return
+    from dask.distributed import as_completed as dask_completed
+
+    futures = [submit(run_chunk, definition, part) for part in parts]
+    for f in dask_completed(futures):
+        done(f.result())

@@ -1,0 +1,152 @@
+"""`swarm sweep`: its rows against `swarm simulate` of each row's scenario, bit for bit; the batch against the
+simulator variant by variant; invalid variants in their rows; bad options; a stopped sweep resumed; a Dask
+cluster's sweep against the local one."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from procs import Proc
+
+from swarm.batch import simulate_batch
+from swarm.law import Limits
+from swarm.scenario import load_scenario, parse_scenario_text
+from swarm.simulate import simulate
+from swarm.sweep.run import figures_of
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    return rows[0], rows[1:]
+
+
+def sweep(*args, timeout=300):
+    code, out, err = Proc("sweep", *args).finish(timeout)
+    return code, out, err
+
+
+def test_a_batch_is_each_variant_simulated_alone_bit_for_bit():
+    """paper-switching (its graph switches twice a second) with gains, boundary layers, limits and the reference
+    varied: each variant's trajectory and largest commands from one vectorised batch equal `simulate` alone."""
+    base = load_scenario("paper-switching").with_duration(1.2)
+    variants = []
+    for k1, layer, v_max, v0 in [(2.0, 0.0, np.inf, 6.0), (3.0, 0.05, 40.0, 6.0), (1.0, 0.0, 20.0, 4.0)]:
+        s = dataclasses.replace(base, gains=dataclasses.replace(base.gains, k1=k1, boundary_layer=layer),
+                                limits=Limits(v_max=v_max))
+        variants.append(dataclasses.replace(s, reference=dataclasses.replace(
+            s.reference, v0=dataclasses.replace(s.reference.v0, mean=v0))))
+    for scn, traj in zip(variants, simulate_batch(variants)):
+        alone, _ = simulate(scn, track_commands=True)
+        for name in ("t", "x", "y", "theta", "ref"):
+            assert np.array_equal(getattr(alone, name), getattr(traj, name)), name
+        assert alone.max_command == traj.max_command
+        assert figures_of(scn, alone) == figures_of(scn, traj)
+
+
+def test_rows_equal_swarm_simulate_of_their_scenario(tmp_path):
+    """A grid of two gains and the reference's speed, over two seeds of perturbed starts, on two workers: each
+    row's figures in sweep.csv are those of `swarm simulate` of the scenario `swarm sweep show` prints for it."""
+    out = tmp_path / "s"
+    code, stdout, err = sweep("paper-fixed", "--duration", "1", "--vary", "gains.k1=1,2.5", "--vary",
+                              "reference.v0=5:6:2", "--seeds", "2", "--perturb-initial", "0.3,0.1", "--out", out,
+                              "--workers", "2")
+    assert code == 0, err
+    cols, rows = read_csv(out / "sweep.csv")
+    assert [r[0] for r in rows] == [str(i) for i in range(8)] and {r[cols.index("status")] for r in rows} == {"ok"}
+    assert [r[cols.index("seed")] for r in rows] == ["0", "1"] * 4
+    assert "best:" in stdout or "every row" in stdout
+    assert (out / "heatmap.png").exists() and (out / "seeds_boxplot.png").exists()
+    for i in (0, 3, 6):
+        code, toml, err = Proc("sweep", "show", out, i).finish()
+        assert code == 0, err
+        (tmp_path / f"row{i}.toml").write_text(toml)
+        code, sim, err = Proc("simulate", tmp_path / f"row{i}.toml", "--json").finish()
+        assert code == 0, err
+        m = json.loads(sim.strip().splitlines()[-1])
+        row = dict(zip(cols, rows[i]))
+        for k, v in m["final"].items():
+            assert row[f"final_{k}"] == repr(v), (i, k)
+        for k, v in m["settling_time"].items():
+            assert row[f"settling_{k}"] == ("" if v is None else repr(v)), (i, k)
+        scn = parse_scenario_text(toml)
+        traj, _ = simulate(scn, track_commands=True)
+        assert (float(row["max_abs_v"]), float(row["max_abs_omega"])) == traj.max_command
+    # the seeds moved the starts, the same way for every variant of a seed
+    a, b = (parse_scenario_text(Proc("sweep", "show", out, i).finish()[1]) for i in (0, 2))
+    assert np.array_equal(a.initial_poses, b.initial_poses)
+    assert not np.array_equal(a.initial_poses, load_scenario("paper-fixed").initial_poses)
+
+
+def test_an_invalid_variant_is_reported_in_its_row_and_the_others_run(tmp_path):
+    code, stdout, err = sweep("paper-fixed", "--duration", "0.5", "--vary", "topology.weight=2,-1,1.5", "--out",
+                              tmp_path / "s", "--workers", "1")
+    assert code == 0, err
+    cols, rows = read_csv(tmp_path / "s" / "sweep.csv")
+    status = [r[cols.index("status")] for r in rows]
+    assert status[0] == status[2] == "ok"
+    assert status[1].startswith("invalid: topology.weight: must be > 0, got -1.0")
+    assert "2 rows ran, 1 invalid as scenarios" in stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--vary", "gains.k9=1,2"], "error: --vary gains.k9: unknown field (gains fields that can vary: k1, k2, k3"),
+    (["--vary", "gains.k1"], "error: --vary: 'gains.k1': expected FIELD=V1,V2,... or FIELD=START:STOP:COUNT"),
+    (["--vary", "gains.k1=1,x"], "error: --vary gains.k1: 'x' is not a number"),
+    (["--vary", "gains.k1=1:2:0"], "error: --vary gains.k1: '1:2:0': COUNT must be a whole number >= 1"),
+    (["--vary", "robots.9.initial=[0,0,0]"], "error: --vary robots.9.initial: '9' is not a robot id of the "
+                                             "scenario (ids: 1, 2, 3, 4, 5)"),
+    (["--vary", "robots.3.initial=[0,0]"], "error: --vary robots.3.initial: '[0,0]': expected 3 numbers, got 2"),
+    (["--vary", "gains.k1=1,2", "--vary", "gains.k2=1", "--zip"],
+     "error: --zip: the varied fields need as many values each, got gains.k1: 2, gains.k2: 1"),
+    (["--vary", "gains.k1=1,2", "--seeds", "3"], "error: --seeds: 3 seeds without --perturb-initial would all run "
+                                                 "the same scenario"),
+    (["--vary", "gains.k1=1,2", "--perturb-initial", "0.1"], "error: --perturb-initial: '0.1': expected "
+                                                             "SIGMA_XY,SIGMA_THETA"),
+    (["--vary", "gains.k1=1,2", "--figure", "speed"], "error: --figure: 'speed' is not a figure of a sweep"),
+    (["--vary", "safety.radius=0.2,0.3"], "error: --vary safety.radius: the scenario has no [safety] section"),
+    ([], "error: --vary: nothing to sweep"),
+])
+def test_bad_sweep_options_are_one_line_errors_before_anything_runs(tmp_path, args, message):
+    code, _, err = sweep("paper-fixed", *args, "--out", tmp_path / "s")
+    assert code == 2 and err.strip().startswith(message) and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_stopped_sweep_resumes_where_it_stopped(tmp_path):
+    """A sweep whose csv holds three rows and a torn fourth (stopped while writing): --resume runs the rest only,
+    and the result equals the sweep run at once; without --resume the folder is refused, and so is another sweep."""
+    args = ["paper-fixed", "--duration", "0.5", "--vary", "gains.k3=1:3:6", "--workers", "1"]
+    code, _, err = sweep(*args, "--out", tmp_path / "whole")
+    assert code == 0, err
+    whole = (tmp_path / "whole" / "sweep.csv").read_text()
+    part = tmp_path / "part"
+    part.mkdir()
+    (part / "sweep.json").write_text((tmp_path / "whole" / "sweep.json").read_text())
+    lines = whole.splitlines(keepends=True)
+    (part / "sweep.csv").write_text("".join(lines[:4]) + lines[4][:20])
+    code, _, err = sweep(*args, "--out", part)
+    assert code == 2 and "already holds a sweep (--resume to finish it" in err
+    code, _, err = sweep(*args[:-2], "--vary", "gains.k2=1,2", "--workers", "1", "--out", part, "--resume")
+    assert code == 2 and "holds another sweep" in err
+    code, _, err = sweep(*args, "--out", part, "--resume")
+    assert code == 0, err
+    assert "(3 to run, 3 already done)" in err
+    assert (part / "sweep.csv").read_text() == whole
+
+
+def test_a_sweep_on_a_dask_cluster_equals_the_local_one(tmp_path):
+    """Two Dask workers on a LocalCluster run the batches: the same csv as the local processes."""
+    distributed = pytest.importorskip("distributed", reason="Dask is the optional extra [cluster]")
+    args = ["paper-fixed", "--duration", "0.5", "--vary", "gains.k1=1,2,3", "--vary", "gains.rho1=1,2"]
+    code, _, err = sweep(*args, "--out", tmp_path / "local", "--workers", "2")
+    assert code == 0, err
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host="127.0.0.1") as cluster:
+        code, _, err = sweep(*args, "--out", tmp_path / "dask", "--cluster", cluster.scheduler_address)
+    assert code == 0, err
+    assert (tmp_path / "dask" / "sweep.csv").read_text() == (tmp_path / "local" / "sweep.csv").read_text()
