@@ -24,10 +24,12 @@ def write_run_folder(out_dir: Path, scn: Scenario, traj: Trajectory, metrics: di
         ref=traj.ref,
         robot_ids=np.array(scn.robot_ids, dtype=np.int64),
         active=traj.active if traj.active is not None else np.ones(traj.x.shape, dtype=bool),
+        **({} if traj.rho is None else {"rho1": traj.rho[0], "rho2": traj.rho[1]}),
     )
 
 
 def load_trajectory(path: Path) -> Trajectory:
     with np.load(path) as f:
         return Trajectory(t=f["t"], x=f["x"], y=f["y"], theta=f["theta"], ref=f["ref"],
-                          active=f["active"] if "active" in f else None)
+                          active=f["active"] if "active" in f else None,
+                          rho=np.stack([f["rho1"], f["rho2"]]) if "rho1" in f else None)

@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 
-from swarm.law import THETA, Gains, Limits, Neighbourhood, X, Y, initial_state
+from swarm.law import RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.scenario import Scenario
 from swarm.simulate import BlockStepper, Trajectory, simulate
@@ -59,13 +59,14 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list
     z20 = np.stack([z20_series(t, s.gains.k3) for t, s in zip(tables, scns)], axis=1)  # (steps, B)
     theta0 = np.stack([t[:, THETA0] for t in tables], axis=1)
     omega0 = np.stack([t[:, OMEGA0] for t in tables], axis=1)
-    state = np.concatenate([initial_state(*s.initial_poses) for s in scns], axis=1)
+    state = np.concatenate([initial_state(*s.initial_poses, s.gains) for s in scns], axis=1)
     informed = np.concatenate([s.informed for s in scns])
     px = np.concatenate([s.offsets[0] for s in scns])
     py = np.concatenate([s.offsets[1] for s in scns])
     gains, limits = _gains(scns), _limits(scns)
     record = first.record_steps()
     pose = np.empty((3, len(record), state.shape[1]))
+    rho = np.empty((2, len(record), state.shape[1])) if gains.adaptive else None
     peak = np.zeros((2, state.shape[1]))
     stepper = BlockStepper(state.shape[1])
     graphs: dict[str, Neighbourhood] = {}
@@ -80,6 +81,8 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list
         for k in range(steps):
             if r < len(record) and record[r] == k:
                 pose[:, r] = state[[X, Y, THETA]]
+                if rho is not None:
+                    rho[:, r] = state[[RHO1, RHO2]]
                 r += 1
             nb = graph(sched.graph_at(k))
             state, v, w = stepper.step_commands(state, nb, informed, np.repeat(theta0[k], m),
@@ -91,12 +94,16 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list
     finally:
         stepper.close()
     pose[:, r] = state[[X, Y, THETA]]
+    if rho is not None:
+        rho[:, r] = state[[RHO1, RHO2]]
     out = []
     for b, (s, table) in enumerate(zip(scns, tables)):
         cols = slice(b * m, (b + 1) * m)
         traj = Trajectory(t=record * s.dt, x=pose[0][:, cols].copy(), y=pose[1][:, cols].copy(),
                           theta=pose[2][:, cols].copy(), ref=table[record][:, [X0, Y0, THETA0]].copy(),
                           active=s.membership.mask(record))
+        if rho is not None and s.gains.adaptive:
+            traj.rho = rho[:, :, cols].copy()
         if track_commands:
             traj.max_command = (float(peak[0, cols].max()), float(peak[1, cols].max()))
         out.append(traj)

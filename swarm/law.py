@@ -24,9 +24,10 @@ import numpy as np
 from swarm.safety import Safety, Sensed, filter_commands
 
 # Rows of a robot state array (shape (N_STATE, n), one column per robot). The first N_EXCHANGED rows are exactly
-# what a neighbour needs from a robot each step, in this order (see `neighbour_sums`).
-ZETA1, ZHAT1, ZHAT2, UHAT1_PREV, ZHAT3, X, Y, THETA = range(8)
-N_STATE = 8
+# what a neighbour needs from a robot each step, in this order (see `neighbour_sums`). RHO1, RHO2: the robot's
+# own sliding gains (constant, the scenario's rho1 and rho2, unless they adapt: gains.rho_rate > 0).
+ZETA1, ZHAT1, ZHAT2, UHAT1_PREV, ZHAT3, X, Y, THETA, RHO1, RHO2 = range(10)
+N_STATE = 10
 N_EXCHANGED = 4
 
 
@@ -41,6 +42,14 @@ class Gains:
     rho1: float = 2.0  # sliding gain of the zeta1 estimator, eq. (21); Remark 2: rho1 >= max |theta0''|
     rho2: float = 2.0  # sliding gain of the zhat2 estimator, eq. (22); Remark 2: rho2 >= max |z20'|
     boundary_layer: float = 0.0  # 0: exact sign(); > 0: sat(s / boundary_layer)
+    # adaptive sliding gains (Remark 2's open choice; docs/equations.md): rho' = rho_rate (|s| - rho_leak rho),
+    # each robot's own, from rho1 and rho2 at t = 0; rho_rate = 0: the fixed gains of the paper
+    rho_rate: float = 0.0  # [1/s per unit of |s|]
+    rho_leak: float = 0.0  # sigma of the sigma-modification: rho settles where |s| = rho_leak rho
+
+    @property
+    def adaptive(self) -> bool:
+        return bool(np.any(np.asarray(self.rho_rate) != 0.0))
 
 
 @dataclass(frozen=True)
@@ -247,14 +256,21 @@ def unicycle_step(x, y, theta, v, omega, dt_s, xp=np):
     return x + chord * xp.cos(mid), y + chord * xp.sin(mid), theta + omega * dt_s
 
 
-def initial_state(x, y, theta) -> np.ndarray:
-    """State array at t = 0 from the poses. The paper leaves the estimator's initial values open: every estimate
-    (zeta1, zhat1, zhat2, zhat3, and the previous uhat1 that the first message carries) starts at 0, as an
-    integrator would. Starting zhat1 at the robot's own heading instead made the start-up transient worse (peak
-    |v| 89-214 m/s against 56-58 m/s after the first 2 s of the paper scenarios)."""
+def rest_of(state) -> list[float]:
+    """One robot's state but its pose, as a checkpoint sample carries it: rows ZETA1..ZHAT3, then RHO1, RHO2."""
+    return [*state[:ZHAT3 + 1], state[RHO1], state[RHO2]]
+
+
+def initial_state(x, y, theta, gains: Gains) -> np.ndarray:
+    """State array at t = 0 from the poses and the gains. The paper leaves the estimator's initial values open:
+    every estimate (zeta1, zhat1, zhat2, zhat3, and the previous uhat1 that the first message carries) starts at
+    0, as an integrator would. Starting zhat1 at the robot's own heading instead made the start-up transient worse
+    (peak |v| 89-214 m/s against 56-58 m/s after the first 2 s of the paper scenarios). The sliding gains start
+    at the scenario's rho1 and rho2."""
     x, y, theta = (np.asarray(q, dtype=np.float64).reshape(-1) for q in (x, y, theta))
     state = np.zeros((N_STATE, x.shape[0]))
     state[X], state[Y], state[THETA] = x, y, theta
+    state[RHO1], state[RHO2] = gains.rho1, gains.rho2
     return state
 
 
@@ -328,6 +344,7 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
     k1, k2, k3 = gains.k1, gains.k2, gains.k3
     zeta1, zh1, zh2, zh3 = state[ZETA1], state[ZHAT1], state[ZHAT2], state[ZHAT3]
     x, y, theta = state[X], state[Y], state[THETA]
+    rho1, rho2 = state[RHO1], state[RHO2]  # the scenario's, or as they have adapted
 
     # sum_i b_ji (q_j - q_i) = d_j q_j - sum_i b_ji q_i  (the Laplacian row of robot j)
     l_zeta1 = d * zeta1 - sums[ZETA1]
@@ -338,10 +355,10 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
     uh1 = zeta1 - l_zh1 - a * (zh1 - theta0)
     # eq. (21), corrected sign inside sign(): the estimate of zeta10 = theta0' = omega0
     s1 = l_zeta1 + a * (zeta1 - omega0)
-    dzeta1 = -s1 - gains.rho1 * sgn(s1, gains.boundary_layer, xp)
+    dzeta1 = -s1 - rho1 * sgn(s1, gains.boundary_layer, xp)
     # eq. (22), corrected sign inside sign()
     s2 = l_zh2 + a * (zh2 - z20)
-    uh2 = -s2 - gains.rho2 * sgn(s2, gains.boundary_layer, xp)
+    uh2 = -s2 - rho2 * sgn(s2, gains.boundary_layer, xp)
 
     cos_t, sin_t = xp.cos(theta), xp.sin(theta)
     along, z3 = body_frame(x - px, y - py, cos_t, sin_t)  # eq. (8)
@@ -380,5 +397,16 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
         x1,
         y1,
         theta1,
+        *_adapted(gains, dt_s, rho1, rho2, s1, s2),
     )
     return rows, v, omega
+
+
+def _adapted(gains: Gains, dt_s: float, rho1, rho2, s1, s2):
+    """The sliding gains of the next step: rho' = rho_rate (|s| - rho_leak rho), an Euler step (each robot's
+    own: its sliding variables only, no message); unchanged when they do not adapt."""
+    rate = gains.rho_rate
+    if not isinstance(rate, np.ndarray) and rate == 0.0:
+        return rho1, rho2
+    k = dt_s * rate
+    return rho1 + k * (abs(s1) - gains.rho_leak * rho1), rho2 + k * (abs(s2) - gains.rho_leak * rho2)

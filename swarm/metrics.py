@@ -111,6 +111,8 @@ def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: flo
         out["last_membership_change_s"] = since
     if scn.safety is not None and traj.safety is not None:
         out["safety"] = safety_figures(scn, traj.safety)
+    if traj.rho is not None:
+        out["rho"] = rho_figures(scn, traj)
     out.update(extra)
     return out
 
@@ -142,3 +144,11 @@ def least_distance_series(traj: Trajectory, reach: float) -> np.ndarray:
         if len(d2):
             out[k] = math.sqrt(float(d2.min()))
     return out
+
+
+def rho_figures(scn: Scenario, traj: Trajectory) -> dict:
+    """With adaptive sliding gains: each robot's rho1 and rho2 at the end and at their largest."""
+    ids = scn.robot_ids
+    last, peak = traj.rho[:, -1], np.nanmax(traj.rho, axis=1)
+    return {"final": {str(r): [float(last[0, j]), float(last[1, j])] for j, r in enumerate(ids)},
+            "max": {str(r): [float(peak[0, j]), float(peak[1, j])] for j, r in enumerate(ids)}}

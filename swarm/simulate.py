@@ -21,7 +21,7 @@ from functools import partial
 
 import numpy as np
 
-from swarm.law import N_EXCHANGED, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step
+from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.safety import SafetyLog, Sensed, lookahead_points, near_pairs, sensed_arrays
@@ -42,6 +42,7 @@ class Trajectory:
     safety: SafetyLog | None = None  # what the safety filter did, when the scenario has [safety]
     filtering: np.ndarray | None = None  # (n, m) bool, with [safety]: whose filter changed the sample step's command
     max_command: tuple[float, float] | None = None  # (max |v| [m/s], max |omega| [rad/s]) over the run, if tracked
+    rho: np.ndarray | None = None  # (2, n, m) with adaptive sliding gains: rho1, rho2 of every robot at each sample
 
 
 class Recorder:
@@ -56,6 +57,7 @@ class Recorder:
         self.dt = scn.dt
         self.active = scn.membership.mask(self.steps)
         self.filtering: np.ndarray | None = None
+        self.rho = np.empty((2, len(self.steps), m)) if scn.gains.adaptive else None
 
     def due(self, step: int) -> bool:
         return self.next < len(self.steps) and self.steps[self.next] == step
@@ -63,6 +65,8 @@ class Recorder:
     def record(self, state: np.ndarray, filtering: np.ndarray | None = None) -> None:
         """The pose of every robot at the due step; `filtering`: whose safety filter acted on that step."""
         self.pose[:, self.next, :] = state[[X, Y, THETA]]
+        if self.rho is not None:
+            self.rho[:, self.next, :] = state[[RHO1, RHO2]]
         if filtering is not None:
             if self.filtering is None:
                 self.filtering = np.zeros(self.pose.shape[1:], dtype=bool)
@@ -79,6 +83,7 @@ class Recorder:
             ref=self.table[k][:, [X0, Y0, THETA0]].copy(),
             active=self.active,
             filtering=self.filtering,
+            rho=self.rho,
         )
 
 
@@ -191,7 +196,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     z20 = z20_series(table, scn.gains.k3)
     px, py = scn.offsets
     x0, y0, th0 = scn.initial_poses
-    state = initial_state(x0, y0, th0)
+    state = initial_state(x0, y0, th0, scn.gains)
     informed = scn.informed
     rec = Recorder(scn, table)
     report_every = max(1, steps // 200)

@@ -261,7 +261,7 @@ def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
             msgpack.packb([1, 2, 3]),
             msgpack.packb({"v": 99, "t": "state", "id": 3, "k": 5, "x": [0.0] * 4, "p": [0.0] * 3}),
             msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 5, "x": [0.0] * 3, "p": [0.0] * 3, "z": 0.0}),
-            msg.encode_state(4, 10, [0.0] * 4, [0.0] * 3, 0.0),  # a valid message of robot 4 on robot 3's key
+            msg.encode_state(4, 10, [0.0] * 4, [0.0] * 3, 0.0, [2.0, 2.0]),  # a valid message of robot 4 on robot 3's key
         ]
         with open_client(router) as s:
             for payload in garbage * 4:

@@ -28,7 +28,7 @@ def sample(rid: int, step: int, incarnation: int = 0, active: bool = True, x: fl
     pose = SCN.initial_poses[:, j].tolist()
     if x is not None:
         pose[0] = x
-    return msg.encode_sample(rid, step, pose, (0.0, 0.0), [0.0] * 5, incarnation, active)
+    return msg.encode_sample(rid, step, pose, (0.0, 0.0), [0.0] * 7, incarnation, active)
 
 
 def collected(**kw) -> Collected:
@@ -57,7 +57,7 @@ def test_collection_fills_the_trajectory_and_reports_its_holes():
 def test_collection_drops_malformed_foreign_and_stale_samples():
     c = collected()
     c.take(b"junk")
-    c.take(msg.encode_sample(999, 0, (0.0, 0.0, 0.0), (0.0, 0.0), [0.0] * 5))  # not a robot of the scenario
+    c.take(msg.encode_sample(999, 0, (0.0, 0.0, 0.0), (0.0, 0.0), [0.0] * 7))  # not a robot of the scenario
     assert c.dropped_count() == 2
     rid = IDS[0]
     c.resume(rid)  # incarnation 1 now
@@ -82,7 +82,7 @@ def test_the_first_restart_resumes_from_the_initial_state():
     c = collected()
     step, state, incarnation, _ = c.resume(IDS[2])
     assert step == 0 and incarnation == 1
-    assert state == initial_state(*SCN.initial_poses)[:, 2].tolist()
+    assert state == initial_state(*SCN.initial_poses, SCN.gains)[:, 2].tolist()
 
 
 def test_a_restarted_robot_counts_as_resumed_once_its_new_incarnation_passes_where_it_was():

@@ -11,6 +11,8 @@ from swarm.graph import components, neighbourhood
 from swarm.law import (
     N_EXCHANGED,
     NO_LIMITS,
+    RHO1,
+    RHO2,
     THETA,
     Gains,
     Limits,
@@ -135,7 +137,7 @@ def random_law_inputs(seed, n=12):
     e = random_connected_edges(rng, n, n)
     nb = neighbourhood(n, e)
     px, py = rng.uniform(-3, 3, (2, n))
-    state = initial_state(*rng.uniform(-10, 10, (2, n)), rng.uniform(-3, 3, n))
+    state = initial_state(*rng.uniform(-10, 10, (2, n)), rng.uniform(-3, 3, n), Gains())
     state[:5] += rng.normal(0, 0.1, (5, n))
     a = np.where(rng.uniform(size=n) < 0.3, rng.uniform(0.5, 3, n), 0.0)
     a[0] = 2.0
@@ -245,3 +247,27 @@ def test_no_import_cycles_between_the_project_modules():
     for n in sorted(graph):
         if n not in seen:
             visit(n, [n])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_adaptive_sliding_gains_are_each_robots_own_and_the_same_bits_in_both_callers(seed):
+    """With rho_adaptive each robot's rho1, rho2 take an Euler step of rate (|s| - leak rho) from its own
+    sliding variables: a robot process (floats) gets its column of the simulator's step bit for bit, and the
+    gains move, up where |s| is large; with rate = 0 they stay exactly as they were."""
+    nb, _, state, a, px, py, rng = random_law_inputs(seed)
+    state[RHO1], state[RHO2] = rng.uniform(0.1, 3.0, (2, nb.n))
+    gains = Gains(rho_rate=1.5, rho_leak=0.01)
+    ref, dt = (0.7, 0.5, -3.0), 1e-3
+    full, v, w = law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py, gains, dt)
+    for j in range(nb.n):
+        lo, hi = nb.indptr[j], nb.indptr[j + 1]
+        msgs = state[:N_EXCHANGED][:, nb.src[lo:hi]]
+        heard = ref if a[j] > 0 else (0.0, 0.0, 0.0)
+        one, vj, wj = law_step_one(state[:, j].tolist(), msgs.T.tolist(), nb.weight[lo:hi].tolist(), float(a[j]),
+                                   *heard, float(px[j]), float(py[j]), gains, dt)
+        assert one == full[:, j].tolist() and (vj, wj) == (v[j], w[j]), j
+    assert not np.array_equal(full[RHO1], state[RHO1]) and not np.array_equal(full[RHO2], state[RHO2])
+    fixed, _, _ = law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py, Gains(), dt)
+    assert np.array_equal(fixed[RHO1], state[RHO1]) and np.array_equal(fixed[RHO2], state[RHO2])
+    assert np.array_equal(fixed[:RHO1], law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py,
+                                                 Gains(rho_leak=0.5), dt)[0][:RHO1])

@@ -16,11 +16,11 @@ from swarm.wire.keys import Keys, check_namespace, robot_id_of, step_range
 
 
 def test_state_round_trip_and_rejections():
-    payload = msg.encode_state(3, 17, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0], 0.5)
+    payload = msg.encode_state(3, 17, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0], 0.5, [2.0, 1.5])
     m = msg.decode_state(payload)
     assert (m.robot_id, m.step, m.exchanged, m.pose, m.zhat3) == (3, 17, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0], 0.5)
     # the complete state, in swarm.law's rows: what a restarted robot takes back from a neighbour
-    assert m.full_state() == [0.1, 0.2, 0.3, 0.4, 0.5, 1.0, 2.0, 3.0]
+    assert m.full_state() == [0.1, 0.2, 0.3, 0.4, 0.5, 1.0, 2.0, 3.0, 2.0, 1.5]
     assert [ZETA1, ZHAT1, ZHAT2, UHAT1_PREV, ZHAT3, X, Y, THETA] == list(range(8))
     bad = [
         (b"\xc1", "not msgpack"),
@@ -34,6 +34,8 @@ def test_state_round_trip_and_rejections():
         (msgpack.packb({"v": 1, "t": "state", "id": "3", "k": 1, "x": [0.0] * 4, "p": [0.0] * 3, "z": 0.0}),
          "id: expected an integer"),
         (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0] * 4, "p": [0.0] * 3}), "z: expected a finite"),
+        (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0] * 4, "p": [0.0] * 3, "z": 0.0}),
+         "r: expected 2"),
     ]
     for payload, why in bad:
         with pytest.raises(msg.MessageError, match=why):
@@ -105,11 +107,11 @@ def test_collector_names_what_is_missing_and_drops_garbage():
     for rid in scn.robot_ids:
         for k in (0, 10, 20, 30):
             if not (rid == 4 and k in (10, 30)):
-                c.on_sample(_Sample(msg.encode_sample(rid, k, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 5)))
+                c.on_sample(_Sample(msg.encode_sample(rid, k, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 7)))
     c.on_sample(_Sample(b"garbage"))
-    c.on_sample(_Sample(msg.encode_sample(99, 0, [0.0] * 3, [0.0] * 2, [0.0] * 5)))  # not a robot of the scenario
-    c.on_sample(_Sample(msg.encode_sample(1, 31, [0.0] * 3, [0.0] * 2, [0.0] * 5)))  # past the end of the run
-    c.on_sample(_Sample(msg.encode_sample(1, 5, [9.0] * 3, [0.0] * 2, [0.0] * 5)))  # a checkpoint, not a record step
+    c.on_sample(_Sample(msg.encode_sample(99, 0, [0.0] * 3, [0.0] * 2, [0.0] * 7)))  # not a robot of the scenario
+    c.on_sample(_Sample(msg.encode_sample(1, 31, [0.0] * 3, [0.0] * 2, [0.0] * 7)))  # past the end of the run
+    c.on_sample(_Sample(msg.encode_sample(1, 5, [9.0] * 3, [0.0] * 2, [0.0] * 7)))  # a checkpoint, not a record step
     assert not c.complete()
     assert c.missing_summary() == "robot 4 (steps 10, 30)"
     assert c.holes(margin_steps=0) == [(4, 10, 11)]  # step 30 is robot 4's newest: not known to be missing yet
@@ -127,7 +129,7 @@ def test_collector_names_what_is_missing_and_drops_garbage():
     assert c.holes(margin_steps=0) == [(4, 10, 31)]
     # a robot whose session went down well before the end: asked for its report once another robot has reported
     c = Collected(scn)
-    c.on_sample(_Sample(msg.encode_sample(1, 0, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 5)))
+    c.on_sample(_Sample(msg.encode_sample(1, 0, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 7)))
     assert 1 not in c.unreported_finished()
     c.on_report(_Sample(msg.encode_report(report)))
     assert c.unreported_finished() == [1, 3, 4, 5]
@@ -200,7 +202,7 @@ def test_planner_state_restores_live_changes_and_what_was_handed_out():
 
 
 def test_resume_round_trip():
-    r = msg.Resume(True, 2, 1230, [0.5] * 8, 1300, {"issued_until": 5, "overrides": [[10, "g", [[1, 2, 2.0]]]],
+    r = msg.Resume(True, 2, 1230, [0.5] * 10, 1300, {"issued_until": 5, "overrides": [[10, "g", [[1, 2, 2.0]]]],
                                                    "changes": [[40, 3, "lost", "chain"]]}, absent=True)
     assert msg.decode_resume(msg.encode_resume(r)) == r
     assert msg.decode_resume(msg.encode_resume(msg.Resume(False))) == msg.Resume(False)
@@ -215,7 +217,7 @@ def test_samples_of_a_dead_incarnation_are_dropped_but_not_the_launchers_own_sta
     scn = load_scenario("paper-fixed").with_duration(0.03)
     c = Collected(scn)
     c.checkpoints.resume(5)  # robot 5 restarted: incarnation 1
-    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 5, incarnation=0))
+    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 7, incarnation=0))
     assert np.isnan(c.pose[0, 1, 4])
-    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 5, incarnation=0, active=False), own=True)
+    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 7, incarnation=0, active=False), own=True)
     assert c.pose[0, 1, 4] == 1.0 and c.checkpoints.latest[5] == 10

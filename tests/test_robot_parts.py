@@ -23,7 +23,7 @@ def state(rid: int, step: int, zhat1: float = 0.0) -> bytes:
     """A neighbour's step message: zeta1 = its step, zhat2 = its id, zhat1 as given (rows of swarm.law)."""
     exchanged = [0.0] * N_EXCHANGED
     exchanged[ZETA1], exchanged[ZHAT1], exchanged[ZHAT2] = float(step), zhat1, float(rid)
-    return msg.encode_state(rid, step, exchanged, (0.0, 0.0, 0.0), 0.5)
+    return msg.encode_state(rid, step, exchanged, (0.0, 0.0, 0.0), 0.5, (2.0, 2.0))
 
 
 def reference(step: int) -> bytes:

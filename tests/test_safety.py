@@ -121,7 +121,7 @@ def test_a_robot_filtering_its_own_command_gets_the_simulators_bits():
 def test_a_squeeze_with_no_safe_command_stops_the_robot_and_is_counted():
     """A robot whose look-ahead point is already inside the barrier of a robot ahead and of one behind, on its
     axis: no (v, omega) keeps both, so it stops, v = omega = 0, counted; nothing is NaN."""
-    state = initial_state([0.0], [0.0], [0.0])
+    state = initial_state([0.0], [0.0], [0.0], load_scenario("crossing").gains)
     ell = SAFE.lookahead
     sensed = Sensed.of_one([(ell + 0.4, 0.0), (ell - 0.4, 0.0)])
     nb = Neighbourhood.single([])
@@ -180,7 +180,7 @@ def test_a_robot_that_leaves_sensing_range_and_comes_back():
     assert p.tracked == {2} and p.reach == pytest.approx(0.8 + 2 * 0.2 * 2.0)
 
     def heard(rid, k, x):
-        p.offer(msg.encode_state(rid, k, [0.0] * N_EXCHANGED, (x, 0.0, 0.0), 0.0))
+        p.offer(msg.encode_state(rid, k, [0.0] * N_EXCHANGED, (x, 0.0, 0.0), 0.0, (2.0, 2.0)))
 
     seen = []
     for k, x2 in enumerate([0.5, 0.7, 1.2, 2.0, 3.0, 1.5, 0.6]):
@@ -202,7 +202,7 @@ def test_lockstep_waits_for_every_tracked_robot_in_the_team():
 
     def pull(rid, k):  # the sender's queryable answers the missing message
         pulled.append((rid, k))
-        p.offer(msg.encode_state(rid, k, [0.0] * N_EXCHANGED, (0.5, 0.0, 0.0), 0.0))
+        p.offer(msg.encode_state(rid, k, [0.0] * N_EXCHANGED, (0.5, 0.0, 0.0), 0.0, (2.0, 2.0)))
 
     p.wait(1, pull, lambda: None, give_up_s=5.0)  # robot 3 is out of the team at step 1: not waited for
     assert pulled == [(2, 1)]

@@ -19,7 +19,7 @@ from swarm.scenario import (
 
 
 def test_builtins_are_the_paper_scenarios_the_turtlebot_one_and_the_crossing():
-    assert builtin_names() == ["crossing", "paper-fixed", "paper-switching", "turtlebot"]
+    assert builtin_names() == ["adaptive-rho", "crossing", "paper-fixed", "paper-switching", "turtlebot"]
     for name in ("paper-fixed", "paper-switching"):
         scn = load_scenario(name)
         assert len(scn.robots) == 5
@@ -133,7 +133,7 @@ BAD = [
     (("gains", "rho2"), -1.0, "gains.rho2: must be > 0, got -1.0"),
     (("gains", "k3"), math.inf, "gains.k3: expected a finite number, got inf"),
     (("gains", "boundary_layer"), -0.1, "gains.boundary_layer: must be >= 0, got -0.1"),
-    (("gains", "k_1"), 2.0, "gains.k_1: unknown field (valid fields: k1, k2, k3, rho1, rho2, boundary_layer)"),
+    (("gains", "k_1"), 2.0, "gains.k_1: unknown field (valid fields: k1, k2, k3, rho1, rho2, boundary_layer, rho_adaptive)"),
     (("topology", "weight"), 0.0, "topology.weight: must be > 0, got 0.0"),
     (("dt",), 0.0, "dt: must be > 0, got 0.0"),
     (("dt",), -0.001, "dt: must be > 0, got -0.001"),
@@ -208,3 +208,21 @@ def test_with_duration_checks_its_value():
     with pytest.raises(ScenarioError, match="--duration: must be > 0"):
         scn.with_duration(-1.0)
     assert np.array_equal(scn.record_steps()[:3], [0, 10, 20])
+
+
+def test_adaptive_gains_are_parsed_validated_and_written_back(paper_doc):
+    paper_doc["gains"]["rho_adaptive"] = {"rate": 1.5, "leak": 0.01}
+    scn = parse_scenario_data(paper_doc)
+    assert (scn.gains.rho_rate, scn.gains.rho_leak, scn.gains.adaptive) == (1.5, 0.01, True)
+    assert parse_scenario_text(scenario_to_toml(scn)) == scn
+    assert "rho_adaptive" not in scenario_to_toml(load_scenario("paper-fixed"))
+    for bad, message in [({"rate": -1.0}, "gains.rho_adaptive.rate: must be >= 0, got -1.0"),
+                         ({"leak": 0.1}, "gains.rho_adaptive.rate: missing"),
+                         ({"rate": 1.0, "decay": 0.1}, "gains.rho_adaptive.decay: unknown field (valid fields: "
+                                                       "rate, leak)"),
+                         ({"rate": 2000.0, "leak": 1.0}, "gains.rho_adaptive: rate x leak x dt = 2 must be below 1"),
+                         (3.0, "gains.rho_adaptive: expected a table, got 3.0")]:
+        paper_doc["gains"]["rho_adaptive"] = bad
+        with pytest.raises(ScenarioError) as exc:
+            parse_scenario_data(paper_doc)
+        assert str(exc.value).startswith(message), str(exc.value)

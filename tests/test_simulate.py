@@ -1,5 +1,7 @@
 """The simulator against the paper's claims (4)-(7), the reference against closed forms, and the metrics."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -160,3 +162,22 @@ def test_the_summary_says_what_a_band_is(tmp_path):
     text = summary_table(m)
     assert "never (0.05 m); stays within 0.08 m from 23.8 s" in text
     assert "the exact sign's limit cycle, first order in dt: docs/equations.md" in text
+
+
+def test_adaptive_sliding_gains_track_where_the_fixed_ones_fail():
+    """The `adaptive-rho` scenario (a reference at 6 +- 3 m/s; rho1 = rho2 = 0.1 where Remark 2 asks rho2 >=
+    7.2): with the gains fixed (rate = 0) the swarm ends metres from the reference; adapting, every robot's rho2
+    grows to about the bound it was not told and the errors come down to the exact sign()'s limit cycle."""
+    scn = load_scenario("adaptive-rho")
+    fixed = dataclasses.replace(scn, gains=dataclasses.replace(scn.gains, rho_rate=0.0))
+    bound = scn.reference_bounds.max_z20_dot
+    traj, _ = simulate(scn)
+    m = run_metrics(scn, traj, mode="simulate", wall_seconds=1.0)
+    assert m["final"]["centroid_error"] < 0.06 and m["final"]["formation_error"] < 0.05, m["final"]
+    rho2 = [v[1] for v in m["rho"]["final"].values()]
+    assert all(0.95 * bound <= r <= 1.1 * bound for r in rho2), (rho2, bound)
+    assert traj.rho.shape == (2, len(traj.t), 5) and np.all(traj.rho[:, 0] == 0.1)
+    stuck, _ = simulate(fixed)
+    m = run_metrics(fixed, stuck, mode="simulate", wall_seconds=1.0)
+    assert m["final"]["centroid_error"] > 2.0 and m["final"]["formation_error"] > 1.0, m["final"]
+    assert stuck.rho is None and "rho" not in m

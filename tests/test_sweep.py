@@ -94,7 +94,10 @@ def test_an_invalid_variant_is_reported_in_its_row_and_the_others_run(tmp_path):
 
 
 @pytest.mark.parametrize("args,message", [
-    (["--vary", "gains.k9=1,2"], "error: --vary gains.k9: unknown field (gains fields that can vary: k1, k2, k3"),
+    (["--vary", "gains.k9=1,2"], "error: --vary gains.k9: unknown field (gains has: k1, k2, k3, rho1, rho2"),
+    (["--vary", "reference.v0.mean=1,2"], "error: --vary reference.v0.mean: reference.v0 is a number; it has no "
+                                          "field 'mean'"),
+    (["--vary", "robots.2.id=7"], "error: --vary robots.2.id: a robot's id names it; it cannot vary"),
     (["--vary", "gains.k1"], "error: --vary: 'gains.k1': expected FIELD=V1,V2,... or FIELD=START:STOP:COUNT"),
     (["--vary", "gains.k1=1,x"], "error: --vary gains.k1: 'x' is not a number"),
     (["--vary", "gains.k1=1:2:0"], "error: --vary gains.k1: '1:2:0': COUNT must be a whole number >= 1"),
@@ -150,3 +153,33 @@ def test_a_sweep_on_a_dask_cluster_equals_the_local_one(tmp_path):
         code, _, err = sweep(*args, "--out", tmp_path / "dask", "--cluster", cluster.scheduler_address)
     assert code == 0, err
     assert (tmp_path / "dask" / "sweep.csv").read_text() == (tmp_path / "local" / "sweep.csv").read_text()
+
+
+@pytest.mark.processes
+def test_lockstep_with_adaptive_gains_equals_simulate(tmp_path):
+    """Each robot process adapts its own rho from its own sliding variables: the trajectory and every robot's
+    rho1, rho2 at every sample equal `swarm simulate`'s bit for bit."""
+    code, _, err = Proc("simulate", "adaptive-rho", "--duration", "3", "--out", tmp_path / "sim").finish()
+    assert code == 0, err
+    code, _, err = Proc("run", "--viewer", "none", "adaptive-rho", "--duration", "3", "--out", tmp_path / "run"
+                        ).finish(240)
+    assert code == 0, err
+    a, b = np.load(tmp_path / "sim" / "trajectory.npz"), np.load(tmp_path / "run" / "trajectory.npz")
+    for key in ("x", "y", "theta", "rho1", "rho2"):
+        assert np.array_equal(a[key], b[key]), key
+    assert not np.all(a["rho2"][-1] == a["rho2"][0])  # they adapted
+
+
+def test_a_sweep_over_the_adaptation_rate_batches_adaptive_and_fixed_rows(tmp_path):
+    """rate = 0 (the paper's fixed gains) and rate > 0 in one sweep: each row equals simulate of its scenario."""
+    code, _, err = sweep("adaptive-rho", "--duration", "2", "--vary", "gains.rho_adaptive.rate=0,1,4",
+                         "--out", tmp_path / "s", "--workers", "1")
+    assert code == 0, err
+    cols, rows = read_csv(tmp_path / "s" / "sweep.csv")
+    for i, row in enumerate(rows):
+        toml = Proc("sweep", "show", tmp_path / "s", i).finish()[1]
+        scn = parse_scenario_text(toml)
+        assert scn.gains.rho_rate == [0.0, 1.0, 4.0][i]
+        traj, _ = simulate(scn, track_commands=True)
+        assert figures_of(scn, traj) == {k: (None if v == "" else float(v)) for k, v in zip(cols, row)
+                                         if k.startswith(("final_", "settling_", "max_"))}

@@ -28,7 +28,7 @@ import zenoh
 from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
 from agents.kinds import Mode
 from agents.runtime.waits import newest_heard, query_until
-from swarm.law import THETA, ZHAT3, X, Y
+from swarm.law import THETA, X, Y, rest_of
 from swarm.scenario import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
@@ -142,6 +142,6 @@ class Absentees:
         """Into the launcher's record at once (published and received back, it could come in after the robot
         asked to join again and be taken for a dead incarnation's), and out for observers."""
         payload = msg.encode_sample(robot_id, step, (state[X], state[Y], state[THETA]), (0.0, 0.0),
-                                    state[:ZHAT3 + 1], incarnation, active)
+                                    rest_of(state), incarnation, active)
         self.record(payload)
         self.session.put(self.keys.robot_sample(robot_id), payload, congestion_control=zenoh.CongestionControl.BLOCK)

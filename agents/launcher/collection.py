@@ -33,6 +33,7 @@ class Collected:
         self.row = {int(k): r for r, k in enumerate(self.record_steps)}
         m = len(scn.robots)
         self.pose = np.full((3, len(self.record_steps), m), np.nan)
+        self.rho = np.full((2, len(self.record_steps), m), np.nan) if scn.gains.adaptive else None
         self.filled = 0
         self.last_step = np.full(m, -1)
         self.last_active = np.ones(m, dtype=bool)  # the newest sample had the robot in the team
@@ -43,7 +44,7 @@ class Collected:
         self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
         self.checkpoints = None
         if checkpoints:
-            initial = initial_state(*scn.initial_poses)
+            initial = initial_state(*scn.initial_poses, scn.gains)
             states = {rid: initial[:, j].tolist() for j, rid in enumerate(scn.robot_ids)}
             self.checkpoints = (RealtimeCheckpoints if mode == Mode.REALTIME else LockstepCheckpoints)(states)
 
@@ -73,6 +74,8 @@ class Collected:
                 if np.isnan(self.pose[0, row, col]):
                     self.filled += 1
                 self.pose[:, row, col] = s.pose
+                if self.rho is not None:
+                    self.rho[:, row, col] = s.rest[5:7]
             if s.step >= self.last_step[col]:
                 self.last_step[col] = s.step
                 self.last_active[col] = s.active
@@ -157,6 +160,7 @@ class Collected:
             theta=self.pose[2].copy(),
             ref=table[:, [X0, Y0, THETA0]].copy(),
             active=(scn or self.scn).membership.mask(self.record_steps),
+            rho=None if self.rho is None else self.rho.copy(),
         )
 
 

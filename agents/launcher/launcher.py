@@ -309,7 +309,7 @@ class Launcher:
         if self.config.external_agents:
             with presence.cond:
                 missing = [r for r in scn.robot_ids if keys.alive("robot", r) not in presence.alive]
-            initial = initial_state(*scn.initial_poses)
+            initial = initial_state(*scn.initial_poses, scn.gains)
             for rid in missing:
                 self.absent.stand_in(rid, 0, initial[:, scn.index_of[rid]].tolist(), 0)
                 self.collected.excuse(rid)

@@ -41,7 +41,7 @@ from agents.robot.plant import PlantSpec, make_plant
 from agents.robot.sync import Inputs, Lockstep, Realtime, StepSync
 from agents.runtime.process import Context, Role, RunAborted, Start, peak_rss_mb, run_role
 from agents.runtime.waits import decoded, newest_heard, query_until, replies
-from swarm.law import N_EXCHANGED, THETA, ZHAT1, ZHAT3, X, Y, initial_state, law_step_one
+from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, ZHAT1, ZHAT3, X, Y, initial_state, law_step_one, rest_of
 from swarm.membership import SEEDED_ROWS, seed
 from swarm.planner import Epoch
 from swarm.wire import messages as msg
@@ -65,7 +65,7 @@ class RobotAgent(Role):
         self.px, self.py = self.offset
         self.informed = float(scn.informed[j])
         self.steps, self.record_every = scn.steps, scn.record_every
-        self._resume(ctx.resume, initial_state(*scn.initial_poses[:, j:j + 1])[:, 0].tolist())
+        self._resume(ctx.resume, initial_state(*scn.initial_poses[:, j:j + 1], scn.gains)[:, 0].tolist())
         self.keep_sent = keep_sent_steps(len(scn.robots), min(self.record_every, CHECKPOINT_MAX_STEPS))
         self.inbox = Inbox()
         self.neighbours = NeighbourStore(self.inbox)
@@ -372,7 +372,8 @@ class RobotAgent(Role):
 
     def _publish_state(self, k: int) -> None:
         s = self.state
-        payload = msg.encode_state(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]), s[ZHAT3])
+        payload = msg.encode_state(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]), s[ZHAT3],
+                                   (s[RHO1], s[RHO2]))
         self.sent[k] = payload
         self.sent.pop(k - self.keep_sent, None)
         self.pub_state.put(payload)
@@ -381,7 +382,7 @@ class RobotAgent(Role):
 
     def _publish_sample(self, k: int, state: list[float], command, active: bool = True) -> None:
         payload = msg.encode_sample(self.robot_id, k, (state[X], state[Y], state[THETA]), command,
-                                    state[:ZHAT3 + 1], self.incarnation, active, active and self._filtering)
+                                    rest_of(state), self.incarnation, active, active and self._filtering)
         self.samples_sent[k] = payload
         if len(self.samples_sent) > KEEP_SAMPLES:
             del self.samples_sent[next(iter(self.samples_sent))]

@@ -65,7 +65,7 @@ class LiveViewer:
         with self.lock:
             if s.step > self.logged_until:
                 by_robot = self.samples.setdefault(s.step, {})
-                by_robot[s.robot_id] = (s.pose, s.active, s.filtering)
+                by_robot[s.robot_id] = (s.pose, s.active, s.filtering, s.rest[5:7])
                 if len(by_robot) == self.m:
                     self.ready += 1
                     self.lock.notify()
@@ -187,11 +187,14 @@ class LiveViewer:
             poses = np.zeros((self.m, 3))
             active = np.ones(self.m, dtype=bool)
             filtering = np.zeros(self.m, dtype=bool)
-            for rid, (pose, on, acting) in by_robot.items():
+            rho = np.zeros((2, self.m))
+            for rid, (pose, on, acting, gains) in by_robot.items():
                 poses[index[rid]] = pose
                 active[index[rid]] = on
                 filtering[index[rid]] = acting
-            self.logger.frame(k, poses, None if q0 is None else np.asarray(q0), active, filtering)
+                rho[:, index[rid]] = gains
+            self.logger.frame(k, poses, None if q0 is None else np.asarray(q0), active, filtering,
+                              rho if self.scn.gains.adaptive else None)
         return len(frames)
 
 

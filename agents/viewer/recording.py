@@ -117,6 +117,9 @@ class SwarmLogger:
                 static=True)
         if scn.safety is not None:
             self._safety_static(scn.safety)
+        if scn.gains.adaptive:  # each robot's sliding gains as they adapt
+            rec.log("plots/rho", rr.SeriesLines(names=[f"rho{q}_{rid}" for q in (1, 2) for rid in self.ids],
+                                                colors=np.concatenate([self.colors, self.colors])), static=True)
 
     def _safety_static(self, safety) -> None:
         """Each robot's safety disc (radius / 2: two discs touch at the least distance) and the arena's walls."""
@@ -153,10 +156,12 @@ class SwarmLogger:
         ring = [j for j in self.pattern_order[:-1] if on[j]]
         self.rec.log("world/reference/pattern", rr.LineStrips2D.from_fields(strips=[offsets[ring + ring[:1]]]))
 
-    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None, active=None, filtering=None) -> None:
+    def frame(self, step: int, poses: np.ndarray, ref: np.ndarray | None, active=None, filtering=None,
+              rho=None) -> None:
         """poses (m, 3): x, y, theta of every robot in file order at `step`; ref (3,): x0, y0, theta0 or None;
         `active` (m,) bool: who is in the team (the others are drawn grey where they were left), None: all;
-        `filtering` (m,) bool: whose safety filter changed its command (its disc turns orange), None: nobody."""
+        `filtering` (m,) bool: whose safety filter changed its command (its disc turns orange), None: nobody;
+        `rho` (2, m): the adaptive sliding gains, None: fixed ones."""
         rec = self.rec
         self._time(step)
         on = np.ones(len(self.ids), dtype=bool) if active is None else np.asarray(active, dtype=bool)
@@ -168,6 +173,8 @@ class SwarmLogger:
         if self.last_xy is not None:
             rec.log("world/trails", rr.LineStrips2D.from_fields(strips=np.stack([self.last_xy, xy], axis=1)))
         self.last_xy = xy
+        if rho is not None:
+            rec.log("plots/rho", rr.Scalars(np.asarray(rho, dtype=np.float64).reshape(-1)))
         if self.scn.safety is not None:
             acting = np.zeros(len(xy), dtype=bool) if filtering is None else np.asarray(filtering, dtype=bool)
             rec.log("world/safety", rr.Points2D.from_fields(positions=xy, colors=np.where(
@@ -236,7 +243,8 @@ def log_trajectory(logger: SwarmLogger, traj, record_steps: np.ndarray, graph_at
             current = (name, edges)
         poses = np.stack([traj.x[r], traj.y[r], traj.theta[r]], axis=1)
         filtering = None if traj.filtering is None else traj.filtering[r]
-        logger.frame(int(step), poses, traj.ref[r], None if traj.active is None else traj.active[r], filtering)
+        rho = None if traj.rho is None else traj.rho[:, r]
+        logger.frame(int(step), poses, traj.ref[r], None if traj.active is None else traj.active[r], filtering, rho)
 
 
 # ---- the live observer process --------------------------------------------------------------------------------

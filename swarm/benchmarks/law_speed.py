@@ -32,7 +32,7 @@ def naive_run(scn) -> float:
     nb = scn.neighbourhood(scn.schedule.graph_at(0))
     dst = np.repeat(np.arange(nb.n), np.diff(nb.indptr))
     px, py = scn.offsets
-    state = initial_state(*scn.initial_poses)
+    state = initial_state(*scn.initial_poses, scn.gains)
     started = time.perf_counter()
     for k in range(steps):
         state, _, _ = naive_step(state, dst, nb.src, nb.weight, scn.informed, table[k, THETA0], table[k, OMEGA0],

@@ -15,7 +15,7 @@ def graph_sum(dst, src, w, q, n):
 
 
 def naive_step(state, dst, src, w, a, theta0, omega0, z20, px, py, gains: Gains, dt):
-    zeta1, zh1, zh2, uh1_prev, zh3, x, y, th = state
+    zeta1, zh1, zh2, uh1_prev, zh3, x, y, th = state[:8]
     n = x.shape[0]
     k1, k2, k3, rho1, rho2 = gains.k1, gains.k2, gains.k3, gains.rho1, gains.rho2
     sign = (lambda s: np.clip(s / gains.boundary_layer, -1, 1)) if gains.boundary_layer > 0 else np.sign
@@ -45,4 +45,5 @@ def naive_step(state, dst, src, w, a, theta0, omega0, z20, px, py, gains: Gains,
         new[5] = x + v * dt * np.sinc(omega * dt / 2 / np.pi) * np.cos(th + omega * dt / 2)
         new[6] = y + v * dt * np.sinc(omega * dt / 2 / np.pi) * np.sin(th + omega * dt / 2)
         new[7] = th + omega * dt
+    new[8:] = state[8:]  # the sliding gains, fixed here
     return new, v, omega

@@ -131,7 +131,7 @@ def feed_viewer(robots: int, seconds: float, out: Path, progress=None) -> dict:
             record_steps = scn.record_steps()
             memory: list[tuple[float, float]] = []
             next_memory = 0.0
-            zero, rest = [0.0, 0.0], [0.0] * 5  # command and the rest of the state: the viewer does not use them
+            zero, rest = [0.0, 0.0], [0.0] * 7  # command and the rest of the state: the viewer does not use them
             late = 0
             for k in record_steps:
                 k = int(k)

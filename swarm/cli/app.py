@@ -160,9 +160,10 @@ def scenario_check(scenario: ScenarioArg) -> None:
         f"{scn.dt:g} s, sampled every {scn.record_interval:g} s"
     )
     g = scn.gains
+    adapts = f"; they adapt from there: rate {g.rho_rate:g}, leak {g.rho_leak:g}" if g.adaptive else ""
     typer.echo(
         f"Remark 2: max|theta0''| = {b.max_theta0_ddot:.4g} (rho1 = {g.rho1:g}), "
-        f"max|z20'| = {b.max_z20_dot:.4g} (rho2 = {g.rho2:g})"
+        f"max|z20'| = {b.max_z20_dot:.4g} (rho2 = {g.rho2:g}){adapts}"
     )
     typer.echo(
         f"Assumption 1: min over t of the integral of omega0^2 over {b.excitation_window_s:.3g} s = "

@@ -96,6 +96,12 @@ def summary_table(metrics: dict) -> str:
     if bands:
         rows.append("  (a band above the tolerance is the exact sign's limit cycle, first order in dt: "
                     "docs/equations.md, 'what is left at the end')")
+    rho = m.get("rho")
+    if rho is not None:
+        r1 = [v[0] for v in rho["final"].values()]
+        r2 = [v[1] for v in rho["final"].values()]
+        rows.append(f"  rho (adaptive): at the end rho1 {min(r1):.3g}-{max(r1):.3g}, rho2 {min(r2):.3g}-{max(r2):.3g} "
+                    f"(largest {max(v[1] for v in rho['max'].values()):.3g})")
     safe = m.get("safety")
     if safe is not None:
         if safe["min_distance"] is None:

@@ -102,7 +102,7 @@ def parse_scenario_data(data: dict) -> Scenario:
         raise ScenarioError(f"record_interval: {record_interval!r} s is shorter than dt = {dt!r} s")
     steps_of(record_interval, dt, "record_interval")
 
-    gains = _parse_gains(_table(data.get("gains", {}), "gains"))
+    gains = _parse_gains(_table(data.get("gains", {}), "gains"), dt)
     limits = _parse_limits(_table(data.get("limits", {}), "limits"))
     reference = _parse_reference(_table(data["reference"], "reference"))
     robots, notices = _parse_robots(data["robots"])
@@ -155,11 +155,21 @@ def _check_intervals(intervals, name: str, duration: float, dt: float) -> None:
         prev_end = b
 
 
-def _parse_gains(g: dict) -> Gains:
-    _no_unknown(g, GAINS_FIELDS, "gains")
+def _parse_gains(g: dict, dt: float) -> Gains:
+    _no_unknown(g, (*GAINS_FIELDS, "rho_adaptive"), "gains")
     values = {k: positive(g[k], f"gains.{k}") for k in ("k1", "k2", "k3", "rho1", "rho2") if k in g}
     if "boundary_layer" in g:
         values["boundary_layer"] = nonnegative(g["boundary_layer"], "gains.boundary_layer")
+    if "rho_adaptive" in g:
+        t = _table(g["rho_adaptive"], "gains.rho_adaptive")
+        _no_unknown(t, ("rate", "leak"), "gains.rho_adaptive")
+        if "rate" not in t:
+            raise ScenarioError("gains.rho_adaptive.rate: missing (rho' = rate (|s| - leak rho); rate = 0: fixed)")
+        values["rho_rate"] = nonnegative(t["rate"], "gains.rho_adaptive.rate")
+        values["rho_leak"] = nonnegative(t.get("leak", 0.0), "gains.rho_adaptive.leak")
+        if values["rho_rate"] * values["rho_leak"] * dt >= 1.0:
+            raise ScenarioError(f"gains.rho_adaptive: rate x leak x dt = {values['rho_rate'] * values['rho_leak'] * dt:g}"
+                                f" must be below 1 (else a step of the leak overshoots and rho turns negative)")
     return Gains(**values)
 
 
@@ -301,7 +311,8 @@ def reference_warnings(scn: Scenario) -> list[str]:
             f"reference.omega0: not persistently exciting (Assumption 1): the integral of omega0^2 over windows of "
             f"{b.excitation_window_s:.3g} s falls to {b.min_excitation:.3g}; formation and centroid may not converge"
         )
-    if scn.gains.rho1 < b.max_theta0_ddot:
+    adaptive = scn.gains.adaptive  # the sliding gains grow to what the reference needs: no bound to know
+    if scn.gains.rho1 < b.max_theta0_ddot and not adaptive:
         out.append(
             f"gains.rho1: {scn.gains.rho1:g} < max|theta0''| = {b.max_theta0_ddot:.4g} over the run (Remark 2 asks "
             f"rho1 >= max|theta0''|)"
@@ -314,7 +325,7 @@ def reference_warnings(scn: Scenario) -> list[str]:
             out.append(f"limits.{name}: {limit:g} {unit} < max|{what}| = {need:.4g} {unit} of the reference: the robots "
                        f"cannot follow it (each robot tracks the reference's own speeds; keep them below the limits, "
                        f"with a margin to correct errors)")
-    if scn.gains.rho2 < b.max_z20_dot:
+    if scn.gains.rho2 < b.max_z20_dot and not adaptive:
         out.append(
             f"gains.rho2: {scn.gains.rho2:g} < max|z20'| = {b.max_z20_dot:.4g} over the run (Remark 2 asks "
             f"rho2 >= max|z20'|)"

@@ -16,12 +16,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.scenario import Scenario, ScenarioError, parse_scenario_data, scenario_to_toml
-from swarm.scenario.model import GAINS_FIELDS, LIMITS_FIELDS, REFERENCE_FIELDS, ROBOT_FIELDS
-
-VECTOR_LENGTHS = {"initial": 3, "offset": 2}  # robots.<id>.<field> vectors; reference.initial too
-NUMERIC_TOP = ("duration", "dt", "record_interval")
-SECTIONS = {"gains": GAINS_FIELDS, "limits": LIMITS_FIELDS, "reference": REFERENCE_FIELDS,
-            "topology": ("weight",), "safety": ("radius", "sensing_range", "gain", "lookahead")}
 
 
 class SweepError(ValueError):
@@ -136,35 +130,55 @@ def _range(text: str, where: str) -> list[float]:
     return [float(x) for x in np.linspace(lo, hi, n)]
 
 
-def field_kind(path: str, base: dict) -> int:
-    """0 for a number, or the length of the vector the field holds; SweepError for a path that names no field."""
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _walk(doc: dict, path: str):
+    """The container and key of the field at a dotted path of a scenario document (`robots.ID` picks the robot
+    with that id, a number picks a list's item); SweepError naming what is there for a path that names nothing."""
     where = f"--vary {path}"
     parts = path.split(".")
-    if len(parts) == 1:
-        if parts[0] in NUMERIC_TOP:
-            return 0
-        raise SweepError(f"{where}: not a field that can vary (top-level fields: {', '.join(NUMERIC_TOP)}; or "
-                         f"{', '.join(s + '.FIELD' for s in SECTIONS)}, robots.ID.FIELD)")
-    head = parts[0]
-    if head == "robots":
-        if len(parts) != 3:
+    node, at = doc, "the scenario"
+    if parts[0] == "robots":
+        ids = [r["id"] for r in doc["robots"]]
+        if len(parts) < 3:
             raise SweepError(f"{where}: expected robots.ID.FIELD (e.g. robots.3.initial)")
-        ids = [r["id"] for r in base["robots"]]
         if not parts[1].isdigit() or int(parts[1]) not in ids:
             raise SweepError(f"{where}: {parts[1]!r} is not a robot id of the scenario (ids: "
                              f"{', '.join(map(str, ids[:20]))}{', ...' if len(ids) > 20 else ''})")
-        fields = [f for f in ROBOT_FIELDS if f not in ("id", "active")]
-        if parts[2] not in fields:
-            raise SweepError(f"{where}: unknown robot field (robot fields that can vary: {', '.join(fields)})")
-        return VECTOR_LENGTHS.get(parts[2], 0)
-    if head not in SECTIONS or len(parts) != 2:
-        raise SweepError(f"{where}: unknown field (vary a top-level {', '.join(NUMERIC_TOP)}, a section's "
-                         f"{', '.join(s + '.FIELD' for s in SECTIONS)}, or robots.ID.FIELD)")
-    if parts[1] not in SECTIONS[head]:
-        raise SweepError(f"{where}: unknown field ({head} fields that can vary: {', '.join(SECTIONS[head])})")
-    if head == "safety" and "safety" not in base:
-        raise SweepError(f"{where}: the scenario has no [safety] section")
-    return 3 if path == "reference.initial" else 0
+        node, at, parts = next(r for r in doc["robots"] if r["id"] == int(parts[1])), f"robot {parts[1]}", parts[2:]
+        if parts == ["id"]:
+            raise SweepError(f"{where}: a robot's id names it; it cannot vary")
+    for q, part in enumerate(parts):
+        last = q == len(parts) - 1
+        if isinstance(node, dict):
+            if part not in node:
+                if q == 0 and at == "the scenario" and part in ("safety", "limits"):
+                    raise SweepError(f"{where}: the scenario has no [{part}] section")
+                raise SweepError(f"{where}: unknown field ({at} has: {', '.join(node)})")
+            key = part
+        elif isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise SweepError(f"{where}: {part!r}: {at} is a list of {len(node)} (index 0 to {len(node) - 1})")
+            key = int(part)
+        else:
+            raise SweepError(f"{where}: {at} is a number; it has no field {part!r}")
+        if last:
+            return node, key
+        node, at = node[key], f"{at.removeprefix('the scenario')}.{part}".lstrip(".") or part
+
+
+def field_kind(path: str, base: dict) -> int:
+    """0 for a number, or the length of the vector of numbers the field holds; SweepError for a path that names
+    no such field of the (resolved) base scenario."""
+    node, key = _walk(base, path)
+    value = node[key]
+    if _is_number(value):
+        return 0
+    if isinstance(value, list) and value and all(_is_number(x) for x in value):
+        return len(value)
+    raise SweepError(f"--vary {path}: holds {value!r}, not a number or a vector of numbers")
 
 
 def parse_vary(text: str, base: dict) -> Vary:
@@ -196,16 +210,8 @@ def parse_vary(text: str, base: dict) -> Vary:
 
 def apply(doc: dict, path: str, value) -> None:
     """Set the field at `path` of a scenario document."""
-    parts = path.split(".")
-    if parts[0] == "robots":
-        rid = int(parts[1])
-        robot = next(r for r in doc["robots"] if r["id"] == rid)
-        robot[parts[2]] = list(value) if isinstance(value, tuple) else value
-        return
-    if len(parts) == 1:
-        doc[parts[0]] = value
-        return
-    doc.setdefault(parts[0], {})[parts[1]] = list(value) if isinstance(value, tuple) else value
+    node, key = _walk(doc, path)
+    node[key] = list(value) if isinstance(value, tuple) else value
 
 
 def perturb(doc: dict, seed: int, sigma_xy: float, sigma_theta: float) -> None:

@@ -11,6 +11,7 @@ from dataclasses import MISSING, dataclass, field
 
 import msgpack
 
+from swarm.law import N_STATE
 from swarm.planner import Epoch
 
 VERSION = 1
@@ -68,23 +69,25 @@ def _floats(obj: dict, key: str, n: int) -> list[float]:
 @dataclass(frozen=True, slots=True)
 class RobotState:
     """Robot `robot_id` at step `step`: what a neighbour needs (zeta1, zhat1, zhat2, and uhat1 of the step before,
-    in swarm.law's N_EXCHANGED order), the pose (x [m], y [m], theta [rad]) for observers, and zhat3, so that
-    the message holds the robot's complete state (a restarted robot can take it back from a neighbour)."""
+    in swarm.law's N_EXCHANGED order), the pose (x [m], y [m], theta [rad]) for observers, zhat3 and its sliding
+    gains (rho1, rho2), so that the message holds the robot's complete state (a restarted robot can take it back
+    from a neighbour)."""
 
     robot_id: int
     step: int
     exchanged: list[float]
     pose: list[float]
     zhat3: float
+    rho: list[float]
 
     def full_state(self) -> list[float]:
-        """The state in swarm.law's row order: the exchanged rows, zhat3, then x, y, theta."""
-        return [*self.exchanged, self.zhat3, *self.pose]
+        """The state in swarm.law's row order: the exchanged rows, zhat3, x, y, theta, rho1, rho2."""
+        return [*self.exchanged, self.zhat3, *self.pose, *self.rho]
 
 
-def encode_state(robot_id: int, step: int, exchanged, pose, zhat3: float) -> bytes:
+def encode_state(robot_id: int, step: int, exchanged, pose, zhat3: float, rho) -> bytes:
     return _pack({"v": VERSION, "t": "state", "id": robot_id, "k": step, "x": list(exchanged), "p": list(pose),
-                  "z": float(zhat3)})
+                  "z": float(zhat3), "r": list(rho)})
 
 
 def decode_state(payload: bytes) -> RobotState:
@@ -92,7 +95,8 @@ def decode_state(payload: bytes) -> RobotState:
     step = _int(o, "k")
     if step < 0:
         raise MessageError(f"k: expected a step >= 0, got {step}")
-    return RobotState(_int(o, "id"), step, _floats(o, "x", 4), _floats(o, "p", 3), _float(o, "z"))
+    return RobotState(_int(o, "id"), step, _floats(o, "x", 4), _floats(o, "p", 3), _float(o, "z"),
+                      _floats(o, "r", 2))
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,14 +143,14 @@ class Sample:
     step: int
     pose: list[float]  # x [m], y [m], theta [rad]
     command: list[float]  # v [m/s], omega [rad/s] applied over the step that starts here
-    rest: list[float]  # zeta1, zhat1, zhat2, uhat1 of the step before, zhat3: swarm.law rows 0-4
+    rest: list[float]  # zeta1, zhat1, zhat2, uhat1 of the step before, zhat3, rho1, rho2: swarm.law rows 0-4, 8-9
     incarnation: int = 0
     active: bool = True  # in the team at this step (else its state is frozen where it left)
     filtering: bool = False  # with [safety]: the safety filter changed the command of this step
 
     def full_state(self) -> list[float]:
-        """The state in swarm.law's row order (rows 0-4, then x, y, theta)."""
-        return [*self.rest, *self.pose]
+        """The state in swarm.law's row order (rows 0-4, x, y, theta, then rho1, rho2)."""
+        return [*self.rest[:5], *self.pose, *self.rest[5:]]
 
 
 def encode_sample(robot_id: int, step: int, pose, command, rest, incarnation: int = 0, active: bool = True,
@@ -160,7 +164,7 @@ def decode_sample(payload: bytes) -> Sample:
     step, n = _int(o, "k"), _int(o, "n")
     if step < 0 or n < 0:
         raise MessageError(f"k, n: expected a step and an incarnation >= 0, got {step}, {n}")
-    return Sample(_int(o, "id"), step, _floats(o, "p", 3), _floats(o, "u", 2), _floats(o, "s", 5), n,
+    return Sample(_int(o, "id"), step, _floats(o, "p", 3), _floats(o, "u", 2), _floats(o, "s", 7), n,
                   bool(o.get("a", True)), bool(o.get("f", False)))
 
 
@@ -352,7 +356,7 @@ def decode_resume(payload: bytes) -> Resume:
     o = _unpack(payload, "resume")
     state = o.get("s")
     if state is not None:
-        state = _floats(o, "s", 8)
+        state = _floats(o, "s", N_STATE)
     planner = o.get("planner")
     if planner is not None:
         planner = decode_planner_state(planner)
