@@ -155,7 +155,6 @@ def test_a_sweep_on_a_dask_cluster_equals_the_local_one(tmp_path):
     assert (tmp_path / "dask" / "sweep.csv").read_text() == (tmp_path / "local" / "sweep.csv").read_text()
 
 
-@pytest.mark.processes
 def test_lockstep_with_adaptive_gains_equals_simulate(tmp_path):
     """Each robot process adapts its own rho from its own sliding variables: the trajectory and every robot's
     rho1, rho2 at every sample equal `swarm simulate`'s bit for bit."""

@@ -110,7 +110,7 @@ def table(cols: list[str], lines: list[list[str]], figure: str, varied: list[str
 
 
 def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figure: str) -> list[Path]:
-    """A heatmap of `figure` over the first two varied fields (mean over seeds), box plots of it over the seeds
+    """A heatmap of `figure` over the first two varied fields (mean over seeds) and the same as lines, box plots of it over the seeds
     for each value of the first, and the settled fraction (formation) per value of each varied field."""
     import matplotlib
 
@@ -147,6 +147,17 @@ def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figu
         ax.set_ylabel(b)
         fig.colorbar(im, ax=ax, label=figure + " (mean over seeds; blank: never)")
         save(fig, "heatmap.png")
+        fig, ax = plt.subplots(figsize=(6.4, 4.8))  # the same, as one line per value of the second field
+        for iy, y in enumerate(ys):
+            ax.plot(xs, grid[iy], "o-", label=f"{b} = {y:g}")
+        finite = grid[np.isfinite(grid) & (grid > 0)]
+        if finite.size and finite.max() > 100 * finite.min():
+            ax.set_yscale("log")
+        ax.set_xlabel(a)
+        ax.set_ylabel(figure + " (mean over seeds)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend()
+        save(fig, "lines.png")
     if sweep.perturb is not None and scalar and ok:
         a = scalar[0]
         xs = sorted({float(ln[cols.index(a)]) for ln in ok})
