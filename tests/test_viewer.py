@@ -333,3 +333,18 @@ def test_each_robot_has_a_safety_disc_that_turns_orange_while_its_filter_acts(tm
     want = {(int(k), int(j)) for r, k in enumerate(load_scenario("crossing").with_duration(30.0).record_steps())
             for j in np.flatnonzero(traj.filtering[r])}
     assert len(want) > 100 and acting == want
+
+
+def test_adaptive_gains_are_plotted_per_robot(tmp_path):
+    """`swarm simulate adaptive-rho --viewer save`: a row of rho1, rho2 for every robot at every sample."""
+    code, _, err = Proc("simulate", "adaptive-rho", "--duration", "1", "--viewer", "save", "--out", tmp_path).finish()
+    assert code == 0, err
+    rows, _ = rows_and_texts(tmp_path / "recording.rrd")
+    assert rows["/plots/rho"] == 101  # every sample, 10 ms apart, and the last step's
+    values = []
+    for c in RrdReader(str(tmp_path / "recording.rrd")).stream().to_chunks():
+        if c.entity_path == "/plots/rho" and not c.is_static:
+            rb = c.to_record_batch()
+            col = [n for n in rb.schema.names if n.endswith("Scalars:scalars")][0]
+            values += rb.column(col).to_pylist()
+    assert all(len(v) == 10 for v in values) and values[0] == [0.1] * 10 and values[-1] != values[0]
