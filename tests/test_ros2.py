@@ -8,6 +8,7 @@ from the project's own encoder.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -240,14 +241,18 @@ def assert_stopped_at_the_end(tap: Tap, namespaces) -> None:
 
 
 def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tmp_path):
-    """Five `swarm ros2-sim` TurtleBots driven by five robot processes over rmw_zenoh keys, each filtering its
-    command against the others' poses: the errors, computed from the poses the robots report (their odometry),
-    come down as in `swarm simulate` (which settles within 0.05 m at 70 s), no two robots come closer than the
-    safety radius, and every robot gets a zero Twist at the end."""
+    """Five `swarm ros2-sim` TurtleBots driven by five robot processes over rmw_zenoh keys: the errors, computed
+    from the poses the robots report (their odometry), come down as in `swarm simulate` (50 s: 0.024 m centroid,
+    0.020 m formation), and every robot gets a zero Twist at the end. The scenario without its [safety] (with it,
+    settling takes 70 s; the filter on ROS 2 robots is the mixed-plants test's)."""
+    from swarm.scenario import scenario_to_toml
+
+    free = tmp_path / "turtlebot-free.toml"
+    free.write_text(scenario_to_toml(dataclasses.replace(load_scenario("turtlebot"), safety=None)))
     tap = Tap(router.endpoint)
     sims = start_sims(router.endpoint, range(1, 6))
-    run = Proc("run", "turtlebot", "--mode", "realtime", "--plant", "ros2", "--connect", router.endpoint,
-               "--duration", "80", "--viewer", "none", "--out", tmp_path, "--json")
+    run = Proc("run", free, "--mode", "realtime", "--plant", "ros2", "--connect", router.endpoint,
+               "--duration", "50", "--viewer", "none", "--out", tmp_path / "run", "--json")
     try:
         # while it runs, the ROS 2 graph shows each robot process's node with its cmd_vel publisher and odom
         # subscription (what `ros2 node list` and `ros2 topic list` read)
@@ -256,7 +261,7 @@ def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tmp_path):
                 return {(t.split("/")[7], t.split("/")[5]) for t in tap.tokens if "/swarm_robot_" in t}
         want = {(f"%robot{r}", kind) for r in range(1, 6) for kind in ("NN", "MP", "MS")}
         wait_until(lambda: graph() == want, 60, "the robot processes' ROS 2 nodes")
-        code, out, err = run.finish(240)
+        code, out, err = run.finish(180)
         assert code == 0, err
     finally:
         run.kill_group()
@@ -264,16 +269,10 @@ def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tmp_path):
     m = metrics_of(out)
     assert m["plants"] == {str(r): "ros2" for r in range(1, 6)}
     assert m["final"]["centroid_error"] < 0.06 and m["final"]["formation_error"] < 0.06, m["final"]
-    safe = m["safety"]
-    # the radius, less the discretisation bound and what the age of the poses sensed adds (docs/safety.md)
-    scn = load_scenario("turtlebot")
-    slack = discretisation_bound(scn.safety, 0.22, 2.84, scn.dt) + 2 * 0.22 * safe["max_pose_age_ms"] * 1e-3
-    assert safe["min_distance"] >= 0.3 - slack and sum(safe["filter_active_steps"].values()) > 500, safe
-    assert safe["max_pose_age_ms"] <= 500.0
     assert m["final"]["heading_error"] < 0.01
-    traj = np.load(tmp_path / "trajectory.npz")
+    traj = np.load(tmp_path / "run" / "trajectory.npz")
     assert np.hypot(traj["x"][0] - traj["x"][-1], traj["y"][0] - traj["y"][-1]).min() > 1.0  # they drove there
-    assert sum(m["stale_pose_steps"].values()) < 0.01 * 5 * 4000
+    assert sum(m["stale_pose_steps"].values()) < 0.01 * 5 * 2500
     assert_stopped_at_the_end(tap, [f"robot{r}" for r in range(1, 6)])
     wait_until(lambda: not graph(), 30, "the robot processes' ROS 2 nodes to leave the graph")
     tap.close()
@@ -309,6 +308,13 @@ def test_mixed_plants_and_a_stale_pose_stops_the_robot_until_it_is_back(router, 
     m = metrics_of(out)
     assert m["plants"] == {"1": "sim", "2": "ros2", "3": "sim", "4": "ros2", "5": "sim"}
     assert m["stale_pose_steps"]["2"] >= 10 and set(m["stale_pose_steps"]) == {"2", "4"}
+    # every robot filtered its command against the others' poses (the ROS 2 ones' from motion capture): robots 1
+    # and 4, which pass 0.040 m apart unfiltered, stayed the radius apart, less the discretisation bound and
+    # what the age of the poses sensed adds (docs/safety.md)
+    safe, scn = m["safety"], load_scenario("turtlebot")
+    slack = discretisation_bound(scn.safety, 0.22, 2.84, scn.dt) + 2 * 0.22 * safe["max_pose_age_ms"] * 1e-3
+    assert safe["min_distance"] >= scn.safety.radius - slack, safe
+    assert safe["filter_active_steps"]["4"] > 0 and safe["max_pose_age_ms"] <= 500.0, safe
     assert [e["robot"] for e in m["plant_events"]][:2] == [2, 2]
     assert set(tap.twists) == {"robot2", "robot4"}  # the simulated robots have no ROS 2 topics
     assert_stopped_at_the_end(tap, ["robot2", "robot4"])

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from swarm.batch import simulate_batch
 from swarm.generate import generate_scenario_data
 from swarm.metrics import errors, run_metrics, settling_time, wrap_angle
 from swarm.reference import THETA0, X0, Y0, ReferenceSpec, Signal, reference_table
@@ -171,13 +172,12 @@ def test_adaptive_sliding_gains_track_where_the_fixed_ones_fail():
     scn = load_scenario("adaptive-rho")
     fixed = dataclasses.replace(scn, gains=dataclasses.replace(scn.gains, rho_rate=0.0))
     bound = scn.reference_bounds.max_z20_dot
-    traj, _ = simulate(scn)
+    traj, stuck = simulate_batch([scn, fixed], track_commands=False)  # both in one call: each is simulate's
     m = run_metrics(scn, traj, mode="simulate", wall_seconds=1.0)
     assert m["final"]["centroid_error"] < 0.06 and m["final"]["formation_error"] < 0.05, m["final"]
     rho2 = [v[1] for v in m["rho"]["final"].values()]
     assert all(0.95 * bound <= r <= 1.1 * bound for r in rho2), (rho2, bound)
     assert traj.rho.shape == (2, len(traj.t), 5) and np.all(traj.rho[:, 0] == 0.1)
-    stuck, _ = simulate(fixed)
     m = run_metrics(fixed, stuck, mode="simulate", wall_seconds=1.0)
     assert m["final"]["centroid_error"] > 2.0 and m["final"]["formation_error"] > 1.0, m["final"]
     assert stuck.rho is None and "rho" not in m

@@ -11,8 +11,10 @@ import json
 import numpy as np
 import pytest
 from procs import Proc
+from typer.testing import CliRunner
 
 from swarm.batch import simulate_batch
+from swarm.cli.app import app
 from swarm.law import Limits
 from swarm.scenario import load_scenario, parse_scenario_text
 from swarm.simulate import simulate
@@ -115,8 +117,9 @@ def test_an_invalid_variant_is_reported_in_its_row_and_the_others_run(tmp_path):
     ([], "error: --vary: nothing to sweep"),
 ])
 def test_bad_sweep_options_are_one_line_errors_before_anything_runs(tmp_path, args, message):
-    code, _, err = sweep("paper-fixed", *args, "--out", tmp_path / "s")
-    assert code == 2 and err.strip().startswith(message) and len(err.strip().splitlines()) == 1, err
+    r = CliRunner().invoke(app, ["sweep", "paper-fixed", *args, "--out", str(tmp_path / "s")])
+    err = r.stderr
+    assert r.exit_code == 2 and err.strip().startswith(message) and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "s").exists()
 
 
