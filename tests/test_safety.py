@@ -263,22 +263,31 @@ def _crossing_doc() -> dict:
 
 @pytest.mark.processes
 def test_lockstep_with_the_filter_acting_equals_simulate(tmp_path):
-    """The crossing scenario over its first 30 s, as processes (each robot sensing the others through its cells):
-    the trajectory equals `swarm simulate`'s bit for bit, and so do the safety figures."""
-    sim = Proc("simulate", "crossing", "--duration", "30", "--out", tmp_path / "sim", "--json")
+    """The crossing scenario over its first 24 s, as processes (each robot sensing the others through its cells),
+    robot 3 killed at 12 s and restarted (it asks who was near at its checkpoint): the trajectory equals `swarm
+    simulate`'s bit for bit, and so do the safety figures."""
+    sim = Proc("simulate", "crossing", "--duration", "24", "--out", tmp_path / "sim", "--json")
     code, sout, err = sim.finish()
     assert code == 0, err
-    run = Proc("run", "--viewer", "save", "crossing", "--duration", "30", "--out", tmp_path / "run", "--json")
+    run = Proc("run", "--viewer", "save", "crossing", "--duration", "24", "--out", tmp_path / "run", "--json",
+               "--fault", "kill:robot-3@12")
     code, rout, err = run.finish(240)
     assert code == 0, err
     a, b = np.load(tmp_path / "sim" / "trajectory.npz"), np.load(tmp_path / "run" / "trajectory.npz")
     for key in ("x", "y", "theta"):
         assert np.array_equal(a[key], b[key]), key
+    restarts = json.loads(rout.strip().splitlines()[-1])["restarts"]
+    assert [r["process"] for r in restarts] == ["robot 3"] and restarts[0]["new_pid"] is not None
     ms, mr = (json.loads(o.strip().splitlines()[-1])["safety"] for o in (sout, rout))
     assert sum(mr["filter_active_steps"].values()) > 500
     assert mr["sensing_misses"] == 0
+    # a restarted robot's counts are its last incarnation's (from its checkpoint on): robot 3's fall short of
+    # simulate's by what its first incarnation had counted before that checkpoint; every other figure is equal
+    acting_sim, acting_run = ms.pop("filter_active_steps"), mr.pop("filter_active_steps")
     assert {k: mr[k] for k in ms} == ms
+    assert {r: n for r, n in acting_run.items() if r != "3"} == {r: n for r, n in acting_sim.items() if r != "3"}
+    assert 0 < acting_run["3"] <= acting_sim["3"]
     # the live viewer drew the discs of the robots whose filter acted, from the robots' samples
     from test_viewer import safety_discs
     rows, acting = safety_discs(tmp_path / "run" / "recording.rrd")
-    assert rows > 250 and len(acting) > 100
+    assert rows > 200 and len(acting) > 100

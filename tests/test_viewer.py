@@ -167,7 +167,7 @@ def test_report_plots_the_least_distance_with_the_radius_when_there_is_safety(tm
     above the radius' line (red) in the plot: the pixel rows of the curve are all above the line's."""
     from PIL import Image
 
-    assert Proc("simulate", "crossing", "--duration", "40", "--out", tmp_path).finish()[0] == 0
+    assert Proc("simulate", "crossing", "--duration", "30", "--out", tmp_path).finish()[0] == 0
     code, stdout, err = Proc("report", tmp_path).finish()
     assert code == 0, err
     assert "least_distance.png" in [os.path.basename(line) for line in stdout.split()]
