@@ -43,8 +43,12 @@ class Safety:
     radius: float
     sensing_range: float
     gain: float = DEFAULT_GAIN
-    lookahead: float = 0.0  # 0: DEFAULT_LOOKAHEAD_FRACTION x radius (resolved by the parser)
+    lookahead: float = 0.0  # 0: DEFAULT_LOOKAHEAD_FRACTION x radius
     arena: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self):
+        if self.lookahead <= 0.0:  # the point must be ahead of the centre: the filter divides by it
+            object.__setattr__(self, "lookahead", DEFAULT_LOOKAHEAD_FRACTION * self.radius)
 
     @property
     def barrier(self) -> float:

@@ -14,6 +14,7 @@ from swarm.sweep.spec import Sweep
 
 CSV_NAME, JSON_NAME = "sweep.csv", "sweep.json"
 TABLE_ROWS = 5  # best and worst rows printed
+HIGHER_IS_BETTER = ("min_distance",)  # the others are errors, times and commands: lower is better
 
 
 def columns(sweep: Sweep, safety: bool) -> list[str]:
@@ -90,7 +91,8 @@ def table(cols: list[str], lines: list[list[str]], figure: str, varied: list[str
     k = cols.index(figure)
     ok = [ln for ln in lines if ln[cols.index("status")] == "ok"]
     invalid = len(lines) - len(ok)
-    ranked = sorted(ok, key=lambda ln: (math.isnan(_value(ln[k])), _value(ln[k])))
+    sign = -1.0 if figure in HIGHER_IS_BETTER else 1.0
+    ranked = sorted(ok, key=lambda ln: (math.isnan(_value(ln[k])), sign * _value(ln[k])))
     head = ["row", *varied, "seed", figure]
     idx = [cols.index(c) for c in head]
     widths = [max(len(h), 12) for h in head]
