@@ -131,8 +131,9 @@ class Proximity:
                     self.tracked.discard(rid)
                 elif d2 <= r2:
                     found.append((self.order[rid], rid, d2, pose))
-                for old in [s for s in by_step if s <= k - KEEP_POSE_STEPS]:
-                    del by_step[old]
+                if len(by_step) > 2 * KEEP_POSE_STEPS:  # now and then, not every step
+                    for old in [s for s in by_step if s <= k - KEEP_POSE_STEPS]:
+                        del by_step[old]
         found.sort()
         for _, rid, d2, _ in found:
             d = math.sqrt(d2)
@@ -143,9 +144,7 @@ class Proximity:
     def _pose_at(self, k: int, by_step: dict, realtime: bool):
         if not realtime:
             return by_step.get(k)
-        if not by_step:
-            return None
-        newest = max(s for s in by_step if s <= k) if any(s <= k for s in by_step) else None
+        newest = max((s for s in by_step if s <= k), default=None)
         if newest is None:
             return None
         age = k - newest

@@ -195,15 +195,15 @@ def check_keep_serving(keep_serving: bool, sink) -> None:
         raise fail("--keep-serving: needs --viewer serve (it keeps the web viewer's data after the run)")
 
 
-def run_folder(out: Path | None, scn: Scenario) -> Path:
-    """--out, or runs/<timestamp>-<scenario>/ (git-ignored)."""
+def run_folder(out: Path | None, scn: Scenario, kind: str = "") -> Path:
+    """--out, or runs/<timestamp>-<kind><scenario>/ (git-ignored; `kind` e.g. "sweep-")."""
     if out is not None:
         return out
     import re
     from datetime import datetime
 
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    name = re.sub(r"[^A-Za-z0-9_.-]+", "-", scn.name).strip("-") or "run"
+    name = kind + (re.sub(r"[^A-Za-z0-9_.-]+", "-", scn.name).strip("-") or "run")
     path = Path("runs") / f"{stamp}-{name}"
     k = 1
     while path.exists():

@@ -11,7 +11,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from swarm.cli.common import DurationOpt, Progress, ScenarioArg, fail, load_checked
+from swarm.cli.common import DurationOpt, Progress, ScenarioArg, fail, load_checked, run_folder
 from swarm.simulate import usable_cores
 from swarm.sweep.results import (
     CSV_NAME,
@@ -30,14 +30,6 @@ from swarm.sweep.spec import Sweep, SweepError, define
 VaryOpt = Annotated[Optional[list[str]], typer.Option(
     "--vary", help="FIELD=V1,V2,... or FIELD=START:STOP:COUNT, by the field's dotted path: gains.k1, "
     "reference.v0, robots.3.initial=[1,2,0],[2,2,0], topology.weight, limits.v_max, ... (repeatable).")]
-
-
-def _folder(out: Optional[Path], scenario_name: str) -> Path:
-    if out is not None:
-        return out
-    import time
-
-    return Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-sweep-{scenario_name}"
 
 
 def _open_folder(out: Path, sweep: Sweep, resume: bool) -> None:
@@ -106,7 +98,7 @@ def sweep_command(
         sweep = define(scn, vary or [], zipped=zipped, seeds=seeds, perturb_text=perturb_initial)
     except SweepError as exc:
         raise fail(str(exc)) from None
-    folder = _folder(out, scn.name)
+    folder = run_folder(out, scn, "sweep-")
     _open_folder(folder, sweep, resume)
     cols = columns(sweep, scn.safety is not None)
     finished = finished_rows(folder / CSV_NAME, cols) if resume else {}

@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from swarm.law import Limits
-from swarm.safety import DEFAULT_GAIN, DEFAULT_LOOKAHEAD_FRACTION, Safety, lookahead_points, near_pairs
+from swarm.safety import DEFAULT_GAIN, Safety, lookahead_points, near_pairs
 from swarm.scenario.model import SAFETY_FIELDS, RobotSpec, ScenarioError, number, positive
 
 
@@ -19,29 +20,29 @@ def parse_safety(t: dict, robots: tuple[RobotSpec, ...], limits: Limits, no_unkn
     for key in ("radius", "sensing_range"):
         if key not in t:
             raise ScenarioError(f"safety.{key}: missing ([safety] needs radius and sensing_range, in m)")
-    radius = positive(t["radius"], "safety.radius")
-    lookahead = positive(t["lookahead"], "safety.lookahead") if "lookahead" in t else (
-        DEFAULT_LOOKAHEAD_FRACTION * radius)
-    sensing = positive(t["sensing_range"], "safety.sensing_range")
-    least = radius + 4.0 * lookahead
-    if sensing <= least:
+    safety = Safety(  # an absent lookahead is the default's (Safety resolves it)
+        radius=positive(t["radius"], "safety.radius"),
+        sensing_range=positive(t["sensing_range"], "safety.sensing_range"),
+        gain=positive(t.get("gain", DEFAULT_GAIN), "safety.gain"),
+        lookahead=positive(t["lookahead"], "safety.lookahead") if "lookahead" in t else 0.0)
+    least = safety.radius + 4.0 * safety.lookahead
+    if safety.sensing_range <= least:
         raise ScenarioError(f"safety.sensing_range: {t['sensing_range']!r} m must be above radius + 4 lookahead = "
                             f"{least:g} m (a robot must be sensed before its look-ahead point can reach the barrier)")
-    gain = positive(t.get("gain", DEFAULT_GAIN), "safety.gain")
-    arena = _arena(t["arena"], radius, lookahead) if "arena" in t else None
+    if "arena" in t:
+        safety = replace(safety, arena=_arena(t["arena"], safety))
     if not math.isfinite(limits.v_max):
         raise ScenarioError("safety: needs limits.v_max (a robot's top speed bounds how far its neighbours may have "
                             "moved between two of their poses; set [limits] v_max in m/s)")
-    safety = Safety(radius=radius, sensing_range=sensing, gain=gain, lookahead=lookahead, arena=arena)
     check_start(safety, robots)
     return safety
 
 
-def _arena(v: Any, radius: float, lookahead: float) -> tuple[float, float, float, float]:
+def _arena(v: Any, safety: Safety) -> tuple[float, float, float, float]:
     if not isinstance(v, list) or len(v) != 4:
         raise ScenarioError(f"safety.arena: expected 4 numbers [xmin, xmax, ymin, ymax] in m, got {v!r}")
     xmin, xmax, ymin, ymax = (number(q, f"safety.arena[{k}]") for k, q in enumerate(v))
-    room = 2.0 * (0.5 * radius + lookahead)
+    room = 2.0 * safety.wall_margin
     if xmax - xmin <= room or ymax - ymin <= room:
         raise ScenarioError(f"safety.arena: {v!r} leaves no room: each side must be longer than radius + 2 lookahead "
                             f"= {room:g} m (xmin < xmax, ymin < ymax)")
