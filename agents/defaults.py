@@ -15,7 +15,14 @@ JOIN_TIMEOUT_S = 60.0  # find the topology manager (and so the scenario) and the
 CONNECT_TIMEOUT_S = 20.0
 START_TIMEOUT_S = 300.0  # joined, wait for the launcher's start signal
 DONE_TIMEOUT_S = 60.0  # finished its own steps, wait for the launcher's done signal (the others may still run)
-LAUNCHER_GRACE_S = 3.0  # the launcher's token may vanish this long (a router restart) before the others stop
+# --launcher-grace: with no launcher, the others hold (no new step; realtime: stand still) this long for `swarm run
+# --resume` before they end
+LAUNCHER_GRACE_S = 60.0
+# a process moving to another router of a mesh (or reconnecting to its own) is away this long at most before its
+# absence counts: the others hold only after the launcher's token has been gone this long, and the launcher judges
+# a child hung only after its token has been gone this long more than HANG_GRACE_S. A router that is killed is
+# left within milliseconds (its TCP link closes); one that hangs after the lease (LEASE_MS), then the move
+MOVE_GRACE_S = 1.5
 QUERY_TIMEOUT_S = 1.0  # one zenoh get; a lost answer is asked again until the caller's own deadline
 SET_TIMEOUT_S = 5.0  # `swarm topology set` waits this long for the manager's answer
 DROP_ASK_S = 5 * QUERY_TIMEOUT_S  # the launcher asks the topology manager this long to take a robot out
@@ -59,6 +66,9 @@ SAMPLES_GRACE_S = 5.0  # once every robot has reported, the last samples get thi
 HOLE_CHECK_S = 0.5  # how often the launcher looks for samples it missed (lost while the router was away)
 LOSS_LEAD_S = 0.2  # realtime: a robot lost takes effect this long after it was noticed (no robot is there yet)
 ACTIVATION_LOOKAHEAD_STEPS = 200  # an absent robot due to become active this close ahead is taken out
+
+ROUTER_PROBE_S = 2.0  # swarm run --resume: the run's own router not answering within this is started again
+ROUTER_LINGER_S = 3.0  # the router of a run (swarm run's own) ends this long after the run is over and leaderless
 
 # ---- the reference and the topology manager ---------------------------------------------------------------------
 REFERENCE_BATCH_STEPS = 50  # steps per reference message

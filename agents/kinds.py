@@ -59,12 +59,14 @@ class PlantKind(str, Enum):
 
 class RoleKind(str, Enum):
     """The kinds of process a run has. The first three are supervised (restarted, resumed); the viewer is an
-    observer (watched, never restarted)."""
+    observer (watched, never restarted); the router is the run's own (started without --connect: restarted on the
+    same endpoint if it dies, and not asked where to resume)."""
 
     ROBOT = "robot"
     REFERENCE = "reference"
     TOPOLOGY = "topology"
     VIEWER = "viewer"
+    ROUTER = "router"
 
 
 @dataclass(frozen=True, order=True)
@@ -104,3 +106,4 @@ class ProcessId:
 REFERENCE = ProcessId(RoleKind.REFERENCE)
 TOPOLOGY = ProcessId(RoleKind.TOPOLOGY)
 VIEWER = ProcessId(RoleKind.VIEWER)
+ROUTER = ProcessId(RoleKind.ROUTER)

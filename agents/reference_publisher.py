@@ -15,7 +15,7 @@ import time
 
 import zenoh
 
-from agents.defaults import REFERENCE_BATCH_STEPS, REFERENCE_MAX_REPLY_STEPS, REFERENCE_PREVIEW_S
+from agents.defaults import LAUNCHER_GRACE_S, REFERENCE_BATCH_STEPS, REFERENCE_MAX_REPLY_STEPS, REFERENCE_PREVIEW_S
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
 from swarm.reference import OMEGA0, THETA0, V0, X0, Y0, reference_table, z20_series
 from swarm.wire import messages as msg
@@ -94,11 +94,14 @@ class ReferenceProcess(Role):
             progress = self.progress
             for k0 in range(first, scn.steps, REFERENCE_BATCH_STEPS):
                 deadline = time.monotonic() + self.give_up_s
-                with progress.cond:
-                    while k0 + REFERENCE_BATCH_STEPS > progress.slowest() + window:
-                        if time.monotonic() > deadline or self.presence.launcher_gone():
+                while True:
+                    with progress.cond:
+                        if k0 + REFERENCE_BATCH_STEPS <= progress.slowest() + window:
+                            break
+                        if time.monotonic() > deadline:
                             raise RunAborted(f"the informed robots did not get past step {progress.slowest()}")
                         progress.cond.wait(0.2)
+                    deadline += self.presence.hold()  # no launcher: the robots hold, and so does this wait
                 self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
         else:
             # the reference is a planned trajectory: paced by the wall clock, publish each batch of
@@ -115,6 +118,7 @@ class ReferenceProcess(Role):
                 self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
 
 
-def run_reference(*, endpoint: str, namespace: str, step_timeout_s: float, zenoh_config: str | None = None) -> None:
+def run_reference(*, endpoint: str, namespace: str, step_timeout_s: float, zenoh_config: str | None = None,
+                  launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
     run_role(ReferenceProcess, endpoint=endpoint, namespace=namespace, role="reference",
-             step_timeout_s=step_timeout_s, zenoh_config=zenoh_config)
+             step_timeout_s=step_timeout_s, zenoh_config=zenoh_config, launcher_grace_s=launcher_grace_s)

@@ -16,7 +16,7 @@ import time
 
 import zenoh
 
-from agents.defaults import PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
+from agents.defaults import LAUNCHER_GRACE_S, PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
 from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
 from swarm.scenario import ScenarioError, scenario_to_toml
@@ -150,9 +150,11 @@ class TopologyManager(Role):
 
 
 def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = PLAN_HORIZON_STEPS,
-                 step_timeout_s: float, zenoh_config: str | None = None) -> None:
+                 step_timeout_s: float, zenoh_config: str | None = None,
+                 launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
     run_role(lambda ctx: TopologyManager(ctx, horizon_steps), endpoint=endpoint, namespace=namespace,
-             role="topology", scenario_text=scenario_text, step_timeout_s=step_timeout_s, zenoh_config=zenoh_config)
+             role="topology", scenario_text=scenario_text, step_timeout_s=step_timeout_s, zenoh_config=zenoh_config,
+             launcher_grace_s=launcher_grace_s)
 
 
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,

@@ -63,7 +63,7 @@ def answering(plan_for):
     return ask
 
 
-def inputs(*, informed=False, pulls=None, check=lambda: None, give_up_s=5.0):
+def inputs(*, informed=False, pulls=None, check=lambda: 0.0, give_up_s=5.0):
     inbox = Inbox()
     nb = NeighbourStore(inbox)
     ref = ReferenceStore(inbox) if informed else None
@@ -109,9 +109,9 @@ def test_the_reference_store_holds_the_newest_earlier_step_in_realtime():
 def test_team_progress_waits_for_a_step_and_gives_up_naming_it():
     progress = TeamProgress()
     threading.Timer(0.05, progress.offer, [msg.encode_progress(7)]).start()
-    progress.wait_for(7, 5.0, lambda: None)
+    progress.wait_for(7, 5.0, lambda: 0.0)
     with pytest.raises(RunAborted, match="the team did not reach step 9 within 0.1 s"):
-        progress.wait_for(9, 0.1, lambda: None)
+        progress.wait_for(9, 0.1, lambda: 0.0)
 
 
 # ---- the plan ------------------------------------------------------------------------------------------------------

@@ -26,7 +26,15 @@ class Commands:
 
     def _common(self, ident: str) -> list[str]:
         return ["--connect", self.endpoint, "--namespace", self.ns, "--step-timeout",
-                str(self.config.step_timeout_s), *self._identity(ident)]
+                str(self.config.step_timeout_s), "--launcher-grace", str(self.config.launcher_grace_s),
+                *self._identity(ident)]
+
+    def router(self) -> list[str]:
+        """The run's own router (without --connect): a process of its own, so that it outlives the launcher."""
+        cfg = self.config
+        own = str(cfg.secure / "router.json5") if cfg.secure else cfg.zenoh_config
+        return swarm_command("router", "--listen", self.endpoint, "--for-run", self.ns, "--launcher-grace",
+                             str(cfg.launcher_grace_s), *(["--zenoh-config", own] if own else []))
 
     def topology(self, scenario_file: Path) -> list[str]:
         return swarm_command("topology", *self._common("topology"), "--scenario", str(scenario_file))
@@ -47,5 +55,5 @@ class Commands:
         flag = {ViewerSink.SAVE: ["--save", str(target)], ViewerSink.SPAWN: ["--spawn"],
                 ViewerSink.SERVE: ["--serve", str(target)] + (["--keep-serving"] if self.config.serves_after else []),
                 ViewerSink.CONNECT: ["--connect-viewer"] + ([target] if target else [])}[sink]
-        return swarm_command("viewer", "--connect", self.endpoint, "--namespace", self.ns,
-                             *self._identity("observer"), *flag)
+        return swarm_command("viewer", "--connect", self.endpoint, "--namespace", self.ns, "--launcher-grace",
+                             str(self.config.launcher_grace_s), *self._identity("observer"), *flag)

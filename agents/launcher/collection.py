@@ -2,11 +2,13 @@
 restarted robot resumes from), the reports, and the watches that tell when a restarted robot has resumed.
 
 No zenoh here: the launcher's subscribers hand it payloads (`take`, `on_sample`, `on_report`), and a test does
-the same with messages it encodes itself.
+the same with messages it encodes itself. With a `journal` (agents.launcher.journal), every change is appended
+to it in the order it was made, under the lock, and `replay` makes the same changes again from its records.
 """
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -14,6 +16,7 @@ import numpy as np
 
 from agents.defaults import CHECKPOINT_MAX_STEPS
 from agents.kinds import Mode
+from agents.launcher.journal import Kind
 from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoints
 from swarm.law import initial_state
 from swarm.reference import THETA0, X0, Y0, reference_table
@@ -42,6 +45,7 @@ class Collected:
         self.dropped = 0
         self.on_step = None  # called with each sample's step, outside the lock (fault injection)
         self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
+        self.journal = None  # a Journal: every change is appended to it (set by the launcher)
         self.checkpoints = None
         if checkpoints:
             initial = initial_state(*scn.initial_poses, scn.gains)
@@ -67,6 +71,8 @@ class Collected:
             return
         row = self.row.get(s.step)  # None: a checkpoint step that is not a record step
         with self.lock:
+            if self.journal is not None:
+                self.journal.append(Kind.OWN_SAMPLE if own else Kind.SAMPLE, payload)
             current = self.checkpoints.incarnation[s.robot_id] if self.checkpoints is not None else 0
             if s.incarnation < current and not own:
                 return  # what a dead incarnation still had in flight: its successor sends it again
@@ -89,15 +95,38 @@ class Collected:
             self.on_step(s.step)
 
     def on_report(self, sample) -> None:
+        self.take_report(sample.payload.to_bytes())
+
+    def take_report(self, payload: bytes) -> None:
         try:
-            r = msg.decode_report(sample.payload.to_bytes())
+            r = msg.decode_report(payload)
         except msg.MessageError:
             with self.lock:
                 self.dropped += 1
             return
         with self.lock:
             if r.robot_id in self.scn.index_of:
+                if self.journal is not None:
+                    self.journal.append(Kind.REPORT, payload)
                 self.reports[r.robot_id] = r
+
+    def replay(self, records) -> int:
+        """The changes of a journal's records (kind, payload), made again in order; the records applied."""
+        applied = 0
+        for kind, payload in records:
+            if kind is Kind.SAMPLE or kind is Kind.OWN_SAMPLE:
+                self.take(payload, own=kind is Kind.OWN_SAMPLE)
+            elif kind is Kind.REPORT:
+                self.take_report(payload)
+            elif kind is Kind.RESUMED:
+                rid, rejoining = json.loads(payload)
+                self.resume(rid, rejoining=rejoining)
+            elif kind is Kind.EXCUSED:
+                self.excuse(json.loads(payload))
+            else:
+                continue
+            applied += 1
+        return applied
 
     def unreported_finished(self) -> list[int]:
         """Robots that may have finished but whose report is not in: its put, and perhaps its last samples', may
@@ -192,7 +221,12 @@ class Collected:
     def excuse(self, robot_id: int) -> None:
         """Gone for good (or stood in for): no report is expected from it."""
         with self.lock:
-            self.excused.add(robot_id)
+            self._excuse(robot_id)
+
+    def _excuse(self, robot_id: int) -> None:
+        if self.journal is not None:
+            self.journal.append_json(Kind.EXCUSED, robot_id)
+        self.excused.add(robot_id)
 
     def is_excused(self, robot_id: int) -> bool:
         with self.lock:
@@ -224,7 +258,7 @@ class Collected:
             if not (self.last_step[col] >= out_from and not self.last_active[col]):
                 return None
             step, state = self.checkpoints.newest(robot_id)
-            self.excused.add(robot_id)
+            self._excuse(robot_id)
             return step, state, self.checkpoints.incarnation[robot_id]
 
     def next_incarnation(self, robot_id: int) -> int:
@@ -235,6 +269,8 @@ class Collected:
         """A restart of `robot_id`: (step, state, incarnation) from its checkpoints, and the swarm's step; a robot
         rejoining the team after a loss is no longer excused."""
         with self.lock:
+            if self.journal is not None:
+                self.journal.append_json(Kind.RESUMED, [robot_id, rejoining])
             step, state, incarnation = self.checkpoints.resume(robot_id)
             if rejoining:
                 self.excused.discard(robot_id)

@@ -5,7 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from agents.defaults import JOIN_BASE_S, JOIN_PER_ROBOT_S, MAX_RESTARTS, RECEIVE_WINDOW, STEP_TIMEOUT_S
+from agents.defaults import (
+    JOIN_BASE_S,
+    JOIN_PER_ROBOT_S,
+    LAUNCHER_GRACE_S,
+    MAX_RESTARTS,
+    RECEIVE_WINDOW,
+    STEP_TIMEOUT_S,
+)
 from agents.kinds import Mode, OnFailure, Repair, ViewerSink, WhenExhausted
 from agents.robot.plant import PlantSpec
 from agents.supervision.faults import Fault
@@ -17,7 +24,7 @@ class RunConfig:
     """One distributed run. `connect`: join this router instead of being one (embedded); `external_agents`: the
     robots are started elsewhere (other hosts); `viewer`: (sink, target) of `swarm viewer`; `secure`: the folder of
     `swarm secure init` (every process joins with its own identity); `zenoh_config`: this process's own zenoh
-    configuration only; `plants`: robot id -> how a robot not driving its own simulation drives its robot."""
+    configuration only (and the run's own router's, without `connect`); `plants`: robot id -> how a robot not driving its own simulation drives its robot."""
 
     scn: Scenario
     work_dir: Path
@@ -39,6 +46,7 @@ class RunConfig:
     zenoh_config: str | None = None
     plants: dict[int, PlantSpec] = field(default_factory=dict)
     extra_env: dict[str, str] = field(default_factory=dict)
+    launcher_grace_s: float = LAUNCHER_GRACE_S  # with no launcher, the others hold this long (for --resume)
 
     def __post_init__(self):
         # the str enums accept their words too (benchmarks and tests write mode="realtime")

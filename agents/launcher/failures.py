@@ -15,6 +15,7 @@ from agents.kinds import Mode, OnFailure, ProcessId
 from agents.launcher.absent import Absentees, DropRefused
 from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
+from agents.launcher.journal import Kind
 from agents.launcher.policy import Action, FailurePolicy, failure_text
 from agents.launcher.resume import ResumeService
 from agents.supervision.supervisor import Child, Failure, SupervisionError, Supervisor
@@ -38,8 +39,17 @@ class Failures:
         self.spawn_robot, self.status = spawn_robot, status
         self.absent: Absentees | None = None
         self.restarts: list[msg.Restart] = []
+        self.journal = None  # a Journal: each restart record, as it stands, goes to it
         self._restarted_at: dict[int, float] = {}  # index in self.restarts -> when, until resumed
         self._remote_gone: dict[int, float] = {}  # remote robot -> since when its token is gone
+
+    def _add(self, record: msg.Restart) -> None:
+        self.restarts.append(record)
+        self._journal_restart(len(self.restarts) - 1)
+
+    def _journal_restart(self, i: int) -> None:
+        if self.journal is not None:
+            self.journal.append_json(Kind.RESTART, [i, dataclasses.asdict(self.restarts[i])])
 
     def at_step(self, ident: ProcessId) -> int:
         """A robot: its newest checkpoint (where it resumes from at the latest); others: how far the swarm got."""
@@ -57,7 +67,7 @@ class Failures:
         if action is Action.LOSE:
             self.lose(c.ident.robot_id, f"{c.name} (pid {c.proc.pid}) {why}", record, child=c, session=session)
         elif action is Action.FAIL:
-            self.restarts.append(record)
+            self._add(record)
             if failure.cause == "hung":
                 c.proc.kill()
             tail = c.tail()
@@ -74,7 +84,7 @@ class Failures:
         except SupervisionError as exc:
             raise LaunchError(str(exc)) from None
         record = dataclasses.replace(record, new_pid=new_pid)
-        self.restarts.append(record)
+        self._add(record)
         self._restarted_at[len(self.restarts) - 1] = now
         session.put(self.keys.supervisor_event, msg.encode_restart(record))
         self.status(f"restart: {c.name} (pid {record.pid} -> {new_pid}) {record.cause} at step {record.at_step}, "
@@ -99,7 +109,7 @@ class Failures:
                 if child.proc.poll() is None:
                     child.proc.kill()
             if record is not None:
-                self.restarts.append(record)
+                self._add(record)
             self.collected.excuse(rid)
         try:
             answer = self.absent.lose(rid, active=active, checkpoint=checkpoint, incarnation=incarnation,
@@ -122,6 +132,7 @@ class Failures:
                     else now if self.supervisor.children[ident].token_seen else None)
             if seen is not None:
                 self.restarts[i] = dataclasses.replace(r, resumed_after_s=max(0.0, seen - at))
+                self._journal_restart(i)
                 del self._restarted_at[i]
 
     def keep_the_team(self, session: zenoh.Session) -> None:
@@ -153,7 +164,7 @@ class Failures:
         timeout_s = self.config.step_timeout_s
         for rid in self.scn.robot_ids:
             key = self.keys.alive("robot", rid)
-            if self.collected.is_excused(rid):
+            if self.collected.is_excused(rid) or self._runs_here(rid):
                 continue
             if key in alive or rid in reported or key not in gone or not link_up:
                 self._remote_gone.pop(rid, None)
@@ -170,6 +181,12 @@ class Failures:
                                   f"disappeared at about step {self.collected.newest_step(rid)})")
             elif action is Action.FAIL:
                 raise LaunchError(self.unreachable_line(endpoint))
+
+    def _runs_here(self, rid: int) -> bool:
+        """A robot process this launcher started and supervises (not one started elsewhere, or by a launcher
+        before it)."""
+        c = self.supervisor.children.get(ProcessId.robot(rid))
+        return c is not None and not c.dropped and not c.leaving and not self.config.external_agents
 
     def unreachable_line(self, endpoint: str) -> str:
         """The robots started elsewhere that cannot be reached, with where they joined from."""

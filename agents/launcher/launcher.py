@@ -1,16 +1,21 @@
 """`swarm run`: start a distributed swarm, supervise it, collect the run (the orchestration; its parts are the
 modules beside this one).
 
-Embedded (the default): this process is the zenoh router, listening on a free loopback port with multicast
-scouting off; it starts the topology manager, the reference and one `swarm agent` process per robot, waits for all
-of them on liveliness, gives the start signal, records every robot's samples (`collection`), and gives the done
-signal once it has them all. With `connect`, it joins an existing router instead (and with `external_agents`,
-waits for robots started elsewhere, e.g. on other hosts).
+Without `connect` (the default), the run has its own router, a process of its own (`swarm router --for-run`) on a
+free loopback port with multicast scouting off, so that it outlives this process; the launcher starts it, the
+topology manager, the reference and one `swarm agent` process per robot, joins the router as a client, waits for
+all of them on liveliness, gives the start signal, records every robot's samples (`collection`), and gives the
+done signal once it has them all. With `connect` (one router, or several of a mesh in order of preference), it
+joins routers that are there already (and with `external_agents`, waits for robots started elsewhere).
 
 It supervises what it started (agents.supervision): a child that exits with an error, is killed or hangs is
 started again with the same role and id and resumes where the run stands (`resume`), or is taken out of the team,
 or ends the run with one error line naming it, as the failure policy says (`policy`). Ctrl-C or SIGTERM stops
-every child within a couple of seconds. The launcher is the one process whose death ends the run.
+every child within a couple of seconds.
+
+Everything it learns goes to the run folder's journal as it comes (`journal`, `durable`). If it dies, the
+others hold (no new step) for --launcher-grace, and `swarm run --resume RUN_DIR` starts a launcher that replays
+the journal, starts again the processes that are not there, and completes the run.
 """
 
 from __future__ import annotations
@@ -29,22 +34,27 @@ from agents.defaults import (
     CONNECT_TIMEOUT_S,
     EXIT_WAIT_S,
     HOLE_CHECK_S,
+    MOVE_GRACE_S,
     QUERY_TIMEOUT_S,
+    ROUTER_PROBE_S,
     SAMPLES_GRACE_S,
     START_LEAD_S,
     SUPERVISE_POLL_S,
     VIEWER_EXIT_WAIT_S,
     VIEWER_JOIN_S,
 )
-from agents.kinds import REFERENCE, TOPOLOGY, VIEWER, Mode, ProcessId, RoleKind
+from agents.kinds import REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, ProcessId, RoleKind
 from agents.launcher.absent import Absentees
 from agents.launcher.children import Commands
 from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
+from agents.launcher.durable import Restored, header_of
 from agents.launcher.failures import Failures, LaunchError
+from agents.launcher.journal import JOURNAL_NAME, Journal, Kind
 from agents.launcher.link import RouterLink, RouterLost
 from agents.launcher.record import RunRecord
 from agents.launcher.resume import NotYet, Refused, ResumeService
+from agents.runtime.moves import watch_moves
 from agents.runtime.process import Presence
 from agents.runtime.waits import decoded
 from agents.supervision.supervisor import Child, Supervisor
@@ -55,13 +65,14 @@ from swarm.simulate import Trajectory
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys, range_selector
 from swarm.wire.messages import Asker
+from swarm.wire.outages import encode_router_move
 
 
 class Launcher:
     """One run of `config`. `progress(step)` is told the slowest robot's step as the run goes; `status(line)`
     every line worth a person's attention (joins, restarts, losses, partitions, warnings)."""
 
-    def __init__(self, config: RunConfig, *, progress=None, status=None):
+    def __init__(self, config: RunConfig, *, progress=None, status=None, resumed: Restored | None = None):
         self.config = cfg = config
         self.scn, self.mode = cfg.scn, cfg.mode
         self.keys = Keys(cfg.namespace or f"run-{secrets.token_hex(4)}")
@@ -73,7 +84,8 @@ class Launcher:
         self.membership: list[dict] = []
         # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **cfg.extra_env}
-        self.supervisor = Supervisor(cfg.work_dir / "logs", env, label=self.keys.ns)
+        moving = MOVE_GRACE_S if cfg.connect and "," in cfg.connect else 0.0  # several routers: children may move
+        self.supervisor = Supervisor(cfg.work_dir / "logs", env, label=self.keys.ns, move_grace_s=moving)
         self.endpoint = ""  # the router every child joins, once chosen (run)
         self._commands: Commands | None = None  # their command lines, once the endpoint is known
         self._link: RouterLink | None = None  # this process's own router link, once its session is open
@@ -93,6 +105,10 @@ class Launcher:
                                      planner_state=lambda: self.planner_state)
         self.failures = Failures(cfg, self.keys, supervisor=self.supervisor, collected=self.collected,
                                  service=self.service, spawn_robot=self._spawn_robot, status=self.status)
+        self.resumed = resumed  # a run resumed from its folder (swarm run --resume): what its journal held
+        self.journal: Journal | None = None
+        self.adopted: set[int] = set()  # robots of a resumed run that went on by themselves (watched by token)
+        self.outages: list[dict] = list(resumed.outages) if resumed is not None else []
 
     @property
     def started(self) -> bool:
@@ -189,6 +205,8 @@ class Launcher:
             old = self.planner_state
             rank = lambda st: (len(st["changes"]), len(st["overrides"]), st["issued_until"])  # noqa: E731
             if old is None or rank(state) >= rank(old):
+                if state != old:
+                    self.journal.append(Kind.PLANNER, sample.payload.to_bytes())
                 self.planner_state = state
                 if self.absent is not None:
                     for step, rid, kind, _ in state["changes"]:
@@ -197,52 +215,112 @@ class Launcher:
 
     # ---- the run ------------------------------------------------------------------------------------------
     def run(self) -> tuple[Trajectory, float, dict]:
-        from swarm.wire.transport import JoinError, free_loopback_endpoint, open_client, open_router
+        from swarm.wire.transport import JoinError, free_loopback_endpoint, open_client
 
         cfg = self.config
         self._launched = time.perf_counter()
         cfg.work_dir.mkdir(parents=True, exist_ok=True)
         scenario_file = cfg.work_dir / "scenario.toml"
         scenario_file.write_text(scenario_to_toml(self.scn), encoding="utf-8")
+        own_router = not cfg.connect
+        if self.resumed is not None:
+            self.endpoint = self.resumed.replay.header["endpoint"]
+        else:
+            self.endpoint = cfg.connect or free_loopback_endpoint("tls" if cfg.secure else "tcp")
+        self._commands = Commands(cfg, self.endpoint, self.keys.ns)
         try:
-            if cfg.connect:
-                self.endpoint = cfg.connect
-                self._commands = Commands(cfg, self.endpoint, self.keys.ns)
-                own = str(cfg.secure / "launcher.json5") if cfg.secure else cfg.zenoh_config
-                try:
-                    session = open_client(cfg.connect, connect_timeout_ms=int(CONNECT_TIMEOUT_S * 1000),
-                                          config_file=own)
-                except JoinError as exc:
-                    raise LaunchError(f"--connect: {exc}") from None
-                with session:
-                    return self._run_in(session, lambda: self._start_children(self._commands, scenario_file),
-                                        embedded=False)
-            # children first: forking is cheaper before this process has a router's threads and memory, and they
-            # import while the router opens (their connect retries until it is up)
-            self.endpoint = free_loopback_endpoint("tls" if cfg.secure else "tcp")
-            self._commands = Commands(cfg, self.endpoint, self.keys.ns)
-            self._start_children(self._commands, scenario_file)
-            own = str(cfg.secure / "router.json5") if cfg.secure else cfg.zenoh_config
-            with open_router([self.endpoint], config_file=own) as session:
-                return self._run_in(session, lambda: None, embedded=True)
+            self._open_journal(own_router)
+            if own_router and (self.resumed is None or not _router_answers(self.endpoint, cfg)):
+                # the run's own router, a process of its own: it outlives this launcher, and the others hold on it
+                self.supervisor.spawn(ROUTER, self._commands.router(), None)
+            if self.resumed is None:
+                # children first: forking is cheaper before this process has zenoh's threads and memory, and they
+                # import while the router opens (their connect retries until it is up)
+                self._start_children(self._commands, scenario_file)
+            own = str(cfg.secure / "launcher.json5") if cfg.secure else cfg.zenoh_config
+            try:
+                session = open_client(self.endpoint, connect_timeout_ms=int(CONNECT_TIMEOUT_S * 1000),
+                                      config_file=own)
+            except JoinError as exc:
+                raise LaunchError(f"--connect: {exc}" if cfg.connect else f"the run's router: {exc}") from None
+            with session:
+                start_rest = lambda: None  # noqa: E731
+                if self.resumed is not None:  # who goes on, asked first thing (see live_tokens)
+                    alive = live_tokens(session, self.keys)
+                    if any(self.keys.parse_launcher(k) is not None for k in alive):
+                        raise LaunchError(f"--resume: {cfg.work_dir}: this run is still led by a live launcher (its "
+                                          f"token is on the router at {self.endpoint}): stop it first, or let it "
+                                          f"finish")
+                    start_rest = partial(self._start_missing, alive, scenario_file)
+                return self._run_in(session, start_rest)
         except RouterLost as exc:
             raise LaunchError(str(exc)) from None
         finally:
             self.stop_children()
+            if self.journal is not None:
+                self.journal.flush()  # closed by finish(), once the folder is written
 
-    def _run_in(self, session: zenoh.Session, start_children, *, embedded: bool) -> tuple[Trajectory, float, dict]:
+    def _open_journal(self, own_router: bool) -> None:
+        """The run folder's journal: a new one with the run's configuration, or the resumed one, its torn tail
+        cut off, its records replayed into what this launcher knows."""
+        path = self.config.work_dir / JOURNAL_NAME
+        if self.resumed is None:
+            self.journal = Journal(path, header_of(self.config, namespace=self.keys.ns, endpoint=self.endpoint,
+                                                   own_router=own_router))
+        else:
+            r = self.resumed
+            self.collected.replay(r.replay.records)
+            self.planner_state, self.failures.restarts[:] = r.planner_state, r.restarts
+            for topic, payload in r.events:
+                self._handlers()[topic](_Received(payload))
+            self.journal = Journal(path, truncate_at=r.replay.good_bytes if r.replay.torn else None)
+        self.collected.journal = self.failures.journal = self.journal
+
+    def _handlers(self) -> dict:
+        """What the launcher subscribes to besides samples and reports, by journal topic (each is journaled)."""
+        return {"partition": self.record.on_partition, "robot_event": self.record.on_robot_event,
+                "moved": self.record.on_moved}
+
+    def _journaled(self, topic: str, handler):
+        def on(sample: zenoh.Sample) -> None:
+            payload = sample.payload.to_bytes()
+            self.journal.append_json(Kind.EVENT, [topic, payload.hex()])
+            handler(sample)
+        return on
+
+    def _start_missing(self, alive: set[str], scenario_file) -> None:
+        """A resumed run: the processes of the run that are not there (the whole machine was lost, or they ended
+        meanwhile) are started here, and resume from the journal's checkpoints; the others go on."""
+        keys = self.keys
+        if keys.alive("topology") not in alive:
+            self.supervisor.spawn(TOPOLOGY, self._commands.topology(scenario_file), keys.alive("topology"))
+        if keys.alive("reference") not in alive:
+            self.supervisor.spawn(REFERENCE, self._commands.reference(), keys.alive("reference"))
+        missing = [r for r in self.scn.robot_ids if keys.alive("robot", r) not in alive
+                   and not self.collected.is_excused(r)]
+        if not self.config.external_agents:
+            for rid in missing:
+                self._spawn_robot(rid)
+        self.adopted = {r for r in self.scn.robot_ids if keys.alive("robot", r) in alive}
+        self.status(f"resuming {self.config.work_dir}: {len(alive)} processes of the run go on, "
+                    f"{len(self.supervisor.children) - (ROUTER in self.supervisor.children)} started again")
+
+    def _run_in(self, session: zenoh.Session, start_children) -> tuple[Trajectory, float, dict]:
         """The run's phases in order: declare what the children ask of the launcher, start them, wait for them
         to join (and for the viewer, briefly), start, supervise until everything is collected, finish."""
         keys, scn, collected = self.keys, self.scn, self.collected
-        # plain callbacks run on a Python thread of their own: in the embedded router, a callback on zenoh's network
-        # thread would hold up routing for the whole swarm whenever it waits for the GIL
+        # plain callbacks run on a Python thread of their own: a callback on zenoh's network thread would hold up
+        # the session whenever it waits for the GIL
+        handlers = {t: self._journaled(t, h) for t, h in self._handlers().items()}
         decls = [
             session.declare_queryable(keys.all_resume, self._on_resume),
             session.declare_subscriber(keys.topology_state, self._on_planner_state),
-            session.declare_subscriber(keys.topology_partition, self.record.on_partition),
+            session.declare_subscriber(keys.topology_partition, handlers["partition"]),
             session.declare_subscriber(keys.all_samples, collected.on_sample),
             session.declare_subscriber(keys.all_reports, collected.on_report),
-            session.declare_subscriber(keys.robot_event("*"), self.record.on_robot_event),
+            session.declare_subscriber(keys.robot_event("*"), handlers["robot_event"]),
+            session.declare_subscriber(keys.all_moved, handlers["moved"]),
+            watch_moves(session, "launcher", lambda m: handlers["moved"](_Received(encode_router_move(m)))),
         ]
         presence = self._presence = Presence(session, keys, router_timeout_s=self.config.step_timeout_s)
         record_every = scn.record_every
@@ -250,9 +328,9 @@ class Launcher:
             session, keys, scn, mode=self.mode, repair=self.config.repair.value,
             checkpoint_every=lambda k: k % record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0 or k == scn.steps,
             record=lambda payload: collected.take(payload, own=True))
-        launcher_token = session.liveliness().declare_token(keys.launcher_token(embedded))
         start_children()
-        self._link = RouterLink(session, embedded, self.endpoint, self.config.step_timeout_s)
+        launcher_token = session.liveliness().declare_token(keys.launcher_token(False))
+        self._link = RouterLink(session, self.endpoint, self.config.step_timeout_s)
         self._await_joins(session, presence)
         start_token = self._begin(session, presence)
         started = time.perf_counter()
@@ -266,10 +344,18 @@ class Launcher:
         self._await_exits(presence)
         del decls, launcher_token, start_token, done_token
         figures = self.record.figures(mode=self.mode, restarts=self.restarts, membership=self.membership,
-                                      startup_s=self.startup_s, endpoint=self.endpoint, namespace=keys.ns)
+                                      startup_s=self.startup_s, endpoint=self.endpoint, namespace=keys.ns,
+                                      start_wall_s=self.absent.start_wall_s, outages=self.outages)
         result = collected.trajectory(self.final_scenario), wall, figures
         self.finished = True
         return result
+
+    def finish(self) -> None:
+        """The run folder is written: the journal says so (a resume of it is refused)."""
+        if self.journal is not None:
+            self.journal.append_json(Kind.FINISHED, {"at": time.time()})
+            self.journal.sync()
+            self.journal.close()
 
     def _await_joins(self, session: zenoh.Session, presence: Presence) -> None:
         """Every process the start needs (robots started elsewhere that the schedule brings in later need not be
@@ -303,8 +389,17 @@ class Launcher:
 
     def _begin(self, session: zenoh.Session, presence: Presence):
         """The start: robots started elsewhere that are not there yet are stood in for (out of the team until
-        they come), then the start token, declared under the resume service's lock."""
+        they come), then the start token, declared under the resume service's lock. A resumed run declares the
+        start token it had, and records the outage."""
         keys, scn = self.keys, self.scn
+        if self.resumed is not None:
+            mode, self.absent.start_wall_s = self.resumed.start
+            outage = {"from_s": self.resumed.last_written_s - self.absent.start_wall_s,
+                      "to_s": time.time() - self.absent.start_wall_s, "at_step": max(0, self.collected.team_step())}
+            self.outages.append(outage)
+            self.journal.append_json(Kind.OUTAGE, outage)
+            return self.service.start(lambda: session.liveliness().declare_token(
+                keys.start_token(mode, self.absent.start_wall_s)))
         self.absent.start_wall_s = time.time() + (START_LEAD_S if self.mode == Mode.REALTIME else 0.0)
         if self.config.external_agents:
             with presence.cond:
@@ -314,6 +409,8 @@ class Launcher:
                 self.absent.stand_in(rid, 0, initial[:, scn.index_of[rid]].tolist(), 0)
                 self.collected.excuse(rid)
         token_key = keys.start_token(self.mode.value, self.absent.start_wall_s)
+        self.journal.append_json(Kind.START, [self.mode.value, self.absent.start_wall_s])
+        self.journal.flush()
         return self.service.start(lambda: session.liveliness().declare_token(token_key))
 
     def _supervise_until_collected(self, session: zenoh.Session, presence: Presence) -> None:
@@ -380,9 +477,10 @@ class Launcher:
             self.failures.handle(failure, now, session)
         self.failures.resolve_restarts(now)
         self._watch_observer()
-        if self.config.external_agents and self.started:
+        if (self.config.external_agents or self.adopted) and self.started:
             self.failures.watch_remote_robots(alive, gone, reported, now, link_up=self._link.ok_since is not None,
                                               endpoint=self.endpoint)
+        self.journal.flush()  # what came in since the last tick survives this process from now on
 
     def _fetch_missed_samples(self, session: zenoh.Session) -> None:
         """Samples and reports lost on the way (the router was away for a moment) are asked again from their
@@ -403,3 +501,34 @@ class Launcher:
 def _asker(query: zenoh.Query) -> Asker | None:
     """Who asks a query (host, pid, address), or None if its payload does not say."""
     return decoded(msg.decode_asker, query.payload.to_bytes() if query.payload is not None else b"")
+
+
+class _Received:
+    """A payload as a subscriber's sample has it (what a journal's event is fed back as)."""
+
+    def __init__(self, payload: bytes):
+        self.payload = zenoh.ZBytes(payload)
+
+
+def live_tokens(session: zenoh.Session, keys: Keys, tries: int = 2) -> set[str]:
+    """The run's liveliness tokens on the routers now: a liveliness query, asked before the session declares
+    anything (zenoh 1.10 here: one asked just after a liveliness subscriber's declaration came back empty), and
+    asked again if it finds nothing (the whole machine was lost, or the answer was lost)."""
+    for _ in range(tries):
+        found = {str(r.ok.key_expr) for r in session.liveliness().get(keys.alive_all, timeout=QUERY_TIMEOUT_S)
+                 if r.ok is not None}
+        if found:
+            return found
+    return set()
+
+
+def _router_answers(endpoint: str, cfg: RunConfig) -> bool:
+    """Whether the run's own router still answers at `endpoint` (a resumed run on the same host: it went on)."""
+    from swarm.wire.transport import JoinError, open_client
+
+    own = str(cfg.secure / "launcher.json5") if cfg.secure else cfg.zenoh_config
+    try:
+        with open_client(endpoint, connect_timeout_ms=int(ROUTER_PROBE_S * 1000), config_file=own):
+            return True
+    except JoinError:
+        return False

@@ -28,6 +28,7 @@ from agents.defaults import (
     CHECKPOINT_MAX_STEPS,
     FREEZE_JUMP_S,
     KEEP_SAMPLES,
+    LAUNCHER_GRACE_S,
     QUERY_TIMEOUT_S,
     RECEIVE_WINDOW,
     REFERENCE_PULL_STEPS,
@@ -46,6 +47,7 @@ from swarm.membership import SEEDED_ROWS, seed
 from swarm.planner import Epoch
 from swarm.wire import messages as msg
 from swarm.wire.keys import range_selector, step_range
+from swarm.wire.outages import Hold, encode_hold
 
 
 class RobotAgent(Role):
@@ -76,6 +78,7 @@ class RobotAgent(Role):
         self.samples_sent: dict[int, bytes] = {}
         self.first_step = self.k0
         self.sync: StepSync | None = None
+        self.k_now = 0  # the step it is at (a hold names it)
         self.wall_s = 0.0
         self.rejoins: list[list[int]] = []  # realtime: [from step, to step] of each jump to the wall clock
         self._report: bytes | None = None  # once it is sent, answered again on its key (the put may be lost)
@@ -190,9 +193,20 @@ class RobotAgent(Role):
             if self._report is not None:
                 query.reply(self.keys.robot_report(self.robot_id), self._report)
 
-    def check_launcher(self) -> None:
-        if self.presence.launcher_gone():
-            raise RunAborted("the launcher went away")
+    def check_launcher(self) -> float:
+        """Hold while no launcher leads the run (its plant stands still: a ROS 2 robot gets a zero Twist), until a
+        launcher is back (`swarm run --resume`) or --launcher-grace has passed (RunAborted); the seconds held."""
+        if not self.presence.leaderless():
+            return 0.0
+        self.plant.hold()
+        return self.presence.hold(on_release=self._held)
+
+    def _held(self, from_wall_s: float, to_wall_s: float) -> None:
+        """Tell the launcher that led the run again how long this robot held, and at which step."""
+        steps = int((to_wall_s - from_wall_s) / self.scn.dt) if self.sync is not None and \
+            self.sync.mode == Mode.REALTIME else 0
+        hold = Hold(f"robot {self.robot_id}", from_wall_s, to_wall_s, self.k_now, steps)
+        self.session.put(self.keys.moved(f"robot-{self.robot_id}"), encode_hold(hold))
 
     # ---- the skeleton's steps ---------------------------------------------------------------------------------
     def prepare(self) -> None:
@@ -255,6 +269,8 @@ class RobotAgent(Role):
         started = time.perf_counter()
         k, stepped = self.k0, False
         while k < self.steps:
+            self.k_now = k
+            self.check_launcher()  # no launcher: hold here (realtime: the wall clock's step is jumped to after)
             jump = sync.behind(k)
             if jump is not None:  # realtime, frozen or restarted: on to the wall clock's step
                 # the samples it owes: after its last step, or after the checkpoint it resumed from
@@ -420,8 +436,8 @@ class RobotAgent(Role):
 
 def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float,
               receive_window: float = RECEIVE_WINDOW, zenoh_config: str | None = None,
-              plant: PlantSpec = PlantSpec()) -> None:
+              plant: PlantSpec = PlantSpec(), launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
     """The robot process: the skeleton of agents.runtime.process with a RobotAgent."""
     run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window, plant=plant), endpoint=endpoint,
              namespace=namespace, role="robot", robot_id=robot_id, step_timeout_s=step_timeout_s,
-             zenoh_config=zenoh_config)
+             zenoh_config=zenoh_config, launcher_grace_s=launcher_grace_s)

@@ -161,12 +161,17 @@ class TeamProgress:
                 self.step = step
                 self.cond.notify_all()
 
-    def wait_for(self, step: int, timeout_s: float, check: Callable[[], None]) -> None:
-        """Until the team has reached `step`; RunAborted after `timeout_s`, or when `check` raises it."""
+    def wait_for(self, step: int, timeout_s: float, check: Callable[[], float]) -> None:
+        """Until the team has reached `step`; RunAborted after `timeout_s` (not counting the seconds `check` held,
+        outside the lock), or when `check` raises it."""
         deadline = time.monotonic() + timeout_s
-        with self.cond:
-            while self.step < step:
+        while True:
+            with self.cond:
+                if self.step >= step:
+                    return
                 if time.monotonic() > deadline:
                     raise RunAborted(f"the team did not reach step {step} within {timeout_s:g} s")
                 self.cond.wait(0.2)
-                check()
+                if self.step >= step:
+                    return
+            deadline += check()

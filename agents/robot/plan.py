@@ -33,9 +33,9 @@ class Plan:
     background, so the step loop never waits for the manager unless the answer is late; an answer that does not
     come (the manager is restarting, the router is back from a restart) is asked for again until `timeout_s`."""
 
-    def __init__(self, ask: Ask, *, steps: int, timeout_s: float, check: Callable[[], None] = lambda: None):
+    def __init__(self, ask: Ask, *, steps: int, timeout_s: float, check: Callable[[], float] = lambda: 0.0):
         self.ask, self.steps, self.timeout_s = ask, steps, timeout_s
-        self.check = check  # raises RunAborted when the run is over under this robot (the launcher went away)
+        self.check = check  # holds while no launcher leads (returns the seconds held); RunAborted once it is gone
         self.epochs: list[Epoch] = []
         self.until = 0
         self.next_check = 0
@@ -99,7 +99,7 @@ class Plan:
             self._in_flight.wait(max(0.0, min(2 * QUERY_TIMEOUT_S, deadline - time.monotonic())))
             if self._merge():
                 return
-            self.check()
+            deadline += self.check()  # the time held (no launcher) does not count
             if time.monotonic() > deadline:
                 raise RunAborted(f"no plan from the topology manager for step {self._asked_from} within "
                                  f"{self.timeout_s:g} s")

@@ -82,7 +82,7 @@ class Proximity:
                 self.misses += 1  # it was within range at a step already done without it
 
     # ---- lockstep -------------------------------------------------------------------------------------------
-    def wait(self, k: int, pull: Callable[[int, int], None], check: Callable[[], None], give_up_s: float) -> None:
+    def wait(self, k: int, pull: Callable[[int, int], None], check: Callable[[], float], give_up_s: float) -> None:
         """Until the step-k pose of every tracked robot in the team at step k is in; a missing one is fetched
         again after PULL_AFTER_S; RunAborted after `give_up_s`."""
         started = pulled = time.monotonic()
@@ -103,7 +103,7 @@ class Proximity:
                     try:
                         for r in lacking:
                             pull(r, k)
-                        check()
+                        started += check()  # the time held (no launcher) does not count
                     finally:
                         self.inbox.cond.acquire()
                     pulled = time.monotonic()

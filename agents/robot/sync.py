@@ -36,14 +36,15 @@ Values = list[list[float]]
 class Inputs:
     """What a step sync reads and may ask for: the robot's stores (`reference` None for an uninformed robot),
     `pull_neighbour(robot_id, lo, hi)` and `pull_reference(lo, hi)` to fetch steps [lo, hi) again, `check()`,
-    which raises RunAborted once the launcher is gone, and `give_up_s`, how long any one wait may last."""
+    which holds while no launcher leads (returning the seconds held) and raises RunAborted once the launcher is
+    gone, and `give_up_s`, how long any one wait may last (the time held not counted)."""
 
     inbox: Inbox
     neighbours: NeighbourStore
     reference: ReferenceStore | None
     pull_neighbour: Callable[[int, int, int], None]
     pull_reference: Callable[[int, int], None]
-    check: Callable[[], None]
+    check: Callable[[], float]
     give_up_s: float
 
 
@@ -160,7 +161,7 @@ class Lockstep(StepSync):
                 what = [f"robot {', '.join(map(str, missing))}"] if missing else []
                 what += ["the reference"] if ref_missing else []
                 raise RunAborted(f"no step-{k} message from {' and '.join(what)} within {inp.give_up_s:g} s")
-            inp.check()
+            started += inp.check()  # the time held (no launcher) does not count
             if pulled_at is None or time.monotonic() - pulled_at > REPULL_EVERY_S:
                 hi = max(k + 1, min(self.catch_up_until + 1, k + self.keep_sent)) if catching_up else k + 1
                 for i in missing:
@@ -318,7 +319,11 @@ class Realtime(StepSync):
                     what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
                     raise RunAborted(f"nothing from {what} within {inp.give_up_s:g} s (step {k})")
                 inp.inbox.wait(0.05)
-                inp.check()
+                inp.inbox.cond.release()  # a hold must not keep the neighbours' callbacks out
+                try:
+                    tick_s += inp.check()  # the time held (no launcher) does not count
+                finally:
+                    inp.inbox.cond.acquire()
 
     def _fresh(self, k: int, ids: list[int]) -> bool:
         """Every step-k message is in, or will not come (its sender has sent a later step already: a robot running

@@ -27,6 +27,7 @@ from agents.defaults import (
     GIVE_UP_FACTOR,
     JOIN_TIMEOUT_S,
     LAUNCHER_GRACE_S,
+    MOVE_GRACE_S,
     START_TIMEOUT_S,
     STEP_TIMEOUT_S,
 )
@@ -60,20 +61,24 @@ class Start:
 
 class Presence:
     """Liveliness tokens under `alive/` seen by this session (history included): the start and done signals, and
-    whether the launcher is still there.
+    whether a launcher leads the run.
 
-    A token can vanish without its process dying: when this session's router restarts, every token goes and
-    comes back once the session has reconnected. So the launcher counts as gone only when its token has been
-    absent for LAUNCHER_GRACE_S while this session has a router, or when the router itself has been unreachable
-    for `router_timeout_s` (LAUNCHER_GRACE_S if the launcher is the router)."""
+    A token can vanish without its process dying: when this session's router restarts or goes (a move to another
+    router of a mesh), every token goes and comes back once the session has reconnected. So the launcher counts
+    as absent (`leaderless`: the others hold) only once its token has been gone MOVE_GRACE_S while this session
+    has a router, and as gone for good (`launcher_gone`: the others end) once it has been absent `launcher_grace_s`
+    (a launcher resumed meanwhile, `swarm run --resume`, ends the hold), or the routers have all been unreachable
+    for `router_timeout_s`."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, *, router_timeout_s: float = STEP_TIMEOUT_S):
+    def __init__(self, session: zenoh.Session, keys: Keys, *, router_timeout_s: float = STEP_TIMEOUT_S,
+                 launcher_grace_s: float = LAUNCHER_GRACE_S):
         self.session, self.keys = session, keys
-        self.router_timeout_s = router_timeout_s
+        self.router_timeout_s, self.launcher_grace_s = router_timeout_s, launcher_grace_s
         self.alive: set[str] = set()
         self.gone: set[str] = set()
         self.cond = threading.Condition()
-        self.launcher_is_router: bool | None = None  # None until a launcher token was seen
+        self.launchers: set[str] = set()  # the launcher tokens alive (one, but during a resume's hand-over)
+        self.launcher_seen = False  # a launcher token was seen (before that, nobody has led the run yet)
         self._router_lost_at: float | None = None
         self._launcher_absent_at: float | None = None
         self._sub = session.liveliness().declare_subscriber(keys.alive_all, self._on, history=True)
@@ -84,12 +89,13 @@ class Presence:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.alive.add(key)
                 self.gone.discard(key)
-                kind = self.keys.parse_launcher(key)
-                if kind is not None:
-                    self.launcher_is_router = kind
+                if self.keys.parse_launcher(key) is not None:
+                    self.launcher_seen = True
+                    self.launchers.add(key)
             else:
                 self.alive.discard(key)
                 self.gone.add(key)
+                self.launchers.discard(key)
             self.cond.notify_all()
 
     def wait_for(self, predicate, timeout_s: float | None, what: str, *, check_launcher: bool = False):
@@ -145,26 +151,50 @@ class Presence:
             # the launcher is gone: nobody will collect anything more, so this process is finished
 
     def launcher_present(self) -> bool:
-        with self.cond:
-            return self.launcher_is_router is not None and any(
-                self.keys.parse_launcher(k) is not None for k in self.alive)
+        return bool(self.launchers)
+
+    def _absent_for(self, now: float) -> float:
+        """How long no launcher has led the run as this session sees it (0 while one does, or before the first)."""
+        if self.launchers:  # the common case, once per step: no call into zenoh
+            self._launcher_absent_at = self._router_lost_at = None
+            return 0.0
+        if not self.session.info.routers_zid():
+            self._launcher_absent_at = None
+            self._router_lost_at = self._router_lost_at or now
+            return 0.0
+        self._router_lost_at = None
+        if not self.launcher_seen:
+            return 0.0
+        self._launcher_absent_at = self._launcher_absent_at or now
+        return now - self._launcher_absent_at
+
+    def leaderless(self) -> bool:
+        """No launcher leads the run (its token gone MOVE_GRACE_S): the process holds until one does."""
+        return self._absent_for(time.monotonic()) > MOVE_GRACE_S
 
     def launcher_gone(self) -> bool:
         """The launcher is gone for good (see the class docstring): nobody will collect this run any more."""
         now = time.monotonic()
-        if not self.session.info.routers_zid():
-            self._launcher_absent_at = None
-            if self._router_lost_at is None:
-                self._router_lost_at = now
-            limit = LAUNCHER_GRACE_S if self.launcher_is_router else self.router_timeout_s
-            return now - self._router_lost_at > limit
-        self._router_lost_at = None
-        if self.launcher_is_router is None or self.launcher_present():
-            self._launcher_absent_at = None
-            return False
-        if self._launcher_absent_at is None:
-            self._launcher_absent_at = now
-        return now - self._launcher_absent_at > LAUNCHER_GRACE_S
+        absent = self._absent_for(now)
+        if self._router_lost_at is not None:
+            return now - self._router_lost_at > self.router_timeout_s
+        return absent > self.launcher_grace_s
+
+    def hold(self, on_release: Callable[[float, float], None] | None = None) -> float:
+        """While no launcher leads the run, wait (for `swarm run --resume`), at most `launcher_grace_s`: RunAborted
+        then. Returns the seconds held (0 if a launcher leads); `on_release(from wall s, to wall s)` after a hold."""
+        if not self.leaderless():
+            return 0.0
+        t0, wall0 = time.monotonic(), time.time()
+        while self.leaderless():
+            if self.launcher_gone():
+                raise RunAborted(f"no launcher led the run for {self.launcher_grace_s:g} s (--launcher-grace); "
+                                 f"resume it with: swarm run --resume RUN_DIR")
+            with self.cond:
+                self.cond.wait(0.1)
+        if on_release is not None:
+            on_release(wall0, time.time())
+        return time.monotonic() - t0
 
 
 def peak_rss_mb() -> float:
@@ -180,7 +210,7 @@ def peak_rss_mb() -> float:
 def local_address(endpoint: str) -> str:
     """The address this host reaches `endpoint` (tcp/HOST:PORT, tls/...) from, or "" (no packet is sent: a UDP
     socket is only pointed at it)."""
-    host, _, port = endpoint.split("/", 1)[-1].rpartition(":")
+    host, _, port = endpoint.split(",")[0].split("/", 1)[-1].rpartition(":")
     host = host.strip("[]")
     try:
         with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -256,16 +286,23 @@ class Role:
 
 def run_role(make_role: Callable[[Context], Role], *, endpoint: str, namespace: str, role: str,
              robot_id: int | None = None, scenario_text: str | None = None,
-             step_timeout_s: float = STEP_TIMEOUT_S, zenoh_config: str | None = None) -> None:
+             step_timeout_s: float = STEP_TIMEOUT_S, zenoh_config: str | None = None,
+             launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
     """The skeleton. `role` is the supervised role this process plays ("robot", "reference", "topology") or
     another name (the viewer, which is not supervised and does not resume). The topology manager passes the
-    scenario it serves; every other process fetches it."""
+    scenario it serves; every other process fetches it. A move to another router (several in `endpoint`) is told
+    to the launcher (swarm.wire.outages)."""
+    from agents.runtime.moves import watch_moves
+    from swarm.wire.outages import encode_router_move
     from swarm.wire.transport import open_client
 
     keys = Keys(namespace)
     connect_ms = int(CONNECT_TIMEOUT_S * 1000)
+    slug = role if robot_id is None else f"{role}-{robot_id}"
     with open_client(endpoint, connect_timeout_ms=connect_ms, config_file=zenoh_config) as session:
-        presence = Presence(session, keys, router_timeout_s=step_timeout_s)
+        _moves = watch_moves(session, slug.replace("-", " "),  # declared for the session's life
+                             lambda m: session.put(keys.moved(slug), encode_router_move(m)))
+        presence = Presence(session, keys, router_timeout_s=step_timeout_s, launcher_grace_s=launcher_grace_s)
         scn = (parse_scenario_text(scenario_text) if scenario_text is not None
                else fetch_scenario(session, keys, presence, JOIN_TIMEOUT_S))
         resume = (ask_resume(session, keys, presence, role, robot_id, JOIN_TIMEOUT_S, endpoint) if role in ROLES

@@ -8,9 +8,10 @@ Errors are one line, `error: <option>: <problem>`, with exit code 2.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
-from agents.defaults import RECEIVE_WINDOW, STEP_TIMEOUT_S
+from agents.defaults import LAUNCHER_GRACE_S, RECEIVE_WINDOW, STEP_TIMEOUT_S
 
 ENDPOINT_PROTOCOLS = ("tcp", "udp", "quic", "tls", "unixsock-stream", "ws")
 
@@ -25,6 +26,33 @@ def endpoint(value: str) -> str:
     if proto not in ENDPOINT_PROTOCOLS or not rest:
         raise argparse.ArgumentTypeError(f"{value!r} is not a zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
     return value
+
+
+def endpoints(value: str) -> str:
+    """One --connect value: an endpoint, or several separated by commas (routers in order of preference)."""
+    parts = [e.strip() for e in value.split(",")]
+    if not all(parts):
+        raise argparse.ArgumentTypeError(f"{value!r} has an empty endpoint (expected EP or EP1,EP2, e.g. "
+                                         f"tcp/10.0.0.1:7447,tcp/10.0.0.2:7447)")
+    return ",".join(endpoint(e) for e in parts)
+
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def add_connect(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", type=endpoints, action="append", default=None, metavar="EP[,EP...]",
+                   help=f"zenoh router endpoint (default {DEFAULT_CONNECT}); several, in order of preference, "
+                        "separated by commas or with --connect again: the process moves to the next when its "
+                        "router goes")
+
+
+def parse(p: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
+    """`p`'s arguments, with the --connect values joined in one `EP1,EP2,...` (the default if none was given)."""
+    a = p.parse_args(argv)
+    if hasattr(a, "connect"):
+        a.connect = ",".join(a.connect) if a.connect else DEFAULT_CONNECT
+    return a
 
 
 def namespace(value: str) -> str:
@@ -93,11 +121,14 @@ def positive_int(value: str) -> int:
 
 def parser(prog: str, description: str, step_timeout: bool = True) -> OneLineParser:
     p = OneLineParser(prog=f"swarm {prog}", description=description)
-    p.add_argument("--connect", type=endpoint, default="tcp/127.0.0.1:7447", help="zenoh router endpoint")
+    add_connect(p)
     p.add_argument("--namespace", type=namespace, default="default", help="the run's keys: swarm/<namespace>/...")
     p.add_argument("--zenoh-config", metavar="FILE", default=None,
                    help="a zenoh configuration (JSON5, as zenohd reads; e.g. from swarm secure init): its TLS and "
                         "other settings are used, --connect replaces its endpoints")
+    p.add_argument("--launcher-grace", type=positive_float, default=LAUNCHER_GRACE_S,
+                   help="with no launcher, hold (no new step; realtime: stand still) this many seconds for `swarm "
+                        "run --resume`, then end")
     if step_timeout:
         p.add_argument("--step-timeout", type=positive_float, default=STEP_TIMEOUT_S,
                        help="give up on the router after this many seconds, on a neighbour, the reference or a "
@@ -170,7 +201,7 @@ def agent_main(argv: list[str]) -> int:
     p.add_argument("--ros-namespace", type=ros_namespace, default=None,
                    help="with --plant ros2: the robot's ROS 2 namespace (default /robot<id>)")
     add_ros_options(p)
-    a = p.parse_args(argv)
+    a = parse(p, argv)
     if a.plant == "sim":
         given = [o for o, v in (("--ros-namespace", a.ros_namespace), ("--pose-topic", a.pose_topic)) if v]
         if given:
@@ -184,13 +215,13 @@ def agent_main(argv: list[str]) -> int:
     install_signal_handlers()
     return run_process(f"robot {a.robot_id}", run_agent, endpoint=a.connect, namespace=a.namespace,
                        robot_id=a.robot_id, step_timeout_s=a.step_timeout, receive_window=a.receive_window,
-                       zenoh_config=a.zenoh_config, plant=plant)
+                       zenoh_config=a.zenoh_config, plant=plant, launcher_grace_s=a.launcher_grace)
 
 
 def ros2_sim_main(argv: list[str]) -> int:
     p = OneLineParser(prog="swarm ros2-sim", description="A simulated ROS 2 robot on rmw_zenoh: integrates the "
                       "Twist it receives on cmd_vel (saturated) and publishes nav_msgs/msg/Odometry on odom.")
-    p.add_argument("--connect", type=endpoint, default="tcp/127.0.0.1:7447", help="zenoh router endpoint")
+    add_connect(p)
     p.add_argument("--zenoh-config", metavar="FILE", default=None, help="a zenoh configuration (JSON5)")
     p.add_argument("--ros-namespace", type=ros_namespace, required=True, help="the robot's namespace, e.g. /robot1")
     p.add_argument("--ros-domain", type=ros_domain, default=0, help="the ROS 2 domain id (ROS_DOMAIN_ID)")
@@ -205,7 +236,7 @@ def ros2_sim_main(argv: list[str]) -> int:
                    help="also publish the true world pose as geometry_msgs/msg/PoseStamped here (a simulated "
                         "motion-capture system)")
     p.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds")
-    a = p.parse_args(argv)
+    a = parse(p, argv)
     from agents.ros2_sim import run_ros2_sim
     from agents.runtime.process import install_signal_handlers, run_process
 
@@ -218,13 +249,14 @@ def ros2_sim_main(argv: list[str]) -> int:
 
 def reference_main(argv: list[str]) -> int:
     p = parser("reference", "System 0: publishes q0(t), v0, omega0 for the informed robots.")
-    a = p.parse_args(argv)
+    a = parse(p, argv)
     from agents.reference_publisher import run_reference
     from agents.runtime.process import install_signal_handlers, run_process
 
     install_signal_handlers()
     return run_process("reference", run_reference, endpoint=a.connect, namespace=a.namespace,
-                       step_timeout_s=a.step_timeout, zenoh_config=a.zenoh_config)
+                       step_timeout_s=a.step_timeout, zenoh_config=a.zenoh_config,
+                       launcher_grace_s=a.launcher_grace)
 
 
 def topology_main(argv: list[str]) -> int:
@@ -235,7 +267,7 @@ def topology_main(argv: list[str]) -> int:
                                                       "this manager owns")
     p.add_argument("--horizon-steps", type=positive_int, default=PLAN_HORIZON_STEPS,
                    help="steps of plan handed out per request; a live change takes effect after them")
-    a = p.parse_args(argv)
+    a = parse(p, argv)
     from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
 
     try:
@@ -248,7 +280,8 @@ def topology_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process("topology", run_topology, endpoint=a.connect, namespace=a.namespace, scenario_text=text,
-                       horizon_steps=a.horizon_steps, step_timeout_s=a.step_timeout, zenoh_config=a.zenoh_config)
+                       horizon_steps=a.horizon_steps, step_timeout_s=a.step_timeout, zenoh_config=a.zenoh_config,
+                       launcher_grace_s=a.launcher_grace)
 
 
 def viewer_main(argv: list[str]) -> int:
@@ -263,7 +296,7 @@ def viewer_main(argv: list[str]) -> int:
                       help=f"serve a web viewer and print its URL (default ports {SERVE_PORTS[0]}:{SERVE_PORTS[1]})")
     p.add_argument("--keep-serving", action="store_true",
                    help="with --serve: go on serving the finished run until Ctrl-C")
-    a = p.parse_args(argv)
+    a = parse(p, argv)
     if a.keep_serving and a.serve is None:
         p.error("--keep-serving: needs --serve (it keeps the web viewer's data after the run)")
     if a.spawn:
@@ -282,8 +315,46 @@ def viewer_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process("viewer", run_viewer, endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target,
-                       zenoh_config=a.zenoh_config, keep_serving=a.keep_serving)
+                       zenoh_config=a.zenoh_config, keep_serving=a.keep_serving, launcher_grace_s=a.launcher_grace)
+
+
+def router_main(argv: list[str]) -> int:
+    p = OneLineParser(prog="swarm router", description="A zenoh router for multi-host swarms (every other process "
+                      "joins it with --connect); with --peer, one router of a mesh.")
+    p.add_argument("--listen", type=endpoint, action="append", default=None, metavar="EP",
+                   help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447, or the configuration's)")
+    p.add_argument("--peer", type=endpoints, action="append", default=None, metavar="EP[,EP...]",
+                   help="another router to link to (repeatable, or comma-separated): routers form a mesh only along "
+                        "the links named here; a peer not up yet is tried again until it is")
+    p.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="a zenoh configuration (JSON5, as zenohd reads; e.g. secure/router.json5 of swarm secure "
+                        "init): --listen and --peer replace its endpoints")
+    p.add_argument("--for-run", type=namespace, default=None, metavar="NAMESPACE",
+                   help="the router of one run (swarm run starts it so): it ends once that run is over")
+    p.add_argument("--launcher-grace", type=positive_float, default=LAUNCHER_GRACE_S,
+                   help="with --for-run: ... or has had no launcher this long (plus a few seconds)")
+    a = p.parse_args(argv)
+    from swarm.wire.transport import DEFAULT_ROUTER_PORT, ConfigError, load_config
+
+    listen = a.listen if a.listen or a.zenoh_config else [f"tcp/0.0.0.0:{DEFAULT_ROUTER_PORT}"]
+    peers = ",".join(a.peer).split(",") if a.peer else None
+    try:
+        shown = listen or json.loads(load_config(a.zenoh_config).get_json("listen/endpoints"))
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    linked = f"; linked to {', '.join(peers)}" if peers else ""
+
+    def announce() -> None:
+        print(f"zenoh router listening on {', '.join(shown)}{linked}", file=sys.stderr, flush=True)
+
+    from agents.router import run_router
+    from agents.runtime.process import install_signal_handlers, run_process
+
+    install_signal_handlers()
+    return run_process("router", run_router, listen=listen or None, peers=peers, zenoh_config=a.zenoh_config,
+                       for_run=a.for_run, launcher_grace_s=a.launcher_grace, announce=announce)
 
 
 LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main,
-                  "viewer": viewer_main, "ros2-sim": ros2_sim_main}
+                  "viewer": viewer_main, "ros2-sim": ros2_sim_main, "router": router_main}

@@ -15,7 +15,7 @@ from pathlib import Path
 
 PR_SET_CHILD_SUBREAPER = 36
 TITLE_ROOM = 4096  # bytes of command line reserved for the children's (a robot's is ~300, with a secure config ~400)
-FORKED_COMMANDS = ("agent", "topology", "reference")  # what the server starts (the viewer's rerun forbids fork)
+FORKED_COMMANDS = ("agent", "topology", "reference", "router")  # what the server starts (the viewer's rerun forbids fork)
 
 
 class ForkServerError(RuntimeError):

@@ -89,8 +89,10 @@ class Failure:
 class Supervisor:
     """Starts children, tells which have failed, restarts them."""
 
-    def __init__(self, log_dir: Path, env: dict, label: str = ""):
-        self.log_dir, self.env, self.label = log_dir, env, label
+    def __init__(self, log_dir: Path, env: dict, label: str = "", move_grace_s: float = 0.0):
+        """`move_grace_s`: with several routers, a child's token may be gone this long more before it counts as
+        hung (it moves to another router: MOVE_GRACE_S)."""
+        self.log_dir, self.env, self.label, self.move_grace_s = log_dir, env, label, move_grace_s
         self.children: dict[ProcessId, Child] = {}
         self.forkserver: ForkServer | None = None
         self._fork = env.get("SWARM_FORKSERVER", "1") != "0" and become_subreaper()
@@ -109,7 +111,7 @@ class Supervisor:
 
     def failures(self, alive: set[str], now: float, link_ok_since: float | None) -> list[Failure]:
         """Children that exited (but robots done with their work), were killed, or hang: their token has been
-        gone HANG_GRACE_S while the process lives, judged only once this launcher's own router link has been up
+        gone HANG_GRACE_S (+ move_grace_s) while the process lives, judged only once this launcher's own router link has been up
         for LINK_GRACE_S (a router restart takes every token away for a moment)."""
         out = []
         for c in self.children.values():
@@ -130,7 +132,7 @@ class Supervisor:
                 if c.token_lost_at is None:
                     c.token_lost_at = now
                 if (link_ok_since is not None and now - link_ok_since > LINK_GRACE_S
-                        and now - c.token_lost_at > HANG_GRACE_S):
+                        and now - c.token_lost_at > HANG_GRACE_S + self.move_grace_s):
                     out.append(Failure(c, "hung", c.fault_at if c.fault_at is not None else c.token_lost_at))
         return out
 

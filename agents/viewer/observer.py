@@ -15,6 +15,7 @@ import threading
 import numpy as np
 import zenoh
 
+from agents.defaults import LAUNCHER_GRACE_S
 from agents.runtime.process import Context, Role, run_role
 from agents.runtime.waits import decoded, replies
 from agents.viewer.recording import (
@@ -234,14 +235,15 @@ class ViewerProcess(Role):
 
 
 def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, zenoh_config: str | None = None,
-               keep_serving: bool = False) -> None:
+               keep_serving: bool = False, launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
     roles: list[ViewerProcess] = []
 
     def make(ctx: Context) -> ViewerProcess:
         roles.append(ViewerProcess(ctx, sink, target, keep_serving))
         return roles[0]
 
-    run_role(make, endpoint=endpoint, namespace=namespace, role="viewer", zenoh_config=zenoh_config)
+    run_role(make, endpoint=endpoint, namespace=namespace, role="viewer", zenoh_config=zenoh_config,
+             launcher_grace_s=launcher_grace_s)
     if keep_serving and roles:
         print(serve_line(target, keep_serving=True), file=sys.stderr, flush=True)
         serve_until_interrupted(roles[0].rec)

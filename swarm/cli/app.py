@@ -5,7 +5,6 @@ Bad input ends with one line `error: <field>: <problem>` on stderr and exit code
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Annotated, Optional
@@ -26,7 +25,7 @@ from swarm.cli.common import (
     ZenohConfigOpt,
     check_keep_serving,
     emit,
-    endpoint_option,
+    endpoints_option,
     fail,
     load_checked,
     namespace_option,
@@ -310,7 +309,7 @@ def _parse_edge_list(text: str) -> list:
 
 @topology_app.command("set", context_settings={"help_option_names": ["--help"]})
 def topology_set(
-    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    connect: ConnectOpt = None,
     namespace: NamespaceOpt = "default",
     zenoh_config: ZenohConfigOpt = None,
     graph: Annotated[Optional[str], typer.Option("--graph", help="Switch to this graph of the scenario.")] = None,
@@ -319,13 +318,14 @@ def topology_set(
 ) -> None:
     """Change the communication graph of a running swarm (refused if it would be disconnected)."""
     from agents.runtime.process import RunAborted
+    from agents.runtime.process_cli import DEFAULT_CONNECT
     from agents.topology_manager import set_topology
 
     if (graph is None) == (edges is None):
         raise fail("--graph/--edges: give exactly one of them")
     edge_list = _parse_edge_list(edges) if edges is not None else None
     try:
-        ack = set_topology(endpoint=endpoint_option(connect, "--connect"), namespace=namespace_option(namespace), graph=graph,
+        ack = set_topology(endpoint=endpoints_option(connect, "--connect", DEFAULT_CONNECT), namespace=namespace_option(namespace), graph=graph,
                            edges=edge_list, zenoh_config=zenoh_config)
     except ValueError as exc:
         raise fail(f"refused: {exc}") from None
@@ -334,43 +334,12 @@ def topology_set(
     typer.echo(f"ok: graph {ack.graph!r} from step {ack.from_step} (t = {ack.from_time:g} s)")
 
 
-@app.command()
-def router(
-    listen: Annotated[Optional[list[str]], typer.Option("--listen", help="Endpoint to listen on (repeatable; "
-                                                        "default tcp/0.0.0.0:7447, or the configuration's).",
-                                                        show_default=False)] = None,
-    zenoh_config: ZenohConfigOpt = None,
-) -> None:
-    """A zenoh router for multi-host swarms (robots and launcher connect to it with --connect)."""
-    import threading
+@app.command(context_settings=_FORWARD)
+def router(ctx: typer.Context) -> None:
+    """A zenoh router for multi-host swarms; with --peer, one router of a mesh (--help for options)."""
+    from agents.runtime.process_cli import router_main
 
-    import zenoh
-
-    from agents.runtime.process import install_signal_handlers, zenoh_error_line
-    from swarm.wire.transport import DEFAULT_ROUTER_PORT, ConfigError, open_router
-
-    if listen is None and zenoh_config is None:
-        listen = [f"tcp/0.0.0.0:{DEFAULT_ROUTER_PORT}"]
-    endpoints = None if listen is None else [endpoint_option(e, "--listen") for e in listen]
-    install_signal_handlers()
-    try:
-        with open_router(endpoints, config_file=zenoh_config):
-            typer.echo(f"zenoh router listening on {', '.join(endpoints or _listen_of(zenoh_config))}", err=True)
-            threading.Event().wait()
-    except ConfigError as exc:
-        raise fail(str(exc)) from None
-    except zenoh.ZError as exc:
-        raise fail(f"--listen: {zenoh_error_line(exc)}", EXIT_FAILED) from None
-    except KeyboardInterrupt:
-        pass
-
-
-def _listen_of(config_file: str | None) -> list[str]:
-    """The listen endpoints a configuration file gives (for the router's first line)."""
-
-    from swarm.wire.transport import load_config
-
-    return json.loads(load_config(config_file).get_json("listen/endpoints")) if config_file else []
+    raise typer.Exit(router_main(ctx.args))
 
 
 if __name__ == "__main__":

@@ -214,7 +214,10 @@ def run_folder(out: Path | None, scn: Scenario, kind: str = "") -> Path:
 
 ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "
                                        "realtime: each robot at the wall-clock rate 1/dt.", case_sensitive=False)]
-ConnectOpt = Annotated[str, typer.Option("--connect", help="Zenoh router endpoint, e.g. tcp/192.168.1.10:7447.")]
+ConnectOpt = Annotated[Optional[list[str]], typer.Option("--connect", help="Zenoh router endpoint, e.g. "
+                                                        "tcp/192.168.1.10:7447; several, in order of preference, "
+                                                        "separated by commas or repeated (a process moves to the "
+                                                        "next when its router goes).", show_default=False)]
 NamespaceOpt = Annotated[str, typer.Option("--namespace", help="The run's key namespace: swarm/<namespace>/...")]
 ZenohConfigOpt = Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file "
                                                        "(JSON5, as zenohd reads); --connect/--listen replace its "
@@ -231,6 +234,21 @@ def endpoint_option(value: str, option: str) -> str:
 
     try:
         return endpoint(value)
+    except ArgumentTypeError as exc:
+        raise fail(f"{option}: {exc}") from None
+
+
+def endpoints_option(values: list[str] | None, option: str, default: str | None = None) -> str | None:
+    """Repeated and comma-separated endpoints -> one `EP1,EP2,...` (routers in order of preference), each checked;
+    `default` when none is given."""
+    from argparse import ArgumentTypeError
+
+    from agents.runtime.process_cli import endpoints
+
+    if not values:
+        return default
+    try:
+        return ",".join(endpoints(v) for v in values)
     except ArgumentTypeError as exc:
         raise fail(f"{option}: {exc}") from None
 

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from agents.defaults import MAX_RESTARTS, RECEIVE_WINDOW, STEP_TIMEOUT_S
+from agents.defaults import LAUNCHER_GRACE_S, MAX_RESTARTS, RECEIVE_WINDOW, STEP_TIMEOUT_S
 from agents.kinds import Mode, OnFailure, Repair, WhenExhausted
 from swarm.cli.common import (
     EXIT_FAILED,
@@ -19,13 +19,12 @@ from swarm.cli.common import (
     ModeOpt,
     OutOpt,
     Progress,
-    ScenarioArg,
     StepTimeoutOpt,
     ViewerOpt,
     ZenohConfigOpt,
     check_keep_serving,
     emit,
-    endpoint_option,
+    endpoints_option,
     fail,
     load_checked,
     namespace_option,
@@ -38,13 +37,19 @@ from swarm.scenario import Scenario
 
 
 def run(
-    scenario: ScenarioArg,
+    ctx: typer.Context,
+    scenario: Annotated[Optional[str], typer.Argument(help="A built-in scenario name (see `swarm scenario list`) "
+                                                      "or a TOML file (none with --resume).",
+                                                      show_default=False)] = None,
     mode: ModeOpt = Mode.LOCKSTEP,
     duration: DurationOpt = None,
     out: OutOpt = None,
     as_json: JsonOpt = False,
-    connect: Annotated[Optional[str], typer.Option("--connect", help="Join this zenoh router instead of starting "
-                                                   "one on loopback.")] = None,
+    connect: Annotated[Optional[list[str]], typer.Option("--connect", help="Join this zenoh router instead of "
+                                                         "starting one on loopback; several, in order of "
+                                                         "preference, separated by commas or repeated (every "
+                                                         "process of the run moves to the next when its router "
+                                                         "goes).", show_default=False)] = None,
     external_agents: Annotated[bool, typer.Option("--external-agents", help="Do not start the robots: wait for "
                                                   "`swarm agent` processes started elsewhere (needs --connect).")] = False,
     namespace: Annotated[Optional[str], typer.Option("--namespace", help="Key namespace (default: a fresh "
@@ -90,12 +95,26 @@ def run(
                                                                "geometry_msgs/msg/PoseStamped topic (e.g. "
                                                                "/mocap/robot{id}/pose) instead of its odometry.",
                                                                show_default=False)] = None,
+    launcher_grace: Annotated[float, typer.Option("--launcher-grace", min=0.1, help="If this launcher dies, the "
+                                                  "run's processes hold (no new step; realtime: they stand still) "
+                                                  "this long [s] for `swarm run --resume RUN_DIR`, then end.")]
+    = LAUNCHER_GRACE_S,
+    resume: Annotated[Optional[Path], typer.Option("--resume", help="Resume the run of this run folder, whose "
+                                                   "launcher died: its processes that go on are led again, the "
+                                                   "others started again from its last consistent checkpoint "
+                                                   "(its options come from the folder; --connect may name other "
+                                                   "addresses of its routers).", show_default=False)] = None,
 ) -> None:
     """Run the swarm distributed: one OS process per robot, plus the reference and the topology manager."""
+    if resume is not None:
+        return _resume(ctx, scenario, resume, connect, as_json)
+    if scenario is None:
+        raise fail("SCENARIO: missing (a built-in name or a TOML file; or --resume RUN_DIR)")
     from agents.launcher.config import RunConfig
     from agents.runtime.process import install_signal_handlers
     from agents.supervision.faults import parse_fault
 
+    connect = endpoints_option(connect, "--connect")
     scn = load_checked(scenario, duration)
     faults = []
     for text in fault or []:
@@ -115,8 +134,38 @@ def run(
                        step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
                        on_failure=on_failure, max_restarts=max_restarts, faults=tuple(faults),
                        when_exhausted=when_exhausted, repair=repair, secure=secure, zenoh_config=zenoh_config,
-                       keep_serving=keep_serving, plants=plants or {})
+                       keep_serving=keep_serving, plants=plants or {}, launcher_grace_s=launcher_grace)
     _launch(config, as_json)
+
+
+def _resume(ctx: typer.Context, scenario: str | None, run_dir: Path, connect: list[str] | None,
+            as_json: bool) -> None:
+    """swarm run --resume RUN_DIR: the run's configuration from its journal, checked, then the launcher."""
+    import dataclasses
+
+    from typer._click.core import ParameterSource
+
+    from agents.launcher.durable import config_of, restore, resumable
+    from agents.launcher.journal import JOURNAL_NAME, JournalError
+    from agents.runtime.process import install_signal_handlers
+
+    given = [p.opts[0] for p in ctx.command.params if p.name not in ("resume", "connect", "as_json")
+             and ctx.get_parameter_source(p.name) is ParameterSource.COMMANDLINE]
+    if scenario is not None or given:
+        raise fail(f"--resume: {'SCENARIO' if scenario is not None else given[0]} cannot be given with it (a "
+                   f"resumed run keeps the scenario and options of its folder; only --connect and --json may be)")
+    try:
+        replay = resumable(run_dir)
+        config = config_of(replay.header, run_dir)
+        restored = restore(replay, run_dir / JOURNAL_NAME)
+    except JournalError as exc:
+        raise fail(f"--resume: {exc}") from None
+    endpoints = endpoints_option(connect, "--connect")
+    if endpoints is not None:
+        replay.header["endpoint"] = endpoints
+        config = dataclasses.replace(config, connect=endpoints if config.connect else None)
+    install_signal_handlers()
+    _launch(config, as_json, resumed=restored)
 
 
 def _check_options(scn: Scenario, *, faults, plants, mode: Mode, secure, namespace, zenoh_config, connect,
@@ -146,22 +195,20 @@ def _check_options(scn: Scenario, *, faults, plants, mode: Mode, secure, namespa
             load_config(zenoh_config)
         except ConfigError as exc:
             raise fail(str(exc)) from None
-    if connect is not None:
-        endpoint_option(connect, "--connect")
     if external_agents and connect is None:
         raise fail("--external-agents: needs --connect (the router the remote agents join)")
     if namespace is not None:
         namespace_option(namespace)
 
 
-def _launch(config, as_json: bool) -> None:
+def _launch(config, as_json: bool, resumed=None) -> None:
     """The run itself, its folder and its summary (and, with --keep-serving, the web viewer until Ctrl-C)."""
     from agents.launcher.launcher import Launcher, LaunchError
     from swarm.metrics import run_metrics
 
     mode, sink, work_dir = config.mode, config.viewer, config.work_dir
     progress = Progress(config.scn.steps, f"running ({mode.value})")
-    launcher = Launcher(config, progress=progress,
+    launcher = Launcher(config, progress=progress, resumed=resumed,
                         status=lambda line: typer.echo(f"swarm run: {line}", err=True))
     try:
         traj, wall, extras = launcher.run()
@@ -175,6 +222,7 @@ def _launch(config, as_json: bool) -> None:
     metrics = run_metrics(scn, traj, mode=mode.value, wall_seconds=wall, **extras)
     write_out(work_dir, scn, traj, metrics)
     (work_dir / "reports.json").write_text(json.dumps(launcher.reports, indent=1) + "\n", encoding="utf-8")
+    launcher.finish()
     if sink is not None and sink[0] == "save":
         note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
     emit(metrics, as_json)

@@ -147,6 +147,15 @@ class Keys:
     def supervisor_progress(self) -> str:
         return f"{self.root}/supervisor/progress"
 
+    def moved(self, slug: str) -> str:
+        """Where a process (its ProcessId slug: robot-3, reference, topology, viewer, launcher) tells that it moved
+        to another router, and that it held while no launcher led the run."""
+        return f"{self.root}/moved/{slug}"
+
+    @property
+    def all_moved(self) -> str:
+        return f"{self.root}/moved/*"
+
     # ---- liveliness -------------------------------------------------------------------------------------------
     def alive(self, role: str, robot_id: int | None = None) -> str:
         return f"{self.root}/alive/{role}" + ("" if robot_id is None else f"/{robot_id}")

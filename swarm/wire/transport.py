@@ -73,21 +73,32 @@ def make_config(mode: str, *, listen: list[str] | None = None, connect: list[str
     return c
 
 
+def endpoints_of(text: str) -> list[str]:
+    """`EP1,EP2,...` (routers in order of preference, as --connect gives them) -> [EP1, EP2, ...]."""
+    return [e.strip() for e in text.split(",") if e.strip()]
+
+
 def open_client(endpoint: str, connect_timeout_ms: int = 5000, config_file: str | None = None) -> zenoh.Session:
-    """A client session of the router at `endpoint`. Raises JoinError naming the endpoint if it cannot join in
-    time: zenoh reports a router that refused this process (a missing or wrong certificate, tcp/ against a TLS
-    router) and one that cannot be reached the same way."""
-    config = make_config("client", connect=[endpoint], connect_timeout_ms=connect_timeout_ms, config_file=config_file)
+    """A client session of the router at `endpoint`, or of the first that answers of several (`EP1,EP2`, in order
+    of preference): zenoh holds one router link at a time and, when it is lost, moves to the next endpoint that
+    answers, declaring again everything the session had declared. Raises JoinError naming the endpoints if none
+    can be joined in time: zenoh reports a router that refused this process (a missing or wrong certificate, tcp/
+    against a TLS router) and one that cannot be reached the same way."""
+    config = make_config("client", connect=endpoints_of(endpoint), connect_timeout_ms=connect_timeout_ms,
+                         config_file=config_file)
     try:
         return zenoh.open(config)
     except zenoh.ZError:
-        raise JoinError(f"cannot join the zenoh router at {endpoint}: it refused this process or could not be "
+        several = "any of the zenoh routers" if "," in endpoint else "the zenoh router"
+        raise JoinError(f"cannot join {several} at {endpoint}: it refused this process or could not be "
                         f"reached (zenoh reports both the same way: check the address, tcp/ or tls/ as the router "
                         f"listens, and this process's certificate)") from None
 
 
-def open_router(listen: list[str] | None, config_file: str | None = None) -> zenoh.Session:
-    return zenoh.open(make_config("router", listen=listen, config_file=config_file))
+def open_router(listen: list[str] | None, config_file: str | None = None, peers: list[str] | None = None) -> zenoh.Session:
+    """A router listening on `listen`; with `peers`, linked to the routers listening there (a mesh: zenoh routes
+    between routers by link state, and a router connects only to the routers named here)."""
+    return zenoh.open(make_config("router", listen=listen, connect=peers, config_file=config_file))
 
 
 def free_loopback_endpoint(protocol: str = "tcp") -> str:

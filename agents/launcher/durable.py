@@ -1,0 +1,102 @@
+"""What makes a run outlive its launcher: the run's configuration as the journal's header (and back), the checks
+a folder passes before it is resumed, and the restore of a launcher's state from the journal's records
+(agents.launcher.journal holds the file format)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+from agents.kinds import ViewerSink
+from agents.launcher.config import RunConfig
+from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, Replay, read
+from agents.robot.plant import PlantSpec
+from swarm.scenario import ScenarioError, parse_scenario_text, scenario_to_toml
+from swarm.wire import messages as msg
+
+# RunConfig's fields a resumed launcher takes from the header as they were (the others: see config_of)
+_PLAIN = ("mode", "connect", "external_agents", "namespace", "step_timeout_s", "join_timeout_s", "receive_window",
+          "on_failure", "max_restarts", "when_exhausted", "repair", "zenoh_config", "launcher_grace_s")
+
+
+def header_of(cfg: RunConfig, *, namespace: str, endpoint: str, own_router: bool) -> dict:
+    """The journal's header: the run's configuration, its scenario, where its processes join."""
+    plain = {k: getattr(cfg, k) for k in _PLAIN}
+    plain = {k: (v.value if hasattr(v, "value") else v) for k, v in plain.items()}
+    return {**plain, "namespace": namespace, "endpoint": endpoint, "own_router": own_router,
+            "secure": None if cfg.secure is None else str(cfg.secure),
+            "plants": {str(r): dataclasses.asdict(p) for r, p in cfg.plants.items()},
+            "viewer": None if cfg.viewer is None else [cfg.viewer[0].value, cfg.viewer[1]],
+            "scenario": scenario_to_toml(cfg.scn), "written_at": time.time()}
+
+
+def config_of(header: dict, run_dir: Path) -> RunConfig:
+    """The RunConfig a resumed launcher runs (no faults: those were the first launcher's to inject; the viewer, an
+    observer, is not started again)."""
+    try:
+        scn = parse_scenario_text(header["scenario"], source=str(run_dir / JOURNAL_NAME))
+        plain = {k: header[k] for k in _PLAIN}
+        plants = {int(r): PlantSpec(**p) for r, p in header["plants"].items()}
+        secure = None if header["secure"] is None else Path(header["secure"])
+    except (KeyError, TypeError, ScenarioError) as exc:
+        raise JournalError(f"{run_dir}: the journal's header cannot be read ({exc}): written by an incompatible "
+                           f"version of swarm?") from None
+    return RunConfig(scn, run_dir, secure=secure, plants=plants, **plain)
+
+
+def resumable(run_dir: Path) -> Replay:
+    """The journal of `run_dir`, if the run there can be resumed; JournalError naming why not."""
+    if not run_dir.is_dir():
+        raise JournalError(f"{run_dir}: no such folder")
+    replay = read(run_dir / JOURNAL_NAME)
+    if replay.finished or (run_dir / "metrics.json").exists():
+        raise JournalError(f"{run_dir}: this run has finished (its metrics.json is written): nothing to resume")
+    lost = sorted({json.loads(p) for p in replay.of(Kind.EXCUSED)})
+    if lost:
+        raise JournalError(f"{run_dir}: robot {', '.join(map(str, lost))} left the team for good in this run; a run "
+                           f"with robots out of the team cannot be resumed yet (their stand-ins are not restored)")
+    if not replay.of(Kind.START):
+        raise JournalError(f"{run_dir}: this run never started (its launcher died before the start signal): "
+                           f"start it again with swarm run")
+    return replay
+
+
+@dataclasses.dataclass
+class Restored:
+    """A launcher's state as the journal left it: the planner state, the start (mode, wall s), the restarts,
+    the events (topic, payload) to feed again, and when the journal was last written (wall s)."""
+
+    planner_state: dict | None
+    start: tuple[str, float]
+    restarts: list[msg.Restart]
+    events: list[tuple[str, bytes]]
+    outages: list[dict]
+    last_written_s: float
+    replay: Replay
+
+
+def restore(replay: Replay, journal_path: Path) -> Restored:
+    planner = None
+    restarts: dict[int, msg.Restart] = {}
+    events, outages = [], []
+    for kind, payload in replay.records:
+        if kind is Kind.PLANNER:
+            planner = msg.decode_planner_state(payload)
+        elif kind is Kind.RESTART:
+            i, fields = json.loads(payload)
+            restarts[i] = msg.Restart(**fields)
+        elif kind is Kind.EVENT:
+            topic, hex_payload = json.loads(payload)
+            events.append((topic, bytes.fromhex(hex_payload)))
+        elif kind is Kind.OUTAGE:
+            outages.append(json.loads(payload))
+    mode, wall_s = json.loads(replay.of(Kind.START)[-1])
+    return Restored(planner, (mode, wall_s), [restarts[i] for i in sorted(restarts)], events, outages,
+                    journal_path.stat().st_mtime, replay)
+
+
+def viewer_of(header: dict):
+    v = header.get("viewer")
+    return None if v is None else (ViewerSink(v[0]), v[1])
