@@ -68,7 +68,7 @@ LOSS_LEAD_S = 0.2  # realtime: a robot lost takes effect this long after it was 
 ACTIVATION_LOOKAHEAD_STEPS = 200  # an absent robot due to become active this close ahead is taken out
 
 ROUTER_PROBE_S = 2.0  # swarm run --resume: the run's own router not answering within this is started again
-ROUTER_LINGER_S = 3.0  # the router of a run (swarm run's own) ends this long after the run is over and leaderless
+ROUTER_LINGER_S = 3.0  # the router of a run (swarm run's own) ends this long after the run's last process did
 
 # ---- the reference and the topology manager ---------------------------------------------------------------------
 REFERENCE_BATCH_STEPS = 50  # steps per reference message

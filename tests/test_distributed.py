@@ -18,7 +18,14 @@ import pytest
 from conftest import REALTIME_BOUNDS, seven_robot_doc
 from procs import Proc, kernel_has_pidfds, pids_with, wait_until
 
-from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LAUNCHER_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
+from agents.defaults import (
+    HANG_GRACE_S,
+    KILL_WAIT_S,
+    MOVE_GRACE_S,
+    ROUTER_LINGER_S,
+    SUPERVISE_POLL_S,
+    TERMINATE_GRACE_S,
+)
 from swarm.cli.common import summary_table
 from swarm.scenario import parse_scenario_data, scenario_to_toml
 from swarm.wire import messages as msg
@@ -146,6 +153,8 @@ def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
 # a paper scenario's run: topology, reference, 5 robots, and the fork server that started them (agents.runtime.forkserver)
 RUN_PROCESSES = (["agent (forked)"] * 5 + ["agents.runtime.forkserver", "reference (forked)", "topology (forked)"]
                  if kernel_has_pidfds() else ["agent"] * 5 + ["reference", "topology"])
+# ... and, without --connect, the run's own router (started with --for-run NAMESPACE)
+WITH_ROUTER = sorted(RUN_PROCESSES + ["router (forked)" if kernel_has_pidfds() else "router"])
 
 
 def _run_processes(p: Proc, ns: str) -> list[str]:
@@ -173,7 +182,7 @@ def _started(*args: str) -> tuple[Proc, str]:
 def test_interrupting_the_launcher_stops_every_process(tmp_path, to_group):
     p, ns = _started("paper-fixed", "--out", tmp_path)
     try:
-        assert _run_processes(p, ns) == RUN_PROCESSES
+        assert _run_processes(p, ns) == WITH_ROUTER
         if to_group:
             os.killpg(p.p.pid, signal.SIGINT)  # what a terminal does on Ctrl-C
         else:
@@ -187,18 +196,25 @@ def test_interrupting_the_launcher_stops_every_process(tmp_path, to_group):
         p.kill_group()
 
 
-@pytest.mark.parametrize("external", [False, True], ids=["embedded router", "external router"])
-def test_a_killed_launcher_leaves_nothing_behind(tmp_path, request, external):
-    """The launcher is the one process whose death ends the run. SIGKILLed, it can stop no one: its children see
-    its token (or its router) gone and stop by themselves within LAUNCHER_GRACE_S."""
+@pytest.mark.parametrize("external", [False, True], ids=["own router", "external router"])
+def test_a_killed_launcher_not_resumed_leaves_nothing_behind(tmp_path, request, external):
+    """SIGKILLed, the launcher can stop no one: its children (and the run's own router) hold for --launcher-grace
+    for a `swarm run --resume` that does not come, then stop by themselves, each with one line saying why."""
+    grace = 2.0
     extra = ["--connect", request.getfixturevalue("router")] if external else []
-    p, ns = _started("paper-fixed", "--out", tmp_path, *extra)
+    p, ns = _started("paper-fixed", "--out", tmp_path, "--launcher-grace", str(grace), *extra)
     try:
-        assert _run_processes(p, ns) == RUN_PROCESSES
+        assert _run_processes(p, ns) == (RUN_PROCESSES if external else WITH_ROUTER)
         os.kill(p.p.pid, signal.SIGKILL)
         p.finish(timeout_s=10)
-        wait_until(lambda: not pids_with(ns), LAUNCHER_GRACE_S + TERMINATE_GRACE_S + LOADED_MARGIN_S,
-                   "every child to stop by itself")
+        try:
+            wait_until(lambda: not pids_with(ns), MOVE_GRACE_S + grace + ROUTER_LINGER_S + TERMINATE_GRACE_S
+                       + LOADED_MARGIN_S, "every child to stop by itself")
+        except AssertionError:
+            raise AssertionError(f"still there: {[_cmdline(q)[:80] for q in pids_with(ns)]}") from None
+        log = (tmp_path / "logs" / "robot-3.log").read_text()
+        assert f"no launcher led the run for {grace:g} s (--launcher-grace); resume it with: swarm run --resume" \
+            in log, log
     finally:
         p.kill_group()
 

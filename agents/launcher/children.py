@@ -33,8 +33,8 @@ class Commands:
         """The run's own router (without --connect): a process of its own, so that it outlives the launcher."""
         cfg = self.config
         own = str(cfg.secure / "router.json5") if cfg.secure else cfg.zenoh_config
-        return swarm_command("router", "--listen", self.endpoint, "--for-run", self.ns, "--launcher-grace",
-                             str(cfg.launcher_grace_s), *(["--zenoh-config", own] if own else []))
+        return swarm_command("router", "--listen", self.endpoint, "--for-run", self.ns,
+                             *(["--zenoh-config", own] if own else []))
 
     def topology(self, scenario_file: Path) -> list[str]:
         return swarm_command("topology", *self._common("topology"), "--scenario", str(scenario_file))

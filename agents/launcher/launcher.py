@@ -63,7 +63,7 @@ from swarm.planner import TopologyPlanner
 from swarm.scenario import scenario_to_toml
 from swarm.simulate import Trajectory
 from swarm.wire import messages as msg
-from swarm.wire.keys import Keys, range_selector
+from swarm.wire.keys import ROLES, Keys, range_selector
 from swarm.wire.messages import Asker
 from swarm.wire.outages import encode_router_move
 
@@ -455,6 +455,9 @@ class Launcher:
                 c.proc.wait(timeout=VIEWER_EXIT_WAIT_S if c.observer else EXIT_WAIT_S)
             except Exception:
                 pass
+        if self.resumed is not None:  # the processes that went on are not its children: they end by themselves
+            supervised = lambda key: (self.keys.alive_role(key) or ("",))[0] in ROLES  # noqa: E731
+            presence.wait_until(lambda alive: not any(map(supervised, alive)), EXIT_WAIT_S)
 
     def _record_what_happened(self) -> None:
         """The run as it happened: the scenario with its membership and graph changes (swarm simulate replays

@@ -18,6 +18,7 @@ This module must stay light: no viewer, plotting or CLI imports (a robot process
 from __future__ import annotations
 
 import os
+import sys
 import time
 from functools import partial
 
@@ -199,6 +200,8 @@ class RobotAgent(Role):
         if not self.presence.leaderless():
             return 0.0
         self.plant.hold()
+        print(f"robot {self.robot_id}: holding at step {self.k_now}: no launcher leads the run (for at most "
+              f"{self.presence.launcher_grace_s:g} s, --launcher-grace)", file=sys.stderr, flush=True)
         return self.presence.hold(on_release=self._held)
 
     def _held(self, from_wall_s: float, to_wall_s: float) -> None:

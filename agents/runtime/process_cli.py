@@ -330,9 +330,8 @@ def router_main(argv: list[str]) -> int:
                    help="a zenoh configuration (JSON5, as zenohd reads; e.g. secure/router.json5 of swarm secure "
                         "init): --listen and --peer replace its endpoints")
     p.add_argument("--for-run", type=namespace, default=None, metavar="NAMESPACE",
-                   help="the router of one run (swarm run starts it so): it ends once that run is over")
-    p.add_argument("--launcher-grace", type=positive_float, default=LAUNCHER_GRACE_S,
-                   help="with --for-run: ... or has had no launcher this long (plus a few seconds)")
+                   help="the router of one run (swarm run starts it so): it ends once every process of that run "
+                        "has ended")
     a = p.parse_args(argv)
     from swarm.wire.transport import DEFAULT_ROUTER_PORT, ConfigError, load_config
 
@@ -353,7 +352,7 @@ def router_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process("router", run_router, listen=listen or None, peers=peers, zenoh_config=a.zenoh_config,
-                       for_run=a.for_run, launcher_grace_s=a.launcher_grace, announce=announce)
+                       for_run=a.for_run, announce=announce)
 
 
 LIGHT_COMMANDS = {"agent": agent_main, "reference": reference_main, "topology": topology_main,
