@@ -16,7 +16,7 @@ import time
 
 import zenoh
 
-from agents.defaults import LAUNCHER_GRACE_S, PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
+from agents.defaults import LAUNCHER_GRACE_S, MOVE_GRACE_S, PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
 from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
 from swarm.scenario import ScenarioError, scenario_to_toml
@@ -126,10 +126,12 @@ class TopologyManager(Role):
 
     def run(self, start: Start) -> None:
         """Serve (from the callbacks) until the done signal or the launcher is gone; meanwhile report the robots it
-        cannot hear (a partition: their tokens gone while the run goes on) whenever that set changes."""
+        cannot hear (a partition: their tokens gone MOVE_GRACE_S while the run goes on: a robot moving to another
+        router is away for less) whenever that set changes."""
         p = self.presence
         heard: set[int] = set()
         unheard: list[int] = []
+        missing_since: dict[int, float] = {}
         next_state = time.monotonic()
         done = self.keys.alive("done")
         while not p.done() and not p.launcher_gone():
@@ -139,7 +141,9 @@ class TopologyManager(Role):
                     break
                 now_alive = {role[1] for role in map(self.keys.alive_role, p.alive) if role and role[0] == "robot"}
             heard |= now_alive
-            missing = sorted(heard - now_alive)
+            now = time.monotonic()
+            missing_since = {r: missing_since.get(r, now) for r in heard - now_alive}
+            missing = sorted(r for r, since in missing_since.items() if now - since > MOVE_GRACE_S)
             if missing != unheard:
                 unheard = missing
                 self.partition.put(msg.encode_partition(unheard))

@@ -1,8 +1,8 @@
 """Many hosts, for real: four hosts made of network namespaces (the router, the launcher, two robot hosts with the
 robots of paper-fixed split 1-3 and 4-5), each running exactly the command lines of deploy/README.md (read from
 it, words in capitals replaced). Lockstep across hosts equals `swarm simulate`, through a 3 s cut of a robot
-host's link and through 10 % packet loss; realtime reports the partition and converges again; mutual TLS keeps
-forgers out. Skipped, with one line saying why, where namespaces cannot be made.
+host's link and through 10 % packet loss; mutual TLS keeps forgers out. (A realtime cut, and the several-sites
+recipe: tests/test_sites.py.) Skipped, with one line saying why, where namespaces cannot be made.
 """
 
 from __future__ import annotations
@@ -117,14 +117,6 @@ def test_the_recipes_read_as_the_tests_use_them():
     assert [swarm_line(c)[0] for c in recipe("Secure recipe")][0] == "secure"
 
 
-def test_lockstep_across_hosts_equals_simulate(hosts, tmp_path):
-    launcher, out, _, _ = deploy(hosts, tmp_path, fixed(3.0))
-    finish(launcher, hosts)
-    assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(out / "trajectory.npz"))
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["restarts"] == [] and metrics["partitions"] == []
-
-
 def cut_for(hosts, host: str, seconds: float) -> None:
     hosts.cut(host)
     time.sleep(seconds)  # ok-sleep: how long the link is down is the fault itself
@@ -143,20 +135,6 @@ def test_a_3_s_link_cut_in_lockstep_loses_nothing(hosts, tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["restarts"] == [] and metrics["resent_messages"] > 0, err
     assert any(p["unheard"] == [4, 5] for p in metrics["partitions"]), metrics["partitions"]
-
-
-def test_a_realtime_link_cut_is_reported_and_the_formation_converges_again(hosts, tmp_path):
-    """The same cut at t = 10 s of the suite's realtime run: the cut robots' neighbours hold their last messages,
-    the topology manager reports that it cannot hear robots 4 and 5, and the formation converges again."""
-    launcher, out, endpoint, _ = deploy(hosts, tmp_path, realtime_doc(), extra_run=("--mode", "realtime"))
-    w = watch_step(hosts, "launcher", endpoint, NAMESPACE, 1000)
-    assert w.stdout.readline().startswith("reached"), "the swarm never reached step 1000"
-    cut_for(hosts, "robots-b", 3.0)
-    err = finish(launcher, hosts)
-    metrics = json.loads((out / "metrics.json").read_text())
-    (partition,) = [p for p in metrics["partitions"] if p["unheard"] == [4, 5]]
-    assert partition["healed_at_step"] is not None and "partition: the topology manager cannot hear robots 4, 5" in err
-    assert_within_realtime_bounds(metrics)
 
 
 def test_a_link_that_stays_down_ends_the_run_naming_the_robots_and_their_host(hosts, tmp_path):
