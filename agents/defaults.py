@@ -37,7 +37,10 @@ GIVE_UP_FACTOR = 2.0  # a process waiting for another gives up by itself only af
 RECEIVE_WINDOW = 0.9  # --receive-window, realtime, of a step: 0.5 left 15-45 % of neighbour data held, 0.9 ~5 %
 PULL_AFTER_S = 0.25  # lockstep: a message missing this long is fetched again from its sender's queryable
 REPULL_EVERY_S = 1.0  # ... and again this often while it is still missing
-KEEP_SAMPLES = 512  # samples a robot keeps, so that the launcher can fetch any it missed (a router outage)
+# samples a robot keeps, so that the launcher can fetch any it missed (a router outage; a launcher resumed after
+# an outage: the MOVE_GRACE_S of steps before the others held, and a realtime robot's samples for the steps it
+# stood still, sent at once when it goes on: 512 lost the oldest of those at 100 Hz). ~170 B each
+KEEP_SAMPLES = 4096
 LOOKAHEAD_STEPS = 200  # a robot subscribes to a coming neighbour this many steps before the switch
 PREFETCH_STEPS = 500  # ... and asks the topology manager for more plan this many steps before it runs out
 REFERENCE_PULL_STEPS = 500  # steps of reference asked for at once when some are missing
