@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from procs import Proc, start_router
+from procs import Proc, start_router, wait_until
 from test_distributed import assert_same_trajectory
 from test_faults import simulate_to
 
@@ -58,7 +58,8 @@ def test_secure_init_writes_a_ca_an_identity_each_and_the_access_control(secure_
     acl = json.loads(text[text.index("\n"):])["access_control"]  # after the comment line, plain JSON
     assert acl["default_permission"] == "deny" and acl == json.loads(json.dumps(access_control(scn, NS)))
     robot3 = [r for r in acl["rules"] if r["id"].startswith("robot-3-")]
-    assert {r["id"]: r["key_exprs"] for r in robot3}["robot-3-put"] == [f"swarm/{NS}/robot/3/*"]
+    assert {r["id"]: r["key_exprs"] for r in robot3}["robot-3-put"] == [f"swarm/{NS}/robot/3/*",
+                                                                        f"swarm/{NS}/moved/robot-3"]
     assert all(k.startswith(f"swarm/{NS}/") for r in acl["rules"] for k in r["key_exprs"])  # the namespace in each
 
 
@@ -161,3 +162,44 @@ def test_forged_states_and_reference_from_a_robot_identity_change_nothing(secure
     assert code == 0, err
     assert json.loads(stdout.strip().splitlines()[-1])["dropped_messages"] == 0  # refused at the router: never seen
     assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(tmp_path / "run" / "trajectory.npz"))
+
+
+def test_a_secure_mesh_of_two_routers_equals_simulate_through_the_death_of_one(tmp_path):
+    """`swarm secure init` with two router hosts: each router its own certificate and the same access control,
+    meshed with --peer over mutual TLS. The robots join router 2 first, the launcher router 1; router 2 is killed
+    mid-run, the robots move to router 1 (no restart), and the run still equals simulate."""
+    out = tmp_path / "secure"
+    code, stdout, err = Proc("secure", "init", "--scenario", "paper-fixed", "--namespace", NS, "--out", out,
+                             "--router-host", "127.0.0.1", "--router-host", "127.0.0.2").finish()
+    assert code == 0 and (out / "router-1.json5").is_file() and (out / "router-2.json5").is_file(), err
+    e1, e2 = free_loopback_endpoint("tls"), free_loopback_endpoint("tls")
+    r1 = start_router(e1, "--zenoh-config", out / "router-1.json5")
+    r2 = start_router(e2, "--zenoh-config", out / "router-2.json5", "--peer", e1)
+    run_dir = tmp_path / "run"
+    launcher = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "3", "--secure", out, "--namespace", NS,
+                    "--connect", f"{e1},{e2}", "--external-agents", "--out", run_dir, "--json")
+    agents = [Proc("agent", "--robot-id", r, "--connect", e2, "--connect", e1, "--namespace", NS, "--zenoh-config",
+                   out / f"robot-{r}.json5") for r in range(1, 6)]
+    try:
+        wait_until(lambda: _journal_step(run_dir) > 1000, 90, "the run to get past step 1000")
+        r2.kill_group()
+        code, stdout, err = launcher.finish(timeout_s=120)
+        assert code == 0, err + "".join(line for a in agents for line in a.err[-5:])
+        m = json.loads(stdout.strip().splitlines()[-1])
+        assert m["restarts"] == [] and sorted(x["process"] for x in m["router_moves"]) == \
+            [f"robot {r}" for r in range(1, 6)], m["router_moves"]
+        assert all(x["from"] == e2 and x["to"] == e1 for x in m["router_moves"]), m["router_moves"]
+        assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(run_dir / "trajectory.npz"))
+    finally:
+        for p in (launcher, r1, r2, *agents):
+            p.kill_group()
+
+
+def _journal_step(run_dir) -> int:
+    from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, read
+
+    try:
+        samples = read(run_dir / JOURNAL_NAME).of(Kind.SAMPLE)
+    except JournalError:
+        return -1
+    return msg.decode_sample(samples[-1]).step if samples else -1

@@ -46,49 +46,58 @@ def _may(ident: str, **kinds: list[str]) -> list[dict]:
              "key_exprs": list(keys)} for kind, keys in kinds.items()]
 
 
-def access_control(scn: Scenario, namespace: str) -> dict:
+def access_control(scn: Scenario, namespace: str, routers: list[str] = ("router",)) -> dict:
     """The router's access_control section for this scenario's identities in `namespace`: each role's own puts,
-    declarations and queries, built from the same swarm.wire.keys the processes use."""
+    declarations and queries, built from the same swarm.wire.keys the processes use; `routers`, the routers of a
+    mesh, may forward everything of the namespace to one another."""
     k = Keys(namespace)
     alive = {"declare_liveliness_subscriber": [k.alive_all], "liveliness_query": [k.alive_all]}
     grants: dict[str, list[dict]] = {
         "launcher": _may("launcher",
-                         put=[k.supervisor_event, k.supervisor_progress, k.robot_sample("*")],  # stand-in samples
+                         put=[k.supervisor_event, k.supervisor_progress, k.robot_sample("*"),  # stand-in samples
+                              k.moved("launcher")],
                          declare_queryable=[k.all_resume], reply=[k.all_resume],
                          declare_subscriber=[k.topology_state, k.topology_partition, k.robot_sample("*"),
-                                             k.robot_report("*"), k.robot_event("*")],
+                                             k.robot_report("*"), k.robot_event("*"), k.all_moved],
                          query=[k.heard_of("*", "*"), k.robot_sample("*"), k.robot_report("*"),
                                 k.topology_membership, k.all_plans, k.topology_set],
                          liveliness_token=[k.alive("launcher") + "/*", k.alive("start") + "/**", k.alive("done")],
                          **alive),
         "topology": _may("topology",
-                         put=[k.topology_event, k.topology_state, k.topology_membership, k.topology_partition],
+                         put=[k.topology_event, k.topology_state, k.topology_membership, k.topology_partition,
+                              k.moved("topology")],
                          declare_queryable=[k.topology_keys, k.scenario], reply=[k.topology_keys, k.scenario],
                          query=[k.resume("topology")], liveliness_token=[k.alive("topology")], **alive),
         "reference": _may("reference",
-                          put=[k.reference_state], declare_queryable=[k.reference_state], reply=[k.reference_state],
+                          put=[k.reference_state, k.moved("reference")], declare_queryable=[k.reference_state], reply=[k.reference_state],
                           declare_subscriber=[k.robot_sample("*")], query=[k.scenario, k.resume("reference")],
                           liveliness_token=[k.alive("reference")], **alive),
         "observer": _may("observer",
                          declare_subscriber=[k.robot_sample("*"), k.reference_state, k.topology_event,
                                              k.topology_membership, k.topology_partition, k.supervisor_event,
                                              k.robot_event("*")],
-                         query=[k.scenario, k.topology_graph], liveliness_token=[k.alive("viewer")], **alive),
+                         query=[k.scenario, k.topology_graph], put=[k.moved("viewer")],
+                         liveliness_token=[k.alive("viewer")], **alive),
     }
     for rid in scn.robot_ids:
         grants[f"robot-{rid}"] = _may(
             f"robot-{rid}",
-            put=[k.robot_puts(rid)],
+            put=[k.robot_puts(rid), k.moved(f"robot-{rid}")],
             declare_queryable=[k.robot_state(rid), k.robot_sample(rid), k.heard_by(rid), k.robot_report(rid)],
             reply=[k.robot_keys(rid)],
             declare_subscriber=[k.robot_state("*"), k.reference_state, k.topology_membership, k.supervisor_progress],
             query=[k.robot_state("*"), k.heard_of(rid), k.topology_plan(rid), k.scenario, k.resume("robot", rid),
                    k.reference_state, k.topology_membership],
             liveliness_token=[k.alive("robot", rid)], **alive)
-    everyone = [i for i in identities(scn) if i != "router"]
+    meshed = [r for r in routers if r != "router"] if len(routers) > 1 else []
+    everyone = [i for i in identities(scn) if i != "router"] + meshed + (["router"] if meshed else [])
     rules = [{"id": "egress", "permission": "allow", "flows": ["egress"], "messages": list(MESSAGES),
               "key_exprs": [k.root + "/**"]}]
     policies = [{"rules": ["egress"], "subjects": everyone}]
+    if meshed:  # router to router: everything of the namespace, both ways
+        rules.append({"id": "mesh", "permission": "allow", "flows": ["ingress"], "messages": list(MESSAGES),
+                      "key_exprs": [k.root + "/**"]})
+        policies.append({"rules": ["mesh"], "subjects": ["router", *meshed]})
     for ident, own in grants.items():
         rules += own
         policies.append({"rules": [r["id"] for r in own], "subjects": [ident]})
@@ -106,33 +115,59 @@ def _write_json5(path: Path, comment: str, obj: dict) -> None:
     path.write_text(f"// {comment}\n" + json.dumps(obj, indent=2) + "\n", encoding="utf-8")
 
 
+def mesh_routers(router_hosts: list[str]) -> list[str]:
+    """The router identities: `router` alone, or with several router hosts (a mesh) also `router-1`, `router-2`,
+    ... one per host, in the order given."""
+    return [f"router-{k}" for k in range(1, len(router_hosts) + 1)] if len(router_hosts) > 1 else []
+
+
+def _alt_names(hosts) -> str:
+    names = ["DNS:localhost", "IP:127.0.0.1"] + [
+        (f"IP:{h}" if h.replace(".", "").isdigit() or ":" in h else f"DNS:{h}") for h in hosts]
+    return f"subjectAltName={','.join(dict.fromkeys(names))}\nextendedKeyUsage=serverAuth,clientAuth\n"
+
+
+def _certify(ident: str, out: Path, days: int, hosts) -> None:
+    """`ident`.key and `ident`.pem, signed by the CA, valid for `hosts` (and localhost) as a server."""
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    (out / "openssl-ext.cnf").write_text(_alt_names(hosts), encoding="utf-8")
+    _openssl("req", *ec, "-keyout", f"{ident}.key", "-out", f"{ident}.csr", "-subj", f"/CN={ident}", cwd=out)
+    _openssl("x509", "-req", "-in", f"{ident}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+             "-out", f"{ident}.pem", "-days", str(days), "-extfile", "openssl-ext.cnf", cwd=out)
+    (out / f"{ident}.csr").unlink()
+
+
 def init(scn: Scenario, namespace: str, out: Path, *, router_hosts: list[str] = (), listen: str = "tls/0.0.0.0:7447",
          days: int = DEFAULT_DAYS) -> list[str]:
     """Write the CA, every identity's certificate and key, and the zenoh configurations into `out`. The router's
-    certificate names `router_hosts` (and localhost, 127.0.0.1): the addresses the others connect to it by.
-    Returns the identities. Raises SecureError."""
+    certificate names `router_hosts` (and localhost, 127.0.0.1): the addresses the others connect to it by. With
+    several router hosts (a mesh), each also gets its own identity, `router-K`, named by its host only, with the
+    same access control, which lets the mesh's routers forward one another's traffic (each router enforces its
+    own clients' rules). Returns the identities. Raises SecureError."""
     if shutil.which("openssl") is None:
         raise SecureError("the openssl command is not installed (Debian: apt-get install openssl)")
     out.mkdir(parents=True, exist_ok=True)
     ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
     _openssl("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", str(days),
              "-subj", f"/CN=swarm-{namespace}-ca", cwd=out)
-    names = ["DNS:localhost", "IP:127.0.0.1"] + [
-        (f"IP:{h}" if h.replace(".", "").isdigit() or ":" in h else f"DNS:{h}") for h in router_hosts]
-    (out / "openssl-ext.cnf").write_text(f"subjectAltName={','.join(dict.fromkeys(names))}\n"
-                                         "extendedKeyUsage=serverAuth,clientAuth\n", encoding="utf-8")
     ids = identities(scn)
+    meshed = mesh_routers(list(router_hosts))
     for ident in ids:
-        _openssl("req", *ec, "-keyout", f"{ident}.key", "-out", f"{ident}.csr", "-subj", f"/CN={ident}", cwd=out)
-        _openssl("x509", "-req", "-in", f"{ident}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-                 "-out", f"{ident}.pem", "-days", str(days), "-extfile", "openssl-ext.cnf", cwd=out)
-        (out / f"{ident}.csr").unlink()
-    _write_json5(out / "router.json5", f"the swarm router of namespace {namespace}: swarm router --zenoh-config "
-                                       f"router.json5 (TLS with mutual authentication; it holds the access control)",
-                 {"mode": "router", "listen": {"endpoints": [listen]},
-                  "transport": {"link": {"tls": {"listen_certificate": "router.pem", "listen_private_key": "router.key",
-                                                 "root_ca_certificate": "ca.pem", "enable_mtls": True}}},
-                  "access_control": access_control(scn, namespace)})
+        _certify(ident, out, days, router_hosts)
+    for ident, host in zip(meshed, router_hosts):
+        _certify(ident, out, days, [host])
+    acl = access_control(scn, namespace, routers=["router", *meshed])
+    for ident in ["router", *meshed]:
+        _write_json5(out / f"{ident}.json5", f"a swarm router of namespace {namespace}: swarm router --zenoh-config "
+                                             f"{ident}.json5 (TLS with mutual authentication; it holds the access "
+                                             f"control)",
+                     {"mode": "router", "listen": {"endpoints": [listen]},
+                      "transport": {"link": {"tls": {"listen_certificate": f"{ident}.pem",
+                                                     "listen_private_key": f"{ident}.key",
+                                                     "connect_certificate": f"{ident}.pem",
+                                                     "connect_private_key": f"{ident}.key",
+                                                     "root_ca_certificate": "ca.pem", "enable_mtls": True}}},
+                      "access_control": acl})
     for ident in ids[1:]:
         _write_json5(out / f"{ident}.json5", f"{ident} of namespace {namespace}: --zenoh-config {ident}.json5 "
                                              f"--connect tls/ROUTER_HOST:7447",
@@ -140,4 +175,4 @@ def init(scn: Scenario, namespace: str, out: Path, *, router_hosts: list[str] = 
                       "transport": {"link": {"tls": {"root_ca_certificate": "ca.pem",
                                                      "connect_certificate": f"{ident}.pem",
                                                      "connect_private_key": f"{ident}.key", "enable_mtls": True}}}})
-    return ids
+    return ids + meshed
