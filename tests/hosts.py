@@ -10,12 +10,13 @@ missing and possible). `skip_reason()` says in one line why a machine cannot run
 from __future__ import annotations
 
 import os
-import random
 import shutil
 import subprocess
 import sys
 
 from procs import ENV, Proc, swarm_cmd
+
+from swarm.benchmarks.netns import NetnsHosts
 
 
 def skip_reason() -> str | None:
@@ -41,76 +42,18 @@ def ensure_nft() -> str | None:
     return shutil.which("nft")
 
 
-def _ip(*args: str) -> None:
-    r = subprocess.run(["ip", *args], capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
-
-
-class Hosts:
-    """`names` as hosts: host k has address 10.77.<net>.<k + 1>."""
+class Hosts(NetnsHosts):
+    """`names` as hosts (swarm.benchmarks.netns), and the `swarm` processes run on them, stopped at the end."""
 
     def __init__(self, names: list[str]):
-        self.tag = f"sw{os.getpid() % 10000}{random.randrange(100):02d}"
-        self.net = random.randrange(1, 250)
-        self.bridge = f"{self.tag}br"
-        self.ns = {name: f"{self.tag}{name}" for name in names}
-        self.addr = {name: f"10.77.{self.net}.{k + 1}" for k, name in enumerate(names)}
         self.procs: list[Proc] = []
-        self.made: list[str] = []
-        try:
-            self._make(names)
-        except Exception:
-            self.close()
-            raise
-
-    def _make(self, names: list[str]) -> None:
-        _ip("netns", "add", self.bridge)
-        self.made.append(self.bridge)
-        _ip("-n", self.bridge, "link", "add", "br0", "type", "bridge")
-        _ip("-n", self.bridge, "link", "set", "br0", "up")
-        for k, name in enumerate(names):
-            ns, peer = self.ns[name], f"{self.tag}p{k}"
-            _ip("netns", "add", ns)
-            self.made.append(ns)
-            _ip("link", "add", "eth0", "netns", ns, "type", "veth", "peer", "name", peer, "netns", self.bridge)
-            _ip("-n", self.bridge, "link", "set", peer, "master", "br0")
-            _ip("-n", self.bridge, "link", "set", peer, "up")
-            _ip("-n", ns, "addr", "add", f"{self.addr[name]}/24", "dev", "eth0")
-            _ip("-n", ns, "link", "set", "eth0", "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
+        super().__init__(names)
 
     def run(self, host: str, *args, cwd=None) -> Proc:
         """`swarm ARGS` on `host`."""
-        p = Proc(*args, cwd=cwd, prefix=["ip", "netns", "exec", self.ns[host]])
+        p = Proc(*args, cwd=cwd, prefix=self.prefix(host))
         self.procs.append(p)
         return p
-
-    def cut(self, host: str) -> None:
-        _ip("-n", self.ns[host], "link", "set", "eth0", "down")
-
-    def restore(self, host: str) -> None:
-        _ip("-n", self.ns[host], "link", "set", "eth0", "up")
-
-    def loss(self, host: str, percent: int) -> None:
-        """`percent` % of the packets in and out of the host's link dropped at random (nftables numgen)."""
-        ns = self.ns[host]
-        for cmd in (["add", "table", "inet", "chaos"],
-                    ["add", "chain", "inet", "chaos", "out", "{ type filter hook output priority 0; }"],
-                    ["add", "chain", "inet", "chaos", "in", "{ type filter hook input priority 0; }"],
-                    ["add", "rule", "inet", "chaos", "out", "oifname", "eth0", "numgen", "random", "mod", "100",
-                     "<", str(percent), "counter", "drop"],
-                    ["add", "rule", "inet", "chaos", "in", "iifname", "eth0", "numgen", "random", "mod", "100",
-                     "<", str(percent), "counter", "drop"]):
-            r = subprocess.run(["ip", "netns", "exec", ns, "nft", *cmd], capture_output=True, text=True)
-            if r.returncode != 0:
-                raise RuntimeError(f"nft {' '.join(cmd)}: {r.stderr.strip()}")
-
-    def dropped(self, host: str) -> int:
-        """Packets the loss rules of `host` dropped so far."""
-        r = subprocess.run(["ip", "netns", "exec", self.ns[host], "nft", "list", "table", "inet", "chaos"],
-                           capture_output=True, text=True)
-        return sum(int(w.split()[0]) for w in r.stdout.split("packets")[1:] if w.split()[0].isdigit())
 
     def stop_processes(self) -> None:
         for p in self.procs:
@@ -123,9 +66,7 @@ class Hosts:
 
     def close(self) -> None:
         self.stop_processes()
-        for ns in reversed(self.made):
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-        self.made.clear()
+        super().close()
 
 
 def swarm_line(command: str) -> list[str]:

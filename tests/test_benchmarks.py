@@ -56,3 +56,20 @@ def test_the_sweep_and_safety_benchmarks_run_small_and_print_their_baselines():
                         "--rounds", "1", "--seconds", "2"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "filter off" in p.stdout and "filter on" in p.stdout and "a robot at 50 Hz" in p.stdout
+
+
+def test_the_mesh_model_counts_the_flows_a_site_layout_has():
+    """30 robots on a ring lattice of degree 4, 10 per site in ring order, at 20 Hz sampled every step: a middle
+    site's link carries the states of the 2 + 2 robots at each of its two boundaries (one copy per other router),
+    its 10 robots' samples to the launcher's site, and the launcher's progress."""
+    from swarm.benchmarks.mesh_rates import PROGRESS_HZ, model
+    from swarm.generate import generate_scenario_data
+    from swarm.scenario import parse_scenario_data
+
+    scn = parse_scenario_data(generate_scenario_data(30, duration_s=1.0, dt_s=0.05, record_interval_s=0.05))
+    site_of = {rid: j // 10 for j, rid in enumerate(scn.robot_ids)}
+    m = model(scn, site_of, 20.0)
+    assert m["site-2"]["in"] == 4 * 20 + PROGRESS_HZ  # robots 9, 10 (of site 1) and 21, 22 (of site 3)
+    assert m["site-2"]["out"] == 4 * 20 + 10 * 20  # its boundary robots' states, its samples
+    informed = sum(1 for r in scn.robots if r.informed > 0)
+    assert m["launcher"]["in"] == 30 * 20 + informed * 20  # every sample, the informed robots' again
