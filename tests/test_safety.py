@@ -204,7 +204,7 @@ def test_lockstep_waits_for_every_tracked_robot_in_the_team():
         pulled.append((rid, k))
         p.offer(msg.encode_state(rid, k, [0.0] * N_EXCHANGED, (0.5, 0.0, 0.0), 0.0, (2.0, 2.0)))
 
-    p.wait(1, pull, lambda: None, give_up_s=5.0)  # robot 3 is out of the team at step 1: not waited for
+    p.wait(1, pull, lambda: 0.0, give_up_s=5.0)  # robot 3 is out of the team at step 1: not waited for
     assert pulled == [(2, 1)]
 
 
