@@ -9,12 +9,15 @@ import json
 import time
 from pathlib import Path
 
-from agents.kinds import ViewerSink
+import zenoh
+
+from agents.defaults import QUERY_TIMEOUT_S, ROUTER_PROBE_S
 from agents.launcher.config import RunConfig
 from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, Replay, read
 from agents.robot.plant import PlantSpec
 from swarm.scenario import ScenarioError, parse_scenario_text, scenario_to_toml
 from swarm.wire import messages as msg
+from swarm.wire.keys import Keys
 
 # RunConfig's fields a resumed launcher takes from the header as they were (the others: see config_of)
 _PLAIN = ("mode", "connect", "external_agents", "namespace", "step_timeout_s", "join_timeout_s", "receive_window",
@@ -97,6 +100,47 @@ def restore(replay: Replay, journal_path: Path) -> Restored:
                     journal_path.stat().st_mtime, replay)
 
 
-def viewer_of(header: dict):
-    v = header.get("viewer")
-    return None if v is None else (ViewerSink(v[0]), v[1])
+def outage(restored: Restored, start_wall_s: float, team_step: int) -> dict:
+    """The launcher outage a resume ends: from the journal's last write to now, seconds since the run's start."""
+    return {"from_s": restored.last_written_s - start_wall_s, "to_s": time.time() - start_wall_s,
+            "at_step": max(0, team_step)}
+
+
+def journaled(journal, topic: str, handler):
+    """`handler` of a subscriber's samples, each appended to `journal` first (as an event of `topic`)."""
+    def on(sample: zenoh.Sample) -> None:
+        journal.append_json(Kind.EVENT, [topic, sample.payload.to_bytes().hex()])
+        handler(sample)
+    return on
+
+
+# ---- the zenoh side of a resume -----------------------------------------------------------------------------
+class Received:
+    """A payload as a subscriber's sample has it (what a journal's event is fed back as)."""
+
+    def __init__(self, payload: bytes):
+        self.payload = zenoh.ZBytes(payload)
+
+
+def live_tokens(session: zenoh.Session, keys: Keys, tries: int = 2) -> set[str]:
+    """The run's liveliness tokens on the routers now: a liveliness query, asked before the session declares
+    anything (zenoh 1.10 here: one asked just after a liveliness subscriber's declaration came back empty), and
+    asked again if it finds nothing (the whole machine was lost, or the answer was lost)."""
+    for _ in range(tries):
+        found = {str(r.ok.key_expr) for r in session.liveliness().get(keys.alive_all, timeout=QUERY_TIMEOUT_S)
+                 if r.ok is not None}
+        if found:
+            return found
+    return set()
+
+
+def router_answers(endpoint: str, cfg: RunConfig) -> bool:
+    """Whether the run's own router still answers at `endpoint` (a resumed run on the same host: it went on)."""
+    from swarm.wire.transport import JoinError, open_client
+
+    own = str(cfg.secure / "launcher.json5") if cfg.secure else cfg.zenoh_config
+    try:
+        with open_client(endpoint, connect_timeout_ms=int(ROUTER_PROBE_S * 1000), config_file=own):
+            return True
+    except JoinError:
+        return False

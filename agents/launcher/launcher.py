@@ -36,24 +36,23 @@ from agents.defaults import (
     HOLE_CHECK_S,
     MOVE_GRACE_S,
     QUERY_TIMEOUT_S,
-    ROUTER_PROBE_S,
     SAMPLES_GRACE_S,
     START_LEAD_S,
     SUPERVISE_POLL_S,
     VIEWER_EXIT_WAIT_S,
     VIEWER_JOIN_S,
 )
-from agents.kinds import REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, ProcessId, RoleKind
+from agents.kinds import REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, ProcessId
 from agents.launcher.absent import Absentees
 from agents.launcher.children import Commands
 from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
-from agents.launcher.durable import Restored, header_of
+from agents.launcher.durable import Received, Restored, header_of, journaled, live_tokens, outage, router_answers
 from agents.launcher.failures import Failures, LaunchError
 from agents.launcher.journal import JOURNAL_NAME, Journal, Kind
 from agents.launcher.link import RouterLink, RouterLost
 from agents.launcher.record import RunRecord
-from agents.launcher.resume import NotYet, Refused, ResumeService
+from agents.launcher.resume import ResumeService
 from agents.runtime.moves import watch_moves
 from agents.runtime.process import Presence
 from agents.runtime.waits import decoded
@@ -173,21 +172,6 @@ class Launcher:
             self.supervisor.signal(f.process, f.signal)
 
     # ---- what the children ask and tell the launcher -------------------------------------------------------
-    def _on_resume(self, query: zenoh.Query) -> None:
-        with query:
-            parsed = self.keys.parse_resume(str(query.key_expr))
-            if parsed is None:
-                query.reply_err(f"no such process: {query.key_expr}")
-                return
-            try:
-                payload = self.service.answer(ProcessId(RoleKind(parsed[0]), parsed[1]), _asker(query))
-            except Refused as exc:
-                query.reply_err(str(exc))
-                return
-            except NotYet:
-                return
-            query.reply(str(query.key_expr), payload)
-
     def _is_running(self, ident: ProcessId) -> bool:
         return self._presence is not None and self.keys.alive("robot", ident.robot_id) in self._presence.alive
 
@@ -230,7 +214,7 @@ class Launcher:
         self._commands = Commands(cfg, self.endpoint, self.keys.ns)
         try:
             self._open_journal(own_router)
-            if own_router and (self.resumed is None or not _router_answers(self.endpoint, cfg)):
+            if own_router and (self.resumed is None or not router_answers(self.endpoint, cfg)):
                 # the run's own router, a process of its own: it outlives this launcher, and the others hold on it
                 self.supervisor.spawn(ROUTER, self._commands.router(), None)
             if self.resumed is None:
@@ -272,7 +256,7 @@ class Launcher:
             self.collected.replay(r.replay.records)
             self.planner_state, self.failures.restarts[:] = r.planner_state, r.restarts
             for topic, payload in r.events:
-                self._handlers()[topic](_Received(payload))
+                self._handlers()[topic](Received(payload))
             self.journal = Journal(path, truncate_at=r.replay.good_bytes if r.replay.torn else None)
         self.collected.journal = self.failures.journal = self.journal
 
@@ -280,13 +264,6 @@ class Launcher:
         """What the launcher subscribes to besides samples and reports, by journal topic (each is journaled)."""
         return {"partition": self.record.on_partition, "robot_event": self.record.on_robot_event,
                 "moved": self.record.on_moved}
-
-    def _journaled(self, topic: str, handler):
-        def on(sample: zenoh.Sample) -> None:
-            payload = sample.payload.to_bytes()
-            self.journal.append_json(Kind.EVENT, [topic, payload.hex()])
-            handler(sample)
-        return on
 
     def _start_missing(self, alive: set[str], scenario_file) -> None:
         """A resumed run: the processes of the run that are not there (the whole machine was lost, or they ended
@@ -311,16 +288,16 @@ class Launcher:
         keys, scn, collected = self.keys, self.scn, self.collected
         # plain callbacks run on a Python thread of their own: a callback on zenoh's network thread would hold up
         # the session whenever it waits for the GIL
-        handlers = {t: self._journaled(t, h) for t, h in self._handlers().items()}
+        handlers = {t: journaled(self.journal, t, h) for t, h in self._handlers().items()}
         decls = [
-            session.declare_queryable(keys.all_resume, self._on_resume),
+            session.declare_queryable(keys.all_resume, partial(self.service.on_query, keys)),
             session.declare_subscriber(keys.topology_state, self._on_planner_state),
             session.declare_subscriber(keys.topology_partition, handlers["partition"]),
             session.declare_subscriber(keys.all_samples, collected.on_sample),
             session.declare_subscriber(keys.all_reports, collected.on_report),
             session.declare_subscriber(keys.robot_event("*"), handlers["robot_event"]),
             session.declare_subscriber(keys.all_moved, handlers["moved"]),
-            watch_moves(session, "launcher", lambda m: handlers["moved"](_Received(encode_router_move(m)))),
+            watch_moves(session, "launcher", lambda m: handlers["moved"](Received(encode_router_move(m)))),
         ]
         presence = self._presence = Presence(session, keys, router_timeout_s=self.config.step_timeout_s)
         record_every = scn.record_every
@@ -394,10 +371,8 @@ class Launcher:
         keys, scn = self.keys, self.scn
         if self.resumed is not None:
             mode, self.absent.start_wall_s = self.resumed.start
-            outage = {"from_s": self.resumed.last_written_s - self.absent.start_wall_s,
-                      "to_s": time.time() - self.absent.start_wall_s, "at_step": max(0, self.collected.team_step())}
-            self.outages.append(outage)
-            self.journal.append_json(Kind.OUTAGE, outage)
+            self.outages.append(outage(self.resumed, self.absent.start_wall_s, self.collected.team_step()))
+            self.journal.append_json(Kind.OUTAGE, self.outages[-1])
             return self.service.start(lambda: session.liveliness().declare_token(
                 keys.start_token(mode, self.absent.start_wall_s)))
         self.absent.start_wall_s = time.time() + (START_LEAD_S if self.mode == Mode.REALTIME else 0.0)
@@ -499,39 +474,3 @@ class Launcher:
                         timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
         for rid in c.unreported_finished():
             session.get(self.keys.robot_report(rid), partial(on_reply, c.on_report), timeout=QUERY_TIMEOUT_S)
-
-
-def _asker(query: zenoh.Query) -> Asker | None:
-    """Who asks a query (host, pid, address), or None if its payload does not say."""
-    return decoded(msg.decode_asker, query.payload.to_bytes() if query.payload is not None else b"")
-
-
-class _Received:
-    """A payload as a subscriber's sample has it (what a journal's event is fed back as)."""
-
-    def __init__(self, payload: bytes):
-        self.payload = zenoh.ZBytes(payload)
-
-
-def live_tokens(session: zenoh.Session, keys: Keys, tries: int = 2) -> set[str]:
-    """The run's liveliness tokens on the routers now: a liveliness query, asked before the session declares
-    anything (zenoh 1.10 here: one asked just after a liveliness subscriber's declaration came back empty), and
-    asked again if it finds nothing (the whole machine was lost, or the answer was lost)."""
-    for _ in range(tries):
-        found = {str(r.ok.key_expr) for r in session.liveliness().get(keys.alive_all, timeout=QUERY_TIMEOUT_S)
-                 if r.ok is not None}
-        if found:
-            return found
-    return set()
-
-
-def _router_answers(endpoint: str, cfg: RunConfig) -> bool:
-    """Whether the run's own router still answers at `endpoint` (a resumed run on the same host: it went on)."""
-    from swarm.wire.transport import JoinError, open_client
-
-    own = str(cfg.secure / "launcher.json5") if cfg.secure else cfg.zenoh_config
-    try:
-        with open_client(endpoint, connect_timeout_ms=int(ROUTER_PROBE_S * 1000), config_file=own):
-            return True
-    except JoinError:
-        return False

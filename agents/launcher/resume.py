@@ -2,9 +2,10 @@
 fresh start before the run begins; after it, the step and state a robot resumes from (its checkpoints), where the
 reference restarts, the planner state a restarted topology manager takes back.
 
-The decisions are `answer()`, over the run's collected state; the zenoh queryable that calls it is the
-launcher's. The same process asking twice (its first answer came after its query timed out) gets the same answer:
-otherwise a second restart would be counted and its samples taken for an older incarnation's.
+The decisions are `answer()`, over the run's collected state; `on_query` answers the launcher's queryable with
+them (duck-typed: no zenoh import here). The same process asking twice (its first answer came after its query
+timed out) gets the same answer: otherwise a second restart would be counted and its samples taken for an older
+incarnation's.
 """
 
 from __future__ import annotations
@@ -62,6 +63,22 @@ class ResumeService:
                 self._answers[pid] = (asker, payload)
             return payload
 
+    def on_query(self, keys, query) -> None:
+        """The launcher's resume queryable: the answer, an error reply naming why not, or none for now."""
+        with query:
+            parsed = keys.parse_resume(str(query.key_expr))
+            if parsed is None:
+                query.reply_err(f"no such process: {query.key_expr}")
+                return
+            try:
+                payload = self.answer(ProcessId(RoleKind(parsed[0]), parsed[1]), _asker(query))
+            except Refused as exc:
+                query.reply_err(str(exc))
+                return
+            except NotYet:
+                return
+            query.reply(str(query.key_expr), payload)
+
     def _decide(self, pid: ProcessId, asker: Asker | None) -> msg.Resume:
         c, started = self.collected, self.started
         if started and not c.restarts_enabled:
@@ -88,3 +105,11 @@ class ResumeService:
             return msg.Resume(True, inc, standing.from_step, list(standing.state), swarm_step, absent=True)
         step, state, inc, swarm_step = c.resume(rid)
         return msg.Resume(True, inc, step, list(state), swarm_step)
+
+
+def _asker(query) -> Asker | None:
+    """Who asks a query (host, pid, address), or None if its payload does not say."""
+    try:
+        return msg.decode_asker(query.payload.to_bytes() if query.payload is not None else b"")
+    except msg.MessageError:
+        return None
