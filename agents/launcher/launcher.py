@@ -418,8 +418,11 @@ class Launcher:
 
     def _await_exits(self, presence: Presence) -> None:
         """After the done signal: each child gets EXIT_WAIT_S to exit by itself (the viewer longer; a kept web
-        viewer does not exit, it has logged and flushed everything once its token is gone)."""
+        viewer does not exit, it has logged and flushed everything once its token is gone; the run's router is
+        stopped with the rest: it would wait for this launcher to go)."""
         for c in self.supervisor.children.values():
+            if c.ident == ROUTER:
+                continue
             if c.ident == VIEWER and self.keep_serving:
                 if not presence.wait_until(lambda alive, c=c: self.keys.alive("viewer") not in alive
                                            or c.proc.poll() is not None, VIEWER_EXIT_WAIT_S):
