@@ -1,7 +1,8 @@
 """A launcher that may die: everything it knows is in the run folder's journal as the run goes, the others hold
 while no launcher leads the run, and `swarm run --resume RUN_DIR` completes it. Lockstep resumed runs equal
 `swarm simulate` bit for bit, whether the launcher alone was SIGKILLed (its processes went on holding) or the
-whole process group (everything is started again from the journal). The journal's format, its torn tail, and
+whole process group (everything is started again from the journal). (A realtime resume, on another host:
+tests/test_sites.py.) The journal's format, its torn tail, and
 the one-line refusals come first, without a network.
 """
 
@@ -15,7 +16,7 @@ import struct
 import numpy as np
 import pytest
 from procs import Proc, pids_with, wait_until
-from test_distributed import LOADED_MARGIN_S, assert_within_realtime_bounds
+from test_distributed import LOADED_MARGIN_S
 from test_faults import simulate_to
 
 from agents.defaults import ROUTER_LINGER_S
@@ -227,21 +228,3 @@ def test_a_run_still_led_by_its_launcher_is_not_resumed(tmp_path):
             f"error: --resume: {run_dir}: this run is still led by a live launcher"), err
     finally:
         p.kill_group()
-
-
-def test_realtime_the_launcher_killed_and_resumed_converges_with_the_outage_in_metrics(tmp_path, realtime_scenario):
-    """In realtime the robots stand still while no launcher leads the run (their wall clock goes on), then jump
-    to its step as a thawed robot does; the formation converges within the suite's bounds, and the outage is in
-    metrics.json with the steps the robots' clocks went on meanwhile."""
-    run_dir = tmp_path / "run"
-    p = Proc("run", "--viewer", "none", realtime_scenario, "--mode", "realtime", "--out", run_dir)
-    wait_until(lambda: _journal_reaches(run_dir, 800), 90, "the run to get past step 800")
-    os.kill(p.p.pid, signal.SIGKILL)
-    p.finish(timeout_s=10)
-    logs = [run_dir / "logs" / f"robot-{r}.log" for r in range(1, 6)]
-    wait_until(lambda: all("no launcher leads the run" in f.read_text() for f in logs), 30, "every robot to hold")
-    m, _ = _resume(run_dir)
-    assert_within_realtime_bounds(m)
-    (outage,) = m["launcher_outages"]
-    assert outage["held_processes"] == [f"robot {r}" for r in range(1, 6)] and outage["steps_held"] > 0, outage
-    assert m["restarts"] == []

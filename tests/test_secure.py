@@ -73,9 +73,11 @@ def test_a_secure_run_equals_simulate(secure_dir, tmp_path):
 
 def test_without_a_certificate_or_on_tcp_a_process_is_refused_in_one_line(secure_dir, tls_router):
     tcp = tls_router.replace("tls/", "tcp/")
-    for args, endpoint in ((["--connect", tls_router], tls_router), (["--connect", tcp, "--zenoh-config",
-                                                                        secure_dir / "robot-1.json5"], tcp)):
-        code, _, err = Proc("agent", "--robot-id", "1", "--namespace", NS, *args).finish(timeout_s=60)
+    cases = ((["--connect", tls_router], tls_router), (["--connect", tcp, "--zenoh-config",
+                                                         secure_dir / "robot-1.json5"], tcp))
+    started = [(Proc("agent", "--robot-id", "1", "--namespace", NS, *args), endpoint) for args, endpoint in cases]
+    for p, endpoint in started:  # both at once: each is refused only after its connect timeout (20 s)
+        code, _, err = p.finish(timeout_s=60)
         assert code == 1, err
         assert err.strip() == (f"error: robot 1: cannot join the zenoh router at {endpoint}: it refused this process "
                                f"or could not be reached (zenoh reports both the same way: check the address, tcp/ or "

@@ -6,7 +6,7 @@ first and another site's second.
 Lockstep: across the sites it equals `swarm simulate`, also when site b's router is killed mid-run (its robots
 move to site a's router: no restart, no second process) and then the launcher is SIGKILLed and the run resumed
 on the standby host. Realtime: site b's uplink cut for 3 s (its robots hold, the partition is reported and heals),
-then site b's router killed (its robots move); the formation converges. Skipped, with one line saying why, where
+then site b's router killed (its robots move), then the launcher killed and resumed; the formation converges. Skipped, with one line saying why, where
 namespaces cannot be made.
 """
 
@@ -105,11 +105,9 @@ def _moves_of(metrics, robots, from_site, hosts):
 def test_lockstep_across_sites_through_a_dead_router_and_a_dead_launcher_equals_simulate(hosts, tmp_path):
     launcher, out, routers, agents = deploy(hosts, tmp_path, builtin_doc("paper-fixed", 4.0))
     a = f"tcp/{hosts.addr['site-a']}:7447"
-    watch = watch_step(hosts, "launcher", a, NAMESPACE, 1000)
-    assert watch.stdout.readline().startswith("reached"), "the swarm never reached step 1000"
+    _reach(hosts, a, 1000)
     routers["site-b"].kill_group()  # robots 3 and 4 move to site a's router
-    watch = watch_step(hosts, "launcher", a, NAMESPACE, 2500)
-    assert watch.stdout.readline().startswith("reached"), "the swarm never reached step 2500"
+    _reach(hosts, a, 2500)
     os.kill(launcher.p.pid, signal.SIGKILL)  # the launcher alone: its topology manager and reference go on
     launcher.finish(timeout_s=10)
     wait_until(lambda: all("no launcher leads the run" in "".join(p.err) for p in agents.values()), 30,
@@ -130,21 +128,35 @@ def test_lockstep_across_sites_through_a_dead_router_and_a_dead_launcher_equals_
     assert all(p.p.returncode == 0 for p in agents.values()), what_the_others_said(hosts, resumed)
 
 
-def test_realtime_across_sites_through_a_cut_uplink_and_a_dead_router_converges(hosts, tmp_path):
+def test_realtime_across_sites_through_a_cut_a_dead_router_and_a_dead_launcher_converges(hosts, tmp_path):
+    """Site b's uplink cut for 3 s at t = 10 s (robots 3 and 4 hold, cut off from the launcher, and the partition
+    is reported and heals), site b's router killed at 20 s (they move), the launcher SIGKILLed at 25 s and
+    resumed on the standby host once every robot holds (their clocks go on: they jump to it after): the formation
+    converges, with no restart, both moves and the outage in metrics.json."""
     launcher, out, routers, agents = deploy(hosts, tmp_path, realtime_doc(), extra_run=("--mode", "realtime"))
     a = f"tcp/{hosts.addr['site-a']}:7447"
-    watch = watch_step(hosts, "launcher", a, NAMESPACE, 1000)
-    assert watch.stdout.readline().startswith("reached"), "the swarm never reached step 1000"
+    _reach(hosts, a, 1000)
     cut_for(hosts, "site-b", 3.0)  # site b with its router and robots 3, 4 alone for 3 s
-    watch = watch_step(hosts, "launcher", a, NAMESPACE, 2000)
-    assert watch.stdout.readline().startswith("reached"), "the swarm never reached step 2000"
+    _reach(hosts, a, 2000)
+    for rid in (3, 4):  # cut off from the launcher, they held, and said so
+        assert "no launcher leads the run" in "".join(agents[rid].err), agents[rid].err
     routers["site-b"].kill_group()
-    err = finish(launcher, hosts)
+    _reach(hosts, a, 2500)
+    os.kill(launcher.p.pid, signal.SIGKILL)
+    launcher.finish(timeout_s=10)
+    wait_until(lambda: all("".join(p.err).count("no launcher leads the run") >= (2 if rid in (3, 4) else 1)
+                           for rid, p in agents.items()), 30, "every robot to hold")
+    err = finish(hosts.run("standby", *filled(recipe()[5], hosts, out=str(out))), hosts)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["restarts"] == [], err
     (partition,) = [p for p in metrics["partitions"] if p["unheard"] == [3, 4]]
     assert partition["healed_at_step"] is not None, metrics["partitions"]
-    for rid in (3, 4):  # cut off from the launcher, they held, and said so
-        assert "no launcher leads the run" in "".join(agents[rid].err), agents[rid].err
     assert _moves_of(metrics, {"robot 3", "robot 4"}, "site-b", hosts) == ["robot 3", "robot 4"], metrics["router_moves"]
+    (outage,) = metrics["launcher_outages"]
+    assert outage["held_processes"] == [f"robot {r}" for r in range(1, 6)] and outage["steps_held"] > 0, outage
     assert_within_realtime_bounds(metrics)
+
+
+def _reach(hosts, endpoint: str, step: int) -> None:
+    watch = watch_step(hosts, "launcher", endpoint, NAMESPACE, step)
+    assert watch.stdout.readline().startswith("reached"), f"the swarm never reached step {step}"
