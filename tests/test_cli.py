@@ -202,6 +202,13 @@ def test_generate_sets_the_period_and_the_sampling(tmp_path):
                                                         "with: swarm secure init"),
         (["secure", "init", "--scenario", "nope", "--namespace", "x", "--out", "/tmp/x"], 2,
          "error: scenario: 'nope' is neither a file nor a built-in scenario"),
+        (["agent", "--robot-id", "1", "--connect", "tcp/127.0.0.1:1,"], 2, "error: swarm agent: argument --connect: "
+         "'tcp/127.0.0.1:1,' has an empty endpoint (expected EP or EP1,EP2"),
+        (["run", "paper-fixed", "--connect", "tcp/127.0.0.1:1", "--connect", "bogus"], 2,
+         "error: --connect: 'bogus' is not a zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)"),
+        (["router", "--peer", "nope"], 2, "error: swarm router: argument --peer: 'nope' is not a zenoh endpoint"),
+        (["run", "--viewer", "none"], 2, "error: SCENARIO: missing (a built-in name or a TOML file; or --resume "
+         "RUN_DIR)"),
     ],
 )
 @pytest.mark.processes
