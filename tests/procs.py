@@ -112,3 +112,16 @@ def start_router(endpoint: str, *extra) -> Proc:
     r.endpoint = endpoint
     r.wait_for_line("zenoh router listening on")
     return r
+
+
+def journal_step(run_dir) -> int:
+    """The step of the newest sample in a run folder's journal (which the launcher flushes as the run goes), or -1
+    before there is one: how far a run has got, read from outside it."""
+    from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, read
+    from swarm.wire import messages as msg
+
+    try:
+        samples = read(Path(run_dir) / JOURNAL_NAME).of(Kind.SAMPLE)
+    except JournalError:
+        return -1
+    return msg.decode_sample(samples[-1]).step if samples else -1

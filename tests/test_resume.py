@@ -15,7 +15,7 @@ import struct
 
 import numpy as np
 import pytest
-from procs import Proc, pids_with, wait_until
+from procs import Proc, journal_step, pids_with, wait_until
 from test_distributed import LOADED_MARGIN_S
 from test_faults import simulate_to
 
@@ -136,18 +136,9 @@ def simulated(tmp_path_factory):
     return simulate_to(tmp_path_factory.mktemp("sim"), SCENARIO, DURATION)
 
 
-def _journal_reaches(run_dir, step: int) -> bool:
-    """The journal (flushed by the launcher as the run goes) holds a sample past `step`."""
-    try:
-        samples = read(run_dir / JOURNAL_NAME).of(Kind.SAMPLE)
-    except JournalError:
-        return False
-    return bool(samples) and msg.decode_sample(samples[-1]).step > step
-
-
 def _started_run(run_dir, *extra) -> Proc:
     p = Proc("run", "--viewer", "none", SCENARIO, "--duration", DURATION, "--out", run_dir, *extra)
-    wait_until(lambda: _journal_reaches(run_dir, 3000), 90, "the run to get past step 3000")
+    wait_until(lambda: journal_step(run_dir) > 3000, 90, "the run to get past step 3000")
     return p
 
 
@@ -200,9 +191,13 @@ def test_the_whole_process_group_killed_then_resumed_equals_simulate(tmp_path, s
     p.kill_group()
     p.finish(timeout_s=10)
     wait_until(lambda: not pids_with(ns), 10, "every process of the run to be gone")
+    at = journal_step(run_dir)
     m, err = _resume(run_dir)
     assert "0 processes of the run go on, 7 started again" in err, err
     _assert_bit_for_bit(run_dir, simulated)
+    # from the journal's consistent checkpoint, not from the start: every robot's first step is past step 3000
+    reports = json.loads((run_dir / "reports.json").read_text())
+    assert all(3000 < r["first_step"] <= at for r in reports), [r["first_step"] for r in reports]
     (outage,) = m["launcher_outages"]
     assert outage["held_processes"] == [] and outage["at_step"] > 3000
 
@@ -222,7 +217,7 @@ def test_a_run_still_led_by_its_launcher_is_not_resumed(tmp_path):
     run_dir = tmp_path / "run"
     p = Proc("run", "--viewer", "none", SCENARIO, "--duration", "30", "--out", run_dir)
     try:
-        wait_until(lambda: _journal_reaches(run_dir, 100), 90, "the run to start")
+        wait_until(lambda: journal_step(run_dir) > 100, 90, "the run to start")
         code, _, err = Proc("run", "--resume", run_dir).finish(timeout_s=60)
         assert code == 1 and err.strip().splitlines()[-1].startswith(
             f"error: --resume: {run_dir}: this run is still led by a live launcher"), err

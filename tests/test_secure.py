@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from procs import Proc, start_router, wait_until
+from procs import Proc, journal_step, start_router, wait_until
 from test_distributed import assert_same_trajectory
 from test_faults import simulate_to
 
@@ -183,7 +183,7 @@ def test_a_secure_mesh_of_two_routers_equals_simulate_through_the_death_of_one(t
     agents = [Proc("agent", "--robot-id", r, "--connect", e2, "--connect", e1, "--namespace", NS, "--zenoh-config",
                    out / f"robot-{r}.json5") for r in range(1, 6)]
     try:
-        wait_until(lambda: _journal_step(run_dir) > 1000, 90, "the run to get past step 1000")
+        wait_until(lambda: journal_step(run_dir) > 1000, 90, "the run to get past step 1000")
         r2.kill_group()
         code, stdout, err = launcher.finish(timeout_s=120)
         assert code == 0, err + "".join(line for a in agents for line in a.err[-5:])
@@ -196,12 +196,3 @@ def test_a_secure_mesh_of_two_routers_equals_simulate_through_the_death_of_one(t
         for p in (launcher, r1, r2, *agents):
             p.kill_group()
 
-
-def _journal_step(run_dir) -> int:
-    from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, read
-
-    try:
-        samples = read(run_dir / JOURNAL_NAME).of(Kind.SAMPLE)
-    except JournalError:
-        return -1
-    return msg.decode_sample(samples[-1]).step if samples else -1

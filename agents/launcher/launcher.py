@@ -258,6 +258,9 @@ class Launcher:
             for topic, payload in r.events:
                 self._handlers()[topic](Received(payload))
             self.journal = Journal(path, truncate_at=r.replay.good_bytes if r.replay.torn else None)
+            # the run has started: a process started again asks where it stands and gets the journal's checkpoint
+            # (not a fresh start), before the start token is declared again
+            self.service.started = True
         self.collected.journal = self.failures.journal = self.journal
 
     def _handlers(self) -> dict:
