@@ -32,7 +32,7 @@ def header_of(cfg: RunConfig, *, namespace: str, endpoint: str, own_router: bool
             "secure": None if cfg.secure is None else str(cfg.secure),
             "plants": {str(r): dataclasses.asdict(p) for r, p in cfg.plants.items()},
             "viewer": None if cfg.viewer is None else [cfg.viewer[0].value, cfg.viewer[1]],
-            "scenario": scenario_to_toml(cfg.scn), "written_at": time.time()}
+            "scenario": scenario_to_toml(cfg.scn)}
 
 
 def config_of(header: dict, run_dir: Path) -> RunConfig:
