@@ -1,8 +1,11 @@
-"""The robot's parts held alone, with no zenoh session: its stores, its plan over a fetch the test answers, and
-both step syncs over stores the test fills. Each runs in milliseconds."""
+"""The robot's parts held alone, with no zenoh session: its stores, its plan over a fetch the test answers, both
+step syncs over stores the test fills, and the process skeleton's signal handling. Each runs in milliseconds (the
+last in a Python start)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 
@@ -388,3 +391,25 @@ def test_realtime_does_not_wait_for_a_step_its_neighbour_has_gone_past():
     values, _ = sync.gather(3, [2], own_zhat1=0.0)
     assert waits == []  # it did not wait at all
     assert values[0][ZETA1] == 9.0
+
+
+# ---- the process skeleton's signals ------------------------------------------------------------------------------
+
+CLEANUP_UNDER_A_SECOND_SIGNAL = """
+import os, signal
+from agents.runtime.process import install_signal_handlers
+install_signal_handlers()
+try:
+    os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C to the run's process group
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+finally:
+    os.kill(os.getpid(), signal.SIGTERM)  # the launcher's stop, arriving while this process cleans up
+    print("cleaned up", flush=True)  # a ROS 2 robot's zero Twist
+"""
+
+
+def test_the_first_stop_signal_interrupts_and_the_next_do_not_cut_the_cleanup_short():
+    done = subprocess.run([sys.executable, "-c", CLEANUP_UNDER_A_SECOND_SIGNAL], capture_output=True, text=True,
+                          timeout=30)
+    assert done.returncode == 0 and done.stdout.split() == ["interrupted", "cleaned", "up"], done

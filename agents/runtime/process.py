@@ -44,13 +44,20 @@ class RunAborted(RuntimeError):
 def install_signal_handlers() -> None:
     """SIGTERM behaves like Ctrl-C, so `with zenoh.open(...)` blocks unwind and sessions close (no exit hang).
     SIGINT is installed too: a process started from a shell's background job inherits SIGINT ignored (POSIX), and
-    Python keeps an inherited ignore, so Ctrl-C to the run's process group would not stop it."""
+    Python keeps an inherited ignore, so Ctrl-C to the run's process group would not stop it.
+
+    Only the first signal interrupts: the ones after it are ignored while the process cleans up. Ctrl-C reaches
+    the whole group and the launcher then SIGTERMs its children too; a second KeyboardInterrupt raised inside the
+    cleanup would cut it short (a ROS 2 robot's last zero Twist was lost so on a loaded machine). The launcher's
+    SIGKILL after TERMINATE_GRACE_S is still there for a cleanup that hangs."""
 
     def _raise(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _raise)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _raise)
 
 
 @dataclass(frozen=True)
