@@ -1,4 +1,7 @@
 import copy
+import os
+import sys
+import threading
 import tomllib
 
 import pytest
@@ -110,3 +113,26 @@ def router():
     finally:
         r.kill_group()
         r.finish(timeout_s=5)
+
+
+# ---- a leaked zenoh session must not hang the suite's exit ------------------------------------------------------
+#
+# A zenoh session with a callback subscriber that is never closed keeps a non-daemon thread, and Python joins those
+# before it exits: forever (../shared/notes, A9). One test that failed before its close() so hung CI past its limit
+# after printing its summary. The suite ends instead, naming the threads, with a failing status.
+
+_status = {"exit": 0}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _status["exit"] = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    left = [t.name for t in threading.enumerate()
+            if t is not threading.main_thread() and not t.daemon and t.is_alive()]
+    if left:
+        sys.stdout.flush()
+        print(f"error: the tests left {len(left)} non-daemon threads that would hang the exit (a zenoh session not "
+              f"closed?): {', '.join(left)}", file=sys.stderr, flush=True)
+        os._exit(_status["exit"] or 1)

@@ -171,8 +171,15 @@ def router():
     r.finish()
 
 
-def test_ros2_sim_publishes_odometry_follows_twists_within_limits_and_stops_on_timeout(router):
-    tap = Tap(router.endpoint)
+@pytest.fixture
+def tap(router):
+    """A Tap of the router, closed however the test ends (a zenoh session left open hangs pytest's exit)."""
+    t = Tap(router.endpoint)
+    yield t
+    t.close()
+
+
+def test_ros2_sim_publishes_odometry_follows_twists_within_limits_and_stops_on_timeout(router, tap):
     sim = Proc("ros2-sim", "--connect", router.endpoint, "--ros-namespace", "/robot7", "--initial", "1,2,1.5707963",
                "--v-max", "0.2", "--command-timeout", "0.3")
     try:
@@ -201,7 +208,6 @@ def test_ros2_sim_publishes_odometry_follows_twists_within_limits_and_stops_on_t
     finally:
         sim.kill_group()
         sim.finish()
-        tap.close()
 
 
 # ---- runs that drive ROS 2 robots ----------------------------------------------------------------------------
@@ -240,7 +246,7 @@ def assert_stopped_at_the_end(tap: Tap, namespaces) -> None:
             assert seqs == list(range(1, len(seqs) + 1)), ns
 
 
-def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tmp_path):
+def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tap, tmp_path):
     """Five `swarm ros2-sim` TurtleBots driven by five robot processes over rmw_zenoh keys: the errors, computed
     from the poses the robots report (their odometry), come down as in `swarm simulate` (50 s: 0.024 m centroid,
     0.020 m formation), and every robot gets a zero Twist at the end. The scenario without its [safety] (with it,
@@ -249,7 +255,6 @@ def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tmp_path):
 
     free = tmp_path / "turtlebot-free.toml"
     free.write_text(scenario_to_toml(dataclasses.replace(load_scenario("turtlebot"), safety=None)))
-    tap = Tap(router.endpoint)
     sims = start_sims(router.endpoint, range(1, 6))
     run = Proc("run", free, "--mode", "realtime", "--plant", "ros2", "--connect", router.endpoint,
                "--duration", "50", "--viewer", "none", "--out", tmp_path / "run", "--json")
@@ -275,14 +280,12 @@ def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tmp_path):
     assert sum(m["stale_pose_steps"].values()) < 0.01 * 5 * 2500
     assert_stopped_at_the_end(tap, [f"robot{r}" for r in range(1, 6)])
     wait_until(lambda: not graph(), 30, "the robot processes' ROS 2 nodes to leave the graph")
-    tap.close()
 
 
-def test_mixed_plants_and_a_stale_pose_stops_the_robot_until_it_is_back(router, tmp_path):
+def test_mixed_plants_and_a_stale_pose_stops_the_robot_until_it_is_back(router, tap, tmp_path):
     """Robots 2 and 4 are ROS 2 robots located by a (simulated) motion-capture system, the others simulate
     themselves. Robot 2's pose source is frozen (SIGSTOP) mid-run: its process sends zero Twists and says so,
     and resumes when the pose comes back."""
-    tap = Tap(router.endpoint)
     sims = start_sims(router.endpoint, (2, 4), "--pose-topic", "/mocap/robot{id}/pose")
     run = Proc("run", "turtlebot", "--mode", "realtime", "--plant", "ros2:2,4", "--pose-topic-template",
                "/mocap/robot{id}/pose", "--connect", router.endpoint, "--duration", "14", "--viewer", "none",
@@ -325,11 +328,9 @@ def test_mixed_plants_and_a_stale_pose_stops_the_robot_until_it_is_back(router, 
     assert code == 0
     for k, v in metrics_of(sout)["final"].items():
         assert abs(m["final"][k] - v) < 0.15, (k, m["final"][k], v)
-    tap.close()
 
 
-def test_an_interrupted_run_stops_its_ros2_robots(router, tmp_path):
-    tap = Tap(router.endpoint)
+def test_an_interrupted_run_stops_its_ros2_robots(router, tap, tmp_path):
     sims = start_sims(router.endpoint, (1,))
     run = Proc("run", "turtlebot", "--mode", "realtime", "--plant", "ros2:1", "--connect", router.endpoint,
                "--viewer", "none", "--out", tmp_path)
@@ -343,7 +344,6 @@ def test_an_interrupted_run_stops_its_ros2_robots(router, tmp_path):
         run.kill_group()
         stop_all(*sims.values())
     assert_stopped_at_the_end(tap, ["robot1"])
-    tap.close()
 
 
 def test_lockstep_with_ros2_robots_is_refused():
