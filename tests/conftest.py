@@ -1,11 +1,14 @@
 import copy
+import json
 import os
 import sys
 import threading
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import pytest
-from procs import start_router
+from procs import Proc, start_router
 
 from swarm.scenario import builtin_text
 from swarm.wire.transport import free_loopback_endpoint
@@ -94,14 +97,66 @@ def realtime_doc(duration=40.0):
     return doc
 
 
-@pytest.fixture
-def realtime_scenario(tmp_path):
-    """The suite's realtime scenario as a TOML file."""
+def realtime_scenario_file(folder: Path, duration=40.0) -> Path:
+    """The suite's realtime scenario as a TOML file in `folder`."""
     from swarm.scenario import parse_scenario_data, scenario_to_toml
 
-    f = tmp_path / "paper-fixed-100hz.toml"
-    f.write_text(scenario_to_toml(parse_scenario_data(realtime_doc())))
+    f = folder / "paper-fixed-100hz.toml"
+    f.write_text(scenario_to_toml(parse_scenario_data(realtime_doc(duration))))
     return f
+
+
+def realtime_run(scenario, out, *extra) -> dict:
+    """A realtime `swarm run` of `scenario` into `out`; its metrics (it must succeed)."""
+    run = Proc("run", "--viewer", "none", scenario, "--mode", "realtime", "--json", "--out", out, *extra)
+    code, stdout, err = run.finish(timeout_s=180)
+    assert code == 0, err
+    m = json.loads(stdout.strip().splitlines()[-1])
+    assert m["mode"] == "realtime"
+    return m
+
+
+# The suite's 40 s realtime runs of test modules of their own, two at a time: a pair uses about 0.8 of the 2 cores
+# (see above), and keeps the pace as test_freeze's pairs do. A test asks for its run by name and gets it with its
+# partner's run started beside it (a test run alone costs one run's time, as before; the whole suite saves two).
+REALTIME_RUNS = {
+    "plain": (),
+    "receive window 0": ("--receive-window", "0"),
+    "robot 3 killed at 20 s": ("--fault", "kill:robot-3@20"),
+    "robot 3 dropped at 20 s": ("--on-failure", "drop", "--fault", "kill:robot-3@20"),
+}
+REALTIME_PAIRS = (("plain", "receive window 0"), ("robot 3 killed at 20 s", "robot 3 dropped at 20 s"))
+
+
+class RealtimeRuns:
+    """run(name) -> (metrics, run folder) of REALTIME_RUNS[name], run once per suite; a failed run fails every
+    test that asks for it, with its error."""
+
+    def __init__(self, base: Path):
+        self.base, self.lock, self.done = base, threading.Lock(), {}
+
+    def _run(self, name: str):
+        folder = self.base / name.replace(" ", "-")
+        folder.mkdir()
+        return realtime_run(realtime_scenario_file(folder), folder / "run", *REALTIME_RUNS[name]), folder / "run"
+
+    def __call__(self, name: str):
+        with self.lock:
+            if name not in self.done:
+                pair = next(p for p in REALTIME_PAIRS if name in p)
+                with ThreadPoolExecutor(max_workers=2) as pool:
+                    futures = {n: pool.submit(self._run, n) for n in pair}
+                for n, f in futures.items():
+                    self.done[n] = f.exception() or f.result()
+            got = self.done[name]
+        if isinstance(got, BaseException):
+            raise got
+        return got
+
+
+@pytest.fixture(scope="session")
+def realtime_runs(tmp_path_factory):
+    return RealtimeRuns(tmp_path_factory.mktemp("realtime"))
 
 
 @pytest.fixture

@@ -108,21 +108,12 @@ def assert_within_realtime_bounds(m):
         assert m["final"][key] < bound, (key, m["final"])
 
 
-def realtime_run(scenario, out, *extra):
-    run = Proc("run", "--viewer", "none", scenario, "--mode", "realtime", "--json", "--out", out, *extra)
-    code, stdout, err = run.finish(timeout_s=180)
-    assert code == 0, err
-    m = json.loads(stdout.strip().splitlines()[-1])
-    assert m["mode"] == "realtime"
-    return m
-
-
-def test_realtime_converges_at_the_wall_clock_pace(realtime_scenario, tmp_path):
+def test_realtime_converges_at_the_wall_clock_pace(realtime_runs):
     """Each robot steps at 1/dt: the run takes the scenario's duration (never less: it does not race ahead), and
     the formation converges within the suite's bounds. The pace margin is safe on any machine of our kind: at
     dt = 10 ms the swarm needs under half of one core here (see conftest), so a machine twice as slow or one whose
     cores are busy still keeps it; 10 % of the run covers the VM's stalls and the start-up lead."""
-    m = realtime_run(realtime_scenario, tmp_path)
+    m, run_dir = realtime_runs("plain")
     duration = m["duration"]
     assert duration <= m["wall_seconds"] <= 1.1 * duration
     assert_within_realtime_bounds(m)
@@ -132,7 +123,7 @@ def test_realtime_converges_at_the_wall_clock_pace(realtime_scenario, tmp_path):
     assert 0.0 <= ages["median"] <= ages["p90"] <= ages["p99"] <= ages["max"]
     assert 0.0 <= m["stale_fraction"] <= 1.0
     assert m["max_robot_rss_mb"] < 50.0
-    reports = json.loads((tmp_path / "reports.json").read_text())
+    reports = json.loads((run_dir / "reports.json").read_text())
     assert all(r["wall_seconds"] >= 0.99 * duration for r in reports)  # every robot kept the pace, none ran ahead
     # the pace (the slowest robot's simulated time over its wall time from its first tick) is never above real time:
     # a robot does not start a step before its tick (its last step starts at its tick, hence steps / (steps - 1);
@@ -141,10 +132,10 @@ def test_realtime_converges_at_the_wall_clock_pace(realtime_scenario, tmp_path):
     assert f"pace {m['pace']:.3f} of real time (slowest robot)" in summary_table(m)
 
 
-def test_realtime_holds_late_neighbours_data(realtime_scenario, tmp_path):
+def test_realtime_holds_late_neighbours_data(realtime_runs):
     """With a receive window of 0 a robot never waits: it uses each neighbour's newest message, which is mostly
     the previous step's (zero-order hold, zhat1 shifted). Most data is held, and the formation converges anyway."""
-    m = realtime_run(realtime_scenario, tmp_path, "--receive-window", "0")
+    m, _ = realtime_runs("receive window 0")
     assert m["stale_fraction"] > 0.5
     assert m["neighbour_age_ms"]["p90"] >= 10.0  # a step of 10 ms old, at least
     assert_within_realtime_bounds(m)

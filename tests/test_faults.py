@@ -20,7 +20,7 @@ from types import SimpleNamespace
 
 import numpy as np
 from procs import Proc, pids_with, start_router, wait_until
-from test_distributed import LOADED_MARGIN_S, assert_same_trajectory, assert_within_realtime_bounds, realtime_run
+from test_distributed import LOADED_MARGIN_S, assert_same_trajectory, assert_within_realtime_bounds
 
 from agents.defaults import HANG_GRACE_S, LINK_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
 from swarm.scenario import load_scenario, parse_scenario_text, scenario_to_toml
@@ -141,14 +141,14 @@ def test_restarts_run_out_one_error_line_and_every_process_stopped(tmp_path):
         p.kill_group()
 
 
-def test_realtime_robot_killed_at_20_s_rejoins_and_the_formation_converges(realtime_scenario, tmp_path):
+def test_realtime_robot_killed_at_20_s_rejoins_and_the_formation_converges(realtime_runs):
     """A restarted robot rejoins at the current wall-clock step from the newest state its neighbours heard; they
     held its last message meanwhile. The run still meets the suite's realtime bounds."""
-    m = realtime_run(realtime_scenario, tmp_path, "--fault", "kill:robot-3@20")
+    m, run_dir = realtime_runs("robot 3 killed at 20 s")
     (r,) = assert_restarted(m, "robot 3", ["killed by signal 9"])
     assert 1990 <= r["at_step"] <= 2000  # its last checkpoint (every step: record_interval = dt here)
     assert_within_realtime_bounds(m)
-    reports = {x["robot_id"]: x for x in json.loads((tmp_path / "reports.json").read_text())}
+    reports = {x["robot_id"]: x for x in json.loads((run_dir / "reports.json").read_text())}
     # rejoined at the wall-clock step it got back at: a Python process start later, and more on a busy machine
     rejoin_bound = 2000 + int((SUPERVISE_POLL_S + 1.0 + LOADED_MARGIN_S) / 0.01)
     assert reports[3]["incarnation"] == 1 and 2000 < reports[3]["first_step"] < rejoin_bound

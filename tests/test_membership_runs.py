@@ -9,7 +9,7 @@ import secrets
 import numpy as np
 from conftest import builtin_doc, realtime_doc, seven_robot_doc
 from procs import Proc
-from test_distributed import assert_same_trajectory, assert_within_realtime_bounds, realtime_run
+from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
 from test_faults import run_json, simulate_to
 
 from swarm.scenario import parse_scenario_data, scenario_to_toml
@@ -116,10 +116,10 @@ def test_a_late_join_converges_and_the_replay_equals_the_run(tmp_path, router):
     assert_within_realtime_bounds(m)  # the team, robot 5 in it again, has converged
 
 
-def test_realtime_drop_the_survivors_converge(realtime_scenario, tmp_path):
+def test_realtime_drop_the_survivors_converge(realtime_runs):
     """Robot 3 (the middle of the chain) dropped at t = 20 s of the realtime run: out of the team a moment later,
     the chain repaired with 2-4, the pattern re-centred over the four survivors, which end within the bounds."""
-    m = realtime_run(realtime_scenario, tmp_path, "--on-failure", "drop", "--fault", "kill:robot-3@20")
+    m, _ = realtime_runs("robot 3 dropped at 20 s")
     assert [(c["robot"], c["change"], c["edges_added"]) for c in m["membership"]] == [
         (3, "lost", []), (3, "repaired", [[2, 4]])]
     assert 2000 <= m["membership"][0]["step"] <= 2100
