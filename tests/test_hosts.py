@@ -164,11 +164,12 @@ def test_10_percent_loss_on_every_robot_host(hosts, tmp_path):
                            np.load(out / "trajectory.npz"))
     assert all(hosts.dropped(h) > 0 for h in ROBOT_HOSTS)  # the loss was real
     hosts.stop_processes()
-    launcher, out, _, _ = deploy(hosts, tmp_path / "realtime", realtime_doc(), extra_run=("--mode", "realtime"))
+    launcher, out, _, _ = deploy(hosts, tmp_path / "realtime", realtime_doc(30.0), extra_run=("--mode", "realtime"))
     finish(launcher, hosts)
     metrics = json.loads((out / "metrics.json").read_text())
     assert_within_realtime_bounds(metrics)
-    print("neighbour age with 10 % loss [ms]:", metrics["neighbour_age_ms"], "stale", metrics["stale_fraction"])
+    print("neighbour age with 10 % loss [ms]:", metrics["neighbour_age_ms"], "stale", metrics["stale_fraction"],
+          "final", metrics["final"])
 
 
 def test_the_secure_recipe_across_hosts_keeps_forgers_out(hosts, tmp_path):
