@@ -147,7 +147,6 @@ def write_animation(path: Path, scn, traj, active, cx, cy) -> Path:
     team) with their recent trails, the reference q0 and the desired pattern at it, the paths of the reference and
     of the centroid so far. ANIMATION_FRAMES frames spread over the run."""
     import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
 
     t, x, y, ref = traj.t, traj.x, traj.y, traj.ref
     n, m = x.shape
@@ -158,7 +157,7 @@ def write_animation(path: Path, scn, traj, active, cx, cy) -> Path:
     px, py = scn.offsets
     order = np.argsort(np.arctan2(py, px))
 
-    fig, ax = plt.subplots(figsize=ANIMATION_SIZE_IN)
+    fig, ax = plt.subplots(figsize=ANIMATION_SIZE_IN, dpi=ANIMATION_DPI)
     xs, ys = np.concatenate([x.ravel(), ref[:, 0]]), np.concatenate([y.ravel(), ref[:, 1]])
     pad = 0.05 * max(np.ptp(xs), np.ptp(ys), 1.0)
     ax.set_xlim(xs.min() - pad, xs.max() + pad)
@@ -191,7 +190,26 @@ def write_animation(path: Path, scn, traj, active, cx, cy) -> Path:
         return [ref_path, centroid_path, pattern, *trails, robots, q0, title]
 
     fig.tight_layout()
-    FuncAnimation(fig, draw, frames=list(rows), blit=False).save(path, writer=PillowWriter(fps=ANIMATION_FPS),
-                                                                  dpi=ANIMATION_DPI)
+    frames = list(blitted_frames(fig, draw(int(rows[0])), draw, rows))
     plt.close(fig)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=1000 // ANIMATION_FPS, loop=0)
     return path
+
+
+def blitted_frames(fig, moving, draw, rows):
+    """The frames of an animation whose axes stand still: the still parts (axes, ticks, grid, labels) are drawn
+    once, and each frame draws only what moves over a copy of them (`moving`, the artists `draw(r)` changes).
+    Drawing every frame whole, as matplotlib's FuncAnimation does (twice, with its writer's savefig), took 13.6 s of
+    a report's 16.6 here, 80 frames; this is the same picture for a fraction of it."""
+    from PIL import Image
+
+    canvas = fig.canvas
+    for artist in moving:
+        artist.set_animated(True)
+    canvas.draw()
+    still = canvas.copy_from_bbox(fig.bbox)
+    for r in rows:
+        canvas.restore_region(still)
+        for artist in draw(int(r)):
+            fig.draw_artist(artist)
+        yield Image.fromarray(np.array(canvas.buffer_rgba())).convert("RGB")
