@@ -284,20 +284,22 @@ def test_the_web_viewer_shows_a_served_run_in_a_browser(tmp_path):
 
 def test_the_viewer_keeps_up_with_50_robots_and_its_memory_stays_flat(tmp_path):
     """The live observer (`swarm viewer --save`) against a stand-in swarm of 50 robots at record_interval = 10 ms,
-    5,000 samples a second, for 60 s (`python -m swarm.benchmarks.viewer_load`; the README gives its 10-minute
-    figures): every sample is logged or counted as skipped, the recording stays under 1 MB per robot-minute, and
-    the viewer's memory does not grow with the samples: its RSS rises and falls as rerun fills and writes a
-    chunk, and the highest of the last 20 s is less than 10 MB above the highest from 15 to 35 s (a sample kept
-    per robot and step would add ~1 MB a second; rerun's own slow growth, ~1 MB a minute, is in the README)."""
+    5,000 samples a second, for 40 s (`python -m swarm.benchmarks.viewer_load`; docs/benchmarks.md gives its
+    10-minute figures): every sample is logged or counted as skipped, the recording stays under 1 MB per
+    robot-minute, and the viewer's memory does not grow with the samples: its RSS rises and falls by ~4 MB every
+    2 s as rerun fills and writes a chunk (steady from ~5 s), and the highest of the last 12 s is less than 6 MB
+    above the highest from 8 to 20 s. A sample kept per robot and step would add ~1 MB a second, ~20 MB between
+    the two; measured here over 60 s the two differed by 0.3 MB at 40 s and 2.8 MB at 60 s (rerun's own slow
+    growth, ~1 MB a minute, is in docs/benchmarks.md)."""
     from swarm.benchmarks.viewer_load import feed_viewer
 
-    r = feed_viewer(50, 60.0, tmp_path)
+    r = feed_viewer(50, 40.0, tmp_path)
     assert r["exit_code"] == 0, (tmp_path / "viewer.log").read_text()
-    assert r["logged"] + r["skipped"] == r["samples"] == 6001 and r["logged"] > 0, r
+    assert r["logged"] + r["skipped"] == r["samples"] == 4001 and r["logged"] > 0, r
     assert r["mb_per_robot_minute"] <= 1.0, r
-    early = max(mb for t, mb in r["memory"] if 15.0 <= t < 35.0)  # MB, every simulated second
-    late = max(mb for t, mb in r["memory"] if t >= 40.0)
-    assert late - early < 10.0, f"the viewer's RSS grew from {early:.1f} to {late:.1f} MB: {r['memory']}"
+    early = max(mb for t, mb in r["memory"] if 8.0 <= t < 20.0)  # MB, every simulated second
+    late = max(mb for t, mb in r["memory"] if t >= 28.0)
+    assert late - early < 6.0, f"the viewer's RSS grew from {early:.1f} to {late:.1f} MB: {r['memory']}"
     rows, _ = rows_and_texts(tmp_path / "recording.rrd")
     assert rows["/world/robots"] == r["logged"] + 1
 
