@@ -234,14 +234,16 @@ def metrics_of(stdout: str) -> dict:
     return json.loads(stdout.strip().splitlines()[-1])
 
 
-def assert_stopped_at_the_end(tap: Tap, namespaces) -> None:
+def assert_stopped_at_the_end(tap: Tap, namespaces, run_dir=None, err: str = "") -> None:
     """Every robot was driven (many Twists, each with its 33-byte attachment, sequence numbers 1, 2, ...) and
-    the last Twist it got was zero."""
+    the last Twist it got was zero. On failure it shows what the run and the robot's process said."""
     with tap.lock:
         for ns in namespaces:
             twists, atts = tap.twists.get(ns, []), tap.attachments.get(ns, [])
             assert len(twists) > 100, (ns, len(twists))
-            assert twists[-1] == (0.0, 0.0), (ns, twists[-3:])
+            log = run_dir / "logs" / f"robot-{ns.removeprefix('robot')}.log" if run_dir is not None else None
+            said = log.read_text()[-3000:] if log is not None and log.is_file() else ""
+            assert twists[-1] == (0.0, 0.0), (ns, twists[-3:], err[-3000:], said)
             seqs = [ros2.decode_attachment(a)[0] for a in atts]
             assert seqs == list(range(1, len(seqs) + 1)), ns
 
@@ -343,7 +345,7 @@ def test_an_interrupted_run_stops_its_ros2_robots(router, tap, tmp_path):
     finally:
         run.kill_group()
         stop_all(*sims.values())
-    assert_stopped_at_the_end(tap, ["robot1"])
+    assert_stopped_at_the_end(tap, ["robot1"], tmp_path, err)
 
 
 def test_lockstep_with_ros2_robots_is_refused():
