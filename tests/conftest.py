@@ -117,8 +117,10 @@ def realtime_run(scenario, out, *extra) -> dict:
 
 
 # The suite's 40 s realtime runs of test modules of their own, two at a time: a pair uses about 0.8 of the 2 cores
-# (see above), and keeps the pace as test_freeze's pairs do. A test asks for its run by name and gets it with its
-# partner's run started beside it (a test run alone costs one run's time, as before; the whole suite saves two).
+# (see above), and keeps the pace as test_freeze's pairs do; with one and with two busy loops (`yes`) beside it the
+# plain run took 40.39 and 40.31 s of wall time for its 40 s, 34 and 4 late steps of 20,000 (2026-12-18, 2-core VM),
+# where its test allows 44 s. A test asks for its run by name and gets it with its partner's run started beside it
+# (a test run alone costs one run's time, as before; the whole suite saves two).
 REALTIME_RUNS = {
     "plain": (),
     "receive window 0": ("--receive-window", "0"),
