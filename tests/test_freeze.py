@@ -14,10 +14,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
-from conftest import realtime_doc
+from conftest import realtime_scenario_file
 from procs import Proc
-
-from swarm.scenario import parse_scenario_data, scenario_to_toml
 
 RUNS = {
     "fault-free": [],
@@ -41,8 +39,7 @@ def run(scenario, out, extra):
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     d = tmp_path_factory.mktemp("freeze")
-    scenario = d / "paper-fixed-100hz.toml"
-    scenario.write_text(scenario_to_toml(parse_scenario_data(realtime_doc(30.0))))
+    scenario = realtime_scenario_file(d, 30.0)
     with ThreadPoolExecutor(max_workers=2) as pool:
         futures = {name: pool.submit(run, str(scenario), d / name.replace(" ", "-"), extra)
                    for name, extra in RUNS.items()}
