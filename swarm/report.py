@@ -199,8 +199,8 @@ def write_animation(path: Path, scn, traj, active, cx, cy) -> Path:
 def blitted_frames(fig, moving, draw, rows):
     """The frames of an animation whose axes stand still: the still parts (axes, ticks, grid, labels) are drawn
     once, and each frame draws only what moves over a copy of them (`moving`, the artists `draw(r)` changes).
-    Drawing every frame whole, as matplotlib's FuncAnimation does (two to three times each, with its writer's savefig), took
-    13.6 s of a report's 16.6 here, 80 frames; this is the same picture in 2.5 s."""
+    Drawing every frame whole, as matplotlib's FuncAnimation does (two to three times each, with its writer's
+    savefig), took 13.6 s of a report's 16.6 here, 80 frames; this is the same picture in 2.5 s."""
     from PIL import Image
 
     canvas = fig.canvas
