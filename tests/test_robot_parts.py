@@ -396,20 +396,31 @@ def test_realtime_does_not_wait_for_a_step_its_neighbour_has_gone_past():
 # ---- the process skeleton's signals ------------------------------------------------------------------------------
 
 CLEANUP_UNDER_A_SECOND_SIGNAL = """
-import os, signal
+import os, signal, sys
 from agents.runtime.process import install_signal_handlers
 install_signal_handlers()
+first, then = (getattr(signal, name) for name in sys.argv[1:3])
 try:
-    os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C to the run's process group
+    os.kill(os.getpid(), first)  # Ctrl-C to the run's process group, or the launcher's SIGTERM
 except KeyboardInterrupt:
     print("interrupted", flush=True)
 finally:
-    os.kill(os.getpid(), signal.SIGTERM)  # the launcher's stop, arriving while this process cleans up
+    os.kill(os.getpid(), then)  # the launcher's stop arriving while this process cleans up, or Ctrl-C again
     print("cleaned up", flush=True)  # a ROS 2 robot's zero Twist
 """
 
 
-def test_the_first_stop_signal_interrupts_and_the_next_do_not_cut_the_cleanup_short():
-    done = subprocess.run([sys.executable, "-c", CLEANUP_UNDER_A_SECOND_SIGNAL], capture_output=True, text=True,
-                          timeout=30)
+def _signalled(first: str, then: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", CLEANUP_UNDER_A_SECOND_SIGNAL, first, then], capture_output=True,
+                          text=True, timeout=30)
+
+
+@pytest.mark.parametrize("first", ["SIGINT", "SIGTERM"])
+def test_the_first_stop_signal_interrupts_and_a_sigterm_after_it_does_not_cut_the_cleanup_short(first):
+    done = _signalled(first, "SIGTERM")
     assert done.returncode == 0 and done.stdout.split() == ["interrupted", "cleaned", "up"], done
+
+
+def test_a_second_ctrl_c_interrupts_the_cleanup():
+    done = _signalled("SIGINT", "SIGINT")
+    assert done.stdout.split() == ["interrupted"] and "KeyboardInterrupt" in done.stderr, done

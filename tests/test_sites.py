@@ -6,8 +6,8 @@ first and another site's second.
 Lockstep: across the sites it equals `swarm simulate`, also when site b's router is killed mid-run (its robots
 move to site a's router: no restart, no second process) and then the launcher is SIGKILLed and the run resumed
 on the standby host. Realtime: site b's uplink cut for 3 s (its robots hold, the partition is reported and heals),
-then site b's router killed (its robots move), then the launcher killed and resumed; the formation converges. Skipped, with one line saying why, where
-namespaces cannot be made.
+then site b's router killed (its robots move), then the launcher killed and resumed; the formation converges.
+Skipped, with one line saying why, where namespaces cannot be made.
 """
 
 from __future__ import annotations

@@ -46,14 +46,15 @@ def install_signal_handlers() -> None:
     SIGINT is installed too: a process started from a shell's background job inherits SIGINT ignored (POSIX), and
     Python keeps an inherited ignore, so Ctrl-C to the run's process group would not stop it.
 
-    Only the first signal interrupts: the ones after it are ignored while the process cleans up. Ctrl-C reaches
-    the whole group and the launcher then SIGTERMs its children too; a second KeyboardInterrupt raised inside the
-    cleanup would cut it short (a ROS 2 robot's last zero Twist was lost so on a loaded machine). The launcher's
-    SIGKILL after TERMINATE_GRACE_S is still there for a cleanup that hangs."""
+    Once stopping, a SIGTERM is ignored while the process cleans up: Ctrl-C reaches the run's whole group and
+    the launcher then SIGTERMs its children too, and a second KeyboardInterrupt raised inside the cleanup would
+    cut it short (a ROS 2 robot's last zero Twist was lost so on a loaded machine). A second Ctrl-C still
+    interrupts the cleanup: a person pressing it again means it. The launcher's SIGKILL after TERMINATE_GRACE_S
+    ends a cleanup that hangs in a process it started."""
 
     def _raise(signum, frame):
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _raise)
