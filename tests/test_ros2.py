@@ -324,12 +324,16 @@ def test_mixed_plants_and_a_stale_pose_stops_the_robot_until_it_is_back(router, 
     assert set(tap.twists) == {"robot2", "robot4"}  # the simulated robots have no ROS 2 topics
     assert_stopped_at_the_end(tap, ["robot2", "robot4"])
     # the run came on as simulate's would: the errors at the end are those of the same scenario simulated, to
-    # within what a real-time run and a 0.1-0.5 s stop of one robot change
+    # within what a real-time run and a 0.1-0.5 s stop of one robot change. At 14 s the team is mid-transient with
+    # the filter acting on every robot, so when it acts shifts the errors: simulate ends at 1.283 m / 0.172 rad /
+    # 0.999 m; ten runs of this test ended 1.121-1.288 m / 0.136-0.193 rad / 0.888-1.02 m (the widest spreads in
+    # the full suite; 2026-12-18, 2-core VM). A robot that stayed stopped would be ~0.5 m off in centroid alone.
     sim = Proc("simulate", "turtlebot", "--duration", "14", "--json")
     code, sout, _ = sim.finish()
     assert code == 0
+    within = {"centroid_error": 0.3, "heading_error": 0.15, "formation_error": 0.3}  # m, rad, m
     for k, v in metrics_of(sout)["final"].items():
-        assert abs(m["final"][k] - v) < 0.15, (k, m["final"][k], v)
+        assert abs(m["final"][k] - v) < within[k], (k, m["final"][k], v)
 
 
 def test_an_interrupted_run_stops_its_ros2_robots(router, tap, tmp_path):
