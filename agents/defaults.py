@@ -24,6 +24,9 @@ LAUNCHER_GRACE_S = 60.0
 # left within milliseconds (its TCP link closes); one that hangs after the lease (LEASE_MS), then the move
 MOVE_GRACE_S = 1.5
 QUERY_TIMEOUT_S = 1.0  # one zenoh get; a lost answer is asked again until the caller's own deadline
+ASK_AGAIN_S = 0.1  # ... and a query nobody answered (it ends at once) is asked again after this, not in a busy loop
+PRESENCE_POLL_S = 0.25  # a wait on liveliness tokens looks again whether the launcher is gone this often
+HOLD_POLL_S = 0.1  # while no launcher leads the run, a process looks this often whether one is back
 SET_TIMEOUT_S = 5.0  # `swarm topology set` waits this long for the manager's answer
 DROP_ASK_S = 5 * QUERY_TIMEOUT_S  # the launcher asks the topology manager this long to take a robot out
 JOIN_BASE_S = 30.0  # the launcher waits JOIN_BASE_S + JOIN_PER_ROBOT_S * robots for every process to join
@@ -37,6 +40,8 @@ GIVE_UP_FACTOR = 2.0  # a process waiting for another gives up by itself only af
 RECEIVE_WINDOW = 0.9  # --receive-window, realtime, of a step: 0.5 left 15-45 % of neighbour data held, 0.9 ~5 %
 PULL_AFTER_S = 0.25  # lockstep: a message missing this long is fetched again from its sender's queryable
 REPULL_EVERY_S = 1.0  # ... and again this often while it is still missing
+STEP_POLL_S = 0.2  # a step's wait for what it needs (a message, the team's progress) looks at the run this often
+REALTIME_POLL_S = 0.05  # realtime: a wait for a neighbour (or the reference) never heard yet looks again this often
 # samples a robot keeps, so that the launcher can fetch any it missed (a router outage; a launcher resumed after
 # an outage: the MOVE_GRACE_S of steps before the others held, and a realtime robot's samples for the steps it
 # stood still, sent at once when it goes on: 512 lost the oldest of those at 100 Hz). ~170 B each
@@ -56,6 +61,7 @@ FRESH_SEED_WAIT_S = 0.5  # ... waiting this long at most for a neighbour's messa
 
 # ---- supervision (the launcher) --------------------------------------------------------------------------------
 SUPERVISE_POLL_S = 0.05  # how often the launcher looks at its children
+JOIN_POLL_S = 0.1  # ... while it waits for them to join
 TERMINATE_GRACE_S = 1.5  # SIGTERM, then SIGKILL after this
 KILL_WAIT_S = 5.0  # a SIGKILLed child is gone within this (the kernel reaps it)
 EXIT_WAIT_S = 5.0  # after the done signal, each child gets this long to exit by itself (then it is stopped)
@@ -72,12 +78,15 @@ ACTIVATION_LOOKAHEAD_STEPS = 200  # an absent robot due to become active this cl
 
 ROUTER_PROBE_S = 2.0  # swarm run --resume: the run's own router not answering within this is started again
 ROUTER_LINGER_S = 3.0  # the router of a run (swarm run's own) ends this long after the run's last process did
+ROUTER_POLL_S = 0.5  # ... which it looks at this often
+FORKSERVER_EXIT_S = 5.0  # the fork server ends this long after its input closed (it is killed after)
 
 # ---- the reference and the topology manager ---------------------------------------------------------------------
 REFERENCE_BATCH_STEPS = 50  # steps per reference message
 REFERENCE_PREVIEW_S = 0.5  # realtime: how long ahead of time each batch goes out
 REFERENCE_MAX_REPLY_STEPS = 1000  # steps served by one query
 STATE_REPUBLISH_S = 1.0  # the planner state again, now and then, for a launcher that missed it (router restart)
+VIEWER_POLL_S = 0.25  # the viewer waits this long for a complete frame before it looks at the run again
 PARTITION_POLL_S = 0.2  # how often the topology manager looks whether it still hears every robot
 
 # ---- a ROS 2 robot ------------------------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """Identities and kinds of the process layer as types, from the command line down: the run's mode, the failure
-policy, the viewer's sink, a robot's plant, and which process is which (`ProcessId`).
+policy, the viewer's sink, a robot's plant, and which process is which (`ProcessId`, from swarm.wire.identity).
 
 Each enum is a `str` enum: its members compare equal to the words the command line, the wire (the start token's
 key) and `metrics.json` use, so what goes out is unchanged; inside, code compares members, not strings.
@@ -7,8 +7,13 @@ key) and `metrics.json` use, so what goes out is unchanged; inside, code compare
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from enum import Enum
+
+from swarm.wire.identity import LAUNCHER, REFERENCE, ROUTER, TOPOLOGY, VIEWER, ProcessId, RoleKind
+
+# which process is which is made and read in the wire layer, where keys and messages name processes
+__all__ = ["LAUNCHER", "REFERENCE", "ROUTER", "TOPOLOGY", "VIEWER", "ProcessId", "RoleKind", "Mode", "OnFailure",
+           "WhenExhausted", "Repair", "ViewerSink", "PlantKind"]
 
 
 class Mode(str, Enum):
@@ -56,54 +61,3 @@ class PlantKind(str, Enum):
     SIM = "sim"
     ROS2 = "ros2"
 
-
-class RoleKind(str, Enum):
-    """The kinds of process a run has. The first three are supervised (restarted, resumed); the viewer is an
-    observer (watched, never restarted); the router is the run's own (started without --connect: restarted on the
-    same endpoint if it dies, and not asked where to resume)."""
-
-    ROBOT = "robot"
-    REFERENCE = "reference"
-    TOPOLOGY = "topology"
-    VIEWER = "viewer"
-    ROUTER = "router"
-
-
-@dataclass(frozen=True, order=True)
-class ProcessId:
-    """One process of a run: its role and, for a robot, its id. `str()` is its name in messages, logs and error
-    lines ("robot 3", "reference"); `slug` its name in file names and on the command line ("robot-3")."""
-
-    role: RoleKind
-    robot_id: int | None = None
-
-    def __post_init__(self):
-        if (self.role is RoleKind.ROBOT) != (self.robot_id is not None):
-            raise ValueError(f"{self.role.value}: a robot, and only a robot, has an id (got {self.robot_id!r})")
-
-    @classmethod
-    def robot(cls, robot_id: int) -> ProcessId:
-        return cls(RoleKind.ROBOT, int(robot_id))
-
-    @classmethod
-    def parse(cls, name: str) -> ProcessId:
-        """The inverse of `str()`: "robot 3" -> robot 3, "reference" -> the reference."""
-        role, _, rid = name.partition(" ")
-        return cls(RoleKind(role), int(rid) if rid else None)
-
-    @property
-    def is_robot(self) -> bool:
-        return self.role is RoleKind.ROBOT
-
-    @property
-    def slug(self) -> str:
-        return f"{self.role.value}-{self.robot_id}" if self.is_robot else self.role.value
-
-    def __str__(self) -> str:
-        return f"{self.role.value} {self.robot_id}" if self.is_robot else self.role.value
-
-
-REFERENCE = ProcessId(RoleKind.REFERENCE)
-TOPOLOGY = ProcessId(RoleKind.TOPOLOGY)
-VIEWER = ProcessId(RoleKind.VIEWER)
-ROUTER = ProcessId(RoleKind.ROUTER)

@@ -15,17 +15,27 @@ import time
 
 import zenoh
 
-from agents.defaults import LAUNCHER_GRACE_S, REFERENCE_BATCH_STEPS, REFERENCE_MAX_REPLY_STEPS, REFERENCE_PREVIEW_S
+from agents.defaults import (
+    LAUNCHER_GRACE_S,
+    REFERENCE_BATCH_STEPS,
+    REFERENCE_MAX_REPLY_STEPS,
+    REFERENCE_PREVIEW_S,
+    STEP_POLL_S,
+)
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
+from agents.runtime.receipt import Drops, decoded
 from swarm.reference import OMEGA0, THETA0, V0, X0, Y0, reference_table, z20_series
 from swarm.wire import messages as msg
+from swarm.wire.identity import REFERENCE
 from swarm.wire.keys import step_range
 
 
 class Progress:
-    """How far each informed robot has got, from its samples (at every checkpoint step)."""
+    """How far each informed robot has got, from its samples (at every checkpoint step); a malformed or foreign
+    sample is counted in `drops` and dropped."""
 
-    def __init__(self, session: zenoh.Session, keys, ids: list[int], floor: int):
+    def __init__(self, session: zenoh.Session, keys, ids: list[int], floor: int, drops: Drops):
+        self.drops = drops
         self.cond = threading.Condition()
         self.step = {i: floor for i in ids}
         self.subs = [
@@ -35,11 +45,11 @@ class Progress:
 
     def _make(self, robot_id: int):
         def on(sample: zenoh.Sample) -> None:
-            try:
-                m = msg.decode_sample(sample.payload.to_bytes())
-            except msg.MessageError:
+            m = decoded(msg.Sample.decode, sample.payload.to_bytes(), self.drops)
+            if m is None:
                 return
             if m.robot_id != robot_id:
+                self.drops()  # another robot's sample on this robot's key
                 return
             with self.cond:
                 if m.step > self.step[robot_id]:
@@ -56,7 +66,6 @@ class ReferenceProcess(Role):
     serves = True  # robots that re-run steps (after a restart) fetch them again until the end
 
     def __init__(self, ctx: Context):
-        self.name, self.token_key = "reference", ctx.keys.alive("reference")
         self.session, self.keys, self.scn, self.presence = ctx.session, ctx.keys, ctx.scn, ctx.presence
         self.give_up_s = ctx.give_up_s  # how long it waits on the robots (Context.give_up_s)
         scn = self.scn
@@ -67,17 +76,20 @@ class ReferenceProcess(Role):
                                                  congestion_control=zenoh.CongestionControl.BLOCK)
         self.queryable = ctx.session.declare_queryable(self.keys.reference_state, self._on_query)
         informed = [r.id for r in scn.robots if r.informed > 0]
-        self.progress = Progress(ctx.session, self.keys, informed, ctx.resume.step if ctx.resume.started else -1)
+        self.drops = ctx.drops
+        self.progress = Progress(ctx.session, self.keys, informed, ctx.resume.step if ctx.resume.started else -1,
+                                 ctx.drops)
 
     def _batch(self, k0: int, k1: int) -> bytes:
         rows = self.table[k0:k1]
-        return msg.encode_reference(k0, rows[:, [X0, Y0, THETA0]].tolist(), rows[:, [V0, OMEGA0]].tolist(),
-                                    self.z20[k0:k1].tolist())
+        return msg.ReferenceBatch.pack(k0, rows[:, [X0, Y0, THETA0]].tolist(), rows[:, [V0, OMEGA0]].tolist(),
+                                       self.z20[k0:k1].tolist())
 
     def _on_query(self, query: zenoh.Query) -> None:
         with query:
             rng = step_range(query.parameters)
             if rng is None or rng[0] >= self.scn.steps:
+                self.drops()
                 query.reply_err(f"expected ?from=<step>;to=<step> within the run's {self.scn.steps} steps")
                 return
             lo = rng[0]
@@ -100,7 +112,7 @@ class ReferenceProcess(Role):
                             break
                         if time.monotonic() > deadline:
                             raise RunAborted(f"the informed robots did not get past step {progress.slowest()}")
-                        progress.cond.wait(0.2)
+                        progress.cond.wait(STEP_POLL_S)
                     deadline += self.presence.hold()  # no launcher: the robots hold, and so does this wait
                 self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
         else:
@@ -120,5 +132,5 @@ class ReferenceProcess(Role):
 
 def run_reference(*, endpoint: str, namespace: str, step_timeout_s: float, zenoh_config: str | None = None,
                   launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
-    run_role(ReferenceProcess, endpoint=endpoint, namespace=namespace, role="reference",
+    run_role(ReferenceProcess, process=REFERENCE, endpoint=endpoint, namespace=namespace,
              step_timeout_s=step_timeout_s, zenoh_config=zenoh_config, launcher_grace_s=launcher_grace_s)

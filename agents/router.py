@@ -10,7 +10,7 @@ import time
 
 import zenoh
 
-from agents.defaults import ROUTER_LINGER_S
+from agents.defaults import ROUTER_LINGER_S, ROUTER_POLL_S
 from swarm.wire.keys import Keys
 
 
@@ -60,4 +60,4 @@ def run_router(*, listen: list[str] | None, peers: list[str] | None, zenoh_confi
         _token = session.liveliness().declare_token(keys.alive("router"))
         while not watch.over(time.monotonic()):
             with watch.cond:
-                watch.cond.wait(0.5)
+                watch.cond.wait(ROUTER_POLL_S)

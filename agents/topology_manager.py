@@ -17,23 +17,27 @@ import time
 import zenoh
 
 from agents.defaults import LAUNCHER_GRACE_S, MOVE_GRACE_S, PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
+from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
+from agents.runtime.receipt import Drops
+from agents.runtime.waits import ask
 from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
 from swarm.scenario import ScenarioError, scenario_to_toml
 from swarm.wire import messages as msg
+from swarm.wire.identity import TOPOLOGY
+from swarm.wire.spec import MessageError
 
 
 class TopologyManager(Role):
     serves = True
 
     def __init__(self, ctx: Context, horizon_steps: int):
-        self.name, self.token_key = "topology", ctx.keys.alive("topology")
         self.session, self.keys, self.presence = ctx.session, ctx.keys, ctx.presence
-        self.scn = ctx.scn
+        self.scn, self.drops = ctx.scn, ctx.drops
         self.text = scenario_to_toml(self.scn)
         self.planner = TopologyPlanner(self.scn, horizon_steps)
         if ctx.resume.planner is not None:
-            self.planner.restore(ctx.resume.planner)
+            self.planner.restore(ctx.resume.planner.as_dict())
         self.lock = threading.Lock()
         self.events = ctx.session.declare_publisher(ctx.keys.topology_event)
         self.membership = ctx.session.declare_publisher(ctx.keys.topology_membership,
@@ -52,7 +56,7 @@ class TopologyManager(Role):
 
     def _publish_state(self) -> None:
         """Caller holds the lock."""
-        self.state_pub.put(msg.encode_planner_state(self.planner.state()))
+        self.state_pub.put(msg.PlannerState.of(self.planner.state()).encode())
 
     @staticmethod
     def _from(query: zenoh.Query) -> int:
@@ -61,11 +65,20 @@ class TopologyManager(Role):
         except ValueError:
             return -1
 
+    def _request(self, query: zenoh.Query, kind: type[msg.Message]):
+        """The request a query carries; a malformed one is counted (and refused by the caller's reply_err)."""
+        try:
+            return kind.decode(query.payload.to_bytes() if query.payload is not None else b"")
+        except MessageError:
+            self.drops()
+            raise
+
     def _on_plan(self, query: zenoh.Query) -> None:
         with query:
             rid = self.keys.plan_robot_id(str(query.key_expr))
             k = self._from(query)
             if rid not in self.scn.index_of or k < 0:
+                self.drops()
                 query.reply_err(f"no plan for {query.selector} (robot ids: {', '.join(map(str, self.scn.robot_ids[:20]))})")
                 return
             with self.lock:
@@ -73,13 +86,13 @@ class TopologyManager(Role):
                 epochs = self.planner.plan(rid, k)
                 if self.planner.issued_until != before:
                     self._publish_state()
-            query.reply(self.keys.topology_plan(rid), msg.encode_plan(rid, epochs))
+            query.reply(self.keys.topology_plan(rid), msg.TopologyPlan(rid, epochs).encode())
 
     def _on_graph(self, query: zenoh.Query) -> None:
         with query:
             with self.lock:
                 epochs = self.planner.graph_epochs(max(0, self._from(query)))
-            query.reply(self.keys.topology_graph, msg.encode_graph_epochs(epochs))
+            query.reply(self.keys.topology_graph, msg.GraphEpochs([msg.GraphEpoch(*e) for e in epochs]).encode())
 
     def _on_scenario(self, query: zenoh.Query) -> None:
         with query:
@@ -88,17 +101,16 @@ class TopologyManager(Role):
     def _on_set(self, query: zenoh.Query) -> None:
         with query:
             try:
-                body = msg.decode_topology_set(query.payload.to_bytes() if query.payload is not None else b"")
+                body = self._request(query, msg.TopologySet)
                 with self.lock:
                     start, name = self.planner.set_live(graph=body.graph, edges=body.edges)
                     edges = [list(e) for e in self.planner.graphs[name].edges]
                     self._publish_state()
-            except (msg.MessageError, ScenarioError) as exc:
+            except (MessageError, ScenarioError) as exc:
                 query.reply_err(str(exc))
                 return
-            self.events.put(msg.encode_topology_event(start, name, edges))
-            query.reply(self.keys.topology_set, msg.encode_ack(graph=name, from_step=start,
-                                                                from_time=start * self.scn.dt))
+            self.events.put(msg.TopologyEvent(start, name, edges).encode())
+            query.reply(self.keys.topology_set, msg.SetAck(name, start, start * self.scn.dt).encode())
 
     def _on_membership(self, query: zenoh.Query) -> None:
         """A robot lost for good (asked by the launcher, from the first step it never sent) or joining (asked by
@@ -106,7 +118,7 @@ class TopologyManager(Role):
         every robot (they revise their plans from its step), then the answer."""
         with query:
             try:
-                body = msg.decode_membership_request(query.payload.to_bytes() if query.payload is not None else b"")
+                body = self._request(query, msg.MembershipRequest)
                 with self.lock:
                     if body.drop is not None:
                         rid = body.drop
@@ -116,13 +128,12 @@ class TopologyManager(Role):
                         rid = body.join
                         change = msg.MembershipChange(self.planner.join(rid), rid, "joined", [])
                     self._publish_state()
-            except (msg.MessageError, ScenarioError) as exc:
+            except (MessageError, ScenarioError) as exc:
                 query.reply_err(str(exc))
                 return
-            self.membership.put(msg.encode_membership(change))
+            self.membership.put(change.encode())
             query.reply(self.keys.topology_membership,
-                        msg.encode_ack(robot=change.robot, change=change.change, from_step=change.step,
-                                       edges_added=change.edges_added))
+                        msg.MemberAck(change.robot, change.change, change.step, change.edges_added).encode())
 
     def run(self, start: Start) -> None:
         """Serve (from the callbacks) until the done signal or the launcher is gone; meanwhile report the robots it
@@ -134,19 +145,20 @@ class TopologyManager(Role):
         missing_since: dict[int, float] = {}
         next_state = time.monotonic()
         done = self.keys.alive("done")
+        robot_of = self.keys.token_process
         while not p.done() and not p.launcher_gone():
             with p.cond:
                 p.cond.wait(PARTITION_POLL_S)
                 if done in p.alive:  # the run is over: robots now leave because it is, not because they are cut off
                     break
-                now_alive = {role[1] for role in map(self.keys.alive_role, p.alive) if role and role[0] == "robot"}
+                now_alive = {pid.robot_id for pid in map(robot_of, p.alive) if pid is not None and pid.is_robot}
             heard |= now_alive
             now = time.monotonic()
             missing_since = {r: missing_since.get(r, now) for r in heard - now_alive}
             missing = sorted(r for r, since in missing_since.items() if now - since > MOVE_GRACE_S)
             if missing != unheard:
                 unheard = missing
-                self.partition.put(msg.encode_partition(unheard))
+                self.partition.put(msg.Partition(unheard).encode())
             if time.monotonic() >= next_state:
                 with self.lock:
                     self._publish_state()
@@ -156,14 +168,15 @@ class TopologyManager(Role):
 def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = PLAN_HORIZON_STEPS,
                  step_timeout_s: float, zenoh_config: str | None = None,
                  launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
-    run_role(lambda ctx: TopologyManager(ctx, horizon_steps), endpoint=endpoint, namespace=namespace,
-             role="topology", scenario_text=scenario_text, step_timeout_s=step_timeout_s, zenoh_config=zenoh_config,
+    run_role(lambda ctx: TopologyManager(ctx, horizon_steps), process=TOPOLOGY, endpoint=endpoint,
+             namespace=namespace, scenario_text=scenario_text, step_timeout_s=step_timeout_s, zenoh_config=zenoh_config,
              launcher_grace_s=launcher_grace_s)
 
 
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,
-                 timeout_s: float = SET_TIMEOUT_S, zenoh_config: str | None = None) -> dict:
-    """Ask a running topology manager for a live change. Returns its Ack; raises ValueError with its refusal."""
+                 timeout_s: float = SET_TIMEOUT_S, zenoh_config: str | None = None) -> msg.SetAck:
+    """Ask a running topology manager for a live change. Returns its SetAck; raises ValueError with its refusal.
+    A malformed or foreign reply is dropped, and the wait goes on for the manager's own."""
     from swarm.wire.keys import Keys
     from swarm.wire.transport import JoinError, open_client
 
@@ -173,11 +186,11 @@ def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: lis
     except JoinError as exc:
         raise RunAborted(f"--connect: {exc}") from None
     with session:
-        answers = list(session.get(keys.topology_set, payload=msg.encode_topology_set(graph=graph, edges=edges),
-                                   timeout=timeout_s))
-    for reply in answers:
-        if reply.ok is not None:
-            return msg.decode_ack(reply.ok.payload.to_bytes())
-        if reply.err is not None:
-            raise ValueError(reply.err.payload.to_string())
-    raise RunAborted(f"no topology manager answered on {keys.topology_set} within {timeout_s:g} s")
+        try:
+            return ask(session, keys.topology_set, msg.SetAck.decode, timeout_s=timeout_s, drops=Drops(),
+                       payload=msg.TopologySet(graph, edges).encode(), refuses=True)
+        except Refused as exc:
+            raise ValueError(exc.text) from None
+        except NoAnswer as exc:
+            raise RunAborted(f"no topology manager answered on {keys.topology_set} within {timeout_s:g} s"
+                             f"{exc.note()}") from None

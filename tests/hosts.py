@@ -88,7 +88,7 @@ from swarm.wire.transport import open_client
 endpoint, ns, step, config = sys.argv[1], sys.argv[2], int(sys.argv[3]), (sys.argv[4] or None)
 done = threading.Event()
 def on(sample):
-    if msg.decode_sample(sample.payload.to_bytes()).step >= step:
+    if msg.Sample.decode(sample.payload.to_bytes()).step >= step:
         done.set()
 with open_client(endpoint, config_file=config) as s:
     sub = s.declare_subscriber(Keys(ns).all_samples, on)

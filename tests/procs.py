@@ -124,4 +124,4 @@ def journal_step(run_dir) -> int:
         samples = read(Path(run_dir) / JOURNAL_NAME).of(Kind.SAMPLE)
     except JournalError:
         return -1
-    return msg.decode_sample(samples[-1]).step if samples else -1
+    return msg.Sample.decode(samples[-1]).step if samples else -1

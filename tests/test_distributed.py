@@ -12,7 +12,6 @@ import secrets
 import signal
 import time
 
-import msgpack
 import numpy as np
 import pytest
 from conftest import REALTIME_BOUNDS, seven_robot_doc
@@ -28,9 +27,7 @@ from agents.defaults import (
 )
 from swarm.cli.common import summary_table
 from swarm.scenario import parse_scenario_data, scenario_to_toml
-from swarm.wire import messages as msg
-from swarm.wire.keys import Keys
-from swarm.wire.transport import LEASE_MS, open_client
+from swarm.wire.transport import LEASE_MS
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)
 
@@ -254,35 +251,6 @@ def test_with_on_failure_fail_a_hung_agent_ends_the_run_naming_it(tmp_path):
 def _cmdline(pid: int) -> str:
     with open(f"/proc/{pid}/cmdline", "rb") as f:
         return f.read().replace(b"\0", b" ").decode() + " "
-
-
-def test_garbage_on_robot_keys_is_counted_and_dropped(tmp_path, router):
-    ns = f"t{secrets.token_hex(4)}"
-    keys = Keys(ns)
-    p = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "4", "--connect", router, "--namespace", ns, "--out",
-             tmp_path / "run", "--json")
-    try:
-        p.wait_for_line("processes joined")
-        garbage = [
-            b"\x00\xffnot msgpack",
-            msgpack.packb([1, 2, 3]),
-            msgpack.packb({"v": 99, "t": "state", "id": 3, "k": 5, "x": [0.0] * 4, "p": [0.0] * 3}),
-            msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 5, "x": [0.0] * 3, "p": [0.0] * 3, "z": 0.0}),
-            msg.encode_state(4, 10, [0.0] * 4, [0.0] * 3, 0.0, [2.0, 2.0]),  # a valid message of robot 4 on robot 3's key
-        ]
-        with open_client(router) as s:
-            for payload in garbage * 4:
-                s.put(keys.robot_state(3), payload)
-                s.put(keys.robot_sample(2), payload)
-        code, stdout, err = p.finish(timeout_s=60)
-    finally:
-        p.kill_group()
-    assert code == 0, err
-    m = json.loads(stdout.strip().splitlines()[-1])
-    assert m["dropped_messages"] >= 20
-    sim = Proc("simulate", "paper-fixed", "--duration", "4", "--out", tmp_path / "sim")
-    assert sim.finish()[0] == 0
-    assert_same_trajectory(np.load(tmp_path / "sim" / "trajectory.npz"), np.load(tmp_path / "run" / "trajectory.npz"))
 
 
 def test_live_topology_change_and_refusal(tmp_path, router):

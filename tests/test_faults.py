@@ -164,7 +164,7 @@ class StepWatch:
         self.sub = self.session.declare_subscriber(Keys(ns).all_samples, self._on)
 
     def _on(self, sample) -> None:
-        s = msg.decode_sample(sample.payload.to_bytes())
+        s = msg.Sample.decode(sample.payload.to_bytes())
         with self.cond:
             self.step = max(self.step, s.step)
             self.cond.notify_all()
@@ -244,7 +244,7 @@ def lose_the_first_report(self, sample):  # every robot's report put lost on the
     if not first_time(str(sample.key_expr)):
         take_report(self, sample)
 def lose_the_first_last_sample(self, sample):  # and its last sample (the end of the run) too
-    s = msg.decode_sample(sample.payload.to_bytes())
+    s = msg.Sample.decode(sample.payload.to_bytes())
     if s.step != self.scn.steps or not first_time((s.robot_id, s.step)):
         take_sample(self, sample)
 launcher.Collected.on_report = lose_the_first_report

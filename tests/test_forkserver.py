@@ -17,12 +17,13 @@ from procs import kernel_has_pidfds
 HELPER = textwrap.dedent('''
     import json, os, subprocess, sys
     from pathlib import Path
+    from agents.launcher.children import FORK_PLAN
     from agents.supervision.forking import ForkServer, become_subreaper
     from swarm.wire.transport import free_loopback_endpoint
 
     out = {"subreaper": become_subreaper()}
     logs = Path(sys.argv[1])
-    server = ForkServer(dict(os.environ), "t-label")
+    server = ForkServer(dict(os.environ), FORK_PLAN, "t-label")
     swarm = [sys.executable, "-m", "swarm"]
     out["server_cmdline"] = Path(f"/proc/{server.proc.pid}/cmdline").read_bytes().split(b"\\0")[2:4]
     out["server_cmdline"] = [a.decode()[:40] for a in out["server_cmdline"]]

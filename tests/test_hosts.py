@@ -203,8 +203,8 @@ with open_client(endpoint, config_file=config) as s:
     print("forging", flush=True)
     k = 0
     while True:
-        s.put(keys.robot_state(2), msg.encode_state(2, k % 3000, [9.0] * 4, [9.0] * 3, 9.0, [9.0] * 2))
-        s.put(keys.reference_state, msg.encode_reference(k % 3000, [[9.0] * 3], [[9.0, 9.0]], [9.0]))
+        s.put(keys.robot_state(2), msg.RobotState.pack(2, k % 3000, [9.0] * 4, [9.0] * 3, 9.0, [9.0] * 2))
+        s.put(keys.reference_state, msg.ReferenceBatch.pack(k % 3000, [[9.0] * 3], [[9.0, 9.0]], [9.0]))
         k += 1
         time.sleep(0.001)  # ok-sleep: the flood's pace
 """

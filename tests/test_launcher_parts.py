@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -13,6 +14,7 @@ from agents.kinds import OnFailure, ProcessId, WhenExhausted
 from agents.launcher.collection import Collected
 from agents.launcher.policy import Action, FailurePolicy, failure_text
 from agents.launcher.resume import NotYet, Refused, ResumeService
+from agents.runtime.receipt import Drops
 from agents.supervision.supervisor import Child, SupervisionError, Supervisor
 from swarm.law import initial_state
 from swarm.scenario import load_scenario
@@ -28,7 +30,7 @@ def sample(rid: int, step: int, incarnation: int = 0, active: bool = True, x: fl
     pose = SCN.initial_poses[:, j].tolist()
     if x is not None:
         pose[0] = x
-    return msg.encode_sample(rid, step, pose, (0.0, 0.0), [0.0] * 7, incarnation, active)
+    return msg.Sample(rid, step, pose, [0.0, 0.0], [0.0] * 7, incarnation, active).encode()
 
 
 def collected(**kw) -> Collected:
@@ -57,7 +59,7 @@ def test_collection_fills_the_trajectory_and_reports_its_holes():
 def test_collection_drops_malformed_foreign_and_stale_samples():
     c = collected()
     c.take(b"junk")
-    c.take(msg.encode_sample(999, 0, (0.0, 0.0, 0.0), (0.0, 0.0), [0.0] * 7))  # not a robot of the scenario
+    c.take(msg.Sample(999, 0, [0.0, 0.0, 0.0], [0.0, 0.0], [0.0] * 7).encode())  # not a robot of the scenario
     assert c.dropped_count() == 2
     rid = IDS[0]
     c.resume(rid)  # incarnation 1 now
@@ -146,15 +148,54 @@ def test_failure_lines_name_what_happened():
 def service(c: Collected, *, running=(), child_pids=()) -> ResumeService:
     return ResumeService(SCN, c, is_running=lambda pid: pid in running,
                          is_child=lambda pid, asker: asker is not None and asker.pid in child_pids,
-                         planner_state=lambda: {"issued_until": 7, "overrides": [], "changes": []})
+                         planner_state=lambda: msg.PlannerState(7, [], []), drops=DROPS)
 
 
 ME = Asker("host", 123, "10.0.0.5")
+DROPS = Drops()
+
+
+class Query:
+    """A resume query as the queryable gets it (key, payload), recording its one answer."""
+
+    def __init__(self, key: str, payload: bytes | None):
+        self.key_expr, self.answer = key, None
+        self.payload = None if payload is None else type("P", (), {"to_bytes": lambda _self: payload})()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def reply(self, key, payload):
+        self.answer = ("ok", msg.Resume.decode(payload))
+
+    def reply_err(self, text):
+        self.answer = ("err", text)
+
+
+def test_a_resume_query_that_does_not_say_who_asks_is_refused_and_counted():
+    from swarm.wire.keys import Keys
+
+    keys, s = Keys("t"), service(collected())
+    before = DROPS.count
+    for payload in (None, b"junk", msgpack.packb({"v": 1, "t": "asker", "host": 5, "pid": 1})):
+        q = Query(keys.resume(ProcessId.robot(IDS[0])), payload)
+        s.on_query(keys, q)
+        assert q.answer[0] == "err" and q.answer[1].startswith("who asks: ")
+    q = Query("swarm/t/supervisor/resume/viewer", ME.encode())
+    s.on_query(keys, q)
+    assert q.answer == ("err", "no such process: swarm/t/supervisor/resume/viewer")
+    assert DROPS.count - before == 4
+    q = Query(keys.resume(ProcessId.robot(IDS[0])), ME.encode())
+    s.on_query(keys, q)
+    assert q.answer[0] == "ok" and not q.answer[1].started
 
 
 def test_before_the_start_every_process_starts_fresh():
     s = service(collected())
-    r = msg.decode_resume(s.answer(ProcessId.robot(IDS[0]), ME))
+    r = msg.Resume.decode(s.answer(ProcessId.robot(IDS[0]), ME))
     assert not r.started
     assert s.robot_addresses[IDS[0]] == "10.0.0.5"
 
@@ -165,9 +206,9 @@ def test_after_the_start_a_robot_resumes_from_its_checkpoint_and_the_same_asker_
     s.start(lambda: None)
     first = s.answer(ProcessId.robot(IDS[0]), ME)
     assert s.answer(ProcessId.robot(IDS[0]), ME) == first  # its first answer came late: the same, not a 2nd restart
-    r = msg.decode_resume(first)
+    r = msg.Resume.decode(first)
     assert r.started and r.incarnation == 1 and r.step == 0
-    again = msg.decode_resume(s.answer(ProcessId.robot(IDS[0]), Asker("host", 124, "")))
+    again = msg.Resume.decode(s.answer(ProcessId.robot(IDS[0]), Asker("host", 124, "")))
     assert again.incarnation == 2  # another process: another restart
 
 
@@ -191,7 +232,7 @@ def test_a_lost_robot_still_running_once_more_is_answered_only_for_the_launchers
     s.leaving[IDS[2]] = 500
     with pytest.raises(NotYet):
         s.answer(ProcessId.robot(IDS[2]), Asker("elsewhere", 9, ""))
-    assert msg.decode_resume(s.answer(ProcessId.robot(IDS[2]), ME)).started
+    assert msg.Resume.decode(s.answer(ProcessId.robot(IDS[2]), ME)).started
 
 
 def test_the_reference_and_the_topology_manager_get_the_floor_and_the_planner_state():
@@ -199,8 +240,8 @@ def test_the_reference_and_the_topology_manager_get_the_floor_and_the_planner_st
     s = service(c)
     s.start(lambda: None)
     from agents.kinds import REFERENCE, TOPOLOGY
-    assert msg.decode_resume(s.answer(REFERENCE, ME)).step == 0
-    assert msg.decode_resume(s.answer(TOPOLOGY, ME)).planner["issued_until"] == 7
+    assert msg.Resume.decode(s.answer(REFERENCE, ME)).step == 0
+    assert msg.Resume.decode(s.answer(TOPOLOGY, ME)).planner.issued_until == 7
 
 
 # ---- the supervisor ------------------------------------------------------------------------------------------------

@@ -213,9 +213,9 @@ def test_numeric_core_imports_only_numpy_and_the_standard_library():
     assert out.strip() == "[]"
 
 
-def test_no_import_cycles_between_the_project_modules():
-    """Every import of a swarm or agents module, at any level of a file (a function's too), as a graph: no cycles,
-    so each layer can be read (and loaded) without the ones above it."""
+def _import_graph() -> dict[str, set[str]]:
+    """Every import of a swarm or agents module, at any level of a file (a function's too): module -> the project
+    modules it imports."""
     import ast
     from pathlib import Path
 
@@ -232,7 +232,38 @@ def test_no_import_cycles_between_the_project_modules():
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 deps.add(node.module)
                 deps.update(f"{node.module}.{a.name}" for a in node.names)
-        graph[name] = {d for d in deps if d in modules and d != name and not name.startswith(d + ".")}
+        graph[name] = {d for d in deps if d != name and not name.startswith(d + ".")
+                       and (d in modules or d.split(".")[0] in ("zenoh", "typer", "rerun", "msgpack"))}
+    return graph
+
+
+ROLES = ("agents.robot", "agents.launcher", "agents.viewer", "agents.topology_manager", "agents.reference_publisher",
+         "agents.router", "agents.ros2_sim", "swarm.cli")
+
+
+def test_the_layers_import_only_downwards():
+    """The runtime and the supervision every process shares know no process of the run (no role, no command
+    line); a robot never imports the viewer or typer; a robot's stores, plan and step syncs hold no zenoh session
+    (a test fills them by hand); the wire's declarations import no zenoh."""
+    graph = _import_graph()
+
+    def within(name: str, prefixes) -> bool:
+        return any(name == p or name.startswith(p + ".") for p in prefixes)
+
+    shared = [n for n in graph if within(n, ("agents.runtime", "agents.supervision"))]
+    assert shared and {n: sorted(d for d in graph[n] if within(d, ROLES)) for n in shared} == {n: [] for n in shared}
+    robot = [n for n in graph if within(n, ("agents.robot",))]
+    assert not [(n, d) for n in robot for d in graph[n] if within(d, ("agents.viewer", "typer", "swarm.cli"))]
+    pure = ["agents.robot.inbox", "agents.robot.plan", "agents.robot.sync", "agents.robot.sensing",
+            "agents.runtime.receipt", "agents.runtime.errors", "swarm.wire.spec", "swarm.wire.messages",
+            "swarm.wire.identity"]
+    assert {n: sorted(d for d in graph[n] if d.startswith("zenoh")) for n in pure} == {n: [] for n in pure}
+
+
+def test_no_import_cycles_between_the_project_modules():
+    """The import graph of the project's modules has no cycles, so each layer can be read (and loaded) without
+    the ones above it."""
+    graph = {n: {d for d in deps if d.split(".")[0] in ("swarm", "agents")} for n, deps in _import_graph().items()}
 
     seen: dict[str, int] = {}  # 1: on the current path, 2: done
 

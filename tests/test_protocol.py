@@ -12,12 +12,21 @@ from swarm.law import THETA, UHAT1_PREV, ZETA1, ZHAT1, ZHAT2, ZHAT3, X, Y
 from swarm.planner import Epoch, TopologyPlanner
 from swarm.scenario import ScenarioError, load_scenario
 from swarm.wire import messages as msg
+from swarm.wire.identity import REFERENCE, TOPOLOGY, VIEWER, ProcessId
 from swarm.wire.keys import Keys, check_namespace, robot_id_of, step_range
 
 
+def _sample_of(rid, step, pose, command, rest, incarnation=0, active=True):
+    return msg.Sample(rid, step, list(pose), list(command), list(rest), incarnation, active).encode()
+
+
+def _sample(rid, step):
+    return _sample_of(rid, step, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 7)
+
+
 def test_state_round_trip_and_rejections():
-    payload = msg.encode_state(3, 17, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0], 0.5, [2.0, 1.5])
-    m = msg.decode_state(payload)
+    payload = msg.RobotState(3, 17, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0], 0.5, [2.0, 1.5]).encode()
+    m = msg.RobotState.decode(payload)
     assert (m.robot_id, m.step, m.exchanged, m.pose, m.zhat3) == (3, 17, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0], 0.5)
     # the complete state, in swarm.law's rows: what a restarted robot takes back from a neighbour
     assert m.full_state() == [0.1, 0.2, 0.3, 0.4, 0.5, 1.0, 2.0, 3.0, 2.0, 1.5]
@@ -27,27 +36,30 @@ def test_state_round_trip_and_rejections():
         (msgpack.packb([1, 2]), "expected a map"),
         (msgpack.packb({"v": 2, "t": "state"}), "schema version 2"),
         (msgpack.packb({"v": 1, "t": "ref"}), "message type 'ref', expected 'state'"),
-        (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": -1, "x": [0.0] * 4, "p": [0.0] * 3}), "k: expected a step"),
-        (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0] * 3, "p": [0.0] * 3}), "x: expected 4"),
+        (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": -1, "x": [0.0] * 4, "p": [0.0] * 3}), "k: expected an int >= 0, got -1"),
+        (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0] * 3, "p": [0.0] * 3}), "x: expected 4 numbers, got"),
         (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0, 0.0, float("nan"), 0.0], "p": [0.0] * 3}),
-         "x: expected finite floats"),
+         r"x: expected finite floats, got \[0.0, 0.0, nan, 0.0\]"),
         (msgpack.packb({"v": 1, "t": "state", "id": "3", "k": 1, "x": [0.0] * 4, "p": [0.0] * 3, "z": 0.0}),
-         "id: expected an integer"),
-        (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0] * 4, "p": [0.0] * 3}), "z: expected a finite"),
+         "id: expected an int >= 1, got '3'"),
+        (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0] * 4, "p": [0.0] * 3}), "state: missing 'z'"),
         (msgpack.packb({"v": 1, "t": "state", "id": 3, "k": 1, "x": [0.0] * 4, "p": [0.0] * 3, "z": 0.0}),
-         "r: expected 2"),
+         "state: missing 'r'"),
     ]
     for payload, why in bad:
         with pytest.raises(msg.MessageError, match=why):
-            msg.decode_state(payload)
+            msg.RobotState.decode(payload)
 
 
 def test_reference_batches_and_plans_round_trip():
-    batch = msg.decode_reference(msg.encode_reference(10, [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]],
-                                                      [[6.0, 0.5], [6.0, 0.5]], [12.0, 12.5]))
-    assert [(r.step, r.q0, r.z20) for r in batch] == [(10, [1.0, 2.0, 3.0], 12.0), (11, [4.0, 5.0, 6.0], 12.5)]
+    batch = msg.ReferenceBatch.decode(msg.ReferenceBatch.pack(10, [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]],
+                                                             [[6.0, 0.5], [6.0, 0.5]], [12.0, 12.5]))
+    assert [(r.step, r.q0, r.z20) for r in batch.states()] == [(10, [1.0, 2.0, 3.0], 12.0),
+                                                               (11, [4.0, 5.0, 6.0], 12.5)]
+    with pytest.raises(msg.MessageError, match="q, u, z: expected lists of the same length, got 2, 2, 1"):
+        msg.ReferenceBatch.decode(msg.ReferenceBatch.pack(10, [[1.0] * 3] * 2, [[6.0, 0.5]] * 2, [12.0]))
     epochs = [Epoch(0, 500, ((2, 2.0),)), Epoch(500, 1000, ((3, 2.0), (5, 1.5)))]
-    assert msg.decode_plan(msg.encode_plan(4, epochs)) == (4, epochs)
+    assert msg.TopologyPlan.decode(msg.TopologyPlan(4, epochs).encode()) == msg.TopologyPlan(4, epochs)
 
 
 def test_keys_are_built_and_parsed_in_one_place():
@@ -56,13 +68,17 @@ def test_keys_are_built_and_parsed_in_one_place():
     assert robot_id_of(k.robot_sample(12)) == 12 and robot_id_of(k.reference_state) is None
     with pytest.raises(ValueError, match="--namespace: 'a/b' is not valid"):
         check_namespace("a/b")
-    assert k.alive_role(k.alive("robot", 3)) == ("robot", 3) and k.alive_role(k.alive("reference")) == ("reference", None)
-    assert k.alive_role("swarm/other/alive/robot/3") is None and k.alive_role(k.alive("robot") + "/x") is None
+    assert k.token_process(k.token(ProcessId.robot(3))) == ProcessId.robot(3)
+    assert k.token_process(k.token(REFERENCE)) == REFERENCE and k.token(REFERENCE) == "swarm/run-1/alive/reference"
+    assert k.token_process("swarm/other/alive/robot/3") is None and k.token_process(k.alive("robot") + "/x") is None
+    assert k.token_process(k.alive("robot", 3) + "/x") is None and k.token_process(k.alive("done")) is None
     assert k.parse_start(k.start_token("realtime", 12.5)) == ("realtime", 12.5)
     assert k.parse_start(k.alive("start") + "/warp/1") is None
     assert k.parse_launcher(k.launcher_token(True)) is True and k.parse_launcher(k.launcher_token(False)) is False
-    assert k.parse_resume(k.resume("robot", 4)) == ("robot", 4) and k.parse_resume(k.resume("topology")) == ("topology", None)
-    assert k.parse_resume(k.resume("viewer")) is None
+    assert k.parse_resume(k.resume(ProcessId.robot(4))) == ProcessId.robot(4)
+    assert k.parse_resume(k.resume(TOPOLOGY)) == TOPOLOGY and k.resume(TOPOLOGY).endswith("/supervisor/resume/topology")
+    assert k.parse_resume(k.resume(VIEWER)) is None  # only the supervised processes ask
+    assert k.moved(ProcessId.robot(3)) == "swarm/run-1/moved/robot-3" and k.dropped(VIEWER) == "swarm/run-1/dropped/viewer"
     assert k.plan_robot_id(k.topology_plan(9)) == 9 and k.plan_robot_id(k.all_plans) is None
     assert k.heard_robot_id(k.heard_of(5)) == 5 and k.heard_robot_id(k.heard_of(5, 2)) == 5
     assert step_range({"from": "10", "to": "20"}) == (10, 20) and step_range({"from": "10"}) == (10, 11)
@@ -95,8 +111,12 @@ def test_live_change_starts_after_what_was_handed_out():
 
 
 class _Sample:
-    def __init__(self, payload: bytes):
+    """A zenoh sample as a subscriber gets it: on robot `rid`'s sample (or report) key, by default its own."""
+
+    def __init__(self, payload: bytes, rid: int | None = None, kind: str = "sample"):
         self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
+        rid = msg.Sample.decode(payload).robot_id if rid is None and kind == "sample" else rid
+        self.key_expr = f"swarm/t/robot/{rid}/{kind}"
 
 
 def test_collector_names_what_is_missing_and_drops_garbage():
@@ -107,31 +127,32 @@ def test_collector_names_what_is_missing_and_drops_garbage():
     for rid in scn.robot_ids:
         for k in (0, 10, 20, 30):
             if not (rid == 4 and k in (10, 30)):
-                c.on_sample(_Sample(msg.encode_sample(rid, k, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 7)))
-    c.on_sample(_Sample(b"garbage"))
-    c.on_sample(_Sample(msg.encode_sample(99, 0, [0.0] * 3, [0.0] * 2, [0.0] * 7)))  # not a robot of the scenario
-    c.on_sample(_Sample(msg.encode_sample(1, 31, [0.0] * 3, [0.0] * 2, [0.0] * 7)))  # past the end of the run
-    c.on_sample(_Sample(msg.encode_sample(1, 5, [9.0] * 3, [0.0] * 2, [0.0] * 7)))  # a checkpoint, not a record step
+                c.on_sample(_Sample(_sample_of(rid, k, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 7)))
+    c.on_sample(_Sample(b"garbage", 1))
+    c.on_sample(_Sample(_sample(2, 20), 3))  # robot 2's sample on robot 3's key
+    c.on_sample(_Sample(_sample_of(99, 0, [0.0] * 3, [0.0] * 2, [0.0] * 7)))  # not a robot of the scenario
+    c.on_sample(_Sample(_sample_of(1, 31, [0.0] * 3, [0.0] * 2, [0.0] * 7)))  # past the end of the run
+    c.on_sample(_Sample(_sample_of(1, 5, [9.0] * 3, [0.0] * 2, [0.0] * 7)))  # a checkpoint, not a record step
     assert not c.complete()
     assert c.missing_summary() == "robot 4 (steps 10, 30)"
     assert c.holes(margin_steps=0) == [(4, 10, 11)]  # step 30 is robot 4's newest: not known to be missing yet
-    assert c.dropped == 3
+    assert c.dropped_count() == 4
     assert not np.isnan(c.pose).any(axis=0)[:, 0].any()  # robot 1's samples, none from step 5
     # every robot's newest sample is the last before the end (20: robot 4) or the end (30): none has reported, so
     # each may have finished with its report lost: they are asked for it
     assert c.unreported_finished() == [1, 2, 3, 4, 5]
     report = msg.Report(robot_id=2, steps=30, first_step=0, incarnation=0, late_steps=0, age_bin_s=0.001, age_hist=[],
                         dropped=0, pulls=0, peak_rss_mb=40.0, wall_seconds=1.0, pid=1, received={}, held=0)
-    c.on_report(_Sample(msg.encode_report(report)))
+    c.on_report(_Sample(report.encode(), 2, "report"))
     assert c.unreported_finished() == [1, 3, 4, 5]
     # robot 4 reports: its newest sample too (step 30) is due now, so it is asked for with the others
-    c.on_report(_Sample(msg.encode_report(dataclasses.replace(report, robot_id=4))))
+    c.on_report(_Sample(dataclasses.replace(report, robot_id=4).encode(), 4, "report"))
     assert c.holes(margin_steps=0) == [(4, 10, 31)]
     # a robot whose session went down well before the end: asked for its report once another robot has reported
     c = Collected(scn)
-    c.on_sample(_Sample(msg.encode_sample(1, 0, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 7)))
+    c.on_sample(_Sample(_sample_of(1, 0, [1.0, 2.0, 0.5], [6.0, 0.5], [0.0] * 7)))
     assert 1 not in c.unreported_finished()
-    c.on_report(_Sample(msg.encode_report(report)))
+    c.on_report(_Sample(report.encode(), 2, "report"))
     assert c.unreported_finished() == [1, 3, 4, 5]
 
 
@@ -193,7 +214,7 @@ def test_planner_state_restores_live_changes_and_what_was_handed_out():
     p.plan(1, 0)
     start, name = p.set_live(edges=[[1, 3], [3, 5], [5, 2], [2, 4]])
     p.plan(2, 600)  # handed out to 1600 now
-    state = msg.decode_planner_state(msg.encode_planner_state(p.state()))
+    state = msg.PlannerState.decode(msg.PlannerState.of(p.state()).encode()).as_dict()
     q = TopologyPlanner(scn, horizon_steps=1000)
     q.restore(state)
     assert q.issued_until == 1600 and q.overrides == [(1000, "live-1")]
@@ -202,10 +223,12 @@ def test_planner_state_restores_live_changes_and_what_was_handed_out():
 
 
 def test_resume_round_trip():
-    r = msg.Resume(True, 2, 1230, [0.5] * 10, 1300, {"issued_until": 5, "overrides": [[10, "g", [[1, 2, 2.0]]]],
-                                                   "changes": [[40, 3, "lost", "chain"]]}, absent=True)
-    assert msg.decode_resume(msg.encode_resume(r)) == r
-    assert msg.decode_resume(msg.encode_resume(msg.Resume(False))) == msg.Resume(False)
+    planner = msg.PlannerState(5, [[10, "g", [[1, 2, 2.0]]]], [[40, 3, "lost", "chain"]])
+    r = msg.Resume(True, 2, 1230, [0.5] * 10, 1300, planner, absent=True)
+    assert msg.Resume.decode(r.encode()) == r
+    assert msg.Resume.decode(msg.Resume(False).encode()) == msg.Resume(False)
+    with pytest.raises(msg.MessageError, match=r"planner.changes\[0\]\[2\]: expected one of \"lost\" \| \"joined\""):
+        msg.Resume.decode(msg.Resume(True, planner=msg.PlannerState(5, [], [[40, 3, "gone", "chain"]])).encode())
 
 
 def test_samples_of_a_dead_incarnation_are_dropped_but_not_the_launchers_own_stand_ins():
@@ -217,7 +240,7 @@ def test_samples_of_a_dead_incarnation_are_dropped_but_not_the_launchers_own_sta
     scn = load_scenario("paper-fixed").with_duration(0.03)
     c = Collected(scn)
     c.checkpoints.resume(5)  # robot 5 restarted: incarnation 1
-    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 7, incarnation=0))
+    c.take(_sample_of(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 7, incarnation=0))
     assert np.isnan(c.pose[0, 1, 4])
-    c.take(msg.encode_sample(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 7, incarnation=0, active=False), own=True)
+    c.take(_sample_of(5, 10, [1.0, 2.0, 0.5], [0.0, 0.0], [0.0] * 7, incarnation=0, active=False), own=True)
     assert c.pose[0, 1, 4] == 1.0 and c.checkpoints.latest[5] == 10

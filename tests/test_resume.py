@@ -35,7 +35,7 @@ SCENARIO, DURATION = "paper-fixed", "8"
 # ---- the journal, without a network -----------------------------------------------------------------------------
 def _sample(scn, rid, step, incarnation=0):
     state = initial_state(*scn.initial_poses, scn.gains)[:, scn.index_of[rid]].tolist()
-    return msg.encode_sample(rid, step, state[:3], (0.1, 0.2), rest=state[3:], active=True, incarnation=incarnation)
+    return msg.Sample(rid, step, state[:3], [0.1, 0.2], state[3:], incarnation, True).encode()
 
 
 def test_a_torn_tail_is_ignored_and_cut_off_before_the_next_append(tmp_path):

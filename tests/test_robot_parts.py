@@ -9,12 +9,14 @@ import sys
 import threading
 import time
 
+import msgpack
 import pytest
 
 from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore, TeamProgress
 from agents.robot.plan import Plan, PlanRefused
 from agents.robot.sync import Inputs, Lockstep, Realtime
-from agents.runtime.process import RunAborted
+from agents.runtime.errors import RunAborted
+from agents.runtime.receipt import Drops
 from swarm.law import N_EXCHANGED, ZETA1, ZHAT1, ZHAT2
 from swarm.planner import Epoch
 from swarm.wire import messages as msg
@@ -26,11 +28,11 @@ def state(rid: int, step: int, zhat1: float = 0.0) -> bytes:
     """A neighbour's step message: zeta1 = its step, zhat2 = its id, zhat1 as given (rows of swarm.law)."""
     exchanged = [0.0] * N_EXCHANGED
     exchanged[ZETA1], exchanged[ZHAT1], exchanged[ZHAT2] = float(step), zhat1, float(rid)
-    return msg.encode_state(rid, step, exchanged, (0.0, 0.0, 0.0), 0.5, (2.0, 2.0))
+    return msg.RobotState(rid, step, exchanged, [0.0, 0.0, 0.0], 0.5, [2.0, 2.0]).encode()
 
 
 def reference(step: int) -> bytes:
-    return msg.encode_reference(step, [(0.0, 0.0, 0.1 * step)], [(1.0, 0.2)], [0.0])
+    return msg.ReferenceBatch(step, [[0.0, 0.0, 0.1 * step]], [[1.0, 0.2]], [0.0]).encode()
 
 
 class FakeManager:
@@ -68,8 +70,8 @@ def answering(plan_for):
 
 def inputs(*, informed=False, pulls=None, check=lambda: 0.0, give_up_s=5.0):
     inbox = Inbox()
-    nb = NeighbourStore(inbox)
-    ref = ReferenceStore(inbox) if informed else None
+    nb = NeighbourStore(inbox, Drops())
+    ref = ReferenceStore(inbox, Drops()) if informed else None
     pulled = pulls if pulls is not None else []
     return Inputs(inbox, nb, ref, lambda i, lo, hi: pulled.append((i, lo, hi)),
                   lambda lo, hi: pulled.append(("ref", lo, hi)), check, give_up_s)
@@ -79,17 +81,18 @@ def inputs(*, informed=False, pulls=None, check=lambda: 0.0, give_up_s=5.0):
 
 
 def test_a_neighbour_store_drops_malformed_and_foreign_messages_and_counts_them():
-    nb = NeighbourStore(Inbox())
+    drops = Drops()
+    nb = NeighbourStore(Inbox(), drops)
     nb.offer(b"\x00garbage", sender=2)
     nb.offer(state(3, 0), sender=2)  # robot 3's message on robot 2's key
     nb.offer(state(2, 0), sender=2)
-    assert nb.dropped == 2
+    assert drops.count == 2
     assert set(nb.by_step[0]) == {2}
     assert nb.newest_payload(2) == state(2, 0)
 
 
 def test_a_neighbour_store_keeps_runs_of_steps_heard_and_ignores_steps_below_its_floor():
-    nb = NeighbourStore(Inbox())
+    nb = NeighbourStore(Inbox(), Drops())
     nb.floor = 1
     for k in (0, 1, 2, 5):
         nb.offer(state(2, k), sender=2)
@@ -100,21 +103,25 @@ def test_a_neighbour_store_keeps_runs_of_steps_heard_and_ignores_steps_below_its
 
 
 def test_the_reference_store_holds_the_newest_earlier_step_in_realtime():
-    ref = ReferenceStore(Inbox())
+    drops = Drops()
+    ref = ReferenceStore(Inbox(), drops)
     ref.offer(reference(3))
     ref.offer(b"junk")
-    assert ref.dropped == 1
+    assert drops.count == 1
     assert ref.at(2) is None
     assert ref.at(5).step == 3  # zero-order hold
     assert ref.take(3).step == 3 and ref.floor == 4
 
 
 def test_team_progress_waits_for_a_step_and_gives_up_naming_it():
-    progress = TeamProgress()
-    threading.Timer(0.05, progress.offer, [msg.encode_progress(7)]).start()
+    drops = Drops()
+    progress = TeamProgress(drops)
+    progress.offer(msgpack.packb({"v": 1, "t": "progress", "k": "7"}))  # malformed: counted, not taken
+    threading.Timer(0.05, progress.offer, [msg.TeamProgress(7).encode()]).start()
     progress.wait_for(7, 5.0, lambda: 0.0)
     with pytest.raises(RunAborted, match="the team did not reach step 9 within 0.1 s"):
         progress.wait_for(9, 0.1, lambda: 0.0)
+    assert drops.count == 1
 
 
 # ---- the plan ------------------------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from procs import Proc
 
 from agents.robot.inbox import Inbox
 from agents.robot.sensing import Proximity
+from agents.runtime.receipt import Drops
 from swarm.law import N_EXCHANGED, THETA, Neighbourhood, ScalarOps, X, Y, initial_state, law_step
 from swarm.metrics import errors, least_distance_series, run_metrics
 from swarm.safety import (
@@ -176,11 +177,11 @@ def test_a_robot_that_leaves_sensing_range_and_comes_back():
     safety = Safety(radius=0.3, sensing_range=0.8, lookahead=0.075)
     initial = {1: (0.0, 0.0, 0.0), 2: (0.5, 0.0, 0.0), 3: (9.0, 9.0, 0.0)}
     p = Proximity(Inbox(), me=1, safety=safety, v_max=0.2, dt=0.02, order={1: 0, 2: 1, 3: 2},
-                  active=lambda r, k: True, initial=initial)
+                  active=lambda r, k: True, initial=initial, drops=Drops())
     assert p.tracked == {2} and p.reach == pytest.approx(0.8 + 2 * 0.2 * 2.0)
 
     def heard(rid, k, x):
-        p.offer(msg.encode_state(rid, k, [0.0] * N_EXCHANGED, (x, 0.0, 0.0), 0.0, (2.0, 2.0)))
+        p.offer(msg.RobotState(rid, k, [0.0] * N_EXCHANGED, [x, 0.0, 0.0], 0.0, [2.0, 2.0]).encode())
 
     seen = []
     for k, x2 in enumerate([0.5, 0.7, 1.2, 2.0, 3.0, 1.5, 0.6]):
@@ -197,12 +198,12 @@ def test_lockstep_waits_for_every_tracked_robot_in_the_team():
     safety = Safety(radius=0.3, sensing_range=0.8, lookahead=0.075)
     initial = {1: (0.0, 0.0, 0.0), 2: (0.5, 0.0, 0.0), 3: (0.0, 0.6, 0.0)}
     p = Proximity(Inbox(), me=1, safety=safety, v_max=0.2, dt=0.02, order={1: 0, 2: 1, 3: 2},
-                  active=lambda r, k: r != 3 or k < 1, initial=initial)
+                  active=lambda r, k: r != 3 or k < 1, initial=initial, drops=Drops())
     pulled = []
 
     def pull(rid, k):  # the sender's queryable answers the missing message
         pulled.append((rid, k))
-        p.offer(msg.encode_state(rid, k, [0.0] * N_EXCHANGED, (0.5, 0.0, 0.0), 0.0, (2.0, 2.0)))
+        p.offer(msg.RobotState(rid, k, [0.0] * N_EXCHANGED, [0.5, 0.0, 0.0], 0.0, [2.0, 2.0]).encode())
 
     p.wait(1, pull, lambda: 0.0, give_up_s=5.0)  # robot 3 is out of the team at step 1: not waited for
     assert pulled == [(2, 1)]

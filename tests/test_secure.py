@@ -147,8 +147,8 @@ def test_forged_states_and_reference_from_a_robot_identity_change_nothing(secure
         with session_as(secure_dir, "robot-3", tls_router) as s:
             k = 0
             while not stop.is_set():
-                s.put(keys.robot_state(2), msg.encode_state(2, k % 3000, [9.0] * 4, [9.0] * 3, 9.0, [9.0] * 2))
-                s.put(keys.reference_state, msg.encode_reference(k % 3000, [[9.0] * 3], [[9.0, 9.0]], [9.0]))
+                s.put(keys.robot_state(2), msg.RobotState.pack(2, k % 3000, [9.0] * 4, [9.0] * 3, 9.0, [9.0] * 2))
+                s.put(keys.reference_state, msg.ReferenceBatch.pack(k % 3000, [[9.0] * 3], [[9.0, 9.0]], [9.0]))
                 k += 1
                 time.sleep(0.001)  # ok-sleep: the flood's pace
 

@@ -27,7 +27,9 @@ import zenoh
 
 from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
 from agents.kinds import Mode
-from agents.runtime.waits import newest_heard, query_until
+from agents.runtime.errors import NoAnswer, Refused
+from agents.runtime.receipt import Drops
+from agents.runtime.waits import ask, newest_heard
 from swarm.law import THETA, X, Y, rest_of
 from swarm.scenario import Scenario
 from swarm.wire import messages as msg
@@ -50,7 +52,8 @@ class StandIn:
 
 class Absentees:
     def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, *, mode: str, repair: str,
-                 checkpoint_every, record):
+                 checkpoint_every, record, drops: Drops):
+        self.drops = drops  # the launcher's count of what it dropped
         self.session, self.keys, self.scn, self.mode, self.repair = session, keys, scn, mode, repair
         self.checkpoint_every = checkpoint_every  # step -> is a checkpoint step
         self.record = record  # the launcher's own record of a sample (bytes): a stand-in goes in there directly
@@ -61,7 +64,7 @@ class Absentees:
 
     # ---- a robot lost --------------------------------------------------------------------------------------
     def lose(self, robot_id: int, *, active: bool, checkpoint: tuple[int, list[float]], incarnation: int,
-             run_until_out) -> msg.Ack:
+             run_until_out) -> msg.MemberAck:
         """Take `robot_id` out of the team for good. `active`: whether its newest sample had it in the team;
         `checkpoint`: its newest checkpoint (step, state); `run_until_out()` starts its process once more
         (lockstep). Returns the topology manager's answer. Raises DropRefused."""
@@ -69,14 +72,14 @@ class Absentees:
             answer = self._ask_drop(robot_id, None)
             run_until_out()
             return answer
-        newest = newest_heard(self.session, self.keys, robot_id) if active else None
+        newest = newest_heard(self.session, self.keys, robot_id, self.drops) if active else None
         state = newest.full_state() if newest is not None else checkpoint[1]
         now_step = int((time.time() - self.start_wall_s) / self.scn.dt)
         answer = self._ask_drop(robot_id, now_step + int(round(LOSS_LEAD_S / self.scn.dt)))
         self.stand_in(robot_id, checkpoint[0] + 1, state, incarnation)
         return answer
 
-    def take_out_if_due(self, swarm_step: int) -> list[msg.Ack]:
+    def take_out_if_due(self, swarm_step: int) -> list[msg.MemberAck]:
         """Absent robots whose schedule brings them into the team soon: lost from that step (they never came)."""
         out = []
         for rid, s in list(self.standing.items()):
@@ -93,13 +96,16 @@ class Absentees:
         starts = [a for a, _ in self.scn.membership.intervals[j] if a >= after]
         return min(starts) if starts else None
 
-    def _ask_drop(self, robot_id: int, first: int | None) -> msg.Ack:
-        payload = msg.encode_membership_request(drop=robot_id, from_step=first, repair=self.repair)
-        for reply in query_until(self.session, self.keys.topology_membership, DROP_ASK_S, payload=payload):
-            if reply.ok is not None:
-                return msg.decode_ack(reply.ok.payload.to_bytes())
-            raise DropRefused(reply.err.payload.to_string())
-        raise DropRefused(f"no topology manager answered on {self.keys.topology_membership}")
+    def _ask_drop(self, robot_id: int, first: int | None) -> msg.MemberAck:
+        key = self.keys.topology_membership
+        try:
+            return ask(self.session, key, msg.MemberAck.decode, timeout_s=DROP_ASK_S, drops=self.drops,
+                       payload=msg.MembershipRequest(drop=robot_id, from_step=first, repair=self.repair).encode(),
+                       refuses=True, accept=lambda a: a.robot == robot_id and a.change == "lost")
+        except Refused as exc:
+            raise DropRefused(exc.text) from None
+        except NoAnswer as exc:
+            raise DropRefused(f"no topology manager answered on {key}{exc.note()}") from None
 
     # ---- standing in ------------------------------------------------------------------------------------------
     def stand_in(self, robot_id: int, from_step: int, state: list[float], incarnation: int) -> None:
@@ -141,7 +147,7 @@ class Absentees:
     def _publish(self, robot_id: int, step: int, state: list[float], incarnation: int, active: bool) -> None:
         """Into the launcher's record at once (published and received back, it could come in after the robot
         asked to join again and be taken for a dead incarnation's), and out for observers."""
-        payload = msg.encode_sample(robot_id, step, (state[X], state[Y], state[THETA]), (0.0, 0.0),
-                                    rest_of(state), incarnation, active)
+        payload = msg.Sample.pack(robot_id, step, (state[X], state[Y], state[THETA]), (0.0, 0.0),
+                                  rest_of(state), incarnation, active, False)
         self.record(payload)
         self.session.put(self.keys.robot_sample(robot_id), payload, congestion_control=zenoh.CongestionControl.BLOCK)

@@ -8,6 +8,13 @@ from pathlib import Path
 
 from agents.kinds import ViewerSink
 from agents.launcher.config import RunConfig
+from agents.supervision.forking import ForkPlan
+
+# what the fork server runs (the console script's entry) and imports once before it forks: the processes started
+# most (robots, the topology manager, the reference; a run's router imports what it needs after its fork) and the
+# light front of their command lines
+FORK_PLAN = ForkPlan("swarm.cli.entry:main", ("agents.reference_publisher", "agents.robot.agent",
+                                             "agents.topology_manager", "swarm.cli.processes", "swarm.cli.entry"))
 
 
 def swarm_command(*args: str) -> list[str]:

@@ -17,20 +17,26 @@ import numpy as np
 from agents.defaults import CHECKPOINT_MAX_STEPS
 from agents.kinds import Mode
 from agents.launcher.journal import Kind
+from agents.runtime.receipt import Drops, decoded
 from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoints
 from swarm.law import initial_state
 from swarm.reference import THETA0, X0, Y0, reference_table
 from swarm.scenario import Scenario
 from swarm.simulate import Trajectory
 from swarm.wire import messages as msg
+from swarm.wire.keys import robot_id_of
 
 
 class Collected:
     """Samples, checkpoints and reports as they arrive (written from zenoh callbacks, read by the launcher's loop
-    and its resume answers). Every read and change goes through a method, under the one lock."""
+    and its resume answers). Every read and change goes through a method, under the one lock. What is malformed
+    or foreign (a robot not of the run, or not of its key) is counted in `drops` and dropped; `on_step` is called
+    with each sample's step, outside the lock (fault injection)."""
 
-    def __init__(self, scn: Scenario, *, mode: Mode = Mode.LOCKSTEP, checkpoints: bool = True):
+    def __init__(self, scn: Scenario, *, mode: Mode = Mode.LOCKSTEP, checkpoints: bool = True,
+                 drops: Drops | None = None, on_step=None):
         self.scn = scn
+        self.drops = drops if drops is not None else Drops()
         self.lock = threading.Lock()
         self.record_steps = scn.record_steps()
         self.row = {int(k): r for r, k in enumerate(self.record_steps)}
@@ -42,8 +48,7 @@ class Collected:
         self.last_active = np.ones(m, dtype=bool)  # the newest sample had the robot in the team
         self.reports: dict[int, msg.Report] = {}
         self.excused: set[int] = set()  # robots gone for good: no report expected
-        self.dropped = 0
-        self.on_step = None  # called with each sample's step, outside the lock (fault injection)
+        self.on_step = on_step
         self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
         self.journal = None  # a Journal: every change is appended to it (set by the launcher)
         self.checkpoints = None
@@ -53,21 +58,18 @@ class Collected:
             self.checkpoints = (RealtimeCheckpoints if mode == Mode.REALTIME else LockstepCheckpoints)(states)
 
     def on_sample(self, sample) -> None:
-        self.take(sample.payload.to_bytes())
+        self.take(sample.payload.to_bytes(), key_robot=robot_id_of(str(sample.key_expr)))
 
-    def take(self, payload: bytes, own: bool = False) -> None:
+    def take(self, payload: bytes, own: bool = False, key_robot: int | None = None) -> None:
         """One sample message: into the trajectory, the checkpoints, the watches. `own`: the launcher's own
-        stand-in for a robot out of the team, which no incarnation can make stale."""
-        try:
-            s = msg.decode_sample(payload)
-        except msg.MessageError:
-            with self.lock:
-                self.dropped += 1
+        stand-in for a robot out of the team, which no incarnation can make stale; `key_robot`: the robot of the
+        key it came on, if it came on one."""
+        s = decoded(msg.Sample.decode, payload, self.drops)
+        if s is None:
             return
         col = self.scn.index_of.get(s.robot_id)
-        if col is None or s.step > self.scn.steps:
-            with self.lock:
-                self.dropped += 1
+        if col is None or s.step > self.scn.steps or (key_robot is not None and key_robot != s.robot_id):
+            self.drops()
             return
         row = self.row.get(s.step)  # None: a checkpoint step that is not a record step
         with self.lock:
@@ -95,20 +97,19 @@ class Collected:
             self.on_step(s.step)
 
     def on_report(self, sample) -> None:
-        self.take_report(sample.payload.to_bytes())
+        self.take_report(sample.payload.to_bytes(), key_robot=robot_id_of(str(sample.key_expr)))
 
-    def take_report(self, payload: bytes) -> None:
-        try:
-            r = msg.decode_report(payload)
-        except msg.MessageError:
-            with self.lock:
-                self.dropped += 1
+    def take_report(self, payload: bytes, key_robot: int | None = None) -> None:
+        r = decoded(msg.Report.decode, payload, self.drops)
+        if r is None:
+            return
+        if r.robot_id not in self.scn.index_of or (key_robot is not None and key_robot != r.robot_id):
+            self.drops()
             return
         with self.lock:
-            if r.robot_id in self.scn.index_of:
-                if self.journal is not None:
-                    self.journal.append(Kind.REPORT, payload)
-                self.reports[r.robot_id] = r
+            if self.journal is not None:
+                self.journal.append(Kind.REPORT, payload)
+            self.reports[r.robot_id] = r
 
     def replay(self, records) -> int:
         """The changes of a journal's records (kind, payload), made again in order; the records applied."""
@@ -286,5 +287,4 @@ class Collected:
             return self.checkpoints.held if self.checkpoints is not None else 0
 
     def dropped_count(self) -> int:
-        with self.lock:
-            return self.dropped
+        return self.drops.count

@@ -86,10 +86,10 @@ def restore(replay: Replay, journal_path: Path) -> Restored:
     events, outages = [], []
     for kind, payload in replay.records:
         if kind is Kind.PLANNER:
-            planner = msg.decode_planner_state(payload)
+            planner = msg.PlannerState.decode(payload)
         elif kind is Kind.RESTART:
             i, fields = json.loads(payload)
-            restarts[i] = msg.Restart(**fields)
+            restarts[i] = msg.Restart.from_map(fields, "the journal's restart")
         elif kind is Kind.EVENT:
             topic, hex_payload = json.loads(payload)
             events.append((topic, bytes.fromhex(hex_payload)))

@@ -49,7 +49,7 @@ class Failures:
 
     def _journal_restart(self, i: int) -> None:
         if self.journal is not None:
-            self.journal.append_json(Kind.RESTART, [i, dataclasses.asdict(self.restarts[i])])
+            self.journal.append_json(Kind.RESTART, [i, self.restarts[i].as_record()])
 
     def at_step(self, ident: ProcessId) -> int:
         """A robot: its newest checkpoint (where it resumes from at the latest); others: how far the swarm got."""
@@ -60,7 +60,7 @@ class Failures:
     def handle(self, failure: Failure, now: float, session: zenoh.Session) -> None:
         c = failure.child
         why = failure_text(failure.cause, c.proc.returncode)
-        record = msg.Restart(process=c.name, pid=c.proc.pid, new_pid=None, cause=failure.cause,
+        record = msg.Restart(process=c.ident, pid=c.proc.pid, new_pid=None, cause=failure.cause,
                              at_step=self.at_step(c.ident), detected_after_s=now - failure.symptom_at,
                              resumed_after_s=None)
         action = self.policy.for_child(is_robot=c.ident.is_robot, restarts=c.restarts, leaving=c.leaving)
@@ -86,7 +86,7 @@ class Failures:
         record = dataclasses.replace(record, new_pid=new_pid)
         self._add(record)
         self._restarted_at[len(self.restarts) - 1] = now
-        session.put(self.keys.supervisor_event, msg.encode_restart(record))
+        session.put(self.keys.supervisor_event, record.encode())
         self.status(f"restart: {c.name} (pid {record.pid} -> {new_pid}) {record.cause} at step {record.at_step}, "
                     f"detected after {record.detected_after_s:.2f} s ({c.restarts} of {self.config.max_restarts})")
 
@@ -127,7 +127,7 @@ class Failures:
         had got to; the reference and the topology manager once their token is back."""
         for i, at in list(self._restarted_at.items()):
             r = self.restarts[i]
-            ident = ProcessId.parse(r.process)
+            ident = r.process
             seen = (self.collected.resumed_at(ident.robot_id) if ident.is_robot
                     else now if self.supervisor.children[ident].token_seen else None)
             if seen is not None:
@@ -149,7 +149,7 @@ class Failures:
                 self.absent.stand_in(rid, step + 1, state, incarnation)
                 del self.service.leaving[rid]
         team = self.collected.team_step()
-        session.put(self.keys.supervisor_progress, msg.encode_progress(team))
+        session.put(self.keys.supervisor_progress, msg.TeamProgress(team).encode())
         try:
             for answer in self.absent.take_out_if_due(team):
                 self.status(f"lost: robot {answer.robot} never came; out of the team from step "
@@ -163,7 +163,7 @@ class Failures:
         itself (a restart on its host, a link that returns) within --step-timeout, or the run ends."""
         timeout_s = self.config.step_timeout_s
         for rid in self.scn.robot_ids:
-            key = self.keys.alive("robot", rid)
+            key = self.keys.token(ProcessId.robot(rid))
             if self.collected.is_excused(rid) or self._runs_here(rid):
                 continue
             if key in alive or rid in reported or key not in gone or not link_up:

@@ -34,6 +34,7 @@ from agents.defaults import (
     CONNECT_TIMEOUT_S,
     EXIT_WAIT_S,
     HOLE_CHECK_S,
+    JOIN_POLL_S,
     MOVE_GRACE_S,
     QUERY_TIMEOUT_S,
     SAMPLES_GRACE_S,
@@ -42,9 +43,9 @@ from agents.defaults import (
     VIEWER_EXIT_WAIT_S,
     VIEWER_JOIN_S,
 )
-from agents.kinds import REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, ProcessId
+from agents.kinds import LAUNCHER, REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, ProcessId
 from agents.launcher.absent import Absentees
-from agents.launcher.children import Commands
+from agents.launcher.children import FORK_PLAN, Commands
 from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
 from agents.launcher.durable import Received, Restored, header_of, journaled, live_tokens, outage, router_answers
@@ -54,17 +55,16 @@ from agents.launcher.link import RouterLink, RouterLost
 from agents.launcher.record import RunRecord
 from agents.launcher.resume import ResumeService
 from agents.runtime.moves import watch_moves
-from agents.runtime.process import Presence
-from agents.runtime.waits import decoded
+from agents.runtime.presence import Presence
+from agents.runtime.receipt import Drops, decoded
 from agents.supervision.supervisor import Child, Supervisor
 from swarm.law import initial_state
 from swarm.planner import TopologyPlanner
 from swarm.scenario import scenario_to_toml
 from swarm.simulate import Trajectory
 from swarm.wire import messages as msg
-from swarm.wire.keys import ROLES, Keys, range_selector
+from swarm.wire.keys import Keys, range_selector
 from swarm.wire.messages import Asker
-from swarm.wire.outages import encode_router_move
 
 
 class Launcher:
@@ -84,16 +84,18 @@ class Launcher:
         # robot-side processes do no linear algebra: one BLAS thread saves a third of their start-up CPU
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **cfg.extra_env}
         moving = MOVE_GRACE_S if cfg.connect and "," in cfg.connect else 0.0  # several routers: children may move
-        self.supervisor = Supervisor(cfg.work_dir / "logs", env, label=self.keys.ns, move_grace_s=moving)
+        self.supervisor = Supervisor(cfg.work_dir / "logs", env, label=self.keys.ns, move_grace_s=moving,
+                                     fork=FORK_PLAN)
         self.endpoint = ""  # the router every child joins, once chosen (run)
         self._commands: Commands | None = None  # their command lines, once the endpoint is known
         self._link: RouterLink | None = None  # this process's own router link, once its session is open
         self._launched = 0.0  # perf_counter at run()'s start
         self.startup_s = 0.0  # from then to the start signal
-        self.collected = Collected(cfg.scn, mode=cfg.mode, checkpoints=cfg.keeps_checkpoints)
-        self.collected.on_step = self._fire_faults
-        self.record = RunRecord(cfg.scn, self.collected, self.status)
-        self.planner_state: dict | None = None
+        self.drops = Drops()  # what the launcher itself dropped: malformed or foreign messages and queries
+        self.collected = Collected(cfg.scn, mode=cfg.mode, checkpoints=cfg.keeps_checkpoints, drops=self.drops,
+                                   on_step=self._fire_faults)
+        self.record = RunRecord(cfg.scn, self.collected, self.status, self.drops)
+        self.planner_state: msg.PlannerState | None = None
         self._planner_lock = threading.Lock()
         self._fault_lock = threading.Lock()
         self._pending_faults = list(cfg.faults)
@@ -101,7 +103,7 @@ class Launcher:
         self._presence: Presence | None = None
         self.absent: Absentees | None = None
         self.service = ResumeService(cfg.scn, self.collected, is_running=self._is_running, is_child=self._is_child,
-                                     planner_state=lambda: self.planner_state)
+                                     planner_state=lambda: self.planner_state, drops=self.drops)
         self.failures = Failures(cfg, self.keys, supervisor=self.supervisor, collected=self.collected,
                                  service=self.service, spawn_robot=self._spawn_robot, status=self.status)
         self.resumed = resumed  # a run resumed from its folder (swarm run --resume): what its journal held
@@ -125,18 +127,19 @@ class Launcher:
     # ---- processes ----------------------------------------------------------------------------------------
     def _start_children(self, commands: Commands, scenario_file) -> None:
         sup, keys = self.supervisor, self.keys
-        sup.spawn(TOPOLOGY, commands.topology(scenario_file), keys.alive("topology"))
-        sup.spawn(REFERENCE, commands.reference(), keys.alive("reference"))
+        sup.spawn(TOPOLOGY, commands.topology(scenario_file), keys.token(TOPOLOGY))
+        sup.spawn(REFERENCE, commands.reference(), keys.token(REFERENCE))
         if not self.config.external_agents:
             for rid in self.scn.robot_ids:
                 self._spawn_robot(rid)
         if self.config.viewer is not None:
-            sup.spawn(VIEWER, commands.viewer(), keys.alive("viewer"), observer=True)
+            sup.spawn(VIEWER, commands.viewer(), keys.token(VIEWER), observer=True)
 
     def _spawn_robot(self, rid: int) -> Child:
         """A robot process here (also for a robot started elsewhere that is gone: it runs until the team lets it
         go)."""
-        return self.supervisor.spawn(ProcessId.robot(rid), self._commands.robot(rid), self.keys.alive("robot", rid))
+        pid = ProcessId.robot(rid)
+        return self.supervisor.spawn(pid, self._commands.robot(rid), self.keys.token(pid))
 
     def _watch_observer(self) -> None:
         c = self.supervisor.children.get(VIEWER)
@@ -173,7 +176,7 @@ class Launcher:
 
     # ---- what the children ask and tell the launcher -------------------------------------------------------
     def _is_running(self, ident: ProcessId) -> bool:
-        return self._presence is not None and self.keys.alive("robot", ident.robot_id) in self._presence.alive
+        return self._presence is not None and self.keys.token(ident) in self._presence.alive
 
     def _is_child(self, ident: ProcessId, asker: Asker | None) -> bool:
         """Whether `asker` is the process this launcher runs as `ident`."""
@@ -182,18 +185,17 @@ class Launcher:
                 and child.proc.pid == asker.pid)
 
     def _on_planner_state(self, sample: zenoh.Sample) -> None:
-        state = decoded(msg.decode_planner_state, sample.payload.to_bytes())
+        state = decoded(msg.PlannerState.decode, sample.payload.to_bytes(), self.drops)
         if state is None:
             return
         with self._planner_lock:
             old = self.planner_state
-            rank = lambda st: (len(st["changes"]), len(st["overrides"]), st["issued_until"])  # noqa: E731
-            if old is None or rank(state) >= rank(old):
+            if old is None or state.rank() >= old.rank():
                 if state != old:
                     self.journal.append(Kind.PLANNER, sample.payload.to_bytes())
                 self.planner_state = state
                 if self.absent is not None:
-                    for step, rid, kind, _ in state["changes"]:
+                    for step, rid, kind, _ in state.changes:
                         if kind == "joined":
                             self.absent.joined(rid, step)
 
@@ -266,22 +268,22 @@ class Launcher:
     def _handlers(self) -> dict:
         """What the launcher subscribes to besides samples and reports, by journal topic (each is journaled)."""
         return {"partition": self.record.on_partition, "robot_event": self.record.on_robot_event,
-                "moved": self.record.on_moved}
+                "moved": self.record.on_moved, "dropped": self.record.on_dropped}
 
     def _start_missing(self, alive: set[str], scenario_file) -> None:
         """A resumed run: the processes of the run that are not there (the whole machine was lost, or they ended
         meanwhile) are started here, and resume from the journal's checkpoints; the others go on."""
         keys = self.keys
-        if keys.alive("topology") not in alive:
-            self.supervisor.spawn(TOPOLOGY, self._commands.topology(scenario_file), keys.alive("topology"))
-        if keys.alive("reference") not in alive:
-            self.supervisor.spawn(REFERENCE, self._commands.reference(), keys.alive("reference"))
-        missing = [r for r in self.scn.robot_ids if keys.alive("robot", r) not in alive
+        if keys.token(TOPOLOGY) not in alive:
+            self.supervisor.spawn(TOPOLOGY, self._commands.topology(scenario_file), keys.token(TOPOLOGY))
+        if keys.token(REFERENCE) not in alive:
+            self.supervisor.spawn(REFERENCE, self._commands.reference(), keys.token(REFERENCE))
+        missing = [r for r in self.scn.robot_ids if keys.token(ProcessId.robot(r)) not in alive
                    and not self.collected.is_excused(r)]
         if not self.config.external_agents:
             for rid in missing:
                 self._spawn_robot(rid)
-        self.adopted = {r for r in self.scn.robot_ids if keys.alive("robot", r) in alive}
+        self.adopted = {r for r in self.scn.robot_ids if keys.token(ProcessId.robot(r)) in alive}
         self.status(f"resuming {self.config.work_dir}: {len(alive)} processes of the run go on, "
                     f"{len(self.supervisor.children) - (ROUTER in self.supervisor.children)} started again")
 
@@ -300,12 +302,13 @@ class Launcher:
             session.declare_subscriber(keys.all_reports, collected.on_report),
             session.declare_subscriber(keys.robot_event("*"), handlers["robot_event"]),
             session.declare_subscriber(keys.all_moved, handlers["moved"]),
-            watch_moves(session, "launcher", lambda m: handlers["moved"](Received(encode_router_move(m)))),
+            session.declare_subscriber(keys.all_dropped, handlers["dropped"]),
+            watch_moves(session, LAUNCHER, lambda m: handlers["moved"](Received(m.encode()))),
         ]
         presence = self._presence = Presence(session, keys, router_timeout_s=self.config.step_timeout_s)
         record_every = scn.record_every
         self.absent = self.service.absent = self.failures.absent = Absentees(
-            session, keys, scn, mode=self.mode, repair=self.config.repair.value,
+            session, keys, scn, mode=self.mode, repair=self.config.repair.value, drops=self.drops,
             checkpoint_every=lambda k: k % record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0 or k == scn.steps,
             record=lambda payload: collected.take(payload, own=True))
         start_children()
@@ -344,7 +347,7 @@ class Launcher:
         keys, scn = self.keys, self.scn
         at_start = scn.membership.active_at(0)
         waited_for = [r for r, a in zip(scn.robot_ids, at_start) if a or not self.config.external_agents]
-        wanted = {keys.alive("topology"), keys.alive("reference")} | {keys.alive("robot", r) for r in waited_for}
+        wanted = {keys.token(TOPOLOGY), keys.token(REFERENCE)} | {keys.token(ProcessId.robot(r)) for r in waited_for}
         timeout_s = self.config.join_timeout
         deadline = time.monotonic() + timeout_s
         while True:
@@ -352,7 +355,7 @@ class Launcher:
                 missing = wanted - presence.alive
                 if not missing:
                     break
-                presence.cond.wait(0.1)
+                presence.cond.wait(JOIN_POLL_S)
             self._supervise(session, presence)
             if time.monotonic() > deadline:
                 names = sorted(keys.alive_name(k) for k in missing)
@@ -360,8 +363,9 @@ class Launcher:
                                   f"{' ...' if len(names) > 10 else ''} to join")
         if self.config.viewer is not None:
             viewer = self.supervisor.children[VIEWER]
-            joined = presence.wait_until(lambda alive: keys.alive("viewer") in alive or viewer.proc.poll() is not None,
-                                         VIEWER_JOIN_S) and keys.alive("viewer") in presence.alive
+            token = keys.token(VIEWER)
+            joined = presence.wait_until(lambda alive: token in alive or viewer.proc.poll() is not None,
+                                         VIEWER_JOIN_S) and token in presence.alive
             if not joined:
                 self.status(f"warning: the viewer did not join within {VIEWER_JOIN_S:g} s; starting without it")
         self.status(f"{len(wanted)} processes joined {time.perf_counter() - self._launched:.2f} s after launch; "
@@ -381,7 +385,7 @@ class Launcher:
         self.absent.start_wall_s = time.time() + (START_LEAD_S if self.mode == Mode.REALTIME else 0.0)
         if self.config.external_agents:
             with presence.cond:
-                missing = [r for r in scn.robot_ids if keys.alive("robot", r) not in presence.alive]
+                missing = [r for r in scn.robot_ids if keys.token(ProcessId.robot(r)) not in presence.alive]
             initial = initial_state(*scn.initial_poses, scn.gains)
             for rid in missing:
                 self.absent.stand_in(rid, 0, initial[:, scn.index_of[rid]].tolist(), 0)
@@ -427,7 +431,7 @@ class Launcher:
             if c.ident == ROUTER:
                 continue
             if c.ident == VIEWER and self.keep_serving:
-                if not presence.wait_until(lambda alive, c=c: self.keys.alive("viewer") not in alive
+                if not presence.wait_until(lambda alive, c=c: self.keys.token(VIEWER) not in alive
                                            or c.proc.poll() is not None, VIEWER_EXIT_WAIT_S):
                     self.status(f"warning: the viewer did not finish within {VIEWER_EXIT_WAIT_S:g} s; it may lack "
                                 "the end of the run")
@@ -437,7 +441,10 @@ class Launcher:
             except Exception:
                 pass
         if self.resumed is not None:  # the processes that went on are not its children: they end by themselves
-            supervised = lambda key: (self.keys.alive_role(key) or ("",))[0] in ROLES  # noqa: E731
+            def supervised(key: str) -> bool:
+                process = self.keys.token_process(key)
+                return process is not None and process.supervised
+
             presence.wait_until(lambda alive: not any(map(supervised, alive)), EXIT_WAIT_S)
 
     def _record_what_happened(self) -> None:
@@ -446,7 +453,7 @@ class Launcher:
         if self.planner_state is None:
             return
         planner = TopologyPlanner(self.scn)
-        planner.restore(self.planner_state)
+        planner.restore(self.planner_state.as_dict())
         self.final_scenario = planner.as_scenario()
         self.membership = planner.membership_records()
 
@@ -479,4 +486,5 @@ class Launcher:
             session.get(range_selector(self.keys.robot_sample(rid), lo, hi), partial(on_reply, c.on_sample),
                         timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
         for rid in c.unreported_finished():
-            session.get(self.keys.robot_report(rid), partial(on_reply, c.on_report), timeout=QUERY_TIMEOUT_S)
+            session.get(self.keys.robot_report(rid), partial(on_reply, c.on_report), timeout=QUERY_TIMEOUT_S,
+                        consolidation=zenoh.ConsolidationMode.NONE)

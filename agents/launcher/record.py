@@ -4,26 +4,26 @@ metrics.json (with `swarm.run_figures`)."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import zenoh
 
 from agents.kinds import Mode
 from agents.launcher.collection import Collected
 from agents.runtime.process import peak_rss_mb
-from agents.runtime.waits import decoded
+from agents.runtime.receipt import Drops, decoded
 from swarm.metrics import safety_figures
 from swarm.run_figures import realtime_figures, report_figures, safety_log, sensing_figures
 from swarm.scenario import Scenario
 from swarm.wire import messages as msg
-from swarm.wire.outages import Hold, RouterMove, decode_hold, decode_router_move
+from swarm.wire.outages import Hold, RouterMove
 
 
 class RunRecord:
-    """`status(line)` is told what a person should see (a partition, a plant's event)."""
+    """`status(line)` is told what a person should see (a partition, a plant's event); `drops` counts what the
+    launcher dropped (malformed or foreign messages)."""
 
-    def __init__(self, scn: Scenario, collected: Collected, status):
-        self.scn, self.collected, self.status = scn, collected, status
+    def __init__(self, scn: Scenario, collected: Collected, status, drops: Drops):
+        self.scn, self.collected, self.status, self.drops = scn, collected, status, drops
+        self.dropped_by: dict[str, int] = {}  # what each process without a report of its own said it dropped
         self.partitions: list[dict] = []  # the robots the topology manager could not hear, and when
         self.plant_events: list[dict] = []  # what the robots' plants reported (a ROS 2 robot's stale pose)
         self.reports: list[dict] = []
@@ -31,9 +31,10 @@ class RunRecord:
         self.holds: list[Hold] = []  # processes that held while no launcher led the run
 
     def on_partition(self, sample: zenoh.Sample) -> None:
-        unheard = decoded(msg.decode_partition, sample.payload.to_bytes())
-        if unheard is None:
+        partition = decoded(msg.Partition.decode, sample.payload.to_bytes(), self.drops)
+        if partition is None:
             return
+        unheard = partition.unheard
         step = self.collected.swarm_step()
         if step >= self.scn.steps and not (self.partitions and self.partitions[-1]["healed_at_step"] is None):
             return  # the run is over: its robots are leaving, not cut off
@@ -47,7 +48,7 @@ class RunRecord:
             self.status(f"partition healed at step {step}")
 
     def on_robot_event(self, sample: zenoh.Sample) -> None:
-        event = decoded(msg.decode_robot_event, sample.payload.to_bytes())
+        event = decoded(msg.RobotEvent.decode, sample.payload.to_bytes(), self.drops)
         if event is None:
             return
         rid, step, text = event.robot_id, event.step, event.text
@@ -57,15 +58,21 @@ class RunRecord:
     def on_moved(self, sample: zenoh.Sample) -> None:
         """A process that moved to another router, or held while no launcher led the run (swarm.wire.outages)."""
         payload = sample.payload.to_bytes()
-        move = decoded(decode_router_move, payload)
+        move = decoded(RouterMove.decode, payload)
         if move is not None:
             self.moves.append(move)
             self.status(f"{move.process} moved from the router at {move.from_endpoint} to {move.to_endpoint} "
                         f"({move.away_s:.2f} s without a router)")
             return
-        hold = decoded(decode_hold, payload)
+        hold = decoded(Hold.decode, payload, self.drops)
         if hold is not None:
             self.holds.append(hold)
+
+    def on_dropped(self, sample: zenoh.Sample) -> None:
+        """What the reference, the topology manager or the viewer dropped, told once its run is over."""
+        d = decoded(msg.Dropped.decode, sample.payload.to_bytes(), self.drops)
+        if d is not None:
+            self.dropped_by[str(d.process)] = d.count
 
     def outage_figures(self, outages: list[dict], start_wall_s: float) -> list[dict]:
         """metrics.json's `launcher_outages`: each time the run had no launcher (from, to: seconds of the run's
@@ -74,7 +81,7 @@ class RunRecord:
         out = []
         for o in outages:
             held = [h for h in self.holds if o["from_s"] - 1.0 <= h.to_wall_s - start_wall_s <= o["to_s"] + 10.0]
-            out.append({**o, "held_processes": sorted({h.process for h in held}),
+            out.append({**o, "held_processes": sorted({str(h.process) for h in held}),
                         "held_at_step": min((h.at_step for h in held), default=o["at_step"]),
                         "steps_held": max((h.steps for h in held), default=0)})
         return out
@@ -84,19 +91,22 @@ class RunRecord:
         """The run's own figures for metrics.json (swarm.run_figures), and `reports` for reports.json."""
         reports = self.collected.ordered_reports()
         self.reports = [{k: getattr(r, k) for k in msg.Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
-        figures = report_figures(reports, dropped_elsewhere=self.collected.dropped_count())
+        by_process = {**{f"robot {r.robot_id}": r.dropped for r in reports}, **self.dropped_by,
+                      "launcher": self.drops.count}
+        figures = report_figures(reports, dropped_elsewhere=self.drops.count + sum(self.dropped_by.values()))
         out = {k: figures[k] for k in ("robot_pids", "max_robot_rss_mb")}
         out["launcher_peak_rss_mb"] = peak_rss_mb()
         out.update({k: figures[k] for k in ("dropped_messages", "resent_messages")})
+        out["dropped_by_process"] = {name: n for name, n in sorted(by_process.items()) if n}
         out.update({
             "startup_seconds": startup_s,
-            "restarts": [dataclasses.asdict(r) for r in restarts],
+            "restarts": [r.as_record() for r in restarts],
             "membership": membership,
             "partitions": self.partitions,
             "checkpoints_held": self.collected.checkpoints_held(),
             "endpoint": endpoint,
             "namespace": namespace,
-            "router_moves": [{"process": m.process, "from": m.from_endpoint, "to": m.to_endpoint,
+            "router_moves": [{"process": str(m.process), "from": m.from_endpoint, "to": m.to_endpoint,
                               "at_s": m.at_wall_s - start_wall_s, "away_s": m.away_s} for m in self.moves],
             "launcher_outages": self.outage_figures(list(outages), start_wall_s),
         })

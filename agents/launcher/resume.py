@@ -16,9 +16,11 @@ from collections.abc import Callable
 from agents.kinds import ProcessId, RoleKind
 from agents.launcher.absent import Absentees
 from agents.launcher.collection import Collected
+from agents.runtime.receipt import Drops
 from swarm.scenario import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.messages import Asker
+from swarm.wire.spec import MessageError
 
 
 class Refused(Exception):
@@ -31,11 +33,13 @@ class NotYet(Exception):
 
 class ResumeService:
     """`is_running(pid)`: another process holds that process's token; `is_child(pid, asker)`: the asker is the
-    process this launcher runs as `pid`; `planner_state()`: the newest planner state the launcher holds."""
+    process this launcher runs as `pid`; `planner_state()`: the newest planner state the launcher holds. A query
+    that does not say who asks (its Asker malformed or missing) is counted in `drops` and refused."""
 
     def __init__(self, scn: Scenario, collected: Collected, *, is_running: Callable[[ProcessId], bool],
-                 is_child: Callable[[ProcessId, Asker | None], bool], planner_state: Callable[[], dict | None]):
-        self.scn, self.collected = scn, collected
+                 is_child: Callable[[ProcessId, Asker | None], bool],
+                 planner_state: Callable[[], msg.PlannerState | None], drops: Drops):
+        self.scn, self.collected, self.drops = scn, collected, drops
         self.is_running, self.is_child, self.planner_state = is_running, is_child, planner_state
         self.lock = threading.Lock()
         self.started = False
@@ -58,7 +62,7 @@ class ResumeService:
             earlier = self._answers.get(pid)
             if asker is not None and earlier is not None and earlier[0] == asker:
                 return earlier[1]
-            payload = msg.encode_resume(self._decide(pid, asker))
+            payload = self._decide(pid, asker).encode()
             if asker is not None:
                 self._answers[pid] = (asker, payload)
             return payload
@@ -66,12 +70,19 @@ class ResumeService:
     def on_query(self, keys, query) -> None:
         """The launcher's resume queryable: the answer, an error reply naming why not, or none for now."""
         with query:
-            parsed = keys.parse_resume(str(query.key_expr))
-            if parsed is None:
+            pid = keys.parse_resume(str(query.key_expr))
+            if pid is None:
+                self.drops()
                 query.reply_err(f"no such process: {query.key_expr}")
                 return
             try:
-                payload = self.answer(ProcessId(RoleKind(parsed[0]), parsed[1]), _asker(query))
+                asker = Asker.decode(query.payload.to_bytes() if query.payload is not None else b"")
+            except MessageError as exc:
+                self.drops()
+                query.reply_err(f"who asks: {exc}")
+                return
+            try:
+                payload = self.answer(pid, asker)
             except Refused as exc:
                 query.reply_err(str(exc))
                 return
@@ -106,10 +117,3 @@ class ResumeService:
         step, state, inc, swarm_step = c.resume(rid)
         return msg.Resume(True, inc, step, list(state), swarm_step)
 
-
-def _asker(query) -> Asker | None:
-    """Who asks a query (host, pid, address), or None if its payload does not say."""
-    try:
-        return msg.decode_asker(query.payload.to_bytes() if query.payload is not None else b"")
-    except msg.MessageError:
-        return None

@@ -41,17 +41,21 @@ from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore, TeamProgre
 from agents.robot.plan import Plan, PlanRefused
 from agents.robot.plant import PlantSpec, make_plant
 from agents.robot.sync import Inputs, Lockstep, Realtime, StepSync
+from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.process import Context, Role, RunAborted, Start, peak_rss_mb, run_role
-from agents.runtime.waits import decoded, newest_heard, query_until, replies
+from agents.runtime.receipt import Replies, decoded
+from agents.runtime.waits import ask, ask_in_background, newest_heard, replies
 from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, ZHAT1, ZHAT3, X, Y, initial_state, law_step_one, rest_of
 from swarm.membership import SEEDED_ROWS, seed
 from swarm.planner import Epoch
 from swarm.wire import messages as msg
 from swarm.wire.keys import range_selector, step_range
-from swarm.wire.outages import Hold, encode_hold
+from swarm.wire.outages import Hold
 
 
 class RobotAgent(Role):
+    reports = True  # its Report carries what it dropped
+
     def __init__(self, ctx: Context, robot_id: int, *, receive_window: float = RECEIVE_WINDOW,
                  plant: PlantSpec = PlantSpec()):
         scn, keys, session = ctx.scn, ctx.keys, ctx.session
@@ -59,10 +63,9 @@ class RobotAgent(Role):
             raise RunAborted(f"--robot-id: {robot_id} is not a robot of scenario {scn.name!r} (ids: "
                              f"{', '.join(map(str, scn.robot_ids[:20]))}{', ...' if len(scn.robots) > 20 else ''})")
         self.pid = ProcessId.robot(robot_id)
-        self.name, self.token_key = str(self.pid), keys.alive("robot", robot_id)
         self.session, self.keys, self.scn, self.robot_id = session, keys, scn, robot_id
         self.presence, self.give_up_s = ctx.presence, ctx.give_up_s  # how long it waits on others (Context)
-        self.receive_window = receive_window
+        self.receive_window, self.drops = receive_window, ctx.drops
         j = scn.index_of[robot_id]
         self.offset = tuple(float(p) for p in scn.offsets[:, j])  # the scenario's; shifted with the team (Epoch)
         self.px, self.py = self.offset
@@ -71,10 +74,10 @@ class RobotAgent(Role):
         self._resume(ctx.resume, initial_state(*scn.initial_poses[:, j:j + 1], scn.gains)[:, 0].tolist())
         self.keep_sent = keep_sent_steps(len(scn.robots), min(self.record_every, CHECKPOINT_MAX_STEPS))
         self.inbox = Inbox()
-        self.neighbours = NeighbourStore(self.inbox)
-        self.reference = ReferenceStore(self.inbox) if self.informed > 0 else None
+        self.neighbours = NeighbourStore(self.inbox, ctx.drops)
+        self.reference = ReferenceStore(self.inbox, ctx.drops) if self.informed > 0 else None
         self.plan = Plan(self._ask_plan, steps=self.steps, timeout_s=ctx.give_up_s, check=self.check_launcher)
-        self.progress = TeamProgress()
+        self.progress = TeamProgress(ctx.drops)
         self.sent: dict[int, bytes] = {}
         self.samples_sent: dict[int, bytes] = {}
         self.first_step = self.k0
@@ -123,29 +126,28 @@ class RobotAgent(Role):
 
     # ---- what the parts are given: the zenoh side of fetching and hearing --------------------------------------
     def _ask_plan(self, from_step: int, answer, done) -> None:
-        """One plan request to the topology manager, answered on zenoh's callback thread (agents.robot.plan)."""
-        def on_reply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                try:
-                    rid, epochs = msg.decode_plan(reply.ok.payload.to_bytes())
-                except msg.MessageError as exc:
-                    answer(PlanRefused(f"malformed plan: {exc}"))
-                    return
-                if rid == self.robot_id:
-                    answer(epochs)
-            elif reply.err is not None:
-                answer(PlanRefused(f"topology manager refused the plan: {reply.err.payload.to_string()}"))
+        """One plan request to the topology manager, answered on zenoh's callback thread (agents.robot.plan): the
+        first valid plan for this robot; malformed and foreign replies are counted and dropped (the plan asks again
+        if none was valid), and a refusal ends the run."""
+        got = Replies(msg.TopologyPlan.decode, drops=self.drops, accept=lambda p: p.robot_id == self.robot_id,
+                      refuses=True)
+
+        def on_end() -> None:
+            if got.value is None and got.refusal is not None:
+                answer(PlanRefused(f"topology manager refused the plan: {got.refusal}"))
+            done()
 
         selector = f"{self.keys.topology_plan(self.robot_id)}?from={from_step}"
-        self.session.get(selector, zenoh.handlers.Callback(on_reply, done), timeout=QUERY_TIMEOUT_S)
+        ask_in_background(self.session, selector, got, on_value=lambda p: answer(p.epochs), on_end=on_end,
+                          timeout_s=QUERY_TIMEOUT_S)
 
     def _pull_neighbour(self, robot_id: int, lo: int, hi: int) -> None:
         """Ask robot `robot_id` again for its messages of steps [lo, hi) (those it still holds)."""
-        for payload in replies(self.session, range_selector(self.keys.robot_state(robot_id), lo, hi)):
+        for payload in replies(self.session, range_selector(self.keys.robot_state(robot_id), lo, hi), self.drops):
             self.neighbours.offer(payload, sender=robot_id, steps=range(lo, hi))
 
     def _pull_reference(self, lo: int, hi: int) -> None:
-        for payload in replies(self.session, range_selector(self.keys.reference_state, lo, hi)):
+        for payload in replies(self.session, range_selector(self.keys.reference_state, lo, hi), self.drops):
             self.reference.offer(payload)
 
     def _hear(self, wanted: set[int]) -> None:
@@ -159,10 +161,10 @@ class RobotAgent(Role):
 
     def _say(self, step: int, text: str) -> None:
         """A plant's event: to the launcher (it prints it) and the viewer (its event log)."""
-        self.pub_event.put(msg.encode_robot_event(self.robot_id, step, text))
+        self.pub_event.put(msg.RobotEvent(self.robot_id, step, text).encode())
 
     def _on_membership(self, sample: zenoh.Sample) -> None:
-        change = decoded(msg.decode_membership, sample.payload.to_bytes())
+        change = decoded(msg.MembershipChange.decode, sample.payload.to_bytes(), self.drops)
         if change is not None:
             self.plan.revise(change.step)  # realtime: a loss reaches into the plan; looked at again next step
 
@@ -172,6 +174,7 @@ class RobotAgent(Role):
         with query:
             rng = step_range(query.parameters)
             if rng is None:
+                self.drops()
                 query.reply_err("expected ?from=<step>;to=<step>")
                 return
             key = str(query.key_expr)
@@ -208,8 +211,7 @@ class RobotAgent(Role):
         """Tell the launcher that led the run again how long this robot held, and at which step."""
         steps = int((to_wall_s - from_wall_s) / self.scn.dt) if self.sync is not None and \
             self.sync.mode == Mode.REALTIME else 0
-        hold = Hold(f"robot {self.robot_id}", from_wall_s, to_wall_s, self.k_now, steps)
-        self.session.put(self.keys.moved(f"robot-{self.robot_id}"), encode_hold(hold))
+        self.session.put(self.keys.moved(self.pid), Hold(self.pid, from_wall_s, to_wall_s, self.k_now, steps).encode())
 
     # ---- the skeleton's steps ---------------------------------------------------------------------------------
     def prepare(self) -> None:
@@ -236,12 +238,16 @@ class RobotAgent(Role):
         self._hear(wanted)
 
     def _ask_to_join(self) -> int:
-        request = msg.encode_membership_request(join=self.robot_id)
-        for reply in query_until(self.session, self.keys.topology_membership, self.give_up_s, payload=request):
-            if reply.ok is not None:
-                return msg.decode_ack(reply.ok.payload.to_bytes()).from_step
-            raise RunAborted(f"cannot join: {reply.err.payload.to_string()}")
-        raise RunAborted(f"no topology manager answered on {self.keys.topology_membership}")
+        key = self.keys.topology_membership
+        try:
+            ack = ask(self.session, key, msg.MemberAck.decode, timeout_s=self.give_up_s, drops=self.drops,
+                      payload=msg.MembershipRequest(join=self.robot_id).encode(), refuses=True,
+                      accept=lambda a: a.robot == self.robot_id and a.change == "joined")
+        except Refused as exc:
+            raise RunAborted(f"cannot join: {exc.text}") from None
+        except NoAnswer as exc:
+            raise RunAborted(f"no topology manager answered on {key}{exc.note()}") from None
+        return ack.from_step
 
     def _make_sync(self, start: Start) -> StepSync:
         inputs = Inputs(self.inbox, self.neighbours, self.reference, self._pull_neighbour, self._pull_reference,
@@ -256,7 +262,7 @@ class RobotAgent(Role):
     def _rejoin_state(self) -> None:
         """Realtime restart: take the newest state any neighbour heard from this robot, if it is newer than the
         launcher's checkpoint (the neighbours have been holding that message meanwhile)."""
-        best = newest_heard(self.session, self.keys, self.robot_id, after_step=self.k0)
+        best = newest_heard(self.session, self.keys, self.robot_id, self.drops, after_step=self.k0)
         if best is not None:
             self.k0, self.state = best.step, best.full_state()
 
@@ -391,8 +397,8 @@ class RobotAgent(Role):
 
     def _publish_state(self, k: int) -> None:
         s = self.state
-        payload = msg.encode_state(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]), s[ZHAT3],
-                                   (s[RHO1], s[RHO2]))
+        payload = msg.RobotState.pack(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]), s[ZHAT3],
+                                      (s[RHO1], s[RHO2]))
         self.sent[k] = payload
         self.sent.pop(k - self.keep_sent, None)
         self.pub_state.put(payload)
@@ -400,8 +406,8 @@ class RobotAgent(Role):
             self.sensing.publish(s, payload)
 
     def _publish_sample(self, k: int, state: list[float], command, active: bool = True) -> None:
-        payload = msg.encode_sample(self.robot_id, k, (state[X], state[Y], state[THETA]), command,
-                                    rest_of(state), self.incarnation, active, active and self._filtering)
+        payload = msg.Sample.pack(self.robot_id, k, (state[X], state[Y], state[THETA]), command,
+                                  rest_of(state), self.incarnation, active, active and self._filtering)
         self.samples_sent[k] = payload
         if len(self.samples_sent) > KEEP_SAMPLES:
             del self.samples_sent[next(iter(self.samples_sent))]
@@ -415,8 +421,8 @@ class RobotAgent(Role):
 
     def report(self) -> None:
         sync = self.sync
-        dropped = (self.neighbours.dropped + (self.reference.dropped if self.reference else 0)
-                   + self.plant.dropped)  # a ROS 2 robot's malformed odometry too
+        dropped = (self.drops.count + self.plant.dropped  # a ROS 2 robot's malformed odometry too
+                   + (self.sensing.drops.count if self.sensing is not None else 0))
         r = msg.Report(
             robot_id=self.robot_id, steps=self.steps - self.first_step, first_step=self.first_step,
             incarnation=self.incarnation, late_steps=sync.late_steps, age_bin_s=AGE_BIN_S,
@@ -428,7 +434,7 @@ class RobotAgent(Role):
             safety=None if self.sensing is None else self.sensing.figures(self.filter_acting,
                                                                           self.filter_infeasible),
         )
-        self._report = msg.encode_report(r)
+        self._report = r.encode()
         self.session.put(self.keys.robot_report(self.robot_id), self._report,
                          congestion_control=zenoh.CongestionControl.BLOCK)
 
@@ -441,6 +447,6 @@ def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: f
               receive_window: float = RECEIVE_WINDOW, zenoh_config: str | None = None,
               plant: PlantSpec = PlantSpec(), launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
     """The robot process: the skeleton of agents.runtime.process with a RobotAgent."""
-    run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window, plant=plant), endpoint=endpoint,
-             namespace=namespace, role="robot", robot_id=robot_id, step_timeout_s=step_timeout_s,
+    run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window, plant=plant),
+             process=ProcessId.robot(robot_id), endpoint=endpoint, namespace=namespace, step_timeout_s=step_timeout_s,
              zenoh_config=zenoh_config, launcher_grace_s=launcher_grace_s)

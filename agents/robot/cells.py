@@ -14,6 +14,7 @@ import zenoh
 
 from agents.robot.inbox import Inbox
 from agents.robot.sensing import Proximity
+from agents.runtime.receipt import Drops
 from agents.runtime.waits import replies
 from swarm.law import X, Y
 from swarm.safety import Sensed
@@ -27,10 +28,11 @@ class Sensing:
     def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, robot_id: int, inbox: Inbox):
         self.session, self.keys, self.robot_id = session, keys, robot_id
         members, idx = scn.membership, scn.index_of
+        self.drops = Drops()  # what it dropped of the poses (its figures' `dropped`; the robot's total counts it too)
         self.proximity = Proximity(
             inbox, me=robot_id, safety=scn.safety, v_max=scn.limits.v_max, dt=scn.dt, order=idx,
             active=lambda r, k: any(a <= k < b for a, b in members.intervals[idx[r]]),
-            initial={r.id: r.initial for r in scn.robots})
+            initial={r.id: r.initial for r in scn.robots}, drops=self.drops)
         self.cell_size = self.proximity.reach
         self.cell: tuple[int, int] | None = None
         self.subs: dict[tuple[int, int], zenoh.Subscriber] = {}
@@ -72,12 +74,13 @@ class Sensing:
             p.tracked.clear()
             p.own[step] = (state[X], state[Y])
             p.done = step - 1
-        for payload in replies(self.session, range_selector(self.keys.all_states, step, step + 1)):
+        for payload in replies(self.session, range_selector(self.keys.all_states, step, step + 1), self.drops):
             p.offer(payload)
         self.follow(state)
 
     def _pull(self, robot_id: int, step: int) -> None:
-        for payload in replies(self.session, range_selector(self.keys.robot_state(robot_id), step, step + 1)):
+        for payload in replies(self.session, range_selector(self.keys.robot_state(robot_id), step, step + 1),
+                               self.drops):
             self.proximity.offer(payload)
 
     def sensed(self, k: int, state: list[float], *, lockstep: bool, check, give_up_s: float) -> Sensed:
@@ -92,4 +95,4 @@ class Sensing:
         d, step, rid = p.least
         return {"min_distance": None if math.isinf(d) else d, "min_step": step, "min_with": rid,
                 "acting": acting, "infeasible": infeasible, "misses": p.misses, "stale": p.stale,
-                "max_age_steps": p.max_age_steps, "dropped": p.dropped}
+                "max_age_steps": p.max_age_steps, "dropped": self.drops.count}

@@ -9,9 +9,9 @@ import threading
 import time
 from collections.abc import Callable
 
-from agents.defaults import RECENT_STEPS
-from agents.runtime.process import RunAborted
-from agents.runtime.waits import decoded
+from agents.defaults import RECENT_STEPS, STEP_POLL_S
+from agents.runtime.errors import RunAborted
+from agents.runtime.receipt import Drops, decoded
 from swarm.wire import messages as msg
 
 
@@ -48,26 +48,28 @@ class Inbox:
 class NeighbourStore:
     """The neighbours' step messages: keyed by step (lockstep), the last RECENT_STEPS of each neighbour (realtime),
     and the newest payload of each (what a restarted neighbour asks back). Which neighbours it hears is the agent's
-    business (its subscriptions); `forget` drops one it no longer hears."""
+    business (its subscriptions); `forget` drops one it no longer hears. What is malformed or foreign is counted in
+    `drops` and dropped."""
 
-    def __init__(self, inbox: Inbox):
-        self.inbox = inbox
+    def __init__(self, inbox: Inbox, drops: Drops):
+        self.inbox, self.drops = inbox, drops
         self.keep_by_step = True
         self.by_step: dict[int, dict[int, list[float]]] = {}
         self.recent: dict[int, dict[int, list[float]]] = {}
         self.newest: dict[int, tuple[int, bytes]] = {}  # robot id -> (step, payload)
         self.floor = 0  # messages of steps below this are no longer needed
-        self.dropped = 0
         self.received: dict[int, list[list[int]]] = {}  # robot id -> runs [first, last] of steps heard from it
 
     def offer(self, payload: bytes, *, sender: int | None = None, steps: range | None = None) -> None:
         """One payload from the wire: kept if it decodes and comes from `sender` (its key's robot), counted as
         dropped otherwise; a fetched one outside `steps` is ignored."""
-        m = decoded(msg.decode_state, payload)
+        m = decoded(msg.RobotState.decode, payload, self.drops)
+        if m is None:
+            return
+        if sender is not None and m.robot_id != sender:
+            self.drops()  # another robot's state on this robot's key
+            return
         with self.inbox:
-            if m is None or (sender is not None and m.robot_id != sender):
-                self.dropped += 1
-                return
             if steps is None or m.step in steps:
                 self.store(m, payload)
 
@@ -108,19 +110,17 @@ class NeighbourStore:
 class ReferenceStore:
     """Reference messages (batches of consecutive steps) by step; the caller holds the inbox's lock to read."""
 
-    def __init__(self, inbox: Inbox):
-        self.inbox = inbox
+    def __init__(self, inbox: Inbox, drops: Drops):
+        self.inbox, self.drops = inbox, drops
         self.by_step: dict[int, msg.ReferenceState] = {}
         self.floor = 0
-        self.dropped = 0
 
     def offer(self, payload: bytes) -> None:
-        batch = decoded(msg.decode_reference, payload)
+        batch = decoded(msg.ReferenceBatch.decode, payload, self.drops)
+        if batch is None:
+            return
         with self.inbox:
-            if not batch:
-                self.dropped += 1
-                return
-            for m in batch:
+            for m in batch.states():
                 if m.step >= self.floor:
                     self.by_step[m.step] = m
             self.inbox.arrived()
@@ -148,14 +148,16 @@ class ReferenceStore:
 class TeamProgress:
     """The step the team has reached, as the launcher publishes it (a robot out of the team keeps pace)."""
 
-    def __init__(self):
+    def __init__(self, drops: Drops):
+        self.drops = drops
         self.cond = threading.Condition()
         self.step = -1
 
     def offer(self, payload: bytes) -> None:
-        step = decoded(msg.decode_progress, payload)
-        if step is None:
+        m = decoded(msg.TeamProgress.decode, payload, self.drops)
+        if m is None:
             return
+        step = m.step
         with self.cond:
             if step > self.step:
                 self.step = step
@@ -171,7 +173,7 @@ class TeamProgress:
                     return
                 if time.monotonic() > deadline:
                     raise RunAborted(f"the team did not reach step {step} within {timeout_s:g} s")
-                self.cond.wait(0.2)
+                self.cond.wait(STEP_POLL_S)
                 if self.step >= step:
                     return
             deadline += check()

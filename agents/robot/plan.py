@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from agents.defaults import LOOKAHEAD_STEPS, PREFETCH_STEPS, QUERY_TIMEOUT_S
-from agents.runtime.process import RunAborted
+from agents.runtime.errors import RunAborted
 from swarm.planner import Epoch
 
 

@@ -117,7 +117,7 @@ class RosPlant:
     # ---- the robot process's side ----------------------------------------------------------------------------
     def wait_ready(self, timeout_s: float) -> None:
         """Until the first pose is in (called before the robot declares itself present)."""
-        from agents.runtime.process import RunAborted
+        from agents.runtime.errors import RunAborted
 
         deadline = time.monotonic() + timeout_s
         with self.cond:

@@ -19,8 +19,8 @@ from collections.abc import Callable
 
 from agents.defaults import PULL_AFTER_S, SENSE_MAX_AGE_S, TRACK_LEAD_S
 from agents.robot.inbox import Inbox
-from agents.runtime.process import RunAborted
-from agents.runtime.waits import decoded
+from agents.runtime.errors import RunAborted
+from agents.runtime.receipt import Drops, decoded
 from swarm.safety import Safety, Sensed
 from swarm.wire import messages as msg
 
@@ -38,7 +38,8 @@ class Proximity:
     a robot is in the team at step k (the scenario's schedule); `initial` the poses at step 0 of every robot."""
 
     def __init__(self, inbox: Inbox, *, me: int, safety: Safety, v_max: float, dt: float,
-                 order: dict[int, int], active: Callable[[int, int], bool], initial: dict[int, tuple]):
+                 order: dict[int, int], active: Callable[[int, int], bool], initial: dict[int, tuple], drops: Drops):
+        self.drops = drops
         self.inbox, self.me, self.safety, self.dt = inbox, me, safety, dt
         self.order, self.active = order, active
         self.reach = track_range(safety, v_max)
@@ -51,16 +52,17 @@ class Proximity:
         self.misses = 0
         self.stale = 0  # realtime: poses dropped for their age
         self.max_age_steps = 0
-        self.dropped = 0
         self.least = (math.inf, -1, -1)  # (centre distance [m], step, robot id)
 
     # ---- what arrives ---------------------------------------------------------------------------------------
     def offer(self, payload: bytes) -> None:
-        m = decoded(msg.decode_state, payload)
+        m = decoded(msg.RobotState.decode, payload, self.drops)
+        if m is None:
+            return
+        if m.robot_id not in self.order:
+            self.drops()  # not a robot of this run
+            return
         with self.inbox:
-            if m is None or m.robot_id not in self.order:
-                self.dropped += 1
-                return
             if m.robot_id == self.me or m.step <= self.done - KEEP_POSE_STEPS:
                 return
             self.poses.setdefault(m.robot_id, {})[m.step] = tuple(m.pose)

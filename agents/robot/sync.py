@@ -19,13 +19,15 @@ from agents.defaults import (
     FRESH_SEED_WAIT_S,
     OWN_HISTORY_STEPS,
     PULL_AFTER_S,
+    REALTIME_POLL_S,
     RECENT_STEPS,
     REFERENCE_PULL_STEPS,
     REPULL_EVERY_S,
+    STEP_POLL_S,
 )
 from agents.kinds import Mode
 from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore
-from agents.runtime.process import RunAborted
+from agents.runtime.errors import RunAborted
 from swarm.law import ZHAT1
 from swarm.wire import messages as msg
 
@@ -173,7 +175,7 @@ class Lockstep(StepSync):
                 catching_up = False  # what could be fetched in one go has been: wait for the rest as usual
                 continue
             with inbox:
-                inbox.wait(0.2)
+                inbox.wait(STEP_POLL_S)
 
 
 class Realtime(StepSync):
@@ -280,7 +282,7 @@ class Realtime(StepSync):
             while not ready():
                 if time.monotonic() > deadline:
                     raise RunAborted(f"nothing from robot {', '.join(map(str, ids))} to join with")
-                inp.inbox.wait(0.05)
+                inp.inbox.wait(REALTIME_POLL_S)
             return [nb.newest_values(i) for i in ids]
 
     def gather(self, k: int, ids: list[int], own_zhat1: float) -> tuple[Values, msg.ReferenceState | None]:
@@ -318,7 +320,7 @@ class Realtime(StepSync):
                 if self.clock() - tick_s > inp.give_up_s:
                     what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
                     raise RunAborted(f"nothing from {what} within {inp.give_up_s:g} s (step {k})")
-                inp.inbox.wait(0.05)
+                inp.inbox.wait(REALTIME_POLL_S)
                 inp.inbox.cond.release()  # a hold must not keep the neighbours' callbacks out
                 try:
                     tick_s += inp.check()  # the time held (no launcher) does not count

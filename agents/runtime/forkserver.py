@@ -12,14 +12,18 @@ fifty at once took 7.5 s of wall time on the 2-core VM before a robot could even
 - A child writes its own command line over the server's, which was started with room for it, so `ps` and
   /proc/<pid>/cmdline show `python -m swarm agent ... --robot-id 3 ...` as if it had been started so.
 
-The launcher's side (`ForkServer`, `ForkedProcess`) is in agents.supervision.supervisor. Protocol on the server's stdin and
-stdout: one JSON line per request, {"argv": [swarm arguments], "log": path}, one JSON line per answer,
-{"pid": N} or {"error": text}. End of stdin: the server exits (its children go on).
+The launcher's side (`ForkServer`, `ForkedProcess`) is in agents.supervision.forking, and it names what the server
+imports: `python -m agents.runtime.forkserver [LABEL] --entry MODULE:FUNCTION --preload MODULE,... ROOM`, the
+function each child runs with its arguments, the modules imported once before the first fork (this module knows
+no process of the run). Protocol on the server's stdin and stdout: one JSON line per request, {"argv": [swarm
+arguments], "log": path}, one JSON line per answer, {"pid": N} or {"error": text}. End of stdin: the server exits
+(its children go on).
 """
 
 from __future__ import annotations
 
 import ctypes
+import importlib
 import json
 import os
 import signal
@@ -39,9 +43,15 @@ def _set_cmdline(args: list[str]) -> None:
 _ANSWERS: list = []  # the server's answer stream, which a child closes
 
 
-def _child(argv: list[str], log: str, ready: int) -> None:
+def entry_point(spec: str):
+    """`module:function` -> the function (imported)."""
+    module, _, name = spec.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _child(argv: list[str], log: str, ready: int, entry: str) -> None:
     """In the forked process: its command line, its pid to the server (on `ready`: it is now what it says it is),
-    its log as stdout and stderr, then the swarm command. Never returns."""
+    its log as stdout and stderr, then the swarm command (`entry` with its arguments). Never returns."""
     code = 1
     try:
         for f in _ANSWERS:
@@ -58,10 +68,8 @@ def _child(argv: list[str], log: str, ready: int) -> None:
         os.close(null)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         sys.argv = [sys.argv[0], *argv]
-        from swarm.cli.entry import main
-
         try:
-            main(argv)
+            entry_point(entry)(argv)
             code = 0
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
@@ -78,14 +86,14 @@ def _child(argv: list[str], log: str, ready: int) -> None:
         os._exit(code)
 
 
-def _spawn(argv: list[str], log: str) -> int:
+def _spawn(argv: list[str], log: str, entry: str) -> int:
     r, w = os.pipe()
     first = os.fork()
     if first == 0:  # the intermediate: forks the process and exits, so that the launcher adopts it
         try:
             os.close(r)
             if os.fork() == 0:
-                _child(argv, log, w)
+                _child(argv, log, w, entry)
         finally:
             os._exit(0)
     os.close(w)
@@ -97,14 +105,26 @@ def _spawn(argv: list[str], log: str) -> int:
     return int(text)
 
 
-def serve() -> None:
+def options(argv: list[str]) -> tuple[str, list[str]]:
+    """(entry, preload) from the server's arguments; the label and the room for the children's command lines are
+    only there to be seen and written over."""
+    entry, preload = "", []
+    for flag, value in zip(argv, argv[1:]):
+        if flag == "--entry":
+            entry = value
+        elif flag == "--preload":
+            preload = [m for m in value.split(",") if m]
+    if ":" not in entry:
+        raise SystemExit("error: forkserver: --entry MODULE:FUNCTION is required")
+    return entry, preload
+
+
+def serve(argv: list[str]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the launcher, which closes the server's stdin
-    # what the forked processes import, imported once (they must stay light: see agents.robot.agent)
-    import agents.reference_publisher  # noqa: F401
-    import agents.robot.agent  # noqa: F401
-    import agents.runtime.process_cli  # noqa: F401
-    import agents.topology_manager  # noqa: F401
-    import swarm.cli.entry  # noqa: F401
+    entry, preload = options(argv)
+    for module in preload:  # what the forked processes import, imported once (they must stay light)
+        importlib.import_module(module)
+    entry_point(entry)
 
     out = os.fdopen(os.dup(1), "wb")
     _ANSWERS.append(out)
@@ -116,7 +136,7 @@ def serve() -> None:
     for line in sys.stdin.buffer:
         try:
             req = json.loads(line)
-            answer = {"pid": _spawn([str(a) for a in req["argv"]], str(req["log"]))}
+            answer = {"pid": _spawn([str(a) for a in req["argv"]], str(req["log"]), entry)}
         except (ValueError, KeyError, TypeError, OSError) as exc:
             answer = {"error": f"{type(exc).__name__}: {exc}"}
         out.write(json.dumps(answer).encode() + b"\n")
@@ -124,4 +144,4 @@ def serve() -> None:
 
 
 if __name__ == "__main__":
-    serve()
+    serve(sys.argv[1:])

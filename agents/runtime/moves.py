@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from swarm.wire.identity import ProcessId
 from swarm.wire.outages import RouterMove
 
 
@@ -18,7 +19,7 @@ class RouterLinks:
     """Link events in, moves out: a router link removed, then another added. A link back to the same router (it
     restarted, or the network came back) is a reconnection, not a move."""
 
-    def __init__(self, process: str, current: str | None):
+    def __init__(self, process: ProcessId, current: str | None):
         self.process = process
         self.current = current  # the router's endpoint while linked
         self.lost: tuple[str, float, float] | None = None  # (endpoint, wall time, monotonic) while unlinked
@@ -42,7 +43,7 @@ def router_endpoint(link) -> str:
     return str(link.dst)
 
 
-def watch_moves(session: zenoh.Session, process: str, on_move: Callable[[RouterMove], None]):
+def watch_moves(session: zenoh.Session, process: ProcessId, on_move: Callable[[RouterMove], None]):
     """Declare a link-events listener on `session` that calls `on_move` (on a thread of its own: it may put) for
     every move; returns (the listener, its RouterLinks)."""
     links = session.info.links()

@@ -36,11 +36,12 @@ def parse_fault(text: str, robot_ids, duration_s: float) -> Fault:
         raise ValueError(f"--fault: {text!r}: action {action!r} is not one of {', '.join(FAULT_SIGNALS)}")
     ids = list(robot_ids)
     shown = ", ".join(map(str, ids[:10])) + (", ..." if len(ids) > 10 else "")
-    name = None
-    if process in ("reference", "topology"):
-        name = REFERENCE if process == "reference" else TOPOLOGY
-    elif process.startswith("robot-") and process[6:].isdigit() and int(process[6:]) in ids:
-        name = ProcessId.robot(int(process[6:]))
+    try:
+        name = ProcessId.parse(process) if "-" in process or process in ("reference", "topology") else None
+    except ValueError:
+        name = None
+    if name is not None and not (name in (REFERENCE, TOPOLOGY) or (name.is_robot and name.robot_id in ids)):
+        name = None
     if name is None:
         raise ValueError(f"--fault: {text!r}: process {process!r} is not robot-N (N one of {shown}), reference or "
                          f"topology")

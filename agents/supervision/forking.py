@@ -11,7 +11,10 @@ import signal
 import subprocess
 import sys
 import threading
+from dataclasses import dataclass
 from pathlib import Path
+
+from agents.defaults import FORKSERVER_EXIT_S
 
 PR_SET_CHILD_SUBREAPER = 36
 TITLE_ROOM = 4096  # bytes of command line reserved for the children's (a robot's is ~300, with a secure config ~400)
@@ -20,6 +23,18 @@ FORKED_COMMANDS = ("agent", "topology", "reference", "router")  # what the serve
 
 class ForkServerError(RuntimeError):
     pass
+
+
+@dataclass(frozen=True)
+class ForkPlan:
+    """What a fork server runs: `entry` (`module:function`, called with a child's swarm arguments) and `preload`,
+    the modules it imports once before the first fork. The launcher names them: this layer knows no process."""
+
+    entry: str
+    preload: tuple[str, ...] = ()
+
+    def argv(self) -> list[str]:
+        return ["--entry", self.entry, "--preload", ",".join(self.preload)]
 
 
 class ForkedProcess:
@@ -81,10 +96,11 @@ class ForkServer:
     """The launcher's handle on its fork server: `spawn(command, log)` starts `command` (a `swarm agent |
     topology | reference` command line) as a ForkedProcess writing to `log`."""
 
-    def __init__(self, env: dict, label: str = ""):
+    def __init__(self, env: dict, plan: ForkPlan, label: str = ""):
         """`label` goes on the server's command line (the launcher names its run's namespace)."""
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "agents.runtime.forkserver", *([label] if label else []), "x" * TITLE_ROOM],
+            [sys.executable, "-m", "agents.runtime.forkserver", *([label] if label else []), *plan.argv(),
+             "x" * TITLE_ROOM],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
         self.lock = threading.Lock()
         if self.proc.stdout.readline().strip() != b"ready":
@@ -113,7 +129,7 @@ class ForkServer:
         except OSError:
             pass
         try:
-            self.proc.wait(timeout=5)
+            self.proc.wait(timeout=FORKSERVER_EXIT_S)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()

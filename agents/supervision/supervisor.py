@@ -19,7 +19,7 @@ from pathlib import Path
 
 from agents.defaults import HANG_GRACE_S, KILL_WAIT_S, LINK_GRACE_S, TERMINATE_GRACE_S
 from agents.kinds import ProcessId
-from agents.supervision.forking import ForkedProcess, ForkServer, ForkServerError, become_subreaper
+from agents.supervision.forking import ForkedProcess, ForkPlan, ForkServer, ForkServerError, become_subreaper
 
 
 class SupervisionError(RuntimeError):
@@ -89,19 +89,22 @@ class Failure:
 class Supervisor:
     """Starts children, tells which have failed, restarts them."""
 
-    def __init__(self, log_dir: Path, env: dict, label: str = "", move_grace_s: float = 0.0):
+    def __init__(self, log_dir: Path, env: dict, label: str = "", move_grace_s: float = 0.0,
+                 fork: ForkPlan | None = None):
         """`move_grace_s`: with several routers, a child's token may be gone this long more before it counts as
-        hung (it moves to another router: MOVE_GRACE_S)."""
+        hung (it moves to another router: MOVE_GRACE_S). `fork`: what a fork server runs for the children it can
+        start (None: every child by exec)."""
         self.log_dir, self.env, self.label, self.move_grace_s = log_dir, env, label, move_grace_s
         self.children: dict[ProcessId, Child] = {}
         self.forkserver: ForkServer | None = None
-        self._fork = env.get("SWARM_FORKSERVER", "1") != "0" and become_subreaper()
+        self.fork_plan = fork
+        self._fork = fork is not None and env.get("SWARM_FORKSERVER", "1") != "0" and become_subreaper()
 
     def spawn(self, ident: ProcessId, command: list[str], token: str | None, observer: bool = False) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         if self._fork and self.forkserver is None and ForkServer.can_start(command):
             try:
-                self.forkserver = ForkServer(self.env, self.label)
+                self.forkserver = ForkServer(self.env, self.fork_plan, self.label)
             except (OSError, ForkServerError):
                 self._fork = False
         c = Child(ident, command, self.log_dir / f"{ident.slug}.log", token, observer, self.env)

@@ -15,9 +15,10 @@ import threading
 import numpy as np
 import zenoh
 
-from agents.defaults import LAUNCHER_GRACE_S
+from agents.defaults import LAUNCHER_GRACE_S, VIEWER_POLL_S
 from agents.runtime.process import Context, Role, run_role
-from agents.runtime.waits import decoded, replies
+from agents.runtime.receipt import Drops, decoded
+from agents.runtime.waits import replies
 from agents.viewer.recording import (
     BACKLOG_FRAMES,
     SwarmLogger,
@@ -27,13 +28,16 @@ from agents.viewer.recording import (
 )
 from swarm.scenario import Scenario, reference_warnings
 from swarm.wire import messages as msg
+from swarm.wire.identity import VIEWER
+from swarm.wire.keys import robot_id_of
 
 
 class LiveViewer:
-    """Collects samples from the swarm (callbacks only store) and logs complete frames from its own thread."""
+    """Collects samples from the swarm (callbacks only store) and logs complete frames from its own thread. What
+    is malformed or foreign (a robot that is not the run's, or not its key's) is counted in `drops` and dropped."""
 
-    def __init__(self, session: zenoh.Session, keys, scn: Scenario, logger: SwarmLogger):
-        self.session, self.keys, self.scn, self.logger = session, keys, scn, logger
+    def __init__(self, session: zenoh.Session, keys, scn: Scenario, logger: SwarmLogger, drops: Drops):
+        self.session, self.keys, self.scn, self.logger, self.drops = session, keys, scn, logger, drops
         self.lock = threading.Condition()  # notified when a step's samples are complete
         self.ready = 0  # complete steps not yet taken by pump()
         self.samples: dict[int, dict[int, list[float]]] = {}
@@ -58,8 +62,11 @@ class LiveViewer:
         ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        s = decoded(msg.decode_sample, sample.payload.to_bytes())
+        s = decoded(msg.Sample.decode, sample.payload.to_bytes(), self.drops)
         if s is None:
+            return
+        if s.robot_id not in self.scn.index_of or robot_id_of(str(sample.key_expr)) != s.robot_id:
+            self.drops()
             return
         if s.step % self.scn.record_every and s.step != self.scn.steps:
             return  # a checkpoint between record steps: not a frame
@@ -77,23 +84,23 @@ class LiveViewer:
             self.lock.wait_for(lambda: self.ready > 0, timeout_s)
 
     def _on_reference(self, sample: zenoh.Sample) -> None:
-        batch = decoded(msg.decode_reference, sample.payload.to_bytes())
+        batch = decoded(msg.ReferenceBatch.decode, sample.payload.to_bytes(), self.drops)
         if batch is None:
             return
         with self.lock:
-            for r in batch:
+            for r in batch.states():
                 if r.step > self.logged_until:
                     self.refs[r.step] = r.q0
 
     def _on_event(self, sample: zenoh.Sample) -> None:
-        body = decoded(msg.decode_topology_event, sample.payload.to_bytes())
+        body = decoded(msg.TopologyEvent.decode, sample.payload.to_bytes(), self.drops)
         if body is None:
             return
         with self.lock:
             self.events.append((body.from_step, "live change", body.graph))
 
     def _on_restart(self, sample: zenoh.Sample) -> None:
-        r = decoded(msg.decode_restart, sample.payload.to_bytes())
+        r = decoded(msg.Restart.decode, sample.payload.to_bytes(), self.drops)
         if r is None:
             return
         text = f"restart: {r.process} {r.cause} at step {r.at_step} (pid {r.pid} -> {r.new_pid})"
@@ -101,7 +108,7 @@ class LiveViewer:
             self.events.append((max(self.logged_until, 0), "restart", text))
 
     def _on_membership(self, sample: zenoh.Sample) -> None:
-        c = decoded(msg.decode_membership, sample.payload.to_bytes())
+        c = decoded(msg.MembershipChange.decode, sample.payload.to_bytes(), self.drops)
         if c is None:
             return
         edges = f"; repaired with {', '.join(f'{e[0]}-{e[1]}' for e in c.edges_added)}" if c.edges_added else ""
@@ -111,9 +118,10 @@ class LiveViewer:
             self.replan_from = c.step if self.replan_from is None else min(self.replan_from, c.step)
 
     def _on_partition(self, sample: zenoh.Sample) -> None:
-        unheard = decoded(msg.decode_partition, sample.payload.to_bytes())
-        if unheard is None:
+        partition = decoded(msg.Partition.decode, sample.payload.to_bytes(), self.drops)
+        if partition is None:
             return
+        unheard = partition.unheard
         text = (f"partition: the topology manager cannot hear robots {', '.join(map(str, unheard))}" if unheard
                 else "partition healed: every robot is heard again")
         with self.lock:
@@ -121,23 +129,26 @@ class LiveViewer:
 
     def _on_robot_event(self, sample: zenoh.Sample) -> None:
         """What a robot's plant says (a ROS 2 robot stopped on a stale pose, resumed), at its own step."""
-        event = decoded(msg.decode_robot_event, sample.payload.to_bytes())
+        event = decoded(msg.RobotEvent.decode, sample.payload.to_bytes(), self.drops)
         if event is None:
             return
         with self.lock:
             self.events.append((event.step, "robot", f"robot {event.robot_id}: {event.text}"))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        role = self.keys.alive_role(str(sample.key_expr))
-        if role is None or role[0] != "robot":
+        process = self.keys.token_process(str(sample.key_expr))
+        if process is None or not process.is_robot:
             return
         joined = sample.kind == zenoh.SampleKind.PUT
         with self.lock:
-            self.events.append((max(self.logged_until, 0), "robot", f"robot {role[1]} {'joined' if joined else 'left'}"))
+            self.events.append((max(self.logged_until, 0), "robot", f"{process} {'joined' if joined else 'left'}"))
 
     def _graph_epochs(self, from_step: int) -> list:
-        for payload in replies(self.session, f"{self.keys.topology_graph}?from={from_step}"):
-            return msg.decode_graph_epochs(payload)
+        """The graph epochs from `from_step`: the first valid reply (the others are counted and dropped)."""
+        for payload in replies(self.session, f"{self.keys.topology_graph}?from={from_step}", self.drops):
+            got = decoded(msg.GraphEpochs.decode, payload, self.drops)
+            if got is not None:
+                return got.epochs
         return []
 
     def pump(self) -> int:
@@ -203,7 +214,6 @@ class ViewerProcess(Role):
     """The observer process: logs what it sees until the done signal (nothing waits for it, it is not restarted)."""
 
     def __init__(self, ctx: Context, sink: str, target: str | None, keep_serving: bool = False):
-        self.name, self.token_key = "viewer", ctx.keys.alive("viewer")
         self.presence = ctx.presence
         self.keep_serving = keep_serving
         self.rec, where = open_recording(sink, target, ctx.scn)
@@ -212,13 +222,13 @@ class ViewerProcess(Role):
         self.logger = SwarmLogger(self.rec, ctx.scn)
         for w in reference_warnings(ctx.scn):
             self.logger.event(0, w, level="WARN")
-        self.live = LiveViewer(ctx.session, ctx.keys, ctx.scn, self.logger)
+        self.live = LiveViewer(ctx.session, ctx.keys, ctx.scn, self.logger, ctx.drops)
 
     def run(self, start) -> None:
         p, live = self.presence, self.live
         while not (p.launcher_gone() or p.done()):
             if not live.pump():
-                live.wait_ready(0.25)  # then the done signal is looked at again
+                live.wait_ready(VIEWER_POLL_S)  # then the done signal is looked at again
         while live.pump():
             pass
 
@@ -242,7 +252,7 @@ def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, 
         roles.append(ViewerProcess(ctx, sink, target, keep_serving))
         return roles[0]
 
-    run_role(make, endpoint=endpoint, namespace=namespace, role="viewer", zenoh_config=zenoh_config,
+    run_role(make, process=VIEWER, endpoint=endpoint, namespace=namespace, zenoh_config=zenoh_config,
              launcher_grace_s=launcher_grace_s)
     if keep_serving and roles:
         print(serve_line(target, keep_serving=True), file=sys.stderr, flush=True)

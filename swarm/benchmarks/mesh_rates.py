@@ -34,10 +34,10 @@ WARM_S = 8.0  # seconds after the start before counting (joins, plans, the first
 
 def sizes(scn) -> dict[str, int]:
     """Encoded sizes of the per-step messages [bytes], plus framing."""
-    state = msg.encode_state(1, 10_000, [0.123456789] * 4, [1.23456789] * 3, 0.5, [0.0, 0.0])
-    sample = msg.encode_sample(1, 10_000, [1.23456789] * 3, [0.1, 0.2], [0.123456789] * 7, 0, True, False)
+    state = msg.RobotState.pack(1, 10_000, [0.123456789] * 4, [1.23456789] * 3, 0.5, [0.0, 0.0])
+    sample = msg.Sample.pack(1, 10_000, [1.23456789] * 3, [0.1, 0.2], [0.123456789] * 7, 0, True, False)
     return {"state": len(state) + ZENOH_FRAMING_B, "sample": len(sample) + ZENOH_FRAMING_B,
-            "progress": len(msg.encode_progress(10_000)) + ZENOH_FRAMING_B}
+            "progress": len(msg.TeamProgress(10_000).encode()) + ZENOH_FRAMING_B}
 
 
 def model(scn, site_of: dict[int, int], rate_hz: float, launcher_site: int = 0) -> dict[str, dict[str, float]]:

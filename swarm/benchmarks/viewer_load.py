@@ -95,7 +95,7 @@ def feed_viewer(robots: int, seconds: float, out: Path, progress=None) -> dict:
                 k = 0
             with lock:
                 epochs = planner.graph_epochs(k)
-            query.reply(keys.topology_graph, msg.encode_graph_epochs(epochs))
+            query.reply(keys.topology_graph, msg.GraphEpochs([msg.GraphEpoch(*e) for e in epochs]).encode())
 
     alive: set[str] = set()
     cond = threading.Condition()
@@ -143,9 +143,9 @@ def feed_viewer(robots: int, seconds: float, out: Path, progress=None) -> dict:
                     late += 1
                 poses, q0 = poses_at(scn, k)
                 for j, pub in enumerate(sample_pubs):
-                    pub.put(msg.encode_sample(scn.robot_ids[j], k, poses[j].tolist(), zero, rest))
+                    pub.put(msg.Sample.pack(scn.robot_ids[j], k, poses[j].tolist(), zero, rest, 0, True, False))
                 if k < scn.steps:
-                    ref_pub.put(msg.encode_reference(k, [q0.tolist()], [[6.0, 0.5]], [0.0]))
+                    ref_pub.put(msg.ReferenceBatch.pack(k, [q0.tolist()], [[6.0, 0.5]], [0.0]))
                 elapsed = k * scn.dt
                 if elapsed >= next_memory:
                     memory.append((round(elapsed, 3), rss_mb(viewer.pid) or float("nan")))

@@ -250,7 +250,7 @@ _FORWARD = {"ignore_unknown_options": True, "allow_extra_args": True, "help_opti
 @app.command(context_settings=_FORWARD)
 def agent(ctx: typer.Context) -> None:
     """One robot process: publishes its state, follows its current neighbours, runs the law (--help for options)."""
-    from agents.runtime.process_cli import agent_main
+    from swarm.cli.processes import agent_main
 
     raise typer.Exit(agent_main(ctx.args))
 
@@ -258,7 +258,7 @@ def agent(ctx: typer.Context) -> None:
 @app.command(name="ros2-sim", context_settings=_FORWARD)
 def ros2_sim(ctx: typer.Context) -> None:
     """A simulated ROS 2 robot on rmw_zenoh: cmd_vel in, odom out (--help for options)."""
-    from agents.runtime.process_cli import ros2_sim_main
+    from swarm.cli.processes import ros2_sim_main
 
     raise typer.Exit(ros2_sim_main(ctx.args))
 
@@ -266,7 +266,7 @@ def ros2_sim(ctx: typer.Context) -> None:
 @app.command(context_settings=_FORWARD)
 def reference(ctx: typer.Context) -> None:
     """System 0: publishes q0(t), v0, omega0 for the informed robots (--help for options)."""
-    from agents.runtime.process_cli import reference_main
+    from swarm.cli.processes import reference_main
 
     raise typer.Exit(reference_main(ctx.args))
 
@@ -274,7 +274,7 @@ def reference(ctx: typer.Context) -> None:
 @app.command(context_settings=_FORWARD)
 def viewer(ctx: typer.Context) -> None:
     """Stream a running swarm to the rerun viewer (--help for options)."""
-    from agents.runtime.process_cli import viewer_main
+    from swarm.cli.processes import viewer_main
 
     raise typer.Exit(viewer_main(ctx.args))
 
@@ -284,7 +284,7 @@ def topology(ctx: typer.Context) -> None:
     """The switching-topology manager (--help for options); `swarm topology set` changes a running one's graph."""
     if ctx.invoked_subcommand is not None:
         return
-    from agents.runtime.process_cli import topology_main
+    from swarm.cli.processes import topology_main
 
     raise typer.Exit(topology_main(ctx.args))
 
@@ -318,8 +318,8 @@ def topology_set(
 ) -> None:
     """Change the communication graph of a running swarm (refused if it would be disconnected)."""
     from agents.runtime.process import RunAborted
-    from agents.runtime.process_cli import DEFAULT_CONNECT
     from agents.topology_manager import set_topology
+    from swarm.cli.processes import DEFAULT_CONNECT
 
     if (graph is None) == (edges is None):
         raise fail("--graph/--edges: give exactly one of them")
@@ -337,7 +337,7 @@ def topology_set(
 @app.command(context_settings=_FORWARD)
 def router(ctx: typer.Context) -> None:
     """A zenoh router for multi-host swarms; with --peer, one router of a mesh (--help for options)."""
-    from agents.runtime.process_cli import router_main
+    from swarm.cli.processes import router_main
 
     raise typer.Exit(router_main(ctx.args))
 

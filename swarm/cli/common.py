@@ -178,7 +178,7 @@ def parse_viewer(value: str | None, run_dir: Path) -> tuple[str, str | None] | N
     if mode == "spawn" and not arg:
         return mode, None
     if mode == "serve":
-        from agents.runtime.process_cli import serve_ports
+        from swarm.cli.processes import serve_ports
 
         try:
             return "serve", "%d:%d" % serve_ports(arg)
@@ -230,7 +230,7 @@ StepTimeoutOpt = Annotated[float, typer.Option("--step-timeout", min=0.1, help="
 def endpoint_option(value: str, option: str) -> str:
     from argparse import ArgumentTypeError
 
-    from agents.runtime.process_cli import endpoint
+    from swarm.cli.processes import endpoint
 
     try:
         return endpoint(value)
@@ -243,7 +243,7 @@ def endpoints_option(values: list[str] | None, option: str, default: str | None 
     `default` when none is given."""
     from argparse import ArgumentTypeError
 
-    from agents.runtime.process_cli import endpoints
+    from swarm.cli.processes import endpoints
 
     if not values:
         return default

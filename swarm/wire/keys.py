@@ -9,7 +9,7 @@
     swarm/<ns>/reference/state          batches of steps: q0, v0, omega0 (system 0); queryable (?from=;to=)
     swarm/<ns>/topology/plan/<id>       queryable: a robot's neighbour sets, epoch by epoch (?from=<step>)
     swarm/<ns>/topology/graph           queryable: the graph epochs as edge lists (?from=<step>), for observers
-    swarm/<ns>/topology/set             queryable: a live topology change (payload: encode_topology_set)
+    swarm/<ns>/topology/set             queryable: a live topology change (payload: a TopologySet)
     swarm/<ns>/topology/event           a publication per accepted live change
     swarm/<ns>/topology/state           the planner's state, kept by the launcher for a restarted manager
     swarm/<ns>/topology/membership      queryable: lose or join a robot at run time; and a publication per change
@@ -26,9 +26,10 @@ from __future__ import annotations
 
 import re
 
+from swarm.wire.identity import ProcessId, RoleKind
+
 _NAMESPACE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 MODES = ("lockstep", "realtime")
-ROLES = ("robot", "reference", "topology")  # the supervised processes; robots carry an id
 
 
 def check_namespace(namespace: str) -> str:
@@ -132,8 +133,8 @@ class Keys:
         return f"{self.root}/scenario"
 
     # ---- supervision ------------------------------------------------------------------------------------------
-    def resume(self, role: str, robot_id: int | None = None) -> str:
-        return f"{self.root}/supervisor/resume/{role}" + ("" if robot_id is None else f"/{robot_id}")
+    def resume(self, process: ProcessId) -> str:
+        return f"{self.root}/supervisor/resume/{process.path}"
 
     @property
     def all_resume(self) -> str:
@@ -147,18 +148,30 @@ class Keys:
     def supervisor_progress(self) -> str:
         return f"{self.root}/supervisor/progress"
 
-    def moved(self, slug: str) -> str:
-        """Where a process (its ProcessId slug: robot-3, reference, topology, viewer, launcher) tells that it moved
-        to another router, and that it held while no launcher led the run."""
-        return f"{self.root}/moved/{slug}"
+    def moved(self, process: ProcessId) -> str:
+        """Where a process (by its slug: robot-3, reference, topology, viewer, launcher) tells that it moved to
+        another router, and that it held while no launcher led the run."""
+        return f"{self.root}/moved/{process.slug}"
 
     @property
     def all_moved(self) -> str:
         return f"{self.root}/moved/*"
 
+    def dropped(self, process: ProcessId) -> str:
+        """Where a process that sends no report of its own tells the launcher what it dropped, at the end."""
+        return f"{self.root}/dropped/{process.slug}"
+
+    @property
+    def all_dropped(self) -> str:
+        return f"{self.root}/dropped/*"
+
     # ---- liveliness -------------------------------------------------------------------------------------------
     def alive(self, role: str, robot_id: int | None = None) -> str:
         return f"{self.root}/alive/{role}" + ("" if robot_id is None else f"/{robot_id}")
+
+    def token(self, process: ProcessId) -> str:
+        """The liveliness token of a process of the run: `alive/robot/3`, `alive/topology`."""
+        return f"{self.root}/alive/{process.path}"
 
     def launcher_token(self, embedded_router: bool) -> str:
         """The launcher's token says whether its process is the router (then losing the router is losing it)."""
@@ -185,14 +198,10 @@ class Keys:
         parts = self._tail(key, "alive")
         return "/".join(parts) if parts else key
 
-    def alive_role(self, key: str) -> tuple[str, int | None] | None:
-        """`.../alive/robot/3` -> ("robot", 3); `.../alive/reference` -> ("reference", None); else None."""
-        parts = self._tail(key, "alive")
-        if not parts:
-            return None
-        if parts[0] == "robot":
-            return ("robot", int(parts[1])) if len(parts) == 2 and parts[1].isdigit() else None
-        return (parts[0], None) if len(parts) == 1 else None
+    def token_process(self, key: str) -> ProcessId | None:
+        """The process a liveliness token stands for (`.../alive/robot/3` -> robot 3, `.../alive/reference` -> the
+        reference), or None (another token, or not of this run)."""
+        return _process(self._tail(key, "alive"))
 
     def parse_start(self, key: str) -> tuple[str, float] | None:
         """A start token -> (mode, wall time [s]), or None."""
@@ -208,14 +217,11 @@ class Keys:
             return parts[1] == "router"
         return None
 
-    def parse_resume(self, key: str) -> tuple[str, int | None] | None:
-        """`.../supervisor/resume/robot/3` -> ("robot", 3); `.../resume/topology` -> ("topology", None)."""
-        parts = self._tail(key, "supervisor/resume")
-        if not parts or parts[0] not in ROLES:
-            return None
-        if parts[0] == "robot":
-            return ("robot", int(parts[1])) if len(parts) == 2 and parts[1].isdigit() else None
-        return (parts[0], None) if len(parts) == 1 else None
+    def parse_resume(self, key: str) -> ProcessId | None:
+        """`.../supervisor/resume/robot/3` -> robot 3; `.../resume/topology` -> the topology manager; only the
+        supervised processes ask."""
+        process = _process(self._tail(key, "supervisor/resume"))
+        return process if process is not None and process.supervised else None
 
     def plan_robot_id(self, key: str) -> int | None:
         parts = self._tail(key, "topology/plan")
@@ -225,6 +231,16 @@ class Keys:
         """The robot asked about in a `robot/<holder>/heard/<id>` query, or None."""
         parts = self._tail(key, "robot")
         return int(parts[2]) if parts and len(parts) == 3 and parts[1] == "heard" and parts[2].isdigit() else None
+
+
+def _process(parts: list[str] | None) -> ProcessId | None:
+    """["robot", "3"] -> robot 3, ["reference"] -> the reference; None for anything else."""
+    if not parts or parts[0] not in {r.value for r in RoleKind}:
+        return None
+    if parts[0] == RoleKind.ROBOT.value:
+        ok = len(parts) == 2 and parts[1].isdigit() and parts[1].isascii()
+        return ProcessId.robot(int(parts[1])) if ok else None
+    return ProcessId(RoleKind(parts[0])) if len(parts) == 1 else None
 
 
 def robot_id_of(key: str) -> int | None:

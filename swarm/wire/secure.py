@@ -24,6 +24,7 @@ import subprocess
 from pathlib import Path
 
 from swarm.scenario import Scenario
+from swarm.wire.identity import LAUNCHER, REFERENCE, TOPOLOGY, VIEWER, ProcessId
 from swarm.wire.keys import Keys
 
 ROLES = ("router", "launcher", "topology", "reference", "observer")
@@ -55,40 +56,42 @@ def access_control(scn: Scenario, namespace: str, routers: list[str] = ("router"
     grants: dict[str, list[dict]] = {
         "launcher": _may("launcher",
                          put=[k.supervisor_event, k.supervisor_progress, k.robot_sample("*"),  # stand-in samples
-                              k.moved("launcher")],
+                              k.moved(LAUNCHER)],
                          declare_queryable=[k.all_resume], reply=[k.all_resume],
                          declare_subscriber=[k.topology_state, k.topology_partition, k.robot_sample("*"),
-                                             k.robot_report("*"), k.robot_event("*"), k.all_moved],
+                                             k.robot_report("*"), k.robot_event("*"), k.all_moved, k.all_dropped],
                          query=[k.heard_of("*", "*"), k.robot_sample("*"), k.robot_report("*"),
                                 k.topology_membership, k.all_plans, k.topology_set],
                          liveliness_token=[k.alive("launcher") + "/*", k.alive("start") + "/**", k.alive("done")],
                          **alive),
         "topology": _may("topology",
                          put=[k.topology_event, k.topology_state, k.topology_membership, k.topology_partition,
-                              k.moved("topology")],
+                              k.moved(TOPOLOGY), k.dropped(TOPOLOGY)],
                          declare_queryable=[k.topology_keys, k.scenario], reply=[k.topology_keys, k.scenario],
-                         query=[k.resume("topology")], liveliness_token=[k.alive("topology")], **alive),
+                         query=[k.resume(TOPOLOGY)], liveliness_token=[k.token(TOPOLOGY)], **alive),
         "reference": _may("reference",
-                          put=[k.reference_state, k.moved("reference")], declare_queryable=[k.reference_state], reply=[k.reference_state],
-                          declare_subscriber=[k.robot_sample("*")], query=[k.scenario, k.resume("reference")],
-                          liveliness_token=[k.alive("reference")], **alive),
+                          put=[k.reference_state, k.moved(REFERENCE), k.dropped(REFERENCE)],
+                          declare_queryable=[k.reference_state], reply=[k.reference_state],
+                          declare_subscriber=[k.robot_sample("*")], query=[k.scenario, k.resume(REFERENCE)],
+                          liveliness_token=[k.token(REFERENCE)], **alive),
         "observer": _may("observer",
                          declare_subscriber=[k.robot_sample("*"), k.reference_state, k.topology_event,
                                              k.topology_membership, k.topology_partition, k.supervisor_event,
                                              k.robot_event("*")],
-                         query=[k.scenario, k.topology_graph], put=[k.moved("viewer")],
-                         liveliness_token=[k.alive("viewer")], **alive),
+                         query=[k.scenario, k.topology_graph], put=[k.moved(VIEWER), k.dropped(VIEWER)],
+                         liveliness_token=[k.token(VIEWER)], **alive),
     }
     for rid in scn.robot_ids:
-        grants[f"robot-{rid}"] = _may(
-            f"robot-{rid}",
-            put=[k.robot_puts(rid), k.moved(f"robot-{rid}")],
+        pid = ProcessId.robot(rid)
+        grants[pid.slug] = _may(
+            pid.slug,
+            put=[k.robot_puts(rid), k.moved(pid)],
             declare_queryable=[k.robot_state(rid), k.robot_sample(rid), k.heard_by(rid), k.robot_report(rid)],
             reply=[k.robot_keys(rid)],
             declare_subscriber=[k.robot_state("*"), k.reference_state, k.topology_membership, k.supervisor_progress],
-            query=[k.robot_state("*"), k.heard_of(rid), k.topology_plan(rid), k.scenario, k.resume("robot", rid),
+            query=[k.robot_state("*"), k.heard_of(rid), k.topology_plan(rid), k.scenario, k.resume(pid),
                    k.reference_state, k.topology_membership],
-            liveliness_token=[k.alive("robot", rid)], **alive)
+            liveliness_token=[k.token(pid)], **alive)
     meshed = [r for r in routers if r != "router"] if len(routers) > 1 else []
     everyone = [i for i in identities(scn) if i != "router"] + meshed + (["router"] if meshed else [])
     rules = [{"id": "egress", "permission": "allow", "flows": ["egress"], "messages": list(MESSAGES),
