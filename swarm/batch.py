@@ -48,7 +48,8 @@ def _limits(scns: list[Scenario]) -> Limits:
 
 def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list[Trajectory]:
     """Run variants that share a `batch_key` together; returns each one's trajectory (with `max_command` if
-    `track_commands`)."""
+    `track_commands`). The loop of `swarm.simulate.simulate` over many columns, kept whole for the same reason: its
+    step reads in the simulator's order."""
     if len({batch_key(s) for s in scns}) != 1 or not all(batchable(s) for s in scns):
         raise ValueError("simulate_batch: the variants do not share a batch key (swarm.batch.batch_key)")
     if len(scns) == 1:

@@ -340,7 +340,10 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
          safety: Safety | None = None, sensed: Sensed | None = None):
     """The body of the law, eqs. (8), (16)-(22), (29)-(30), on numpy arrays (xp = numpy) or floats (ScalarOps).
     Derivatives are held over the step: zeta1, zhat1, zhat2 advance by Euler steps of their (piecewise-constant)
-    rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc."""
+    rates, zhat3 exactly for its linear dynamics (18), the pose exactly along the arc.
+
+    One body kept whole (a little over 60 lines): it is the paper's equations in their order, shared by both callers;
+    split, the equations would be read across functions and the two callers' bit-for-bit agreement with them."""
     k1, k2, k3 = gains.k1, gains.k2, gains.k3
     zeta1, zh1, zh2, zh3 = state[ZETA1], state[ZHAT1], state[ZHAT2], state[ZHAT3]
     x, y, theta = state[X], state[Y], state[THETA]

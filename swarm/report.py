@@ -30,13 +30,8 @@ def figure_names(switching: bool) -> dict[str, str]:
     }
 
 
-def write_report(run_dir: Path) -> list[Path]:
-    """Write the figures into `run_dir`; returns their paths. Raises ScenarioError for a folder that is not a run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def load_run(run_dir: Path):
+    """The scenario and trajectory of a run folder; ScenarioError for a folder that is not a run."""
     for name in ("trajectory.npz", "scenario.toml"):
         if not (run_dir / name).is_file():
             raise ScenarioError(f"RUN_DIR: {str(run_dir)!r} has no {name} (expected the folder of `swarm simulate` "
@@ -45,42 +40,66 @@ def write_report(run_dir: Path) -> list[Path]:
     traj = load_trajectory(run_dir / "trajectory.npz")
     if traj.x.shape[1] != len(scn.robots):
         raise ScenarioError(f"RUN_DIR: trajectory.npz has {traj.x.shape[1]} robots, scenario.toml {len(scn.robots)}")
-    switching = len(set(scn.schedule.names)) > 1
-    names = figure_names(switching)
-    t, ids = traj.t, scn.robot_ids
+    return scn, traj
+
+
+def write_report(run_dir: Path) -> list[Path]:
+    """Write the figures into `run_dir`; returns their paths. Raises ScenarioError for a folder that is not a run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scn, traj = load_run(run_dir)
+    names = figure_names(len(set(scn.schedule.names)) > 1)
     active, _, _ = team(scn, traj)  # the centroid is the team's, a lost robot no longer counts
     count = active.sum(axis=1)
     cx = np.where(active, traj.x, 0.0).sum(axis=1) / count
     cy = np.where(active, traj.y, 0.0).sum(axis=1) / count
+    figures = [("centroid_x", _centroid_figure(plt, traj.t, cx, traj.ref[:, 0], "x")),
+               ("centroid_y", _centroid_figure(plt, traj.t, cy, traj.ref[:, 1], "y")),
+               ("heading", _heading_figure(plt, scn, traj, active)),
+               ("path", _path_figure(plt, scn, traj, active, cx, cy)),
+               ("formation", _errors_figure(plt, scn, traj))]
+    if scn.safety is not None:
+        figures.append(("least_distance", _least_distance_figure(plt, scn, traj)))
     written = []
-
-    def save(fig, key):
+    for key, fig in figures:
         path = run_dir / names[key]
         fig.tight_layout()
         fig.savefig(path, dpi=DPI)
         plt.close(fig)
         written.append(path)
+    written.append(write_animation(run_dir / ANIMATION, scn, traj, active, cx, cy))
+    return written
 
-    for key, c, r, label in (("centroid_x", cx, traj.ref[:, 0], "x"), ("centroid_y", cy, traj.ref[:, 1], "y")):
-        fig, ax = plt.subplots(figsize=SIZE_IN)
-        ax.plot(t, c, "-", label=f"centroid of ${label}_i$")
-        ax.plot(t, r, "--", label=f"${label}_0$")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(f"{label} [m]")
-        ax.legend()
-        ax.grid(alpha=0.3)
-        save(fig, key)
 
+def _centroid_figure(plt, t, c, r, label: str):
+    fig, ax = plt.subplots(figsize=SIZE_IN)
+    ax.plot(t, c, "-", label=f"centroid of ${label}_i$")
+    ax.plot(t, r, "--", label=f"${label}_0$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"{label} [m]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def _heading_figure(plt, scn, traj, active):
+    ids = scn.robot_ids
     fig, ax = plt.subplots(figsize=SIZE_IN)
     dtheta = np.where(active, wrap_angle(traj.theta - traj.ref[:, 2:3]), np.nan)  # gaps while out of the team
     for j, rid in enumerate(ids):
-        ax.plot(t, dtheta[:, j], label=fr"$\theta_{{{rid}}} - \theta_0$")
+        ax.plot(traj.t, dtheta[:, j], label=fr"$\theta_{{{rid}}} - \theta_0$")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("[rad]")
     ax.legend(ncol=min(5, len(ids)) if len(ids) <= 10 else 1, fontsize="small")
     ax.grid(alpha=0.3)
-    save(fig, "heading")
+    return fig
 
+
+def _path_figure(plt, scn, traj, active, cx, cy):
+    t = traj.t
     fig, ax = plt.subplots(figsize=SIZE_IN)
     ax.plot(traj.ref[:, 0], traj.ref[:, 1], "-", color="0.2", label="desired path")
     ax.plot(cx, cy, "--", color="tab:blue", label="centroid")
@@ -100,21 +119,19 @@ def write_report(run_dir: Path) -> list[Path]:
     ax.set_ylabel("y [m]")
     ax.legend()
     ax.grid(alpha=0.3)
-    save(fig, "path")
+    return fig
 
+
+def _errors_figure(plt, scn, traj):
     fig, ax = plt.subplots(figsize=SIZE_IN)
     err = errors(scn, traj)
-    ax.semilogy(t, np.maximum(err["formation"], 1e-6), label="formation error (4) [m]")
-    ax.semilogy(t, np.maximum(err["centroid"], 1e-6), label="centroid error (6)-(7) [m]")
-    ax.semilogy(t, np.maximum(err["heading"], 1e-6), label="heading error (5) [rad]")
+    ax.semilogy(traj.t, np.maximum(err["formation"], 1e-6), label="formation error (4) [m]")
+    ax.semilogy(traj.t, np.maximum(err["centroid"], 1e-6), label="centroid error (6)-(7) [m]")
+    ax.semilogy(traj.t, np.maximum(err["heading"], 1e-6), label="heading error (5) [rad]")
     ax.set_xlabel("t [s]")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
-    save(fig, "formation")
-    if scn.safety is not None:
-        save(_least_distance_figure(plt, scn, traj), "least_distance")
-    written.append(write_animation(run_dir / ANIMATION, scn, traj, active, cx, cy))
-    return written
+    return fig
 
 
 def _least_distance_figure(plt, scn, traj):

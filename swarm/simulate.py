@@ -190,7 +190,11 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     """Run the scenario in-process. Returns the sampled trajectory and the wall time of the integration loop [s].
     `progress(step)` is called now and then with the number of steps done. `stepper`: how the steps are spread
     over the cores (default: one block per core for a large swarm); closed when the run ends. `track_commands`:
-    keep the largest |v| and |omega| any robot drove with (the trajectory's `max_command`)."""
+    keep the largest |v| and |omega| any robot drove with (the trajectory's `max_command`).
+
+    One loop kept whole (over 60 lines): its lines are a step in the order the robot process runs its own (record,
+    epoch, sense, law, freeze the robots out of the team), which the tests compare bit for bit; split, that order
+    would no longer read in one place."""
     steps = scn.steps
     table = reference_table(scn.reference, scn.dt, steps)
     z20 = z20_series(table, scn.gains.k3)

@@ -53,6 +53,8 @@ def neighbours(me: int, n: int, half_degree: int) -> list[int]:
 
 def worker(endpoint: str, namespace: str, me: int, n: int, steps: int, delivery: str = "direct", rate: float = 0.0,
            half_degree: int = 0) -> None:
+    """One worker of the bare exchange: publish, wait for the neighbours, as a robot does with no law. Kept in one
+    piece (over 60 lines): it is the baseline the robots are judged against, and its hot loop reads as one."""
     keys = Keys(namespace)
     nbrs = neighbours(me, n, half_degree)
     cond = threading.Condition()

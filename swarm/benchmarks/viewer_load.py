@@ -74,7 +74,8 @@ def poses_at(scn: Scenario, step: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def feed_viewer(robots: int, seconds: float, out: Path, progress=None) -> dict:
-    """One run of the real viewer process against the stand-in swarm; returns what was measured."""
+    """One run of the real viewer process against the stand-in swarm; returns what was measured. A benchmark's
+    run kept in one piece (over 60 lines): what is started, fed, timed and stopped reads in the order it happens."""
     scn = load_scenario_for(robots, seconds)
     keys = Keys(f"viewerload-{os.getpid()}")
     endpoint = free_loopback_endpoint()

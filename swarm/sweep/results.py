@@ -113,7 +113,9 @@ def table(cols: list[str], lines: list[list[str]], figure: str, varied: list[str
 
 def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figure: str) -> list[Path]:
     """A heatmap of `figure` over the first two varied fields (mean over seeds) and the same as lines, box plots of it over the seeds
-    for each value of the first, and the settled fraction (formation) per value of each varied field."""
+    for each value of the first, and the settled fraction (formation) per value of each varied field. Four small
+    figures written one after another (matplotlib's calls, no logic between them): over 60 lines, not worth a
+    function each."""
     import matplotlib
 
     matplotlib.use("Agg")
