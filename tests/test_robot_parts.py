@@ -87,17 +87,17 @@ def test_a_neighbour_store_drops_malformed_and_foreign_messages_and_counts_them(
     nb.offer(state(3, 0), sender=2)  # robot 3's message on robot 2's key
     nb.offer(state(2, 0), sender=2)
     assert drops.count == 2
-    assert set(nb.by_step[0]) == {2}
+    assert nb.complete(0, [2]) and nb.missing(0, [2, 3]) == [3]
     assert nb.newest_payload(2) == state(2, 0)
 
 
 def test_a_neighbour_store_keeps_runs_of_steps_heard_and_ignores_steps_below_its_floor():
     nb = NeighbourStore(Inbox(), Drops())
-    nb.floor = 1
+    nb.start_at(1)
     for k in (0, 1, 2, 5):
         nb.offer(state(2, k), sender=2)
-    assert nb.received[2] == [[0, 2], [5, 5]]
-    assert sorted(nb.by_step) == [1, 2, 5]  # step 0 is below the floor
+    assert nb.received() == {"2": [[0, 2], [5, 5]]}
+    assert nb.held() == 3 and not nb.complete(0, [2])  # step 0 is below the floor
     nb.forget(2)
     assert nb.newest_payload(2) is None
 
@@ -110,7 +110,7 @@ def test_the_reference_store_holds_the_newest_earlier_step_in_realtime():
     assert drops.count == 1
     assert ref.at(2) is None
     assert ref.at(5).step == 3  # zero-order hold
-    assert ref.take(3).step == 3 and ref.floor == 4
+    assert ref.take(3).step == 3 and not ref.has(3) and ref.held() == 0
 
 
 def test_team_progress_waits_for_a_step_and_gives_up_naming_it():
@@ -207,9 +207,9 @@ def test_lockstep_waits_for_every_step_k_input_and_consumes_it():
     values, ref = sync.gather(0, [3, 2])
     assert [v[ZHAT2] for v in values] == [3.0, 2.0]  # in the order asked (the law's neighbour-sum order)
     assert ref.step == 0
-    assert 0 not in inp.neighbours.by_step and inp.neighbours.floor == 1
+    assert inp.neighbours.held() == 0 and not inp.reference.has(0)
     inp.neighbours.offer(state(2, 0), sender=2)  # a late duplicate of a consumed step is not kept
-    assert 0 not in inp.neighbours.by_step
+    assert inp.neighbours.held() == 0 and inp.neighbours.missing(0, [2]) == [2]
 
 
 def test_lockstep_fetches_a_missing_message_again_from_its_sender():

@@ -1,6 +1,7 @@
 """What a robot receives, held in plain stores with no zenoh session: its neighbours' step messages, the
-reference's, and the team's progress. The agent's subscribers hand them payloads (`offer`); the step sync reads
-them under the inbox's lock. A test fills them by hand.
+reference's, and the team's progress. The agent's subscribers hand them payloads (`offer`); the step sync asks
+them through their methods, each of which takes the inbox's lock itself, and waits on the inbox. A test fills them
+by hand.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ class Inbox:
     """The lock of what a robot receives and the wake-up of its step loop, the one thread that waits on it.
     While the loop waits for a step's inputs it names them (`until`): a message then wakes it only when they are
     all in, not once per message (each wake-up is a switch of threads, the largest cost of a step at 1 kHz).
-    Without `until`, every message wakes it."""
+    Without `until`, every message wakes it. The lock is re-entrant: a store's method takes it, and so does the
+    `until` its caller names, which asks the stores again."""
 
     def __init__(self):
-        self.cond = threading.Condition()
+        self.cond = threading.Condition(threading.RLock())
         self.until: Callable[[], bool] | None = None
 
     def __enter__(self):
@@ -37,28 +39,32 @@ class Inbox:
             self.cond.notify_all()
 
     def wait(self, timeout: float | None, until: Callable[[], bool] | None = None) -> None:
-        """Wait (caller holds the lock) up to `timeout`, woken early only once `until()` holds, if given."""
-        self.until = until
-        try:
-            self.cond.wait(timeout)
-        finally:
-            self.until = None
+        """Wait up to `timeout`, woken early only once `until()` holds, if given (at once if it holds already:
+        it is asked under the lock, so no message is missed between the caller's look and the wait)."""
+        with self.cond:
+            if until is not None and until():
+                return
+            self.until = until
+            try:
+                self.cond.wait(timeout)
+            finally:
+                self.until = None
 
 
 class NeighbourStore:
     """The neighbours' step messages: keyed by step (lockstep), the last RECENT_STEPS of each neighbour (realtime),
     and the newest payload of each (what a restarted neighbour asks back). Which neighbours it hears is the agent's
     business (its subscriptions); `forget` drops one it no longer hears. What is malformed or foreign is counted in
-    `drops` and dropped."""
+    `drops` and dropped. Every method takes the inbox's lock."""
 
     def __init__(self, inbox: Inbox, drops: Drops):
         self.inbox, self.drops = inbox, drops
-        self.keep_by_step = True
-        self.by_step: dict[int, dict[int, list[float]]] = {}
-        self.recent: dict[int, dict[int, list[float]]] = {}
-        self.newest: dict[int, tuple[int, bytes]] = {}  # robot id -> (step, payload)
-        self.floor = 0  # messages of steps below this are no longer needed
-        self.received: dict[int, list[list[int]]] = {}  # robot id -> runs [first, last] of steps heard from it
+        self._by_steps = True
+        self._by_step: dict[int, dict[int, list[float]]] = {}
+        self._recent: dict[int, dict[int, list[float]]] = {}
+        self._newest: dict[int, tuple[int, bytes]] = {}  # robot id -> (step, payload)
+        self._floor = 0  # messages of steps below this are no longer needed
+        self._received: dict[int, list[list[int]]] = {}  # robot id -> runs [first, last] of steps heard from it
 
     def offer(self, payload: bytes, *, sender: int | None = None, steps: range | None = None) -> None:
         """One payload from the wire: kept if it decodes and comes from `sender` (its key's robot), counted as
@@ -69,51 +75,137 @@ class NeighbourStore:
         if sender is not None and m.robot_id != sender:
             self.drops()  # another robot's state on this robot's key
             return
-        with self.inbox:
-            if steps is None or m.step in steps:
-                self.store(m, payload)
+        if steps is None or m.step in steps:
+            self._store(m, payload)
 
-    def store(self, m: msg.RobotState, payload: bytes) -> None:
-        """Keep one message (caller holds the lock)."""
-        runs = self.received.setdefault(m.robot_id, [])
-        if runs and runs[-1][1] + 1 == m.step:
-            runs[-1][1] = m.step
-        elif not runs or m.step > runs[-1][1]:
-            runs.append([m.step, m.step])
-        values = [*m.exchanged, m.zhat3]  # what the law uses, and zhat3 for a joiner's seed (SEEDED_ROWS)
-        if self.keep_by_step and m.step >= self.floor:
-            self.by_step.setdefault(m.step, {})[m.robot_id] = values
-        recent = self.recent.setdefault(m.robot_id, {})  # realtime picks from these; cheap in both modes
-        recent[m.step] = values
-        recent.pop(m.step - RECENT_STEPS, None)
-        if m.robot_id not in self.newest or m.step > self.newest[m.robot_id][0]:
-            self.newest[m.robot_id] = (m.step, payload)
-        self.inbox.arrived()
+    def _store(self, m: msg.RobotState, payload: bytes) -> None:
+        with self.inbox:
+            runs = self._received.setdefault(m.robot_id, [])
+            if runs and runs[-1][1] + 1 == m.step:
+                runs[-1][1] = m.step
+            elif not runs or m.step > runs[-1][1]:
+                runs.append([m.step, m.step])
+            values = [*m.exchanged, m.zhat3]  # what the law uses, and zhat3 for a joiner's seed (SEEDED_ROWS)
+            if self._by_steps and m.step >= self._floor:
+                self._by_step.setdefault(m.step, {})[m.robot_id] = values
+            recent = self._recent.setdefault(m.robot_id, {})  # realtime picks from these; cheap in both modes
+            recent[m.step] = values
+            recent.pop(m.step - RECENT_STEPS, None)
+            if m.robot_id not in self._newest or m.step > self._newest[m.robot_id][0]:
+                self._newest[m.robot_id] = (m.step, payload)
+            self.inbox.arrived()
+
+    def start_at(self, step: int) -> None:
+        """Where the robot starts: messages of earlier steps are not needed."""
+        with self.inbox:
+            self._floor = step
+
+    def keep_by_step(self, keep: bool) -> None:
+        """Lockstep keeps every message by step until its step is taken; realtime only each neighbour's recent."""
+        with self.inbox:
+            self._by_steps = keep
+            if not keep:
+                self._by_step.clear()
 
     def forget(self, robot_id: int) -> None:
         """No longer a neighbour: its held messages go (what it sent by step stays until consumed)."""
         with self.inbox:
-            self.recent.pop(robot_id, None)
-            self.newest.pop(robot_id, None)
+            self._recent.pop(robot_id, None)
+            self._newest.pop(robot_id, None)
+
+    # ---- lockstep: by step ------------------------------------------------------------------------------------
+    def missing(self, k: int, ids: list[int]) -> list[int]:
+        """Those of `ids` whose step-k message is not in."""
+        with self.inbox:
+            got = self._by_step.get(k, {})
+            return [i for i in ids if i not in got]
+
+    def complete(self, k: int, ids: list[int]) -> bool:
+        with self.inbox:
+            got = self._by_step.get(k)
+            return got is not None and all(i in got for i in ids)
+
+    def step_values(self, k: int, ids: list[int]) -> list[list[float]]:
+        """The step-k messages of `ids` (all in: `complete`), left for the step's own take."""
+        with self.inbox:
+            got = self._by_step[k]
+            return [got[i] for i in ids]
+
+    def take_step(self, k: int, ids: list[int]) -> list[list[float]]:
+        """The step-k messages of `ids` (all in), taken: later duplicates of step k, and earlier steps, are
+        ignored from now on."""
+        with self.inbox:
+            got = self._by_step.pop(k)
+            self._floor = k + 1
+            return [got[i] for i in ids]
+
+    # ---- realtime: the newest ---------------------------------------------------------------------------------
+    def unheard(self, ids: list[int]) -> list[int]:
+        """Those of `ids` never heard (or forgotten)."""
+        with self.inbox:
+            return [i for i in ids if not self._recent.get(i)]
+
+    def newest_step(self, robot_id: int) -> int | None:
+        with self.inbox:
+            newest = self._newest.get(robot_id)
+            return None if newest is None else newest[0]
+
+    def fresh(self, k: int, ids: list[int]) -> bool:
+        """Every step-k message of `ids` is in, or will not come (its sender has sent a later step already)."""
+        with self.inbox:
+            recent, newest = self._recent, self._newest
+            return all(k in recent.get(i, ()) or newest.get(i, (-1,))[0] > k for i in ids)
+
+    def picked(self, k: int, ids: list[int]) -> list[tuple[int, list[float]]]:
+        """For each of `ids` (each heard): its message of step k if in, else its newest earlier one, else its
+        newest there is, with its step."""
+        with self.inbox:
+            return [self._pick(self._recent[i], k) for i in ids]
+
+    @staticmethod
+    def _pick(recent: dict[int, list[float]], k: int) -> tuple[int, list[float]]:
+        if k in recent:
+            return k, recent[k]
+        for s in range(k - 1, k - RECENT_STEPS, -1):
+            if s in recent:
+                return s, recent[s]
+        s = max(recent)
+        return s, recent[s]
+
+    def newest_values(self, robot_id: int) -> list[float] | None:
+        """The newest message's values held from `robot_id`."""
+        with self.inbox:
+            recent = self._recent.get(robot_id)
+            return recent[max(recent)] if recent else None
 
     def newest_payload(self, robot_id: int) -> bytes | None:
         with self.inbox:
-            newest = self.newest.get(robot_id)
+            newest = self._newest.get(robot_id)
         return None if newest is None else newest[1]
 
-    def newest_values(self, robot_id: int) -> list[float] | None:
-        """The newest message's values held from `robot_id` (caller holds the lock)."""
-        recent = self.recent.get(robot_id)
-        return recent[max(recent)] if recent else None
+    # ---- what the robot reports -------------------------------------------------------------------------------
+    def received(self) -> dict[str, list[list[int]]]:
+        """Neighbour id -> the runs [first, last] of steps heard from it (Report.received)."""
+        with self.inbox:
+            return {str(i): [list(r) for r in runs] for i, runs in self._received.items()}
+
+    def held(self) -> int:
+        """Steps still held by step (a leak shows here)."""
+        with self.inbox:
+            return len(self._by_step)
 
 
 class ReferenceStore:
-    """Reference messages (batches of consecutive steps) by step; the caller holds the inbox's lock to read."""
+    """Reference messages (batches of consecutive steps) by step; every method takes the inbox's lock."""
 
     def __init__(self, inbox: Inbox, drops: Drops):
         self.inbox, self.drops = inbox, drops
-        self.by_step: dict[int, msg.ReferenceState] = {}
-        self.floor = 0
+        self._by_step: dict[int, msg.ReferenceState] = {}
+        self._floor = 0
+
+    def start_at(self, step: int) -> None:
+        with self.inbox:
+            self._floor = step
 
     def offer(self, payload: bytes) -> None:
         batch = decoded(msg.ReferenceBatch.decode, payload, self.drops)
@@ -121,28 +213,38 @@ class ReferenceStore:
             return
         with self.inbox:
             for m in batch.states():
-                if m.step >= self.floor:
-                    self.by_step[m.step] = m
+                if m.step >= self._floor:
+                    self._by_step[m.step] = m
             self.inbox.arrived()
 
+    def has(self, step: int) -> bool:
+        with self.inbox:
+            return step in self._by_step
+
     def take(self, step: int) -> msg.ReferenceState:
-        """Lockstep: the reference of `step`, which is in; earlier ones go (caller holds the lock)."""
-        self.floor = step + 1
-        return self.by_step.pop(step)
+        """Lockstep: the reference of `step`, which is in; earlier ones go."""
+        with self.inbox:
+            self._floor = step + 1
+            return self._by_step.pop(step)
 
     def at(self, step: int) -> msg.ReferenceState | None:
         """Realtime: the reference for `step`, or the newest one before it (zero-order hold); older ones go."""
-        by_step = self.by_step
-        m = by_step.get(step)
-        if m is not None:
-            while self.floor < step:
-                by_step.pop(self.floor, None)
-                self.floor += 1
-            return m
-        for s in range(step - 1, self.floor - 1, -1):
-            if s in by_step:
-                return by_step[s]
-        return None
+        with self.inbox:
+            by_step = self._by_step
+            m = by_step.get(step)
+            if m is not None:
+                while self._floor < step:
+                    by_step.pop(self._floor, None)
+                    self._floor += 1
+                return m
+            for s in range(step - 1, self._floor - 1, -1):
+                if s in by_step:
+                    return by_step[s]
+            return None
+
+    def held(self) -> int:
+        with self.inbox:
+            return len(self._by_step)
 
 
 class TeamProgress:

@@ -20,7 +20,6 @@ from agents.defaults import (
     OWN_HISTORY_STEPS,
     PULL_AFTER_S,
     REALTIME_POLL_S,
-    RECENT_STEPS,
     REFERENCE_PULL_STEPS,
     REPULL_EVERY_S,
     STEP_POLL_S,
@@ -109,7 +108,7 @@ class Lockstep(StepSync):
         super().__init__(inputs)
         self.catch_up_until, self.keep_sent = catch_up_until, keep_sent
         self.idle_lag_steps, self.wait_team = idle_lag_steps, wait_team
-        inputs.neighbours.keep_by_step = True
+        inputs.neighbours.keep_by_step(True)
 
     def idle(self, k: int) -> None:
         """Out of the team, a robot keeps pace with it instead of running ahead (its plan requests would push
@@ -126,9 +125,8 @@ class Lockstep(StepSync):
         return time.perf_counter() - started
 
     def _complete(self, k: int, ids: list[int], ref: ReferenceStore | None) -> bool:
-        """Step k's inputs are all in (caller holds the lock)."""
-        got = self.inputs.neighbours.by_step.get(k)
-        return (got is not None and all(i in got for i in ids)) and (ref is None or k in ref.by_step)
+        """Step k's inputs are all in."""
+        return self.inputs.neighbours.complete(k, ids) and (ref is None or ref.has(k))
 
     def _wait(self, k: int, ids: list[int], *, consume: bool,
               reference: bool) -> tuple[Values, msg.ReferenceState | None]:
@@ -143,22 +141,18 @@ class Lockstep(StepSync):
         started = time.monotonic()
         pulled_at = None
         catching_up = k < self.catch_up_until
+        complete = partial(self._complete, k, ids, ref)
         while True:
-            with inbox:
-                got = nb.by_step.get(k, {})
-                missing = [i for i in ids if i not in got]
-                ref_missing = ref is not None and k not in ref.by_step
-                if not missing and not ref_missing:
-                    values = [got[i] for i in ids]
-                    if not consume:
-                        return values, None
-                    nb.floor = k + 1  # later duplicates of step k are ignored
-                    nb.by_step.pop(k, None)
-                    return values, (ref.take(k) if ref is not None else None)
-                waited = time.monotonic() - started
-                if waited < PULL_AFTER_S and not catching_up:
-                    inbox.wait(PULL_AFTER_S - waited, until=partial(self._complete, k, ids, ref))
-                    continue
+            if complete():  # only the step loop takes messages: they stay in until it does
+                if not consume:
+                    return nb.step_values(k, ids), None
+                return nb.take_step(k, ids), (ref.take(k) if ref is not None else None)
+            missing = nb.missing(k, ids)
+            ref_missing = ref is not None and not ref.has(k)
+            waited = time.monotonic() - started
+            if waited < PULL_AFTER_S and not catching_up:
+                inbox.wait(PULL_AFTER_S - waited, until=complete)
+                continue
             if waited > inp.give_up_s:
                 what = [f"robot {', '.join(map(str, missing))}"] if missing else []
                 what += ["the reference"] if ref_missing else []
@@ -174,8 +168,7 @@ class Lockstep(StepSync):
                 pulled_at = time.monotonic()
                 catching_up = False  # what could be fetched in one go has been: wait for the rest as usual
                 continue
-            with inbox:
-                inbox.wait(STEP_POLL_S)
+            inbox.wait(STEP_POLL_S)
 
 
 class Realtime(StepSync):
@@ -204,9 +197,7 @@ class Realtime(StepSync):
         self.own_history: dict[int, float] = {}  # own zhat1 by step
         self._last_look: float | None = None  # when the loop last asked `behind`, at the start of a step
         self.age_hist = [0] * AGE_BINS
-        with inputs.inbox:
-            inputs.neighbours.keep_by_step = False
-            inputs.neighbours.by_step.clear()
+        inputs.neighbours.keep_by_step(False)
 
     def tick(self, k: int) -> float:
         """The wall-clock time at which step k starts."""
@@ -241,9 +232,8 @@ class Realtime(StepSync):
         self.own_history.clear()
         self._last_look = self.clock()  # the jump's own work is no pause
         step = self.now_step()
-        newest = self.inputs.neighbours.newest
-        with self.inputs.inbox:
-            heard = [newest[i][0] for i in ids if i in newest]
+        nb = self.inputs.neighbours
+        heard = [s for s in map(nb.newest_step, ids) if s is not None]
         if heard:
             step = min(step, max(heard) + 1)
         return max(after + 1, step)
@@ -274,16 +264,15 @@ class Realtime(StepSync):
         recent_steps = int(FREEZE_JUMP_S / self.dt)
 
         def ready() -> bool:
-            if any(not nb.recent.get(i) for i in ids):
+            if nb.unheard(ids):
                 return False
-            return time.monotonic() > fresh_until or all(nb.newest[i][0] >= k - recent_steps for i in ids)
+            return time.monotonic() > fresh_until or all(nb.newest_step(i) >= k - recent_steps for i in ids)
 
-        with inp.inbox:
-            while not ready():
-                if time.monotonic() > deadline:
-                    raise RunAborted(f"nothing from robot {', '.join(map(str, ids))} to join with")
-                inp.inbox.wait(REALTIME_POLL_S)
-            return [nb.newest_values(i) for i in ids]
+        while not ready():
+            if time.monotonic() > deadline:
+                raise RunAborted(f"nothing from robot {', '.join(map(str, ids))} to join with")
+            inp.inbox.wait(REALTIME_POLL_S)
+        return [nb.newest_values(i) for i in ids]
 
     def gather(self, k: int, ids: list[int], own_zhat1: float) -> tuple[Values, msg.ReferenceState | None]:
         picked, ref = self._wait(k, ids)
@@ -307,48 +296,34 @@ class Realtime(StepSync):
         tick_s = self.tick(k)
         deadline = max(tick_s, self.clock()) + self.window_s
         nb, ref_store = inp.neighbours, inp.reference
-        with inp.inbox:
-            while True:
-                missing = [i for i in ids if not nb.recent.get(i)]
-                ref = ref_store.at(k) if ref_store is not None else None
-                if not missing and (ref_store is None or ref is not None):
-                    left = deadline - self.clock()
-                    if left <= 0 or self._fresh(k, ids):
-                        return [self._pick(nb, i, k) for i in ids], ref
-                    inp.inbox.wait(left, until=partial(self._fresh, k, ids))
-                    continue
-                if self.clock() - tick_s > inp.give_up_s:
-                    what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
-                    raise RunAborted(f"nothing from {what} within {inp.give_up_s:g} s (step {k})")
-                inp.inbox.wait(REALTIME_POLL_S)
-                inp.inbox.cond.release()  # a hold must not keep the neighbours' callbacks out
-                try:
-                    tick_s += inp.check()  # the time held (no launcher) does not count
-                finally:
-                    inp.inbox.cond.acquire()
+        fresh = partial(self._fresh, k, ids)
+        while True:
+            missing = nb.unheard(ids)
+            ref = ref_store.at(k) if ref_store is not None else None
+            if not missing and (ref_store is None or ref is not None):
+                left = deadline - self.clock()
+                if left <= 0 or fresh():
+                    return nb.picked(k, ids), ref
+                inp.inbox.wait(left, until=fresh)
+                continue
+            if self.clock() - tick_s > inp.give_up_s:
+                what = f"robot {', '.join(map(str, missing))}" if missing else "the reference"
+                raise RunAborted(f"nothing from {what} within {inp.give_up_s:g} s (step {k})")
+            inp.inbox.wait(REALTIME_POLL_S, until=partial(self._heard, k, ids))
+            tick_s += inp.check()  # the time held (no launcher) does not count
+
+    def _heard(self, k: int, ids: list[int]) -> bool:
+        """Every one of `ids` has been heard, and the reference for step k (or before it), for an informed robot."""
+        ref = self.inputs.reference
+        return not self.inputs.neighbours.unheard(ids) and (ref is None or ref.at(k) is not None)
 
     def _fresh(self, k: int, ids: list[int]) -> bool:
         """Every step-k message is in, or will not come (its sender has sent a later step already: a robot running
         behind, or restarted, does not wait for what was sent before it subscribed), and the reference of step k
-        for an informed robot (caller holds the lock)."""
-        nb, ref = self.inputs.neighbours, self.inputs.reference
-        recent, newest = nb.recent, nb.newest
-        return (all(k in recent.get(i, ()) or newest.get(i, (-1,))[0] > k for i in ids)
-                and (ref is None or k in ref.by_step))
+        for an informed robot."""
+        ref = self.inputs.reference
+        return self.inputs.neighbours.fresh(k, ids) and (ref is None or ref.has(k))
 
     def _count_age(self, steps: int) -> None:
         """One more datum used `steps` old, in the age histogram (simulated time)."""
         self.age_hist[min(AGE_BINS - 1, int(max(0, steps) * self.dt / AGE_BIN_S))] += 1
-
-    @staticmethod
-    def _pick(nb: NeighbourStore, robot_id: int, k: int) -> tuple[int, list[float]]:
-        """The message of step k if in, else the newest earlier one, else the newest there is (caller holds the
-        lock)."""
-        recent = nb.recent[robot_id]
-        if k in recent:
-            return k, recent[k]
-        for s in range(k - 1, k - RECENT_STEPS, -1):
-            if s in recent:
-                return s, recent[s]
-        s = max(recent)
-        return s, recent[s]
