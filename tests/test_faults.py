@@ -232,7 +232,7 @@ def test_an_external_router_that_does_not_come_back_ends_the_run_naming_it(tmp_p
 LOSE_THE_END = """
 import sys
 sys.path.insert(0, {root!r})
-import agents.launcher.launcher as launcher
+import agents.launcher.collection as launcher
 from swarm.wire import messages as msg
 take_report, take_sample, seen = launcher.Collected.on_report, launcher.Collected.on_sample, set()
 def first_time(what):

@@ -146,7 +146,7 @@ def test_failure_lines_name_what_happened():
 
 
 def service(c: Collected, *, running=(), child_pids=()) -> ResumeService:
-    return ResumeService(SCN, c, is_running=lambda pid: pid in running,
+    return ResumeService(SCN, c, absent=None, is_running=lambda pid: pid in running,
                          is_child=lambda pid, asker: asker is not None and asker.pid in child_pids,
                          planner_state=lambda: msg.PlannerState(7, [], []), drops=DROPS)
 

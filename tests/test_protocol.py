@@ -120,7 +120,7 @@ class _Sample:
 
 
 def test_collector_names_what_is_missing_and_drops_garbage():
-    from agents.launcher.launcher import Collected
+    from agents.launcher.collection import Collected
 
     scn = load_scenario("paper-fixed").with_duration(0.03)  # record steps 0, 10, 20, 30
     c = Collected(scn)
@@ -235,7 +235,7 @@ def test_samples_of_a_dead_incarnation_are_dropped_but_not_the_launchers_own_sta
     """A robot restarted (incarnation 1): what its dead predecessor (0) still had in flight is dropped; the
     launcher's own stand-in samples for a robot out of the team are kept whatever their number (they are
     collected, then recorded, and the robot may rejoin in between)."""
-    from agents.launcher.launcher import Collected
+    from agents.launcher.collection import Collected
 
     scn = load_scenario("paper-fixed").with_duration(0.03)
     c = Collected(scn)

@@ -88,8 +88,7 @@ def test_replaying_a_journal_rebuilds_what_the_launcher_knew(tmp_path):
     """Samples, a restart's resume (its incarnation, the checkpoints it forgot) and a stale incarnation's sample,
     replayed in order: the trajectory, the checkpoints and the incarnations come out as they were."""
     scn = load_scenario("paper-fixed")
-    first = Collected(scn)
-    first.journal = Journal(tmp_path / JOURNAL_NAME, {"run": 1})
+    first = Collected(scn, journal=Journal(tmp_path / JOURNAL_NAME, {"run": 1}))
     for step in (10, 20, 30):
         for rid in scn.robot_ids:
             if not (step == 30 and rid == 3):
@@ -99,8 +98,11 @@ def test_replaying_a_journal_rebuilds_what_the_launcher_knew(tmp_path):
     first.take(_sample(scn, 3, 30, incarnation=0))  # in flight from the dead incarnation: ignored
     first.take(_sample(scn, 3, 30, incarnation=1))
     first.journal.close()
-    again = Collected(scn)
+    (tmp_path / "again").mkdir()
+    again = Collected(scn, journal=Journal(tmp_path / "again" / JOURNAL_NAME, {"run": 1}))
     again.replay(read(tmp_path / JOURNAL_NAME).records)
+    again.journal.close()
+    assert read(tmp_path / "again" / JOURNAL_NAME).records == []  # a replay is not journaled a second time
     assert np.array_equal(again.pose, first.pose, equal_nan=True)
     assert again.checkpoints.incarnation == first.checkpoints.incarnation == {**{r: 0 for r in scn.robot_ids}, 3: 1}
     assert again.checkpoints.complete == first.checkpoints.complete == 30

@@ -34,7 +34,7 @@ class Collected:
     with each sample's step, outside the lock (fault injection)."""
 
     def __init__(self, scn: Scenario, *, mode: Mode = Mode.LOCKSTEP, checkpoints: bool = True,
-                 drops: Drops | None = None, on_step=None):
+                 drops: Drops | None = None, on_step=None, journal=None):
         self.scn = scn
         self.drops = drops if drops is not None else Drops()
         self.lock = threading.Lock()
@@ -50,7 +50,8 @@ class Collected:
         self.excused: set[int] = set()  # robots gone for good: no report expected
         self.on_step = on_step
         self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
-        self.journal = None  # a Journal: every change is appended to it (set by the launcher)
+        self.journal = journal  # a Journal: every change is appended to it (but a replay of it)
+        self._replaying = False
         self.checkpoints = None
         if checkpoints:
             initial = initial_state(*scn.initial_poses, scn.gains)
@@ -73,8 +74,7 @@ class Collected:
             return
         row = self.row.get(s.step)  # None: a checkpoint step that is not a record step
         with self.lock:
-            if self.journal is not None:
-                self.journal.append(Kind.OWN_SAMPLE if own else Kind.SAMPLE, payload)
+            self._journal(Kind.OWN_SAMPLE if own else Kind.SAMPLE, payload)
             current = self.checkpoints.incarnation[s.robot_id] if self.checkpoints is not None else 0
             if s.incarnation < current and not own:
                 return  # what a dead incarnation still had in flight: its successor sends it again
@@ -107,12 +107,28 @@ class Collected:
             self.drops()
             return
         with self.lock:
-            if self.journal is not None:
-                self.journal.append(Kind.REPORT, payload)
+            self._journal(Kind.REPORT, payload)
             self.reports[r.robot_id] = r
 
+    def _journal(self, kind: Kind, record) -> None:
+        """A change, to the journal (caller holds the lock): bytes as they came, anything else as JSON."""
+        if self.journal is None or self._replaying:
+            return
+        if isinstance(record, bytes):
+            self.journal.append(kind, record)
+        else:
+            self.journal.append_json(kind, record)
+
     def replay(self, records) -> int:
-        """The changes of a journal's records (kind, payload), made again in order; the records applied."""
+        """The changes of a journal's records (kind, payload), made again in order (not journaled again: they
+        are in it); the records applied."""
+        self._replaying = True
+        try:
+            return self._replay(records)
+        finally:
+            self._replaying = False
+
+    def _replay(self, records) -> int:
         applied = 0
         for kind, payload in records:
             if kind is Kind.SAMPLE or kind is Kind.OWN_SAMPLE:
@@ -225,8 +241,7 @@ class Collected:
             self._excuse(robot_id)
 
     def _excuse(self, robot_id: int) -> None:
-        if self.journal is not None:
-            self.journal.append_json(Kind.EXCUSED, robot_id)
+        self._journal(Kind.EXCUSED, robot_id)
         self.excused.add(robot_id)
 
     def is_excused(self, robot_id: int) -> bool:
@@ -270,8 +285,7 @@ class Collected:
         """A restart of `robot_id`: (step, state, incarnation) from its checkpoints, and the swarm's step; a robot
         rejoining the team after a loss is no longer excused."""
         with self.lock:
-            if self.journal is not None:
-                self.journal.append_json(Kind.RESUMED, [robot_id, rejoining])
+            self._journal(Kind.RESUMED, [robot_id, rejoining])
             step, state, incarnation = self.checkpoints.resume(robot_id)
             if rejoining:
                 self.excused.discard(robot_id)

@@ -71,7 +71,7 @@ class Restored:
     """A launcher's state as the journal left it: the planner state, the start (mode, wall s), the restarts,
     the events (topic, payload) to feed again, and when the journal was last written (wall s)."""
 
-    planner_state: dict | None
+    planner_state: msg.PlannerState | None
     start: tuple[str, float]
     restarts: list[msg.Restart]
     events: list[tuple[str, bytes]]

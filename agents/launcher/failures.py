@@ -28,18 +28,19 @@ class LaunchError(RuntimeError):
 
 
 class Failures:
-    """`spawn_robot(rid)` starts a robot process here; `absent` is set once the run's session is open."""
+    """`spawn_robot(rid)` starts a robot process here; `absent` takes robots out of the team; each restart record,
+    as it stands, goes to `journal`; `restarts`: those of the run so far (a resumed run's, from its journal)."""
 
     def __init__(self, config: RunConfig, keys: Keys, *, supervisor: Supervisor, collected: Collected,
-                 service: ResumeService, spawn_robot: Callable[[int], Child], status: Callable[[str], None]):
+                 service: ResumeService, absent: Absentees, journal, spawn_robot: Callable[[int], Child],
+                 status: Callable[[str], None], restarts: list[msg.Restart] = ()):
         self.config, self.keys = config, keys
         self.scn, self.mode = config.scn, config.mode
         self.policy = FailurePolicy(config.on_failure, config.max_restarts, config.when_exhausted)
         self.supervisor, self.collected, self.service = supervisor, collected, service
         self.spawn_robot, self.status = spawn_robot, status
-        self.absent: Absentees | None = None
-        self.restarts: list[msg.Restart] = []
-        self.journal = None  # a Journal: each restart record, as it stands, goes to it
+        self.absent, self.journal = absent, journal
+        self.restarts: list[msg.Restart] = list(restarts)
         self._restarted_at: dict[int, float] = {}  # index in self.restarts -> when, until resumed
         self._remote_gone: dict[int, float] = {}  # remote robot -> since when its token is gone
 
@@ -48,8 +49,7 @@ class Failures:
         self._journal_restart(len(self.restarts) - 1)
 
     def _journal_restart(self, i: int) -> None:
-        if self.journal is not None:
-            self.journal.append_json(Kind.RESTART, [i, self.restarts[i].as_record()])
+        self.journal.append_json(Kind.RESTART, [i, self.restarts[i].as_record()])
 
     def at_step(self, ident: ProcessId) -> int:
         """A robot: its newest checkpoint (where it resumes from at the latest); others: how far the swarm got."""

@@ -30,7 +30,6 @@ from functools import partial
 import zenoh
 
 from agents.defaults import (
-    CHECKPOINT_MAX_STEPS,
     CONNECT_TIMEOUT_S,
     EXIT_WAIT_S,
     HOLE_CHECK_S,
@@ -44,16 +43,13 @@ from agents.defaults import (
     VIEWER_JOIN_S,
 )
 from agents.kinds import LAUNCHER, REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, ProcessId
-from agents.launcher.absent import Absentees
 from agents.launcher.children import FORK_PLAN, Commands
-from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
+from agents.launcher.context import Launch, RunContext, build
 from agents.launcher.durable import Received, Restored, header_of, journaled, live_tokens, outage, router_answers
-from agents.launcher.failures import Failures, LaunchError
+from agents.launcher.failures import LaunchError
 from agents.launcher.journal import JOURNAL_NAME, Journal, Kind
 from agents.launcher.link import RouterLink, RouterLost
-from agents.launcher.record import RunRecord
-from agents.launcher.resume import ResumeService
 from agents.runtime.moves import watch_moves
 from agents.runtime.presence import Presence
 from agents.runtime.receipt import Drops, decoded
@@ -92,37 +88,29 @@ class Launcher:
         self._launched = 0.0  # perf_counter at run()'s start
         self.startup_s = 0.0  # from then to the start signal
         self.drops = Drops()  # what the launcher itself dropped: malformed or foreign messages and queries
-        self.collected = Collected(cfg.scn, mode=cfg.mode, checkpoints=cfg.keeps_checkpoints, drops=self.drops,
-                                   on_step=self._fire_faults)
-        self.record = RunRecord(cfg.scn, self.collected, self.status, self.drops)
-        self.planner_state: msg.PlannerState | None = None
+        self.resumed = resumed  # a run resumed from its folder (swarm run --resume): what its journal held
+        self.planner_state: msg.PlannerState | None = resumed.planner_state if resumed is not None else None
         self._planner_lock = threading.Lock()
         self._fault_lock = threading.Lock()
         self._pending_faults = list(cfg.faults)
         self._observer_gone = False
-        self._presence: Presence | None = None
-        self.absent: Absentees | None = None
-        self.service = ResumeService(cfg.scn, self.collected, is_running=self._is_running, is_child=self._is_child,
-                                     planner_state=lambda: self.planner_state, drops=self.drops)
-        self.failures = Failures(cfg, self.keys, supervisor=self.supervisor, collected=self.collected,
-                                 service=self.service, spawn_robot=self._spawn_robot, status=self.status)
-        self.resumed = resumed  # a run resumed from its folder (swarm run --resume): what its journal held
-        self.journal: Journal | None = None
+        self.journal: Journal | None = None  # opened first thing in run()
+        self.ctx: RunContext | None = None  # the run's collaborators, built once its session is open
         self.adopted: set[int] = set()  # robots of a resumed run that went on by themselves (watched by token)
         self.outages: list[dict] = list(resumed.outages) if resumed is not None else []
 
     @property
     def started(self) -> bool:
-        return self.service.started
+        return self.ctx is not None and self.ctx.service.started
 
     @property
     def restarts(self) -> list[msg.Restart]:
-        return self.failures.restarts
+        return self.ctx.failures.restarts if self.ctx is not None else []
 
     @property
     def reports(self) -> list[dict]:
         """Each robot's report (reports.json), once the run is over."""
-        return self.record.reports
+        return self.ctx.record.reports if self.ctx is not None else []
 
     # ---- processes ----------------------------------------------------------------------------------------
     def _start_children(self, commands: Commands, scenario_file) -> None:
@@ -175,9 +163,6 @@ class Launcher:
             self.supervisor.signal(f.process, f.signal)
 
     # ---- what the children ask and tell the launcher -------------------------------------------------------
-    def _is_running(self, ident: ProcessId) -> bool:
-        return self._presence is not None and self.keys.token(ident) in self._presence.alive
-
     def _is_child(self, ident: ProcessId, asker: Asker | None) -> bool:
         """Whether `asker` is the process this launcher runs as `ident`."""
         child = self.supervisor.children.get(ident)
@@ -194,10 +179,9 @@ class Launcher:
                 if state != old:
                     self.journal.append(Kind.PLANNER, sample.payload.to_bytes())
                 self.planner_state = state
-                if self.absent is not None:
-                    for step, rid, kind, _ in state.changes:
-                        if kind == "joined":
-                            self.absent.joined(rid, step)
+                for step, rid, kind, _ in state.changes:
+                    if kind == "joined":
+                        self.ctx.absent.joined(rid, step)
 
     # ---- the run ------------------------------------------------------------------------------------------
     def run(self) -> tuple[Trajectory, float, dict]:
@@ -215,7 +199,7 @@ class Launcher:
             self.endpoint = cfg.connect or free_loopback_endpoint("tls" if cfg.secure else "tcp")
         self._commands = Commands(cfg, self.endpoint, self.keys.ns)
         try:
-            self._open_journal(own_router)
+            self.journal = self._open_journal(own_router)
             if own_router and (self.resumed is None or not router_answers(self.endpoint, cfg)):
                 # the run's own router, a process of its own: it outlives this launcher, and the others hold on it
                 self.supervisor.spawn(ROUTER, self._commands.router(), None)
@@ -246,29 +230,21 @@ class Launcher:
             if self.journal is not None:
                 self.journal.flush()  # closed by finish(), once the folder is written
 
-    def _open_journal(self, own_router: bool) -> None:
+    def _open_journal(self, own_router: bool) -> Journal:
         """The run folder's journal: a new one with the run's configuration, or the resumed one, its torn tail
-        cut off, its records replayed into what this launcher knows."""
+        cut off (its records are replayed into the run's collaborators as they are built: agents.launcher.context)."""
         path = self.config.work_dir / JOURNAL_NAME
         if self.resumed is None:
-            self.journal = Journal(path, header_of(self.config, namespace=self.keys.ns, endpoint=self.endpoint,
-                                                   own_router=own_router))
-        else:
-            r = self.resumed
-            self.collected.replay(r.replay.records)
-            self.planner_state, self.failures.restarts[:] = r.planner_state, r.restarts
-            for topic, payload in r.events:
-                self._handlers()[topic](Received(payload))
-            self.journal = Journal(path, truncate_at=r.replay.good_bytes if r.replay.torn else None)
-            # the run has started: a process started again asks where it stands and gets the journal's checkpoint
-            # (not a fresh start), before the start token is declared again
-            self.service.started = True
-        self.collected.journal = self.failures.journal = self.journal
+            return Journal(path, header_of(self.config, namespace=self.keys.ns, endpoint=self.endpoint,
+                                           own_router=own_router))
+        r = self.resumed
+        return Journal(path, truncate_at=r.replay.good_bytes if r.replay.torn else None)
 
-    def _handlers(self) -> dict:
-        """What the launcher subscribes to besides samples and reports, by journal topic (each is journaled)."""
-        return {"partition": self.record.on_partition, "robot_event": self.record.on_robot_event,
-                "moved": self.record.on_moved, "dropped": self.record.on_dropped}
+    def _build(self, session: zenoh.Session) -> RunContext:
+        launch = Launch(self.config, self.keys, self.journal, self.drops, self.supervisor, self.status,
+                        on_step=self._fire_faults, is_child=self._is_child, planner_state=lambda: self.planner_state,
+                        spawn_robot=self._spawn_robot)
+        return build(launch, session, self.resumed)
 
     def _start_missing(self, alive: set[str], scenario_file) -> None:
         """A resumed run: the processes of the run that are not there (the whole machine was lost, or they ended
@@ -279,7 +255,7 @@ class Launcher:
         if keys.token(REFERENCE) not in alive:
             self.supervisor.spawn(REFERENCE, self._commands.reference(), keys.token(REFERENCE))
         missing = [r for r in self.scn.robot_ids if keys.token(ProcessId.robot(r)) not in alive
-                   and not self.collected.is_excused(r)]
+                   and not self.ctx.collected.is_excused(r)]
         if not self.config.external_agents:
             for rid in missing:
                 self._spawn_robot(rid)
@@ -290,12 +266,14 @@ class Launcher:
     def _run_in(self, session: zenoh.Session, start_children) -> tuple[Trajectory, float, dict]:
         """The run's phases in order: declare what the children ask of the launcher, start them, wait for them
         to join (and for the viewer, briefly), start, supervise until everything is collected, finish."""
-        keys, scn, collected = self.keys, self.scn, self.collected
+        keys = self.keys
+        ctx = self.ctx = self._build(session)
+        collected, presence = ctx.collected, ctx.presence
         # plain callbacks run on a Python thread of their own: a callback on zenoh's network thread would hold up
         # the session whenever it waits for the GIL
-        handlers = {t: journaled(self.journal, t, h) for t, h in self._handlers().items()}
+        handlers = {t: journaled(self.journal, t, h) for t, h in ctx.handlers().items()}
         decls = [
-            session.declare_queryable(keys.all_resume, partial(self.service.on_query, keys)),
+            session.declare_queryable(keys.all_resume, partial(ctx.service.on_query, keys)),
             session.declare_subscriber(keys.topology_state, self._on_planner_state),
             session.declare_subscriber(keys.topology_partition, handlers["partition"]),
             session.declare_subscriber(keys.all_samples, collected.on_sample),
@@ -305,12 +283,6 @@ class Launcher:
             session.declare_subscriber(keys.all_dropped, handlers["dropped"]),
             watch_moves(session, LAUNCHER, lambda m: handlers["moved"](Received(m.encode()))),
         ]
-        presence = self._presence = Presence(session, keys, router_timeout_s=self.config.step_timeout_s)
-        record_every = scn.record_every
-        self.absent = self.service.absent = self.failures.absent = Absentees(
-            session, keys, scn, mode=self.mode, repair=self.config.repair.value, drops=self.drops,
-            checkpoint_every=lambda k: k % record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0 or k == scn.steps,
-            record=lambda payload: collected.take(payload, own=True))
         start_children()
         launcher_token = session.liveliness().declare_token(keys.launcher_token(False))
         self._link = RouterLink(session, self.endpoint, self.config.step_timeout_s)
@@ -320,15 +292,15 @@ class Launcher:
         self.startup_s = started - self._launched
         self._supervise_until_collected(session, presence)
         wall = time.perf_counter() - started
-        self.failures.resolve_restarts(time.monotonic())
+        ctx.failures.resolve_restarts(time.monotonic())
         self._record_what_happened()
         self._watch_observer()
         done_token = session.liveliness().declare_token(keys.alive("done"))
         self._await_exits(presence)
         del decls, launcher_token, start_token, done_token
-        figures = self.record.figures(mode=self.mode, restarts=self.restarts, membership=self.membership,
-                                      startup_s=self.startup_s, endpoint=self.endpoint, namespace=keys.ns,
-                                      start_wall_s=self.absent.start_wall_s, outages=self.outages)
+        figures = ctx.record.figures(mode=self.mode, restarts=self.restarts, membership=self.membership,
+                                     startup_s=self.startup_s, endpoint=self.endpoint, namespace=keys.ns,
+                                     start_wall_s=ctx.absent.start_wall_s, outages=self.outages)
         result = collected.trajectory(self.final_scenario), wall, figures
         self.finished = True
         return result
@@ -377,28 +349,28 @@ class Launcher:
         start token it had, and records the outage."""
         keys, scn = self.keys, self.scn
         if self.resumed is not None:
-            mode, self.absent.start_wall_s = self.resumed.start
-            self.outages.append(outage(self.resumed, self.absent.start_wall_s, self.collected.team_step()))
+            mode, self.ctx.absent.start_wall_s = self.resumed.start
+            self.outages.append(outage(self.resumed, self.ctx.absent.start_wall_s, self.ctx.collected.team_step()))
             self.journal.append_json(Kind.OUTAGE, self.outages[-1])
-            return self.service.start(lambda: session.liveliness().declare_token(
-                keys.start_token(mode, self.absent.start_wall_s)))
-        self.absent.start_wall_s = time.time() + (START_LEAD_S if self.mode == Mode.REALTIME else 0.0)
+            return self.ctx.service.start(lambda: session.liveliness().declare_token(
+                keys.start_token(mode, self.ctx.absent.start_wall_s)))
+        self.ctx.absent.start_wall_s = time.time() + (START_LEAD_S if self.mode == Mode.REALTIME else 0.0)
         if self.config.external_agents:
             with presence.cond:
                 missing = [r for r in scn.robot_ids if keys.token(ProcessId.robot(r)) not in presence.alive]
             initial = initial_state(*scn.initial_poses, scn.gains)
             for rid in missing:
-                self.absent.stand_in(rid, 0, initial[:, scn.index_of[rid]].tolist(), 0)
-                self.collected.excuse(rid)
-        token_key = keys.start_token(self.mode.value, self.absent.start_wall_s)
-        self.journal.append_json(Kind.START, [self.mode.value, self.absent.start_wall_s])
+                self.ctx.absent.stand_in(rid, 0, initial[:, scn.index_of[rid]].tolist(), 0)
+                self.ctx.collected.excuse(rid)
+        token_key = keys.start_token(self.mode.value, self.ctx.absent.start_wall_s)
+        self.journal.append_json(Kind.START, [self.mode.value, self.ctx.absent.start_wall_s])
         self.journal.flush()
-        return self.service.start(lambda: session.liveliness().declare_token(token_key))
+        return self.ctx.service.start(lambda: session.liveliness().declare_token(token_key))
 
     def _supervise_until_collected(self, session: zenoh.Session, presence: Presence) -> None:
         """The run itself, from the launcher's side: a supervision tick every SUPERVISE_POLL_S until every sample
         and report is in (the data arrives by callback)."""
-        collected, scn = self.collected, self.scn
+        collected, scn = self.ctx.collected, self.scn
         all_reported_at = None
         next_hole_check = time.monotonic() + HOLE_CHECK_S
         while not collected.complete():
@@ -416,7 +388,7 @@ class Launcher:
                     raise LaunchError(f"samples never arrived from {collected.missing_summary()} (the robots "
                                       f"finished {SAMPLES_GRACE_S:g} s ago)")
             self._supervise(session, presence, reported)
-            self.failures.keep_the_team(session)
+            self.ctx.failures.keep_the_team(session)
             if time.monotonic() > next_hole_check:
                 self._fetch_missed_samples(session)
                 next_hole_check = time.monotonic() + HOLE_CHECK_S
@@ -465,11 +437,11 @@ class Launcher:
             alive = set(presence.alive)
             gone = set(presence.gone)
         for failure in self.supervisor.failures(alive, now, self._link.ok_since):
-            self.failures.handle(failure, now, session)
-        self.failures.resolve_restarts(now)
+            self.ctx.failures.handle(failure, now, session)
+        self.ctx.failures.resolve_restarts(now)
         self._watch_observer()
         if (self.config.external_agents or self.adopted) and self.started:
-            self.failures.watch_remote_robots(alive, gone, reported, now, link_up=self._link.ok_since is not None,
+            self.ctx.failures.watch_remote_robots(alive, gone, reported, now, link_up=self._link.ok_since is not None,
                                               endpoint=self.endpoint)
         self.journal.flush()  # what came in since the last tick survives this process from now on
 
@@ -481,7 +453,7 @@ class Launcher:
             if reply.ok is not None:
                 handle(reply.ok)
 
-        c = self.collected
+        c = self.ctx.collected
         for rid, lo, hi in c.holes(margin_steps=2 * self.scn.record_every):
             session.get(range_selector(self.keys.robot_sample(rid), lo, hi), partial(on_reply, c.on_sample),
                         timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)

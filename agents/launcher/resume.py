@@ -36,14 +36,15 @@ class ResumeService:
     process this launcher runs as `pid`; `planner_state()`: the newest planner state the launcher holds. A query
     that does not say who asks (its Asker malformed or missing) is counted in `drops` and refused."""
 
-    def __init__(self, scn: Scenario, collected: Collected, *, is_running: Callable[[ProcessId], bool],
-                 is_child: Callable[[ProcessId, Asker | None], bool],
-                 planner_state: Callable[[], msg.PlannerState | None], drops: Drops):
-        self.scn, self.collected, self.drops = scn, collected, drops
+    def __init__(self, scn: Scenario, collected: Collected, *, absent: Absentees | None,
+                 is_running: Callable[[ProcessId], bool], is_child: Callable[[ProcessId, Asker | None], bool],
+                 planner_state: Callable[[], msg.PlannerState | None], drops: Drops, started: bool = False):
+        """`started`: a resumed run has (a process started again gets the journal's checkpoint, not a fresh
+        start, before the start token is declared again)."""
+        self.scn, self.collected, self.absent, self.drops = scn, collected, absent, drops
         self.is_running, self.is_child, self.planner_state = is_running, is_child, planner_state
         self.lock = threading.Lock()
-        self.started = False
-        self.absent: Absentees | None = None
+        self.started = started
         self.leaving: dict[int, int] = {}  # lost robot running once more (lockstep) -> the step it is out from
         self.robot_addresses: dict[int, str] = {}  # where each robot joined from (named if it cannot be reached)
         self._answers: dict[ProcessId, tuple[Asker, bytes]] = {}
