@@ -131,6 +131,16 @@ class NeighbourStore:
             got = self._by_step[k]
             return [got[i] for i in ids]
 
+    def take_if_complete(self, k: int, ids: list[int]) -> list[list[float]] | None:
+        """`take_step` if step k is complete, in one look (the lockstep's common case), else None."""
+        with self.inbox:
+            got = self._by_step.get(k)
+            if got is None or not all(i in got for i in ids):
+                return None
+            del self._by_step[k]
+            self._floor = k + 1
+            return [got[i] for i in ids]
+
     def take_step(self, k: int, ids: list[int]) -> list[list[float]]:
         """The step-k messages of `ids` (all in), taken: later duplicates of step k, and earlier steps, are
         ignored from now on."""

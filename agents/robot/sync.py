@@ -143,7 +143,11 @@ class Lockstep(StepSync):
         catching_up = k < self.catch_up_until
         complete = partial(self._complete, k, ids, ref)
         while True:
-            if complete():  # only the step loop takes messages: they stay in until it does
+            if consume and ref is None:  # the common case in one look
+                values = nb.take_if_complete(k, ids)
+                if values is not None:
+                    return values, None
+            elif complete():  # only the step loop takes messages: they stay in until it does
                 if not consume:
                     return nb.step_values(k, ids), None
                 return nb.take_step(k, ids), (ref.take(k) if ref is not None else None)

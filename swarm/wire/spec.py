@@ -61,6 +61,15 @@ class Type:
     def invalid(self) -> list:
         return []
 
+    def accepts(self, v: str) -> str | None:
+        """An expression in `v` that holds only for a value `check` would return as it is (the generated decoder
+        tries it first and calls `check` only when it fails, for an error or a conversion); None: always check."""
+        return None
+
+
+def _finite(v: str) -> str:
+    return f"type({v}) is float and -INF < {v} < INF"  # NaN fails both comparisons
+
 
 class Int(Type):
     def __init__(self, lo: int | None = None, hi: int | None = None):
@@ -76,9 +85,15 @@ class Int(Type):
     def invalid(self):
         return ["1", 1.5, None, True] + ([self.lo - 1] if self.lo is not None else [])
 
+    def accepts(self, v):
+        bounds = (f" and {v} >= {self.lo}" if self.lo is not None else "") + (
+            f" and {v} <= {self.hi}" if self.hi is not None else "")
+        return f"type({v}) is int{bounds}"
+
 
 class Float(Type):
     doc = "finite float"
+    pack_inline = "float"
 
     def __init__(self, lo: float | None = None):
         self.lo = lo
@@ -95,6 +110,9 @@ class Float(Type):
 
     def invalid(self):
         return [1, "1.0", math.nan, math.inf, None] + ([self.lo - 1.0] if self.lo is not None else [])
+
+    def accepts(self, v):
+        return _finite(v) + (f" and {v} >= {self.lo!r}" if self.lo is not None else "")
 
 
 class Number(Type):
@@ -113,6 +131,7 @@ class Number(Type):
 
 class Bool(Type):
     doc = "bool"
+    pack_inline = "bool"
 
     def check(self, v, where):
         if type(v) is not bool:
@@ -146,6 +165,8 @@ class Str(Type):
 class Floats(Type):
     """Exactly n finite floats (a list)."""
 
+    pack_inline = "list"
+
     def __init__(self, n: int):
         self.n = n
         self.doc = f"[{n} finite floats]"
@@ -163,6 +184,12 @@ class Floats(Type):
 
     def invalid(self):
         return [[0.0] * (self.n - 1), [0.0] * (self.n + 1), [math.nan] * self.n, ["x"] * self.n, None, 1.0]
+
+    def accepts(self, v):
+        if self.n > 10:
+            return None
+        return " and ".join([f"type({v}) is list and len({v}) == {self.n}",
+                             *(f"({_finite(f'{v}[{j}]')})" for j in range(self.n))])
 
 
 class ListOf(Type):
@@ -329,11 +356,14 @@ class Spec:
             default = f.default if f.default is not dataclasses.MISSING else (
                 f.default_factory() if f.default_factory is not dataclasses.MISSING else REQUIRED)
             self.fields.append(Field(f.name, key, type_, default, omit_none, doc))
-        env = {"packb": msgpack.packb, "REQUIRED": REQUIRED, "MessageError": MessageError, "cls": cls}
+        env = {"packb": msgpack.packb, "REQUIRED": REQUIRED, "MessageError": MessageError, "cls": cls,
+               "INF": math.inf}
         args, items, optional, checks = [], [f"'v': {VERSION}", f"'t': {tag!r}"], [], []
         for i, f in enumerate(self.fields):
             env[f"pack{i}"], env[f"check{i}"], env[f"default{i}"] = f.type.pack, f.type.check, f.default
-            value = f"a{i}" if type(f.type).pack is Type.pack else f"pack{i}(a{i})"
+            inline = getattr(f.type, "pack_inline", None)  # the builtin its pack is, written out (the hot path)
+            value = (f"a{i}" if type(f.type).pack is Type.pack else f"{inline}(a{i})" if inline
+                     else f"pack{i}(a{i})")
             args.append(f"a{i}")
             if f.omit_none:
                 optional.append(f"    if a{i} is not None:\n        d[{f.key!r}] = {value}\n")
@@ -341,8 +371,12 @@ class Spec:
                 items.append(f"{f.key!r}: {value}")
             absent = (f"raise MessageError(WHERE{tag + ': missing ' + repr(f.key)!r})" if f.default is REQUIRED
                       else f"a{i} = default{i}")
-            checks.append(f"    a{i} = get({f.key!r}, REQUIRED)\n    if a{i} is REQUIRED:\n        {absent}\n"
-                          f"    else:\n        a{i} = check{i}(a{i}, WHERE{f.key!r})\n")
+            slow = (f"    if a{i} is REQUIRED:\n        {absent}\n"
+                    f"    else:\n        a{i} = check{i}(a{i}, WHERE{f.key!r})\n")
+            fast = f.type.accepts(f"a{i}")
+            if fast is not None:  # a valid value passes one expression; anything else is checked in full
+                slow = f"    if not ({fast}):\n" + "".join("    " + line + "\n" for line in slow.splitlines())
+            checks.append(f"    a{i} = get({f.key!r}, REQUIRED)\n{slow}")
         made = f"    m = cls({', '.join(args)})\n    m.validate()\n    return m\n" if validates else \
             f"    return cls({', '.join(args)})\n"
         body = f"    get = obj.get\n{''.join(checks)}{made}"
@@ -410,6 +444,7 @@ def message(tag: str):
     def make(cls):
         cls = dataclasses.dataclass(frozen=True, slots=True)(cls)
         cls.TAG, cls.spec = tag, Spec(tag, cls, validates=cls.validate is not Message.validate)
+        cls.pack = staticmethod(cls.spec.pack)  # the generated function itself: the per-step messages call it
         return cls
 
     return make
