@@ -125,29 +125,33 @@ class NeighbourStore:
             got = self._by_step.get(k)
             return got is not None and all(i in got for i in ids)
 
-    def step_values(self, k: int, ids: list[int]) -> list[list[float]]:
-        """The step-k messages of `ids` (all in: `complete`), left for the step's own take."""
-        with self.inbox:
-            got = self._by_step[k]
-            return [got[i] for i in ids]
-
-    def take_if_complete(self, k: int, ids: list[int]) -> list[list[float]] | None:
-        """`take_step` if step k is complete, in one look (the lockstep's common case), else None."""
-        with self.inbox:
+    def wait_step(self, k: int, ids: list[int], timeout: float, *, reference: ReferenceStore | None = None,
+                  consume: bool = True):
+        """Step k's messages of `ids` (and the reference's, if given) once they are all in, waiting up to
+        `timeout` for them, under one hold of the lock (a message arriving meanwhile wakes the wait only once
+        they are all in): (values, the reference's state or None), taken if `consume` (later duplicates of step
+        k, and earlier steps, are ignored from then on); None if they are not all in by then."""
+        def complete() -> bool:
             got = self._by_step.get(k)
-            if got is None or not all(i in got for i in ids):
+            return got is not None and all(i in got for i in ids) and (reference is None or reference.has(k))
+
+        with self.inbox:
+            if not complete() and timeout > 0:
+                deadline = time.monotonic() + timeout
+                while not complete():
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    self.inbox.wait(left, until=complete)
+            if not complete():
                 return None
+            got = self._by_step[k]
+            values = [got[i] for i in ids]
+            if not consume:
+                return values, None
             del self._by_step[k]
             self._floor = k + 1
-            return [got[i] for i in ids]
-
-    def take_step(self, k: int, ids: list[int]) -> list[list[float]]:
-        """The step-k messages of `ids` (all in), taken: later duplicates of step k, and earlier steps, are
-        ignored from now on."""
-        with self.inbox:
-            got = self._by_step.pop(k)
-            self._floor = k + 1
-            return [got[i] for i in ids]
+            return values, (reference.take(k) if reference is not None else None)
 
     # ---- realtime: the newest ---------------------------------------------------------------------------------
     def unheard(self, ids: list[int]) -> list[int]:
@@ -165,6 +169,15 @@ class NeighbourStore:
         with self.inbox:
             recent, newest = self._recent, self._newest
             return all(k in recent.get(i, ()) or newest.get(i, (-1,))[0] > k for i in ids)
+
+    def look(self, k: int, ids: list[int]) -> tuple[list[int], bool, list[tuple[int, list[float]]] | None]:
+        """In one look: those of `ids` never heard, whether every step-k message is in or will not come
+        (`fresh`), and, if all were heard, what `picked` gives."""
+        with self.inbox:
+            recent, newest = self._recent, self._newest
+            unheard = [i for i in ids if not recent.get(i)]
+            fresh = all(k in recent.get(i, ()) or newest.get(i, (-1,))[0] > k for i in ids)
+            return unheard, fresh, None if unheard else [self._pick(recent[i], k) for i in ids]
 
     def picked(self, k: int, ids: list[int]) -> list[tuple[int, list[float]]]:
         """For each of `ids` (each heard): its message of step k if in, else its newest earlier one, else its

@@ -124,10 +124,6 @@ class Lockstep(StepSync):
     def elapsed(self, first_step: int, started: float) -> float:
         return time.perf_counter() - started
 
-    def _complete(self, k: int, ids: list[int], ref: ReferenceStore | None) -> bool:
-        """Step k's inputs are all in."""
-        return self.inputs.neighbours.complete(k, ids) and (ref is None or ref.has(k))
-
     def _wait(self, k: int, ids: list[int], *, consume: bool,
               reference: bool) -> tuple[Values, msg.ReferenceState | None]:
         """The step-k messages of `ids` (and the reference's, if informed and asked); with consume=False they
@@ -141,33 +137,26 @@ class Lockstep(StepSync):
         started = time.monotonic()
         pulled_at = None
         catching_up = k < self.catch_up_until
-        complete = partial(self._complete, k, ids, ref)
         while True:
-            if consume and ref is None:  # the common case in one look
-                values = nb.take_if_complete(k, ids)
-                if values is not None:
-                    return values, None
-            elif complete():  # only the step loop takes messages: they stay in until it does
-                if not consume:
-                    return nb.step_values(k, ids), None
-                return nb.take_step(k, ids), (ref.take(k) if ref is not None else None)
-            missing = nb.missing(k, ids)
-            ref_missing = ref is not None and not ref.has(k)
             waited = time.monotonic() - started
-            if waited < PULL_AFTER_S and not catching_up:
-                inbox.wait(PULL_AFTER_S - waited, until=complete)
-                continue
+            first = PULL_AFTER_S - waited if waited < PULL_AFTER_S and not catching_up else 0.0
+            got = nb.wait_step(k, ids, first, reference=ref, consume=consume)
+            if got is not None:
+                return got
+            if first > 0:
+                continue  # the first wait is over: fetch what is missing
             if waited > inp.give_up_s:
+                missing = nb.missing(k, ids)
                 what = [f"robot {', '.join(map(str, missing))}"] if missing else []
-                what += ["the reference"] if ref_missing else []
+                what += ["the reference"] if ref is not None and not ref.has(k) else []
                 raise RunAborted(f"no step-{k} message from {' and '.join(what)} within {inp.give_up_s:g} s")
             started += inp.check()  # the time held (no launcher) does not count
             if pulled_at is None or time.monotonic() - pulled_at > REPULL_EVERY_S:
                 hi = max(k + 1, min(self.catch_up_until + 1, k + self.keep_sent)) if catching_up else k + 1
-                for i in missing:
+                for i in nb.missing(k, ids):
                     self.pulls += 1
                     inp.pull_neighbour(i, k, hi)
-                if ref_missing:
+                if ref is not None and not ref.has(k):
                     inp.pull_reference(k, k + REFERENCE_PULL_STEPS)
                 pulled_at = time.monotonic()
                 catching_up = False  # what could be fetched in one go has been: wait for the rest as usual
@@ -302,12 +291,12 @@ class Realtime(StepSync):
         nb, ref_store = inp.neighbours, inp.reference
         fresh = partial(self._fresh, k, ids)
         while True:
-            missing = nb.unheard(ids)
+            missing, all_in, picked = nb.look(k, ids)
             ref = ref_store.at(k) if ref_store is not None else None
             if not missing and (ref_store is None or ref is not None):
                 left = deadline - self.clock()
-                if left <= 0 or fresh():
-                    return nb.picked(k, ids), ref
+                if left <= 0 or (all_in and (ref_store is None or ref_store.has(k))):
+                    return picked, ref
                 inp.inbox.wait(left, until=fresh)
                 continue
             if self.clock() - tick_s > inp.give_up_s:
