@@ -13,16 +13,13 @@ from dataclasses import dataclass
 
 from swarm.law import N_STATE
 from swarm.planner import Epoch
-from swarm.wire.identity import ProcessId
-from swarm.wire.spec import (
-    VERSION,
+from swarm.wire.fields import (
     Bool,
     DictOf,
     Float,
     Floats,
     Int,
     ListOf,
-    Message,
     MessageError,
     Nested,
     Nullable,
@@ -30,10 +27,10 @@ from swarm.wire.spec import (
     Str,
     Struct,
     Type,
-    message,
     rejected,
-    wire,
 )
+from swarm.wire.identity import ProcessId
+from swarm.wire.spec import VERSION, Message, message, wire
 
 __all__ = ["VERSION", "MessageError"]  # and every message below
 

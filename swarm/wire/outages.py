@@ -4,9 +4,10 @@ message (swarm.wire.messages), kept apart from the per-step messages; both go on
 
 from __future__ import annotations
 
+from swarm.wire.fields import Float, Str
 from swarm.wire.identity import ProcessId
 from swarm.wire.messages import COUNT, STEP, Process
-from swarm.wire.spec import Float, Message, Str, message, wire
+from swarm.wire.spec import Message, message, wire
 
 
 @message("router_move")
