@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from functools import partial
 from pathlib import Path
 
 import zenoh
@@ -17,7 +18,7 @@ from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, Replay, re
 from agents.robot.plant import PlantSpec
 from swarm.scenario import ScenarioError, parse_scenario_text, scenario_to_toml
 from swarm.wire import messages as msg
-from swarm.wire.keys import Keys
+from swarm.wire.keys import Keys, range_selector
 
 # RunConfig's fields a resumed launcher takes from the header as they were (the others: see config_of)
 _PLAIN = ("mode", "connect", "external_agents", "namespace", "step_timeout_s", "join_timeout_s", "receive_window",
@@ -144,3 +145,19 @@ def router_answers(endpoint: str, cfg: RunConfig) -> bool:
             return True
     except JoinError:
         return False
+
+
+def fetch_missed(session: zenoh.Session, keys, collected, *, margin_steps: int) -> None:
+    """Samples and reports lost on the way (the router was away for a moment), asked again of their robot, their
+    replies taken as the subscribers take them: samples below its newest (all of them once it has reported), and
+    the report of a robot that may have finished."""
+    def on_reply(handle, reply: zenoh.Reply) -> None:
+        if reply.ok is not None:
+            handle(reply.ok)
+
+    for rid, lo, hi in collected.holes(margin_steps=margin_steps):
+        session.get(range_selector(keys.robot_sample(rid), lo, hi), partial(on_reply, collected.on_sample),
+                    timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
+    for rid in collected.unreported_finished():
+        session.get(keys.robot_report(rid), partial(on_reply, collected.on_report), timeout=QUERY_TIMEOUT_S,
+                    consolidation=zenoh.ConsolidationMode.NONE)

@@ -35,7 +35,6 @@ from agents.defaults import (
     HOLE_CHECK_S,
     JOIN_POLL_S,
     MOVE_GRACE_S,
-    QUERY_TIMEOUT_S,
     SAMPLES_GRACE_S,
     START_LEAD_S,
     SUPERVISE_POLL_S,
@@ -46,7 +45,16 @@ from agents.kinds import LAUNCHER, REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, Pr
 from agents.launcher.children import FORK_PLAN, Commands
 from agents.launcher.config import RunConfig
 from agents.launcher.context import Launch, RunContext, build
-from agents.launcher.durable import Received, Restored, header_of, journaled, live_tokens, outage, router_answers
+from agents.launcher.durable import (
+    Received,
+    Restored,
+    fetch_missed,
+    header_of,
+    journaled,
+    live_tokens,
+    outage,
+    router_answers,
+)
 from agents.launcher.failures import LaunchError
 from agents.launcher.journal import JOURNAL_NAME, Journal, Kind
 from agents.launcher.link import RouterLink, RouterLost
@@ -59,7 +67,7 @@ from swarm.planner import TopologyPlanner
 from swarm.scenario import scenario_to_toml
 from swarm.simulate import Trajectory
 from swarm.wire import messages as msg
-from swarm.wire.keys import Keys, range_selector
+from swarm.wire.keys import Keys
 from swarm.wire.messages import Asker
 
 
@@ -390,7 +398,7 @@ class Launcher:
             self._supervise(session, presence, reported)
             self.ctx.failures.keep_the_team(session)
             if time.monotonic() > next_hole_check:
-                self._fetch_missed_samples(session)
+                fetch_missed(session, self.keys, self.ctx.collected, margin_steps=2 * self.scn.record_every)
                 next_hole_check = time.monotonic() + HOLE_CHECK_S
             if self.progress is not None:
                 self.progress(max(0, collected.slowest_step()))
@@ -444,19 +452,3 @@ class Launcher:
             self.ctx.failures.watch_remote_robots(alive, gone, reported, now, link_up=self._link.ok_since is not None,
                                               endpoint=self.endpoint)
         self.journal.flush()  # what came in since the last tick survives this process from now on
-
-    def _fetch_missed_samples(self, session: zenoh.Session) -> None:
-        """Samples and reports lost on the way (the router was away for a moment) are asked again from their
-        robot: samples below its newest (all of them once it has reported), and the report of a robot that may
-        have finished."""
-        def on_reply(handle, reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                handle(reply.ok)
-
-        c = self.ctx.collected
-        for rid, lo, hi in c.holes(margin_steps=2 * self.scn.record_every):
-            session.get(range_selector(self.keys.robot_sample(rid), lo, hi), partial(on_reply, c.on_sample),
-                        timeout=QUERY_TIMEOUT_S, consolidation=zenoh.ConsolidationMode.NONE)
-        for rid in c.unreported_finished():
-            session.get(self.keys.robot_report(rid), partial(on_reply, c.on_report), timeout=QUERY_TIMEOUT_S,
-                        consolidation=zenoh.ConsolidationMode.NONE)
