@@ -188,7 +188,8 @@ def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: lis
     with session:
         try:
             return ask(session, keys.topology_set, msg.SetAck.decode, timeout_s=timeout_s, drops=Drops(),
-                       payload=msg.TopologySet(graph, edges).encode(), refuses=True)
+                       payload=msg.TopologySet(graph, edges).encode(), refuses=True,
+                       every_s=timeout_s)  # asked once: a second ask would be a second change
         except Refused as exc:
             raise ValueError(exc.text) from None
         except NoAnswer as exc:

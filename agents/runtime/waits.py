@@ -37,9 +37,10 @@ def _get(session: zenoh.Session, selector: str, timeout_s: float, payload: bytes
 
 def ask(session: zenoh.Session, selector: str, decode: Callable[[bytes], T], *, timeout_s: float, drops: Drops,
         payload: bytes | None = None, accept: Callable[[T], bool] | None = None, refuses: bool = False,
-        check: Callable[[], float] | None = None) -> T:
-    """The first valid reply to `selector` (decoded, and `accept`ed if given), asked again every QUERY_TIMEOUT_S
-    until `timeout_s` has passed (not counting the seconds `check()` held, if given). Raises Refused when a query
+        check: Callable[[], float] | None = None, every_s: float = QUERY_TIMEOUT_S) -> T:
+    """The first valid reply to `selector` (decoded, and `accept`ed if given), asked again every `every_s`
+    until `timeout_s` has passed (not counting the seconds `check()` held, if given); a request that must not be
+    made twice (a live change) gives every_s = timeout_s. Raises Refused when a query
     ended with a refusal and no valid reply (only if the service `refuses`: else its error replies are foreign),
     NoAnswer at the deadline."""
     deadline = time.monotonic() + timeout_s
@@ -47,7 +48,7 @@ def ask(session: zenoh.Session, selector: str, decode: Callable[[bytes], T], *, 
     while True:
         asked_at = time.monotonic()
         got = Replies(decode, drops=drops, accept=accept, refuses=refuses)
-        for reply in _get(session, selector, min(QUERY_TIMEOUT_S, max(0.01, deadline - asked_at)), payload):
+        for reply in _get(session, selector, min(every_s, max(0.01, deadline - asked_at)), payload):
             if reply.ok is not None:
                 if got.ok(reply.ok.payload.to_bytes()) is not None:
                     return got.value
