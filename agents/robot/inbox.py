@@ -172,18 +172,13 @@ class NeighbourStore:
 
     def look(self, k: int, ids: list[int]) -> tuple[list[int], bool, list[tuple[int, list[float]]] | None]:
         """In one look: those of `ids` never heard, whether every step-k message is in or will not come
-        (`fresh`), and, if all were heard, what `picked` gives."""
+        (`fresh`), and, if all were heard, each one's message of step k if in, else its newest earlier one, else its
+        newest there is, with its step."""
         with self.inbox:
             recent, newest = self._recent, self._newest
             unheard = [i for i in ids if not recent.get(i)]
             fresh = all(k in recent.get(i, ()) or newest.get(i, (-1,))[0] > k for i in ids)
             return unheard, fresh, None if unheard else [self._pick(recent[i], k) for i in ids]
-
-    def picked(self, k: int, ids: list[int]) -> list[tuple[int, list[float]]]:
-        """For each of `ids` (each heard): its message of step k if in, else its newest earlier one, else its
-        newest there is, with its step."""
-        with self.inbox:
-            return [self._pick(self._recent[i], k) for i in ids]
 
     @staticmethod
     def _pick(recent: dict[int, list[float]], k: int) -> tuple[int, list[float]]:
