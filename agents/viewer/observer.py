@@ -29,7 +29,7 @@ from agents.viewer.recording import (
 from swarm.scenario import Scenario, reference_warnings
 from swarm.wire import messages as msg
 from swarm.wire.identity import VIEWER
-from swarm.wire.keys import robot_id_of
+from swarm.wire.keys import range_selector, robot_id_of
 
 
 class LiveViewer:
@@ -151,6 +151,20 @@ class LiveViewer:
                 return got.epochs
         return []
 
+    def _with_reference(self, frames: list) -> list:
+        """Frames whose reference sample never came (a message lost just after this viewer subscribed, on a busy
+        machine) get it from the reference's queryable, as a robot that missed one does."""
+        lost = [k for k, _, q0 in frames if q0 is None and k < self.scn.steps]
+        if not lost:
+            return frames
+        got: dict[int, list[float]] = {}
+        for payload in replies(self.session, range_selector(self.keys.reference_state, lost[0], lost[-1] + 1),
+                               self.drops):
+            batch = decoded(msg.ReferenceBatch.decode, payload, self.drops)
+            if batch is not None:
+                got.update((r.step, r.q0) for r in batch.states())
+        return [(k, by_robot, q0 if q0 is not None else got.get(k)) for k, by_robot, q0 in frames]
+
     def pump(self) -> int:
         """Log the newest complete sample (skipping older complete ones if it fell behind); returns frames logged."""
         with self.lock:
@@ -177,6 +191,7 @@ class LiveViewer:
         for step, kind, text in events:
             self.logger.event(step, text if kind != "live change" else f"topology: live change to {text!r}",
                               level="WARN" if kind == "restart" else "INFO")
+        frames = self._with_reference(frames)
         index = self.scn.index_of
         with self.lock:
             replan, self.replan_from = self.replan_from, None
