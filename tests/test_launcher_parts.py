@@ -226,6 +226,21 @@ def test_resume_refusals_name_the_reason():
         s_fail.answer(ProcessId.robot(IDS[0]), ME)
 
 
+def test_a_robot_out_of_the_team_whose_last_process_still_holds_its_token_is_told_to_ask_again():
+    """The launcher stopped a lost robot's process and stands in for it; that process's token goes a moment
+    later. A robot started meanwhile to join again is not refused (it would end): it asks again."""
+    c = collected()
+    standing = type("Absent", (), {"standing": {IDS[4]: object()}})()
+    s = ResumeService(SCN, c, absent=standing, is_running=lambda pid: pid == ProcessId.robot(IDS[4]),
+                      is_child=lambda pid, asker: False, planner_state=lambda: None, drops=DROPS)
+    s.start(lambda: None)
+    with pytest.raises(NotYet):
+        s.answer(ProcessId.robot(IDS[4]), ME)
+    with pytest.raises(Refused, match=f"robot {IDS[1]} is running already"):
+        ResumeService(SCN, c, absent=standing, is_running=lambda pid: True, is_child=lambda pid, asker: False,
+                      planner_state=lambda: None, drops=DROPS, started=True).answer(ProcessId.robot(IDS[1]), ME)
+
+
 def test_a_lost_robot_still_running_once_more_is_answered_only_for_the_launchers_own_child():
     s = service(collected(), child_pids={123})
     s.start(lambda: None)

@@ -102,7 +102,8 @@ def test_a_late_join_converges_and_the_replay_equals_the_run(tmp_path, router):
         agent = Proc("agent", "--robot-id", "5", "--connect", router, "--namespace", ns)
         code, stdout, err = p.finish(timeout_s=120)
         assert code == 0, err
-        assert agent.finish(timeout_s=30)[0] == 0
+        agent_code, _, agent_err = agent.finish(timeout_s=30)
+        assert agent_code == 0, agent_err
     finally:
         p.kill_group()
         if agent is not None:
