@@ -239,6 +239,9 @@ def test_a_robot_out_of_the_team_whose_last_process_still_holds_its_token_is_tol
     with pytest.raises(Refused, match=f"robot {IDS[1]} is running already"):
         ResumeService(SCN, c, absent=standing, is_running=lambda pid: True, is_child=lambda pid, asker: False,
                       planner_state=lambda: None, drops=DROPS, started=True).answer(ProcessId.robot(IDS[1]), ME)
+    with pytest.raises(NotYet):  # the launcher's own restart of it: the token is its dead predecessor's
+        ResumeService(SCN, c, absent=None, is_running=lambda pid: True, is_child=lambda pid, asker: True,
+                      planner_state=lambda: None, drops=DROPS, started=True).answer(ProcessId.robot(IDS[1]), ME)
 
 
 def test_a_lost_robot_still_running_once_more_is_answered_only_for_the_launchers_own_child():

@@ -105,8 +105,10 @@ class ResumeService:
         if rid in self.leaving and not self.is_child(pid, asker):
             raise NotYet  # lost, its last run not over: a new process for it is answered once it is out
         if self.is_running(pid):
-            if self.absent is not None and rid in self.absent.standing:
-                raise NotYet  # out for good: its last process, just stopped, still holds its token a moment
+            if self.is_child(pid, asker) or (self.absent is not None and rid in self.absent.standing):
+                # the launcher's own restart of it, or a robot out for good: the token is its last process's,
+                # stopped, and gone a moment later (the one asking asks again)
+                raise NotYet
             raise Refused(f"robot {rid} is running already (another process holds its token)")
         if not started:
             return msg.Resume(False)
