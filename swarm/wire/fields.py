@@ -98,20 +98,6 @@ class Float(Type):
         return _finite(v) + (f" and {v} >= {self.lo!r}" if self.lo is not None else "")
 
 
-class Number(Type):
-    """An int or a finite float (an edge weight as a person wrote it)."""
-
-    doc = "number"
-
-    def check(self, v, where):
-        if type(v) is int or (type(v) is float and math.isfinite(v)):
-            return v
-        raise rejected(where, "a finite number", v)
-
-    def invalid(self):
-        return ["2", math.nan, None, True]
-
-
 class Bool(Type):
     doc = "bool"
     pack_inline = "bool"
