@@ -22,7 +22,7 @@ from agents.runtime.process import Context, Role, RunAborted, Start, run_role
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import ask
 from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
-from swarm.scenario import ScenarioError, scenario_to_toml
+from swarm.scenarios import ScenarioError, scenario_to_toml
 from swarm.wire import messages as msg
 from swarm.wire.identity import TOPOLOGY
 from swarm.wire.spec import MessageError

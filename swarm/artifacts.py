@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.scenario import Scenario, scenario_to_toml
-from swarm.simulate import Trajectory
+from swarm.scenarios import Scenario, scenario_to_toml
+from swarm.simulator import Trajectory
 
 
 def write_run_folder(out_dir: Path, scn: Scenario, traj: Trajectory, metrics: dict) -> None:

@@ -6,7 +6,7 @@ neighbour sums add in the same order), which the tests check.
 
 A batch holds variants that step alike: the same number of robots, dt, steps, sampling and switching schedule,
 every robot in the team for the whole run, no safety filter (`batchable`, `batch_key`). Others run alone through
-`swarm.simulate.simulate`.
+`swarm.simulator.simulate`.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import numpy as np
 
 from swarm.law import RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
-from swarm.scenario import Scenario
-from swarm.simulate import BlockStepper, Trajectory, simulate
+from swarm.scenarios import Scenario
+from swarm.simulator import BlockStepper, Trajectory, simulate
 
 
 def batchable(scn: Scenario) -> bool:
@@ -48,7 +48,7 @@ def _limits(scns: list[Scenario]) -> Limits:
 
 def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list[Trajectory]:
     """Run variants that share a `batch_key` together; returns each one's trajectory (with `max_command` if
-    `track_commands`). The loop of `swarm.simulate.simulate` over many columns, kept whole for the same reason: its
+    `track_commands`). The loop of `swarm.simulator.simulate` over many columns, kept whole for the same reason: its
     step reads in the simulator's order."""
     if len({batch_key(s) for s in scns}) != 1 or not all(batchable(s) for s in scns):
         raise ValueError("simulate_batch: the variants do not share a batch key (swarm.batch.batch_key)")

@@ -34,7 +34,7 @@ N_EXCHANGED = 4
 @dataclass(frozen=True)
 class Gains:
     """Control gains of Lemma 4 and Theorem 1 (the paper's simulation uses 2.0 for each). A batch of variants
-    (swarm.sweep) holds one value per column (robot) instead: arrays the law broadcasts, element by element."""
+    (swarm.sweeps) holds one value per column (robot) instead: arrays the law broadcasts, element by element."""
 
     k1: float = 2.0  # heading tracking, eq. (29)
     k2: float = 2.0  # z2 tracking, eq. (30)

@@ -8,8 +8,8 @@ import numpy as np
 
 from swarm.membership import shifted_offsets
 from swarm.safety import SafetyLog, near_pairs
-from swarm.scenario import Scenario
-from swarm.simulate import Trajectory
+from swarm.scenarios import Scenario
+from swarm.simulator import Trajectory
 
 SETTLING_THRESHOLDS = {"centroid": 0.05, "heading": 0.01, "formation": 0.05}  # m, rad, m
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 from swarm.graph import components
 from swarm.law import Neighbourhood
 from swarm.membership import seed_sources, shift
-from swarm.scenario import Graph, Scenario, ScenarioError, Topology, check_connected, check_membership, parse_edges
+from swarm.scenarios import Graph, Scenario, ScenarioError, Topology, check_connected, check_membership, parse_edges
 
 REPAIRS = ("chain", "none")
 PLAN_HORIZON_STEPS = 1000  # how far ahead of the swarm the topology manager plans (and hands out) epochs

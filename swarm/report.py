@@ -13,7 +13,7 @@ from swarm.artifacts import load_trajectory
 from swarm.membership import shifted_offsets
 from swarm.metrics import errors, least_distance_series, team, wrap_angle
 from swarm.safety import discretisation_bound
-from swarm.scenario import ScenarioError, load_scenario
+from swarm.scenarios import ScenarioError, load_scenario
 
 SIZE_IN, DPI = (6.4, 4.8), 100  # 640 x 480 px
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from procs import Proc, start_router
 
-from swarm.scenario import builtin_text
+from swarm.scenarios import builtin_text
 from swarm.wire.transport import free_loopback_endpoint
 
 # test modules whose every test starts processes (robots, routers, servers, browsers): the suite's slow part.
@@ -99,7 +99,7 @@ def realtime_doc(duration=40.0):
 
 def realtime_scenario_file(folder: Path, duration=40.0) -> Path:
     """The suite's realtime scenario as a TOML file in `folder`."""
-    from swarm.scenario import parse_scenario_data, scenario_to_toml
+    from swarm.scenarios import parse_scenario_data, scenario_to_toml
 
     f = folder / "paper-fixed-100hz.toml"
     f.write_text(scenario_to_toml(parse_scenario_data(realtime_doc(duration))))

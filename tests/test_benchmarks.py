@@ -64,7 +64,7 @@ def test_the_mesh_model_counts_the_flows_a_site_layout_has():
     its 10 robots' samples to the launcher's site, and the launcher's progress."""
     from swarm.benchmarks.mesh_rates import PROGRESS_HZ, model
     from swarm.generate import generate_scenario_data
-    from swarm.scenario import parse_scenario_data
+    from swarm.scenarios import parse_scenario_data
 
     scn = parse_scenario_data(generate_scenario_data(30, duration_s=1.0, dt_s=0.05, record_interval_s=0.05))
     site_of = {rid: j // 10 for j, rid in enumerate(scn.robot_ids)}

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from swarm.cli.app import app
-from swarm.scenario import load_scenario, parse_scenario_text
+from swarm.scenarios import load_scenario, parse_scenario_text
 
 runner = CliRunner()
 ENV = {"COLUMNS": "250"}
@@ -83,7 +83,7 @@ def test_bad_scenario_file_through_the_real_console_script(tmp_path):
 
 
 def load_scenario_text():
-    from swarm.scenario import builtin_text
+    from swarm.scenarios import builtin_text
 
     return builtin_text("paper-switching")
 
@@ -130,7 +130,7 @@ def test_generate_a_dense_crowd_that_needs_the_safety_filter(tmp_path):
     filter acts and keeps every pair at least the radius (less the discretisation bound) apart."""
     from swarm.metrics import run_metrics
     from swarm.safety import discretisation_bound
-    from swarm.simulate import simulate
+    from swarm.simulator import simulate
 
     f = tmp_path / "dense.toml"
     r = swarm("scenario", "generate", "--robots", "400", "--safety", "--dt", "0.01", "--duration", "3",

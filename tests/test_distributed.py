@@ -26,7 +26,7 @@ from agents.defaults import (
     TERMINATE_GRACE_S,
 )
 from swarm.cli.common import summary_table
-from swarm.scenario import parse_scenario_data, scenario_to_toml
+from swarm.scenarios import parse_scenario_data, scenario_to_toml
 from swarm.wire.transport import LEASE_MS
 
 LOADED_MARGIN_S = 5.0  # what a busy 2-core machine may add to a bounded wait (process exits, imports)

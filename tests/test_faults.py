@@ -23,7 +23,7 @@ from procs import Proc, pids_with, start_router, wait_until
 from test_distributed import LOADED_MARGIN_S, assert_same_trajectory, assert_within_realtime_bounds
 
 from agents.defaults import HANG_GRACE_S, LINK_GRACE_S, SUPERVISE_POLL_S, TERMINATE_GRACE_S
-from swarm.scenario import load_scenario, parse_scenario_text, scenario_to_toml
+from swarm.scenarios import load_scenario, parse_scenario_text, scenario_to_toml
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
 from swarm.wire.transport import LEASE_MS, free_loopback_endpoint, open_client

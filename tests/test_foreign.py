@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from procs import ENV, Proc
 
-from swarm.scenario import load_scenario
+from swarm.scenarios import load_scenario
 
 pytestmark = pytest.mark.processes
 FOREIGN = Path(__file__).with_name("foreign.py")

@@ -21,7 +21,7 @@ from hosts import Hosts, ensure_nft, skip_reason, swarm_line, watch_step
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
 from test_faults import simulate_to
 
-from swarm.scenario import parse_scenario_data, scenario_to_toml
+from swarm.scenarios import parse_scenario_data, scenario_to_toml
 
 pytestmark = pytest.mark.skipif(skip_reason() is not None, reason=skip_reason() or "")
 

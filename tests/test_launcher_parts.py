@@ -17,7 +17,7 @@ from agents.launcher.resume import NotYet, Refused, ResumeService
 from agents.runtime.receipt import Drops
 from agents.supervision.supervisor import Child, SupervisionError, Supervisor
 from swarm.law import initial_state
-from swarm.scenario import load_scenario
+from swarm.scenarios import load_scenario
 from swarm.wire import messages as msg
 from swarm.wire.messages import Asker
 

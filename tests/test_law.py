@@ -203,7 +203,7 @@ def test_law_agrees_with_a_plain_transcription_of_the_equations(seed):
 def test_numeric_core_imports_only_numpy_and_the_standard_library():
     """The core (the planner and membership included) imports neither zenoh, msgpack nor the wire protocol."""
     code = (
-        "import sys; import swarm.law, swarm.graph, swarm.reference, swarm.scenario, swarm.simulate, swarm.metrics,"
+        "import sys; import swarm.law, swarm.graph, swarm.reference, swarm.scenarios, swarm.simulator, swarm.metrics,"
         " swarm.planner, swarm.membership;"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('zenoh', 'rerun', 'typer', 'msgpack', 'click', 'rich',"
         " 'agents') or m in ('swarm.wire.messages', 'swarm.wire.keys', 'swarm.wire.transport')];"

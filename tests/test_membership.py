@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from conftest import builtin_doc
 
-import swarm.simulate as simulate_module
+import swarm.simulator as simulate_module
 from swarm.membership import seed, seed_sources
 from swarm.metrics import errors, run_metrics
 from swarm.planner import Epoch, TopologyPlanner
-from swarm.scenario import ScenarioError, builtin_text, parse_scenario_data, parse_scenario_text, scenario_to_toml
-from swarm.simulate import simulate
+from swarm.scenarios import ScenarioError, builtin_text, parse_scenario_data, parse_scenario_text, scenario_to_toml
+from swarm.simulator import simulate
 
 
 def fixed_doc(duration=3.0, **active):

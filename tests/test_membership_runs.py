@@ -12,7 +12,7 @@ from procs import Proc
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
 from test_faults import run_json, simulate_to
 
-from swarm.scenario import parse_scenario_data, scenario_to_toml
+from swarm.scenarios import parse_scenario_data, scenario_to_toml
 
 
 def write(tmp_path, name, doc):

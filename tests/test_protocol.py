@@ -10,7 +10,7 @@ from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoi
 from agents.supervision.faults import parse_fault
 from swarm.law import THETA, UHAT1_PREV, ZETA1, ZHAT1, ZHAT2, ZHAT3, X, Y
 from swarm.planner import Epoch, TopologyPlanner
-from swarm.scenario import ScenarioError, load_scenario
+from swarm.scenarios import ScenarioError, load_scenario
 from swarm.wire import messages as msg
 from swarm.wire.identity import REFERENCE, TOPOLOGY, VIEWER, ProcessId
 from swarm.wire.keys import Keys, check_namespace, robot_id_of, step_range

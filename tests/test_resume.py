@@ -25,7 +25,7 @@ from agents.launcher.journal import FORMAT_VERSION, JOURNAL_NAME, Journal, Journ
 from agents.router import RunWatch
 from agents.runtime.moves import RouterLinks
 from swarm.law import initial_state
-from swarm.scenario import load_scenario
+from swarm.scenarios import load_scenario
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
 

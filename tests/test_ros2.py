@@ -22,7 +22,7 @@ import zenoh
 from procs import Proc, start_router, wait_until
 
 from swarm.safety import discretisation_bound
-from swarm.scenario import load_scenario
+from swarm.scenarios import load_scenario
 from swarm.wire import ros2
 from swarm.wire.transport import free_loopback_endpoint, open_client
 
@@ -253,7 +253,7 @@ def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tap, tmp_pat
     from the poses the robots report (their odometry), come down as in `swarm simulate` (50 s: 0.024 m centroid,
     0.020 m formation), and every robot gets a zero Twist at the end. The scenario without its [safety] (with it,
     settling takes 70 s; the filter on ROS 2 robots is the mixed-plants test's)."""
-    from swarm.scenario import scenario_to_toml
+    from swarm.scenarios import scenario_to_toml
 
     free = tmp_path / "turtlebot-free.toml"
     free.write_text(scenario_to_toml(dataclasses.replace(load_scenario("turtlebot"), safety=None)))

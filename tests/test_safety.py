@@ -27,8 +27,8 @@ from swarm.safety import (
     near_pairs,
     sensed_arrays,
 )
-from swarm.scenario import ScenarioError, load_scenario, parse_scenario_data, parse_scenario_text, scenario_to_toml
-from swarm.simulate import simulate
+from swarm.scenarios import ScenarioError, load_scenario, parse_scenario_data, parse_scenario_text, scenario_to_toml
+from swarm.simulator import simulate
 from swarm.wire import messages as msg
 
 SAFE = Safety(radius=0.3, sensing_range=0.8, gain=2.0, lookahead=0.075, arena=(-3.0, 3.0, -3.0, 3.0))
@@ -258,7 +258,7 @@ def test_safety_is_written_back_and_absent_without_it():
 def _crossing_doc() -> dict:
     import tomllib
 
-    from swarm.scenario import builtin_text
+    from swarm.scenarios import builtin_text
     return tomllib.loads(builtin_text("crossing"))
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from swarm.law import NO_LIMITS, Limits
-from swarm.scenario import (
+from swarm.scenarios import (
     ScenarioError,
     builtin_names,
     load_scenario,

@@ -13,7 +13,7 @@ from procs import Proc, journal_step, start_router, wait_until
 from test_distributed import assert_same_trajectory
 from test_faults import simulate_to
 
-from swarm.scenario import load_scenario
+from swarm.scenarios import load_scenario
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
 from swarm.wire.secure import access_control

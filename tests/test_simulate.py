@@ -9,8 +9,8 @@ from swarm.batch import simulate_batch
 from swarm.generate import generate_scenario_data
 from swarm.metrics import errors, run_metrics, settling_time, wrap_angle
 from swarm.reference import THETA0, X0, Y0, ReferenceSpec, Signal, reference_table
-from swarm.scenario import load_scenario, parse_scenario_data
-from swarm.simulate import BlockStepper, simulate
+from swarm.scenarios import load_scenario, parse_scenario_data
+from swarm.simulator import BlockStepper, simulate
 
 
 @pytest.fixture(scope="module", params=["paper-fixed", "paper-switching"])

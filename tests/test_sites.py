@@ -26,7 +26,7 @@ from test_distributed import assert_within_realtime_bounds
 from test_faults import simulate_to
 from test_hosts import cut_for, finish, what_the_others_said
 
-from swarm.scenario import parse_scenario_data, scenario_to_toml
+from swarm.scenarios import parse_scenario_data, scenario_to_toml
 
 pytestmark = pytest.mark.skipif(skip_reason() is not None, reason=skip_reason() or "")
 

@@ -16,9 +16,9 @@ from typer.testing import CliRunner
 from swarm.batch import simulate_batch
 from swarm.cli.app import app
 from swarm.law import Limits
-from swarm.scenario import load_scenario, parse_scenario_text
-from swarm.simulate import simulate
-from swarm.sweep.run import figures_of
+from swarm.scenarios import load_scenario, parse_scenario_text
+from swarm.simulator import simulate
+from swarm.sweeps.run import figures_of
 
 
 def read_csv(path):

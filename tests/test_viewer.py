@@ -188,7 +188,7 @@ def test_report_on_a_folder_that_is_not_a_run(tmp_path):
 def test_a_robot_out_of_the_team_is_drawn_grey_where_it_was_left(tmp_path):
     import tomllib
 
-    from swarm.scenario import builtin_text, parse_scenario_data, scenario_to_toml
+    from swarm.scenarios import builtin_text, parse_scenario_data, scenario_to_toml
 
     doc = tomllib.loads(builtin_text("paper-fixed"))
     doc["duration"] = 1.0
@@ -324,8 +324,8 @@ def safety_discs(path) -> tuple[int, set]:
 def test_each_robot_has_a_safety_disc_that_turns_orange_while_its_filter_acts(tmp_path):
     """`swarm simulate crossing`: a disc per robot and sample, orange exactly at the samples whose step the
     filter changed the command of (the trajectory's own record of it)."""
-    from swarm.scenario import load_scenario
-    from swarm.simulate import simulate
+    from swarm.scenarios import load_scenario
+    from swarm.simulator import simulate
 
     code, _, err = Proc("simulate", "crossing", "--duration", "30", "--viewer", "save", "--out", tmp_path).finish()
     assert code == 0, err

@@ -31,7 +31,7 @@ from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import ask, newest_heard
 from swarm.law import THETA, X, Y, rest_of
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
 

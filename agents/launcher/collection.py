@@ -21,8 +21,8 @@ from agents.runtime.receipt import Drops, decoded
 from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoints
 from swarm.law import initial_state
 from swarm.reference import THETA0, X0, Y0, reference_table
-from swarm.scenario import Scenario
-from swarm.simulate import Trajectory
+from swarm.scenarios import Scenario
+from swarm.simulator import Trajectory
 from swarm.wire import messages as msg
 from swarm.wire.keys import robot_id_of
 

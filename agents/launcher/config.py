@@ -16,7 +16,7 @@ from agents.defaults import (
 from agents.kinds import Mode, OnFailure, Repair, ViewerSink, WhenExhausted
 from agents.robot.plant import PlantSpec
 from agents.supervision.faults import Fault
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from agents.defaults import QUERY_TIMEOUT_S, ROUTER_PROBE_S
 from agents.launcher.config import RunConfig
 from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, Replay, read
 from agents.robot.plant import PlantSpec
-from swarm.scenario import ScenarioError, parse_scenario_text, scenario_to_toml
+from swarm.scenarios import ScenarioError, parse_scenario_text, scenario_to_toml
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys, range_selector
 

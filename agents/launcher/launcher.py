@@ -64,8 +64,8 @@ from agents.runtime.receipt import Drops, decoded
 from agents.supervision.supervisor import Child, Supervisor
 from swarm.law import initial_state
 from swarm.planner import TopologyPlanner
-from swarm.scenario import scenario_to_toml
-from swarm.simulate import Trajectory
+from swarm.scenarios import scenario_to_toml
+from swarm.simulator import Trajectory
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Asker

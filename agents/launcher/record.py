@@ -12,7 +12,7 @@ from agents.runtime.process import peak_rss_mb
 from agents.runtime.receipt import Drops, decoded
 from swarm.metrics import safety_figures
 from swarm.run_figures import realtime_figures, report_figures, safety_log, sensing_figures
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.outages import Hold, RouterMove
 

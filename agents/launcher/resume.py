@@ -17,7 +17,7 @@ from agents.kinds import ProcessId, RoleKind
 from agents.launcher.absent import Absentees
 from agents.launcher.collection import Collected
 from agents.runtime.receipt import Drops
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.messages import Asker
 from swarm.wire.spec import MessageError

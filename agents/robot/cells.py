@@ -18,7 +18,7 @@ from agents.runtime.receipt import Drops
 from agents.runtime.waits import replies
 from swarm.law import X, Y
 from swarm.safety import Sensed
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 from swarm.wire.keys import Keys, range_selector
 
 

@@ -32,7 +32,7 @@ from agents.runtime.errors import NoAnswer, Refused, RunAborted
 from agents.runtime.presence import Presence, Start
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import ask
-from swarm.scenario import Scenario, ScenarioError, parse_scenario_text
+from swarm.scenarios import Scenario, ScenarioError, parse_scenario_text
 from swarm.wire import messages as msg
 from swarm.wire.identity import TOPOLOGY, ProcessId
 from swarm.wire.keys import Keys

@@ -26,7 +26,7 @@ from agents.viewer.recording import (
     serve_line,
     serve_until_interrupted,
 )
-from swarm.scenario import Scenario, reference_warnings
+from swarm.scenarios import Scenario, reference_warnings
 from swarm.wire import messages as msg
 from swarm.wire.identity import VIEWER
 from swarm.wire.keys import range_selector, robot_id_of

@@ -15,7 +15,7 @@ import rerun.blueprint as rrb
 
 from swarm.membership import shifted_offsets
 from swarm.metrics import error_series, wrap_angle
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 
 APP_ID = "swarm"
 

@@ -4,7 +4,7 @@ law (`swarm.benchmarks.naive`), both measured here, now, on the same scenario.
     python -m swarm.benchmarks.law_speed [--robots 100000] [--steps 30] [--rounds 3]
 
 Runs alternate (naive, simulator, naive, ...) and the best round of each is reported, so load on a noisy machine
-hits both alike. The simulator steps a swarm this large in one block of robots per core (`swarm.simulate.
+hits both alike. The simulator steps a swarm this large in one block of robots per core (`swarm.simulator.
 BlockStepper`); the transcription runs on one. The target is a ratio of at least 3.
 """
 
@@ -20,8 +20,8 @@ from swarm.generate import generate_scenario_data
 from swarm.law import initial_state
 from swarm.metrics import run_metrics
 from swarm.reference import OMEGA0, THETA0, reference_table, z20_series
-from swarm.scenario import parse_scenario_data
-from swarm.simulate import BlockStepper, simulate
+from swarm.scenarios import parse_scenario_data
+from swarm.simulator import BlockStepper, simulate
 
 
 def naive_run(scn) -> float:

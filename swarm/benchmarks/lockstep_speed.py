@@ -26,7 +26,7 @@ from agents.launcher.launcher import Launcher
 from swarm.benchmarks.exchange import bare_exchange
 from swarm.generate import generate_scenario_data
 from swarm.metrics import run_metrics
-from swarm.scenario import load_scenario, parse_scenario_data
+from swarm.scenarios import load_scenario, parse_scenario_data
 
 
 def chain_scenario(n: int, steps: int):

@@ -24,7 +24,7 @@ from pathlib import Path
 from agents.launcher.journal import JOURNAL_NAME, JournalError, Kind, read
 from swarm.benchmarks.netns import NetnsHosts
 from swarm.generate import generate_scenario_data
-from swarm.scenario import load_scenario, parse_scenario_data, scenario_to_toml
+from swarm.scenarios import load_scenario, parse_scenario_data, scenario_to_toml
 from swarm.wire import messages as msg
 
 ZENOH_FRAMING_B = 12  # a message's header inside a zenoh batch (key id, flags, lengths), measured on loopback

@@ -93,7 +93,7 @@ def cpu_by_role(pids: list[int]) -> dict[str, float]:
 def measured(tree: Path, scenario: str, seconds: float, warm_s: float, window_s: float, mode: str = "realtime") -> dict:
     """One run of `scenario` from `tree`: CPU per robot-step over the window (realtime) and over the whole run,
     its cores, its pace (realtime) or its steps per second (lockstep)."""
-    from swarm.scenario import load_scenario
+    from swarm.scenarios import load_scenario
 
     scn = load_scenario(scenario).with_duration(seconds)
     env = {**os.environ, "PYTHONPATH": str(tree)}

@@ -36,7 +36,7 @@ from agents.launcher.launcher import Launcher
 from swarm.benchmarks.exchange import bare_exchange_stats, exchange_run
 from swarm.generate import generate_scenario_data
 from swarm.metrics import run_metrics
-from swarm.scenario import load_scenario, parse_scenario_data
+from swarm.scenarios import load_scenario, parse_scenario_data
 
 TICKS = os.sysconf("SC_CLK_TCK")
 GENERATED_HALF_DEGREE = 2  # `swarm scenario generate` makes a ring lattice of degree 4

@@ -23,8 +23,8 @@ from agents.launcher.config import RunConfig
 from agents.launcher.launcher import Launcher
 from agents.supervision.faults import Fault
 from swarm.metrics import run_metrics
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
+from swarm.scenarios import load_scenario
+from swarm.simulator import simulate
 
 
 def lockstep(scn, faults=(), max_restarts: int = 3) -> tuple[dict, object]:

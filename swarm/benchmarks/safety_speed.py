@@ -19,8 +19,8 @@ import dataclasses
 from swarm.benchmarks.realtime_speed import measured_run
 from swarm.generate import dense_scenario_data
 from swarm.metrics import run_metrics
-from swarm.scenario import load_scenario, parse_scenario_data
-from swarm.simulate import simulate
+from swarm.scenarios import load_scenario, parse_scenario_data
+from swarm.simulator import simulate
 
 
 def simulator(robots: int, steps: int, rounds: int) -> None:

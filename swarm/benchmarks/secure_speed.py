@@ -15,7 +15,7 @@ from pathlib import Path
 
 from agents.launcher.config import RunConfig
 from agents.launcher.launcher import Launcher
-from swarm.scenario import load_scenario
+from swarm.scenarios import load_scenario
 from swarm.wire.secure import init
 
 

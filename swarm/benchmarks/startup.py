@@ -19,7 +19,7 @@ from pathlib import Path
 from agents.launcher.config import RunConfig
 from agents.launcher.launcher import Launcher, LaunchError
 from swarm.generate import generate_scenario_data
-from swarm.scenario import parse_scenario_data
+from swarm.scenarios import parse_scenario_data
 
 
 def launch(scn, env: dict | None) -> tuple[float | None, str]:

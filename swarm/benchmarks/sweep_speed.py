@@ -5,7 +5,7 @@
 The variants: `paper-fixed` over `--duration` s with k1, k2, k3 and rho1 each on a grid (10 values each for
 10,000 variants). The sweep runs them all, batched and on `--workers` processes, as `swarm sweep` does (its
 figures written per chunk); the loop runs `--loop-sample` of the same variants one after another with
-`swarm.simulate.simulate` (as a shell loop over `swarm simulate` would, without the interpreter's start-up), and
+`swarm.simulator.simulate` (as a shell loop over `swarm simulate` would, without the interpreter's start-up), and
 its time for all of them is that sample's per-variant time times their number, which the output says. Peak
 memory is that of this process and of its workers (ru_maxrss).
 """
@@ -19,10 +19,10 @@ import time
 import numpy as np
 
 from swarm.metrics import run_metrics
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
-from swarm.sweep.run import run_rows
-from swarm.sweep.spec import define
+from swarm.scenarios import load_scenario
+from swarm.simulator import simulate
+from swarm.sweeps.run import run_rows
+from swarm.sweeps.spec import define
 
 
 def grid_side(variants: int) -> int:

@@ -29,7 +29,7 @@ import zenoh
 
 from swarm.generate import generate_scenario_data
 from swarm.planner import TopologyPlanner
-from swarm.scenario import Scenario, parse_scenario_data, scenario_to_toml
+from swarm.scenarios import Scenario, parse_scenario_data, scenario_to_toml
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
 from swarm.wire.transport import free_loopback_endpoint, open_router

@@ -36,7 +36,7 @@ from swarm.cli.common import (
 )
 from swarm.cli.run import run
 from swarm.cli.sweep import sweep_command, sweep_show
-from swarm.scenario import (
+from swarm.scenarios import (
     Scenario,
     ScenarioError,
     builtin_names,
@@ -65,7 +65,7 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
              viewer: ViewerOpt = "none", keep_serving: KeepServingOpt = False) -> None:
     """Integrate all robots together in this process (the reference for every distributed run)."""
     from swarm.metrics import run_metrics
-    from swarm.simulate import simulate as run
+    from swarm.simulator import simulate as run
 
     scn = load_checked(scenario, duration)
     folder = run_folder(out, scn)

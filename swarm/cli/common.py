@@ -12,7 +12,7 @@ from typing import Annotated, Optional
 import typer
 
 from agents.kinds import Mode
-from swarm.scenario import Scenario, ScenarioError, load_scenario, reference_warnings
+from swarm.scenarios import Scenario, ScenarioError, load_scenario, reference_warnings
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1

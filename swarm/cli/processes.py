@@ -268,7 +268,7 @@ def topology_main(argv: list[str]) -> int:
     p.add_argument("--horizon-steps", type=positive_int, default=PLAN_HORIZON_STEPS,
                    help="steps of plan handed out per request; a live change takes effect after them")
     a = parse(p, argv)
-    from swarm.scenario import ScenarioError, load_scenario, scenario_to_toml
+    from swarm.scenarios import ScenarioError, load_scenario, scenario_to_toml
 
     try:
         text = scenario_to_toml(load_scenario(a.scenario))

@@ -33,7 +33,7 @@ from swarm.cli.common import (
     run_folder,
     write_out,
 )
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 
 
 def run(

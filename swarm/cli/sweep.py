@@ -12,8 +12,8 @@ from typing import Annotated, Optional
 import typer
 
 from swarm.cli.common import DurationOpt, Progress, ScenarioArg, fail, load_checked, run_folder
-from swarm.simulate import usable_cores
-from swarm.sweep.results import (
+from swarm.simulator import usable_cores
+from swarm.sweeps.results import (
     CSV_NAME,
     JSON_NAME,
     CsvOut,
@@ -24,8 +24,8 @@ from swarm.sweep.results import (
     rewrite_sorted,
     table,
 )
-from swarm.sweep.run import FIGURES, run_rows
-from swarm.sweep.spec import Sweep, SweepError, define
+from swarm.sweeps.run import FIGURES, run_rows
+from swarm.sweeps.spec import Sweep, SweepError, define
 
 VaryOpt = Annotated[Optional[list[str]], typer.Option(
     "--vary", help="FIELD=V1,V2,... or FIELD=START:STOP:COUNT, by the field's dotted path: gains.k1, "
@@ -145,7 +145,7 @@ def sweep_show(
         raise fail(f"DIR: {str(folder)!r}: {JSON_NAME} is not a sweep definition ({exc})") from None
     if not 0 <= row < len(sweep.rows):
         raise fail(f"ROW: {row} is not a row of this sweep (rows 0 to {len(sweep.rows) - 1})")
-    from swarm.scenario import ScenarioError
+    from swarm.scenarios import ScenarioError
 
     try:
         typer.echo(sweep.toml_of(sweep.rows[row]), nl=False)

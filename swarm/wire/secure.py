@@ -23,7 +23,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 from swarm.wire.identity import LAUNCHER, REFERENCE, TOPOLOGY, VIEWER, ProcessId
 from swarm.wire.keys import Keys
 

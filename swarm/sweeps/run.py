@@ -12,9 +12,9 @@ from collections.abc import Callable, Iterable
 
 from swarm.batch import batch_key, batchable, simulate_batch
 from swarm.metrics import run_metrics
-from swarm.scenario import parse_scenario_text
-from swarm.simulate import simulate
-from swarm.sweep.spec import Row, Sweep, check_variant
+from swarm.scenarios import parse_scenario_text
+from swarm.simulator import simulate
+from swarm.sweeps.spec import Row, Sweep, check_variant
 
 CHUNK_SAMPLE_BYTES = 48 * 2**20  # a chunk's trajectories (all its rows' samples) stay under this
 CHUNK_MAX_COLUMNS = 20_000  # and it steps at most this many robots at once

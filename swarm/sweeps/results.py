@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.sweep.run import FIGURES
-from swarm.sweep.spec import Sweep
+from swarm.sweeps.run import FIGURES
+from swarm.sweeps.spec import Sweep
 
 CSV_NAME, JSON_NAME = "sweep.csv", "sweep.json"
 TABLE_ROWS = 5  # best and worst rows printed

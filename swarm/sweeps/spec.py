@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.scenario import Scenario, ScenarioError, parse_scenario_data, scenario_to_toml
+from swarm.scenarios import Scenario, ScenarioError, parse_scenario_data, scenario_to_toml
 
 
 class SweepError(ValueError):

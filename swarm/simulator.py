@@ -25,7 +25,7 @@ from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, Gains, Limits, Neighbourho
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.safety import SafetyLog, Sensed, lookahead_points, near_pairs, sensed_arrays
-from swarm.scenario import Scenario
+from swarm.scenarios import Scenario
 
 
 @dataclass

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from swarm.reference import Signal
-from swarm.scenario.model import GAINS_FIELDS, LIMITS_FIELDS, Scenario
+from swarm.scenarios.model import GAINS_FIELDS, LIMITS_FIELDS, Scenario
 
 
 def _toml_safety(scn: Scenario) -> list[str]:

@@ -14,7 +14,7 @@ import numpy as np
 
 from swarm.law import Gains, Limits
 from swarm.reference import ReferenceSpec, Signal
-from swarm.scenario.model import (
+from swarm.scenarios.model import (
     DEFAULT_RECORD_INTERVAL_S,
     DEFAULT_WEIGHT,
     GAINS_FIELDS,
@@ -38,7 +38,7 @@ from swarm.scenario.model import (
     positive,
     steps_of,
 )
-from swarm.scenario.safety_section import parse_safety
+from swarm.scenarios.safety_section import parse_safety
 
 
 def _vector(v: Any, name: str, labels: tuple[str, ...]) -> tuple[float, ...]:

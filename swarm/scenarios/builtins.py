@@ -6,18 +6,18 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from swarm.scenario.model import Scenario, ScenarioError
-from swarm.scenario.parse import parse_scenario_data
+from swarm.scenarios.model import Scenario, ScenarioError
+from swarm.scenarios.parse import parse_scenario_data
 
 
 def builtin_names() -> list[str]:
-    return sorted(p.name[: -len(".toml")] for p in resources.files("swarm.scenario.builtin").iterdir() if p.name.endswith(".toml"))
+    return sorted(p.name[: -len(".toml")] for p in resources.files("swarm.scenarios.builtin").iterdir() if p.name.endswith(".toml"))
 
 
 def builtin_text(name: str) -> str:
     if name not in builtin_names():
         raise ScenarioError(f"scenario: {name!r} is not a built-in scenario (built-ins: {', '.join(builtin_names())})")
-    return resources.files("swarm.scenario.builtin").joinpath(f"{name}.toml").read_text(encoding="utf-8")
+    return resources.files("swarm.scenarios.builtin").joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
 def resolve_text(spec: str) -> tuple[str, str]:

@@ -11,7 +11,7 @@ import numpy as np
 
 from swarm.law import Limits
 from swarm.safety import DEFAULT_GAIN, Safety, lookahead_points, near_pairs
-from swarm.scenario.model import SAFETY_FIELDS, RobotSpec, ScenarioError, number, positive
+from swarm.scenarios.model import SAFETY_FIELDS, RobotSpec, ScenarioError, number, positive
 
 
 def parse_safety(t: dict, robots: tuple[RobotSpec, ...], limits: Limits, no_unknown) -> Safety:

@@ -5,8 +5,8 @@ at the boundary (`ScenarioError`, a `ValueError`, names the field, the value and
 `builtins` finds a built-in scenario (the TOML files in `builtin/`) or a file; `to_toml` writes one back.
 """
 
-from swarm.scenario.builtins import builtin_names, builtin_text, load_scenario, parse_scenario_text, resolve_text
-from swarm.scenario.model import (
+from swarm.scenarios.builtins import builtin_names, builtin_text, load_scenario, parse_scenario_text, resolve_text
+from swarm.scenarios.model import (
                                   DEFAULT_RECORD_INTERVAL_S,
                                   DEFAULT_WEIGHT,
                                   Graph,
@@ -20,8 +20,8 @@ from swarm.scenario.model import (
                                   membership_notices,
                                   steps_of,
 )
-from swarm.scenario.parse import parse_edges, parse_scenario_data, reference_warnings
-from swarm.scenario.to_toml import scenario_to_toml
+from swarm.scenarios.parse import parse_edges, parse_scenario_data, reference_warnings
+from swarm.scenarios.to_toml import scenario_to_toml
 
 __all__ = ["DEFAULT_RECORD_INTERVAL_S", "DEFAULT_WEIGHT", "Graph", "RobotSpec", "Scenario", "ScenarioError",
            "Schedule", "Topology", "builtin_names", "builtin_text", "check_connected", "check_membership",
