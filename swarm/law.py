@@ -42,10 +42,12 @@ class Gains:
     rho1: float = 2.0  # sliding gain of the zeta1 estimator, eq. (21); Remark 2: rho1 >= max |theta0''|
     rho2: float = 2.0  # sliding gain of the zhat2 estimator, eq. (22); Remark 2: rho2 >= max |z20'|
     boundary_layer: float = 0.0  # 0: exact sign(); > 0: sat(s / boundary_layer)
-    # adaptive sliding gains (Remark 2's open choice; docs/equations.md): rho' = rho_rate (|s| - rho_leak rho),
-    # each robot's own, from rho1 and rho2 at t = 0; rho_rate = 0: the fixed gains of the paper
+    # adaptive sliding gains (Remark 2's open choice; docs/equations.md): each robot's own, from rho1 and rho2 at
+    # t = 0, rho' = rho_rate (max(|s| - rho_dead_zone dt (d + a) rho, 0) - rho_leak rho); rho_rate = 0: the
+    # fixed gains of the paper
     rho_rate: float = 0.0  # [1/s per unit of |s|]
     rho_leak: float = 0.0  # sigma of the sigma-modification: rho settles where |s| = rho_leak rho
+    rho_dead_zone: float = 0.0  # in steps of the exact sign's chatter, dt (d + a) rho: no growth inside it
 
     @property
     def adaptive(self) -> bool:
@@ -400,16 +402,19 @@ def _law(xp, state, sums, d, a, theta0, omega0, z20, px, py, gains: Gains, dt_s:
         x1,
         y1,
         theta1,
-        *_adapted(gains, dt_s, rho1, rho2, s1, s2),
+        *_adapted(xp, gains, dt_s, rho1, rho2, s1, s2, d + a),
     )
     return rows, v, omega
 
 
-def _adapted(gains: Gains, dt_s: float, rho1, rho2, s1, s2):
-    """The sliding gains of the next step: rho' = rho_rate (|s| - rho_leak rho), an Euler step (each robot's
-    own: its sliding variables only, no message); unchanged when they do not adapt."""
+def _adapted(xp, gains: Gains, dt_s: float, rho1, rho2, s1, s2, own):
+    """The sliding gains of the next step, an Euler step of rho' = rate (max(|s| - dead_zone dt own rho, 0) -
+    leak rho), `own` = d + a, the robot's own weight in its Laplacian row (each robot's own: its sliding variables
+    and weights, no message). dt own rho is how far one step of the exact sign moves s, so the chattering of a
+    robot already sliding stays inside the dead zone and does not pump rho up; unchanged when they do not adapt."""
     rate = gains.rho_rate
     if not isinstance(rate, np.ndarray) and rate == 0.0:
         return rho1, rho2
-    k = dt_s * rate
-    return rho1 + k * (abs(s1) - gains.rho_leak * rho1), rho2 + k * (abs(s2) - gains.rho_leak * rho2)
+    k, zone, leak = dt_s * rate, (gains.rho_dead_zone * dt_s) * own, gains.rho_leak
+    return (rho1 + k * (xp.maximum(abs(s1) - zone * rho1, 0.0) - leak * rho1),
+            rho2 + k * (xp.maximum(abs(s2) - zone * rho2, 0.0) - leak * rho2))

@@ -5,6 +5,7 @@ matplotlib is imported here only (Agg backend, no display needed)."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -45,33 +46,50 @@ def load_run(run_dir: Path):
 
 def write_report(run_dir: Path) -> list[Path]:
     """Write the figures into `run_dir`; returns their paths. Raises ScenarioError for a folder that is not a run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     scn, traj = load_run(run_dir)
     names = figure_names(len(set(scn.schedule.names)) > 1)
-    active, _, _ = team(scn, traj)  # the centroid is the team's, a lost robot no longer counts
-    count = active.sum(axis=1)
-    cx = np.where(active, traj.x, 0.0).sum(axis=1) / count
-    cy = np.where(active, traj.y, 0.0).sum(axis=1) / count
-    figures = [("centroid_x", _centroid_figure(plt, traj.t, cx, traj.ref[:, 0], "x")),
-               ("centroid_y", _centroid_figure(plt, traj.t, cy, traj.ref[:, 1], "y")),
-               ("heading", _heading_figure(plt, scn, traj, active)),
-               ("path", _path_figure(plt, scn, traj, active, cx, cy)),
-               ("formation", _errors_figure(plt, scn, traj))]
-    if scn.safety is not None:
-        figures.append(("least_distance", _least_distance_figure(plt, scn, traj)))
+    figures = report_figures(scn, traj)
+    import matplotlib.pyplot as plt
+
     written = []
-    for key, fig in figures:
+    for key, fig in figures.items():
         path = run_dir / names[key]
-        fig.tight_layout()
         fig.savefig(path, dpi=DPI)
         plt.close(fig)
         written.append(path)
+    active, cx, cy = _team_centroid(scn, traj)
     written.append(write_animation(run_dir / ANIMATION, scn, traj, active, cx, cy))
     return written
+
+
+def report_figures(scn, traj) -> dict:
+    """The figures of a run, key (figure_names) -> matplotlib Figure, laid out (Agg backend unless one is chosen:
+    no display needed)."""
+    import matplotlib
+
+    if "matplotlib.pyplot" not in sys.modules:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    active, cx, cy = _team_centroid(scn, traj)
+    figures = {"centroid_x": _centroid_figure(plt, traj.t, cx, traj.ref[:, 0], "x"),
+               "centroid_y": _centroid_figure(plt, traj.t, cy, traj.ref[:, 1], "y"),
+               "heading": _heading_figure(plt, scn, traj, active),
+               "path": _path_figure(plt, scn, traj, active, cx, cy),
+               "formation": _errors_figure(plt, scn, traj)}
+    if scn.safety is not None:
+        figures["least_distance"] = _least_distance_figure(plt, scn, traj)
+    for fig in figures.values():
+        fig.tight_layout()
+    return figures
+
+
+def _team_centroid(scn, traj):
+    """(active (n, m), cx (n,), cy (n,)): the centroid is the team's, a lost robot no longer counts."""
+    active, _, _ = team(scn, traj)
+    count = active.sum(axis=1)
+    return (active, np.where(active, traj.x, 0.0).sum(axis=1) / count,
+            np.where(active, traj.y, 0.0).sum(axis=1) / count)
 
 
 def _centroid_figure(plt, t, c, r, label: str):
@@ -98,26 +116,38 @@ def _heading_figure(plt, scn, traj, active):
     return fig
 
 
+PATH_SNAPSHOTS = 6  # formations drawn on the path figure: the start, then spread over the reference's last lap
+
+
 def _path_figure(plt, scn, traj, active, cx, cy):
+    """The desired path, the centroid's, each robot's own (thin, in its colour) and the formation at a few
+    moments, each labelled with its time and shaded from light (early) to dark (late)."""
     t = traj.t
     fig, ax = plt.subplots(figsize=SIZE_IN)
+    colours = plt.get_cmap("tab10")
+    for j in range(len(scn.robot_ids)):
+        xs, ys = np.where(active[:, j], traj.x[:, j], np.nan), np.where(active[:, j], traj.y[:, j], np.nan)
+        ax.plot(xs, ys, "-", lw=0.6, alpha=0.55, color=colours(j % 10),
+                label="robots' paths" if j == 0 else None)
     ax.plot(traj.ref[:, 0], traj.ref[:, 1], "-", color="0.2", label="desired path")
     ax.plot(cx, cy, "--", color="tab:blue", label="centroid")
     px, py = scn.offsets
     order = np.argsort(np.arctan2(py, px))
-    # the formation at several moments (red pentagons): the start, and spread over the last lap of the reference
     w0 = abs(float(scn.reference.omega0.mean))
     lap = 2 * np.pi / w0 if w0 > 0 else t[-1]
-    moments = [0.0] + list(np.linspace(max(0.0, t[-1] - lap), t[-1], 6)[:-1])
-    for r in np.searchsorted(t, moments).clip(0, len(t) - 1):
+    moments = [0.0] + list(np.linspace(max(0.0, t[-1] - lap), t[-1], PATH_SNAPSHOTS))
+    shades = plt.get_cmap("Reds")(np.linspace(0.45, 1.0, len(moments)))
+    for r, shade in zip(np.searchsorted(t, moments).clip(0, len(t) - 1), shades):
         ring = [j for j in order if active[r, j]]  # the team at that moment
         ring.append(ring[0])
-        ax.plot(traj.x[r, ring], traj.y[r, ring], "-", color="tab:red", lw=1)
-        ax.plot(traj.x[r, ring], traj.y[r, ring], ".", color="tab:red")
+        ax.plot(traj.x[r, ring], traj.y[r, ring], ".-", color=shade, lw=1)
+        ax.annotate(f"{t[r]:.3g} s", (float(cx[r]), float(cy[r])), ha="center", va="center", fontsize=7,
+                    color=shade, bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.7})
+    ax.plot([], [], ".-", color=shades[-1], lw=1, label="formation at the time shown")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.legend()
+    ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
     return fig
 

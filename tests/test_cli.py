@@ -55,7 +55,7 @@ def test_simulate_summary_table(tmp_path):
         (["simulate", "nope"], "error: scenario: 'nope' is neither a file nor a built-in scenario"),
         (["simulate", "paper-fixed", "--duration", "-2"], "error: --duration: must be > 0, got -2.0"),
         (["simulate", "paper-fixed", "--duration", "0.0005"], "error: --duration: 0.0005 s is not a whole number of steps"),
-        (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: adaptive-rho, crossing, paper-fixed, paper-switching, turtlebot)"),
+        (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: adaptive-rho, adaptive-wander, crossing, paper-fixed, paper-switching, turtlebot)"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message):
@@ -91,7 +91,7 @@ def load_scenario_text():
 def test_scenario_list_show_check():
     r = swarm("scenario", "list")
     names = [line.split()[0] for line in r.stdout.splitlines()]
-    assert r.exit_code == 0 and names == ["adaptive-rho", "crossing", "paper-fixed", "paper-switching", "turtlebot"]
+    assert r.exit_code == 0 and names == ["adaptive-rho", "adaptive-wander", "crossing", "paper-fixed", "paper-switching", "turtlebot"]
     r = swarm("scenario", "show", "paper-switching")
     assert r.exit_code == 0
     assert tomllib.loads(r.stdout)["topology"]["schedule"] == [[0.0, "fig2"], [0.5, "fig7"]]

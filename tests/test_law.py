@@ -282,12 +282,12 @@ def test_no_import_cycles_between_the_project_modules():
 
 @pytest.mark.parametrize("seed", range(4))
 def test_adaptive_sliding_gains_are_each_robots_own_and_the_same_bits_in_both_callers(seed):
-    """With rho_adaptive each robot's rho1, rho2 take an Euler step of rate (|s| - leak rho) from its own
+    """With rho_adaptive each robot's rho1, rho2 take an Euler step of rate (max(|s| - zone, 0) - leak rho) from its own
     sliding variables: a robot process (floats) gets its column of the simulator's step bit for bit, and the
     gains move, up where |s| is large; with rate = 0 they stay exactly as they were."""
     nb, _, state, a, px, py, rng = random_law_inputs(seed)
     state[RHO1], state[RHO2] = rng.uniform(0.1, 3.0, (2, nb.n))
-    gains = Gains(rho_rate=1.5, rho_leak=0.01)
+    gains = Gains(rho_rate=1.5, rho_leak=0.01, rho_dead_zone=2.0)
     ref, dt = (0.7, 0.5, -3.0), 1e-3
     full, v, w = law_step(state, state[:N_EXCHANGED], nb, a, *ref, px, py, gains, dt)
     for j in range(nb.n):

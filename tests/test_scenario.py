@@ -19,7 +19,7 @@ from swarm.scenarios import (
 
 
 def test_builtins_are_the_paper_scenarios_the_turtlebot_one_and_the_crossing():
-    assert builtin_names() == ["adaptive-rho", "crossing", "paper-fixed", "paper-switching", "turtlebot"]
+    assert builtin_names() == ["adaptive-rho", "adaptive-wander", "crossing", "paper-fixed", "paper-switching", "turtlebot"]
     for name in ("paper-fixed", "paper-switching"):
         scn = load_scenario(name)
         assert len(scn.robots) == 5
@@ -211,15 +211,26 @@ def test_with_duration_checks_its_value():
 
 
 def test_adaptive_gains_are_parsed_validated_and_written_back(paper_doc):
+    """gains.rho_adaptive: a table of rate, dead_zone, leak (each with its default), or `true` for all the
+    defaults; written back whole, and refused in one line naming the field."""
     paper_doc["gains"]["rho_adaptive"] = {"rate": 1.5, "leak": 0.01}
     scn = parse_scenario_data(paper_doc)
-    assert (scn.gains.rho_rate, scn.gains.rho_leak, scn.gains.adaptive) == (1.5, 0.01, True)
+    assert (scn.gains.rho_rate, scn.gains.rho_leak, scn.gains.rho_dead_zone, scn.gains.adaptive) == (1.5, 0.01,
+                                                                                                     2.0, True)
     assert parse_scenario_text(scenario_to_toml(scn)) == scn
+    paper_doc["gains"]["rho_adaptive"] = True
+    g = parse_scenario_data(paper_doc).gains
+    assert (g.rho_rate, g.rho_dead_zone, g.rho_leak) == (3.0, 2.0, 0.0)
+    paper_doc["gains"]["rho_adaptive"] = {"dead_zone": 0.0}
+    g = parse_scenario_data(paper_doc).gains
+    assert (g.rho_rate, g.rho_dead_zone, g.rho_leak) == (3.0, 0.0, 0.0)
+    paper_doc["gains"]["rho_adaptive"] = False
+    assert not parse_scenario_data(paper_doc).gains.adaptive
     assert "rho_adaptive" not in scenario_to_toml(load_scenario("paper-fixed"))
     for bad, message in [({"rate": -1.0}, "gains.rho_adaptive.rate: must be >= 0, got -1.0"),
-                         ({"leak": 0.1}, "gains.rho_adaptive.rate: missing"),
+                         ({"dead_zone": -2.0}, "gains.rho_adaptive.dead_zone: must be >= 0, got -2.0"),
                          ({"rate": 1.0, "decay": 0.1}, "gains.rho_adaptive.decay: unknown field (valid fields: "
-                                                       "rate, leak)"),
+                                                       "rate, dead_zone, leak)"),
                          ({"rate": 2000.0, "leak": 1.0}, "gains.rho_adaptive: rate x leak x dt = 2 must be below 1"),
                          (3.0, "gains.rho_adaptive: expected a table, got 3.0")]:
         paper_doc["gains"]["rho_adaptive"] = bad

@@ -165,19 +165,39 @@ def test_the_summary_says_what_a_band_is(tmp_path):
     assert "the exact sign's limit cycle, first order in dt: docs/equations.md" in text
 
 
-def test_adaptive_sliding_gains_track_where_the_fixed_ones_fail():
-    """The `adaptive-rho` scenario (a reference at 6 +- 3 m/s; rho1 = rho2 = 0.1 where Remark 2 asks rho2 >=
-    7.2): with the gains fixed (rate = 0) the swarm ends metres from the reference; adapting, every robot's rho2
-    grows to about the bound it was not told and the errors come down to the exact sign()'s limit cycle."""
-    scn = load_scenario("adaptive-rho")
-    fixed = dataclasses.replace(scn, gains=dataclasses.replace(scn.gains, rho_rate=0.0))
-    bound = scn.reference_bounds.max_z20_dot
-    traj, stuck = simulate_batch([scn, fixed], track_commands=False)  # both in one call: each is simulate's
-    m = run_metrics(scn, traj, mode="simulate", wall_seconds=1.0)
-    assert m["final"]["centroid_error"] < 0.06 and m["final"]["formation_error"] < 0.05, m["final"]
-    rho2 = [v[1] for v in m["rho"]["final"].values()]
-    assert all(0.95 * bound <= r <= 1.1 * bound for r in rho2), (rho2, bound)
+@pytest.mark.parametrize("name", ["adaptive-rho", "adaptive-wander"])
+def test_adaptive_sliding_gains_with_their_defaults_reach_the_errors_of_gains_tuned_to_the_bound(name):
+    """Issue 34's target. `adaptive-rho` (a reference at 6 +- 3 m/s) and `adaptive-wander` (speed 4 +- 2 m/s and
+    turn rate 0.3 +- 0.4 rad/s) start at rho1 = rho2 = 0.1 where Remark 2 asks far more: fixed there, the swarm
+    ends metres from the reference; adapting with rho_adaptive's defaults it ends within 1.5x of the formation
+    error of gains fixed at Remark 2's bounds (which the robots are not told), and rho2 near the bound."""
+    scn = load_scenario(name)
+    b = scn.reference_bounds
+    gains = scn.gains
+    tuned = scn.replace({"gains.rho_adaptive": False, "gains.rho1": max(b.max_theta0_ddot, gains.rho1),
+                         "gains.rho2": b.max_z20_dot})
+    stuck = scn.replace("gains.rho_adaptive", False)
+    traj, best, bad = simulate_batch([scn, tuned, stuck], track_commands=False)  # each is simulate's, bit for bit
+    final = {k: run_metrics(s, t, mode="simulate", wall_seconds=1.0)["final"]
+             for k, s, t in (("adaptive", scn, traj), ("tuned", tuned, best), ("stuck", stuck, bad))}
+    assert final["adaptive"]["formation_error"] <= 1.5 * final["tuned"]["formation_error"], final
+    assert final["adaptive"]["centroid_error"] <= 1.5 * final["tuned"]["centroid_error"], final
+    assert final["stuck"]["centroid_error"] > 2.0 and final["stuck"]["formation_error"] > 1.0, final
+    rho2 = traj.rho[1, -1]
+    assert np.all((0.8 * b.max_z20_dot <= rho2) & (rho2 <= 2.0 * b.max_z20_dot)), (rho2, b.max_z20_dot)
     assert traj.rho.shape == (2, len(traj.t), 5) and np.all(traj.rho[:, 0] == 0.1)
-    m = run_metrics(fixed, stuck, mode="simulate", wall_seconds=1.0)
-    assert m["final"]["centroid_error"] > 2.0 and m["final"]["formation_error"] > 1.0, m["final"]
-    assert stuck.rho is None and "rho" not in m
+    assert bad.rho is None and best.rho is None
+
+
+def test_the_dead_zone_keeps_the_exact_signs_chattering_from_pumping_rho_up():
+    """Without the dead zone (and no leak) the exact sign()'s chattering keeps feeding rho2 once the estimators
+    slide: it goes on growing over the run's second half, and the larger chattering of a larger rho costs
+    formation error; with the default dead zone each robot's rho2 stops where its estimator slides."""
+    scn = load_scenario("adaptive-rho")
+    bare = scn.replace("gains.rho_adaptive.dead_zone", 0.0)
+    zoned, pumped = simulate_batch([scn, bare], track_commands=False)
+    half = len(zoned.t) // 2
+    assert np.allclose(zoned.rho[1, -1], zoned.rho[1, half], rtol=0.01), (zoned.rho[1, half], zoned.rho[1, -1])
+    assert np.all(pumped.rho[1, -1] > 1.2 * pumped.rho[1, half]), (pumped.rho[1, half], pumped.rho[1, -1])
+    f = [errors(s, t)["formation"][-1] for s, t in ((scn, zoned), (bare, pumped))]
+    assert f[1] > 2 * f[0], f

@@ -258,3 +258,19 @@ def serve_until_interrupted(rec: rr.RecordingStream) -> None:
         pass
     finally:
         rec.disconnect()
+
+
+def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]) -> tuple[rr.RecordingStream, str | None]:
+    """Stream an in-process run to rerun, sample by sample on the simulated-time timeline; returns the stream
+    (flushed; the caller disconnects it) and the line telling the user where to look (or None)."""
+    rec, where = open_recording(sink[0], sink[1], scn)
+    logger = SwarmLogger(rec, scn)
+    graphs = {g.name: g for g in scn.topology.graphs}
+
+    def graph_at(step: int) -> tuple[str, tuple]:
+        name = scn.schedule.graph_at(step)
+        return name, scn.restricted(graphs[name], scn.membership.active_at(step)).edges
+
+    log_trajectory(logger, traj, scn.record_steps(), graph_at)
+    rec.flush()
+    return rec, where

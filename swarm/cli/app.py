@@ -37,7 +37,6 @@ from swarm.cli.common import (
 from swarm.cli.run import run
 from swarm.cli.sweep import sweep_command, sweep_show
 from swarm.scenarios import (
-    Scenario,
     ScenarioError,
     builtin_names,
     builtin_text,
@@ -64,8 +63,7 @@ app.add_typer(topology_app, name="topology")
 def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = None, as_json: JsonOpt = False,
              viewer: ViewerOpt = "none", keep_serving: KeepServingOpt = False) -> None:
     """Integrate all robots together in this process (the reference for every distributed run)."""
-    from swarm.metrics import run_metrics
-    from swarm.simulator import simulate as run
+    from swarm.api import simulate as integrate
 
     scn = load_checked(scenario, duration)
     folder = run_folder(out, scn)
@@ -73,12 +71,18 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
     check_keep_serving(keep_serving, sink)
     progress = Progress(scn.steps, "simulating")
     try:
-        traj, wall = run(scn, progress=progress)
+        result = integrate(scn, progress=progress)
     finally:
         progress.close()
-    metrics = run_metrics(scn, traj, mode="simulate", wall_seconds=wall)
+    traj, metrics = result.trajectory, result.metrics
     write_out(folder, scn, traj, metrics)
-    rec = log_simulation(scn, traj, sink) if sink is not None else None
+    rec = None
+    if sink is not None:
+        from agents.viewer.recording import log_simulation
+
+        rec, where = log_simulation(scn, traj, sink)
+        if where:
+            note("viewer", where)
     emit(metrics, as_json)
     if rec is not None and keep_serving:
         from agents.runtime.process import install_signal_handlers
@@ -91,26 +95,6 @@ def simulate(scenario: ScenarioArg, duration: DurationOpt = None, out: OutOpt = 
         if sink[0] == "serve":
             note("viewer", "the web viewer stops with this command; add --keep-serving to look at the run")
         rec.disconnect()
-
-
-def log_simulation(scn: Scenario, traj, sink: tuple[str, str | None]):
-    """Stream an in-process run to rerun, sample by sample on the simulated-time timeline; returns the stream
-    (flushed; the caller disconnects it)."""
-    from agents.viewer.recording import SwarmLogger, log_trajectory, open_recording
-
-    rec, where = open_recording(sink[0], sink[1], scn)
-    if where:
-        note("viewer", where)
-    logger = SwarmLogger(rec, scn)
-    graphs = {g.name: g for g in scn.topology.graphs}
-
-    def graph_at(step: int) -> tuple[str, tuple]:
-        name = scn.schedule.graph_at(step)
-        return name, scn.restricted(graphs[name], scn.membership.active_at(step)).edges
-
-    log_trajectory(logger, traj, scn.record_steps(), graph_at)
-    rec.flush()
-    return rec
 
 
 @app.command()
@@ -159,7 +143,8 @@ def scenario_check(scenario: ScenarioArg) -> None:
         f"{scn.dt:g} s, sampled every {scn.record_interval:g} s"
     )
     g = scn.gains
-    adapts = f"; they adapt from there: rate {g.rho_rate:g}, leak {g.rho_leak:g}" if g.adaptive else ""
+    adapts = (f"; they adapt from there: rate {g.rho_rate:g}, dead zone {g.rho_dead_zone:g}, leak {g.rho_leak:g}"
+              if g.adaptive else "")
     typer.echo(
         f"Remark 2: max|theta0''| = {b.max_theta0_ddot:.4g} (rho1 = {g.rho1:g}), "
         f"max|z20'| = {b.max_z20_dot:.4g} (rho2 = {g.rho2:g}){adapts}"

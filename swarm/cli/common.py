@@ -197,19 +197,9 @@ def check_keep_serving(keep_serving: bool, sink) -> None:
 
 def run_folder(out: Path | None, scn: Scenario, kind: str = "") -> Path:
     """--out, or runs/<timestamp>-<kind><scenario>/ (git-ignored; `kind` e.g. "sweep-")."""
-    if out is not None:
-        return out
-    import re
-    from datetime import datetime
+    from swarm.api import default_folder
 
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    name = kind + (re.sub(r"[^A-Za-z0-9_.-]+", "-", scn.name).strip("-") or "run")
-    path = Path("runs") / f"{stamp}-{name}"
-    k = 1
-    while path.exists():
-        k += 1
-        path = Path("runs") / f"{stamp}-{name}-{k}"
-    return path
+    return out if out is not None else default_folder(scn, kind)
 
 
 ModeOpt = Annotated[Mode, typer.Option("--mode", help="lockstep: deterministic, equal to `swarm simulate`; "

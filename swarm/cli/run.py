@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -31,7 +30,6 @@ from swarm.cli.common import (
     note,
     parse_viewer,
     run_folder,
-    write_out,
 )
 from swarm.scenarios import Scenario
 
@@ -203,29 +201,26 @@ def _check_options(scn: Scenario, *, faults, plants, mode: Mode, secure, namespa
 
 def _launch(config, as_json: bool, resumed=None) -> None:
     """The run itself, its folder and its summary (and, with --keep-serving, the web viewer until Ctrl-C)."""
-    from agents.launcher.launcher import Launcher, LaunchError
-    from swarm.metrics import run_metrics
+    from swarm.api import RunError, launch
 
-    mode, sink, work_dir = config.mode, config.viewer, config.work_dir
+    mode, sink = config.mode, config.viewer
     progress = Progress(config.scn.steps, f"running ({mode.value})")
-    launcher = Launcher(config, progress=progress, resumed=resumed,
-                        status=lambda line: typer.echo(f"swarm run: {line}", err=True))
+    served = []
     try:
-        traj, wall, extras = launcher.run()
-    except LaunchError as exc:
+        result = launch(config, resumed=resumed, progress=progress, keep=served.append,
+                        status=lambda line: typer.echo(f"swarm run: {line}", err=True))
+    except RunError as exc:
         raise fail(str(exc), EXIT_FAILED) from None
+    except OSError as exc:
+        raise fail(f"--out: cannot write the run folder {str(config.work_dir)!r}: {exc.strerror or exc}") from None
     except KeyboardInterrupt:
         raise fail("interrupted; every process of the run was stopped", 130) from None
     finally:
         progress.close()
-    scn = launcher.final_scenario  # as it happened: the team's changes and live graph changes included
-    metrics = run_metrics(scn, traj, mode=mode.value, wall_seconds=wall, **extras)
-    write_out(work_dir, scn, traj, metrics)
-    (work_dir / "reports.json").write_text(json.dumps(launcher.reports, indent=1) + "\n", encoding="utf-8")
-    launcher.finish()
     if sink is not None and sink[0] == "save":
         note("viewer", f"recording: {sink[1]} (open it with: rerun {sink[1]})")
-    emit(metrics, as_json)
+    emit(result.metrics, as_json)
+    launcher = served[0]
     if launcher.keep_serving:
         from agents.viewer.recording import serve_line
 

@@ -12,57 +12,15 @@ from typing import Annotated, Optional
 import typer
 
 from swarm.cli.common import DurationOpt, Progress, ScenarioArg, fail, load_checked, run_folder
-from swarm.simulator import usable_cores
-from swarm.sweeps.results import (
-    CSV_NAME,
-    JSON_NAME,
-    CsvOut,
-    columns,
-    csv_line,
-    finished_rows,
-    plots,
-    rewrite_sorted,
-    table,
-)
-from swarm.sweeps.run import FIGURES, run_rows
+from swarm.sweeps.execute import execute
+from swarm.sweeps.results import JSON_NAME, table
+from swarm.sweeps.run import FIGURES
 from swarm.sweeps.spec import Sweep, SweepError, define
 
 VaryOpt = Annotated[Optional[list[str]], typer.Option(
     "--vary", help="FIELD=V1,V2,... or FIELD=START:STOP:COUNT, by the field's dotted path: gains.k1, "
-    "reference.v0, robots.3.initial=[1,2,0],[2,2,0], topology.weight, limits.v_max, ... (repeatable).")]
-
-
-def _open_folder(out: Path, sweep: Sweep, resume: bool) -> None:
-    """The sweep's folder: new, or (with --resume) one that holds this same sweep."""
-    spec = out / JSON_NAME
-    if spec.exists():
-        if not resume:
-            raise fail(f"--out: {str(out)!r} already holds a sweep (--resume to finish it, or another folder)")
-        held = json.loads(spec.read_text(encoding="utf-8"))
-        if held != sweep.to_json():
-            raise fail(f"--resume: {str(out)!r} holds another sweep (its sweep.json differs from these options)")
-        return
-    if resume:
-        raise fail(f"--resume: {str(out)!r} holds no {JSON_NAME} to resume")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        spec.write_text(json.dumps(sweep.to_json(), indent=1) + "\n", encoding="utf-8")
-    except OSError as exc:
-        raise fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}") from None
-
-
-def _submitter(cluster: Optional[str]):
-    if cluster is None:
-        return None, None
-    try:
-        from dask.distributed import Client
-    except ImportError:
-        raise fail("--cluster: needs Dask (pip install -e '.[cluster]')") from None
-    try:
-        client = Client(cluster, timeout="10s")
-    except (OSError, TimeoutError) as exc:
-        raise fail(f"--cluster: no Dask scheduler at {cluster!r}: {exc}") from None
-    return client, client.submit
+    "reference.v0, robots.3.initial=[1,2,0],[2,2,0], topology.weight, limits.v_max, ... (repeatable); "
+    "LABEL=FIELD=... names it on the plots (e.g. amplitude=reference.v0.terms.0.0=0:6:7).")]
 
 
 def sweep_command(
@@ -92,42 +50,27 @@ def sweep_command(
     valid = [*FIGURES, *(["min_distance"] if scn.safety is not None else [])]
     if figure not in valid:
         raise fail(f"--figure: {figure!r} is not a figure of a sweep (figures: {', '.join(valid)})")
-    if cluster is not None and workers is not None:
-        raise fail("--workers: with --cluster the cluster's workers run the batches (give one of the two)")
     try:
         sweep = define(scn, vary or [], zipped=zipped, seeds=seeds, perturb_text=perturb_initial)
+        folder = run_folder(out, scn, "sweep-")
+        typer.echo(f"sweep: {len(sweep.rows)} rows of {scn.name} in {folder}", err=True)
+        bar: list[Progress] = []
+
+        def progress(done: int, total: int) -> None:
+            if not bar:
+                bar.append(Progress(max(1, total), "sweeping", delay_s=0.3))
+            bar[0](done)
+
+        try:
+            rows = execute(sweep, scn, workers=workers, cluster=cluster, out=folder, resume=resume, figure=figure,
+                           progress=progress)
+        finally:
+            if bar:
+                bar[0].close()
     except SweepError as exc:
         raise fail(str(exc)) from None
-    folder = run_folder(out, scn, "sweep-")
-    _open_folder(folder, sweep, resume)
-    cols = columns(sweep, scn.safety is not None)
-    finished = finished_rows(folder / CSV_NAME, cols) if resume else {}
-    if finished:  # a torn last line goes before new rows are appended
-        rewrite_sorted(folder / CSV_NAME, cols)
-    todo = [r.index for r in sweep.rows if r.index not in finished]
-    client, submit = _submitter(cluster)
-    typer.echo(f"sweep: {len(sweep.rows)} rows of {scn.name} ({len(todo)} to run"
-               f"{', ' + str(len(finished)) + ' already done' if finished else ''}) in {folder}", err=True)
-    sink = CsvOut(folder / CSV_NAME, cols)
-    progress = Progress(max(1, len(todo)), "sweeping", delay_s=0.3)
-    count = 0
-
-    def done(results: list[dict]) -> None:
-        nonlocal count
-        sink.write([csv_line(sweep, r, cols) for r in results])
-        count += len(results)
-        progress(count)
-
-    try:
-        run_rows(sweep, todo, workers=workers or usable_cores(), submit=submit, done=done)
-    finally:
-        progress.close()
-        sink.close()
-        if client is not None:
-            client.close()
-    lines = rewrite_sorted(folder / CSV_NAME, cols)
-    typer.echo(table(cols, lines, figure, [v.path for v in sweep.vary]))
-    for path in plots(folder, sweep, cols, lines, figure):
+    typer.echo(table(rows.columns, rows.lines, figure, [v.path for v in sweep.vary]))
+    for path in rows.plots:
         typer.echo(str(path))
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
@@ -18,6 +19,9 @@ from swarm.reference import ReferenceBounds, ReferenceSpec, reference_bounds
 from swarm.safety import Safety
 
 DEFAULT_RECORD_INTERVAL_S = 0.01
+# What Scenario.replace calls: swarm.scenarios.paths.replaced, which writes the scenario back, edits it and parses
+# it again. The package puts it here when it is imported (the model knows no parser: the parser imports the model).
+EDITOR: list = []
 DEFAULT_WEIGHT = 2.0
 _STEP_TOLERANCE = 1e-6  # how far from an integer number of steps a time may be (in steps)
 
@@ -26,6 +30,8 @@ TOP_FIELDS = ("name", "duration", "dt", "record_interval", "gains", "limits", "r
               "safety")
 LIMITS_FIELDS = ("v_max", "omega_max")
 GAINS_FIELDS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
+# gains.rho_adaptive's fields and their defaults (`rho_adaptive = true` takes them all; docs/equations.md says why)
+RHO_ADAPTIVE_DEFAULTS = {"rate": 3.0, "dead_zone": 2.0, "leak": 0.0}
 REFERENCE_FIELDS = ("v0", "omega0", "initial")
 ROBOT_FIELDS = ("id", "offset", "initial", "informed", "active")
 TOPOLOGY_FIELDS = ("weight", "schedule", "period", "graphs")
@@ -182,6 +188,16 @@ class Scenario:
     def reference_bounds(self) -> ReferenceBounds:
         """What Remark 2 and Assumption 1 ask of this run's reference (computed once)."""
         return reference_bounds(self.reference, self.dt, self.steps, self.gains.k3)
+
+    def replace(self, changes: str | Mapping[str, Any], value: Any = None, /) -> Scenario:
+        """A new validated Scenario with fields changed by their dotted path, as `swarm sweep --vary` names them:
+        `scn.replace("gains.k1", 3.0)` or `scn.replace({"gains.k1": 3.0, "reference.v0.terms.0.0": 2.0})`.
+        Raises ScenarioError (a ValueError) naming the field, as a scenario file's would."""
+        if isinstance(changes, str):
+            return EDITOR[0](self, {changes: value})
+        if value is not None:
+            raise TypeError("Scenario.replace: give a path and a value, or one mapping of paths to values")
+        return EDITOR[0](self, changes)
 
     def with_duration(self, duration: float | None) -> Scenario:
         """The same scenario run for `duration` seconds (active intervals cut at the new end)."""

@@ -20,6 +20,7 @@ from swarm.scenarios.model import (
     GAINS_FIELDS,
     LIMITS_FIELDS,
     REFERENCE_FIELDS,
+    RHO_ADAPTIVE_DEFAULTS,
     ROBOT_FIELDS,
     TOP_FIELDS,
     TOPOLOGY_FIELDS,
@@ -161,16 +162,21 @@ def _parse_gains(g: dict, dt: float) -> Gains:
     if "boundary_layer" in g:
         values["boundary_layer"] = nonnegative(g["boundary_layer"], "gains.boundary_layer")
     if "rho_adaptive" in g:
-        t = _table(g["rho_adaptive"], "gains.rho_adaptive")
-        _no_unknown(t, ("rate", "leak"), "gains.rho_adaptive")
-        if "rate" not in t:
-            raise ScenarioError("gains.rho_adaptive.rate: missing (rho' = rate (|s| - leak rho); rate = 0: fixed)")
-        values["rho_rate"] = nonnegative(t["rate"], "gains.rho_adaptive.rate")
-        values["rho_leak"] = nonnegative(t.get("leak", 0.0), "gains.rho_adaptive.leak")
-        if values["rho_rate"] * values["rho_leak"] * dt >= 1.0:
-            raise ScenarioError(f"gains.rho_adaptive: rate x leak x dt = {values['rho_rate'] * values['rho_leak'] * dt:g}"
-                                f" must be below 1 (else a step of the leak overshoots and rho turns negative)")
+        values.update(_parse_rho_adaptive(g["rho_adaptive"], dt))
     return Gains(**values)
+
+
+def _parse_rho_adaptive(raw: Any, dt: float) -> dict:
+    """gains.rho_adaptive: `true` (every default), `false`, or a table of some of RHO_ADAPTIVE_DEFAULTS."""
+    if isinstance(raw, bool):
+        raw = dict(RHO_ADAPTIVE_DEFAULTS) if raw else {"rate": 0.0}
+    t = _table(raw, "gains.rho_adaptive")
+    _no_unknown(t, tuple(RHO_ADAPTIVE_DEFAULTS), "gains.rho_adaptive")
+    rate, zone, leak = (nonnegative(t.get(k, d), f"gains.rho_adaptive.{k}") for k, d in RHO_ADAPTIVE_DEFAULTS.items())
+    if rate * leak * dt >= 1.0:
+        raise ScenarioError(f"gains.rho_adaptive: rate x leak x dt = {rate * leak * dt:g}"
+                            f" must be below 1 (else a step of the leak overshoots and rho turns negative)")
+    return {"rho_rate": rate, "rho_dead_zone": zone, "rho_leak": leak}
 
 
 def _parse_limits(t: dict) -> Limits:

@@ -50,8 +50,8 @@ def scenario_to_toml(scn: Scenario) -> str:
         "",
         "[gains]",
         *(f"{k} = {_toml_float(getattr(g, k))}" for k in GAINS_FIELDS),
-        *([f"rho_adaptive = {{ rate = {_toml_float(g.rho_rate)}, leak = {_toml_float(g.rho_leak)} }}"]
-          if g.adaptive or g.rho_leak else []),
+        *([f"rho_adaptive = {{ rate = {_toml_float(g.rho_rate)}, dead_zone = {_toml_float(g.rho_dead_zone)}, "
+           f"leak = {_toml_float(g.rho_leak)} }}"] if g.adaptive or g.rho_leak or g.rho_dead_zone else []),
         "",
         *(["[limits]", *(f"{k} = {_toml_float(getattr(scn.limits, k))}" for k in LIMITS_FIELDS
                          if math.isfinite(getattr(scn.limits, k))), ""] if scn.limits.bounded else []),

@@ -123,6 +123,7 @@ def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figu
 
     ok = [ln for ln in lines if ln[cols.index("status")] == "ok"]
     scalar = [v.path for v in sweep.vary if all(not isinstance(x, tuple) for x in v.values)]
+    name = {v.path: v.name for v in sweep.vary}  # the axis labels: the user's, or made from the path
     k = cols.index(figure)
     written = []
 
@@ -147,17 +148,18 @@ def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figu
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
         ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs], rotation=45)
         ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
-        ax.set_xlabel(a)
-        ax.set_ylabel(b)
+        ax.set_xlabel(name[a])
+        ax.set_ylabel(name[b])
+        annotate_cells(ax, im, grid)
         fig.colorbar(im, ax=ax, label=figure + " (mean over seeds; blank: never)")
         save(fig, "heatmap.png")
         fig, ax = plt.subplots(figsize=(6.4, 4.8))  # the same, as one line per value of the second field
         for iy, y in enumerate(ys):
-            ax.plot(xs, grid[iy], "o-", label=f"{b} = {y:g}")
+            ax.plot(xs, grid[iy], "o-", label=f"{name[b]} = {y:g}")
         finite = grid[np.isfinite(grid) & (grid > 0)]
         if finite.size and finite.max() > 100 * finite.min():
             ax.set_yscale("log")
-        ax.set_xlabel(a)
+        ax.set_xlabel(name[a])
         ax.set_ylabel(figure + " (mean over seeds)")
         ax.grid(alpha=0.3, which="both")
         ax.legend()
@@ -168,7 +170,7 @@ def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figu
         data = [[_value(ln[k]) for ln in ok if float(ln[cols.index(a)]) == x and ln[k]] for x in xs]
         fig, ax = plt.subplots(figsize=(6.4, 4.8))
         ax.boxplot(data, tick_labels=[f"{x:g}" for x in xs])
-        ax.set_xlabel(a)
+        ax.set_xlabel(name[a])
         ax.set_ylabel(f"{figure} over {sweep.seeds} seeds")
         ax.grid(alpha=0.3)
         save(fig, "seeds_boxplot.png")
@@ -181,7 +183,25 @@ def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figu
             ax.bar(range(len(xs)), frac)
             ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs], rotation=45)
             ax.set_ylim(0, 1)
-            ax.set_xlabel(a)
+            ax.set_xlabel(name[a])
             ax.set_ylabel("settled fraction (formation, 0.05 m)")
         save(fig, "settled_fraction.png")
     return written
+
+
+HEATMAP_ANNOTATE_MAX = 400  # cells: more than this and their numbers would not be legible
+
+
+def annotate_cells(ax, im, grid: np.ndarray) -> None:
+    """Each heatmap cell's value written in it (3 significant digits; "never" for a blank cell), dark on a light
+    cell and light on a dark one."""
+    if grid.size > HEATMAP_ANNOTATE_MAX:
+        return
+    small = min(9.0, max(5.0, 60.0 / max(grid.shape)))
+    for (iy, ix), v in np.ndenumerate(grid):
+        if np.isfinite(v):
+            r, g, b, _ = im.cmap(im.norm(v))
+            light = 0.299 * r + 0.587 * g + 0.114 * b > 0.5
+            ax.text(ix, iy, f"{v:.3g}", ha="center", va="center", fontsize=small, color="black" if light else "white")
+        else:
+            ax.text(ix, iy, "never", ha="center", va="center", fontsize=small, color="0.4")

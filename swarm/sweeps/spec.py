@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.scenarios import Scenario, ScenarioError, parse_scenario_data, scenario_to_toml
+from swarm.scenarios.paths import FieldPathError, walk
+from swarm.scenarios.paths import is_number as _is_number
 
 
 class SweepError(ValueError):
@@ -24,10 +26,16 @@ class SweepError(ValueError):
 
 @dataclass(frozen=True)
 class Vary:
-    """One `--vary`: a field's dotted path and the values it takes (numbers, or lists of numbers)."""
+    """One `--vary`: a field's dotted path, the values it takes (numbers, or lists of numbers) and the label the
+    plots give it (None: one made from the path, `readable`)."""
 
     path: str
     values: tuple
+    label: str | None = None
+
+    @property
+    def name(self) -> str:
+        return self.label or readable(self.path)
 
 
 @dataclass(frozen=True)
@@ -54,13 +62,14 @@ class Sweep:
     def to_json(self) -> dict:
         return {"version": 1, "base": self.base_toml, "zip": self.zipped, "seeds": self.seeds,
                 "perturb_initial": None if self.perturb is None else list(self.perturb),
-                "vary": [{"field": v.path, "values": list(v.values)} for v in self.vary]}
+                "vary": [{"field": v.path, "values": list(v.values), **({"label": v.label} if v.label else {})}
+                         for v in self.vary]}
 
     @classmethod
     def from_json(cls, o: dict) -> Sweep:
         if not isinstance(o, dict) or o.get("version") != 1:
             raise SweepError("sweep.json: not a sweep definition of this version (expected \"version\": 1)")
-        vary = [Vary(v["field"], tuple(tuple(x) if isinstance(x, list) else x for x in v["values"]))
+        vary = [Vary(v["field"], tuple(tuple(x) if isinstance(x, list) else x for x in v["values"]), v.get("label"))
                 for v in o["vary"]]
         out = cls(o["base"], vary, o["zip"], o["seeds"], None if o["perturb_initial"] is None
                   else tuple(o["perturb_initial"]))
@@ -130,45 +139,6 @@ def _range(text: str, where: str) -> list[float]:
     return [float(x) for x in np.linspace(lo, hi, n)]
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _walk(doc: dict, path: str):
-    """The container and key of the field at a dotted path of a scenario document (`robots.ID` picks the robot
-    with that id, a number picks a list's item); SweepError naming what is there for a path that names nothing."""
-    where = f"--vary {path}"
-    parts = path.split(".")
-    node, at = doc, "the scenario"
-    if parts[0] == "robots":
-        ids = [r["id"] for r in doc["robots"]]
-        if len(parts) < 3:
-            raise SweepError(f"{where}: expected robots.ID.FIELD (e.g. robots.3.initial)")
-        if not parts[1].isdigit() or int(parts[1]) not in ids:
-            raise SweepError(f"{where}: {parts[1]!r} is not a robot id of the scenario (ids: "
-                             f"{', '.join(map(str, ids[:20]))}{', ...' if len(ids) > 20 else ''})")
-        node, at, parts = next(r for r in doc["robots"] if r["id"] == int(parts[1])), f"robot {parts[1]}", parts[2:]
-        if parts == ["id"]:
-            raise SweepError(f"{where}: a robot's id names it; it cannot vary")
-    for q, part in enumerate(parts):
-        last = q == len(parts) - 1
-        if isinstance(node, dict):
-            if part not in node:
-                if q == 0 and at == "the scenario" and part in ("safety", "limits"):
-                    raise SweepError(f"{where}: the scenario has no [{part}] section")
-                raise SweepError(f"{where}: unknown field ({at} has: {', '.join(node)})")
-            key = part
-        elif isinstance(node, list):
-            if not part.isdigit() or int(part) >= len(node):
-                raise SweepError(f"{where}: {part!r}: {at} is a list of {len(node)} (index 0 to {len(node) - 1})")
-            key = int(part)
-        else:
-            raise SweepError(f"{where}: {at} is a number; it has no field {part!r}")
-        if last:
-            return node, key
-        node, at = node[key], f"{at.removeprefix('the scenario')}.{part}".lstrip(".") or part
-
-
 def field_kind(path: str, base: dict) -> int:
     """0 for a number, or the length of the vector of numbers the field holds; SweepError for a path that names
     no such field of the (resolved) base scenario."""
@@ -182,30 +152,94 @@ def field_kind(path: str, base: dict) -> int:
 
 
 def parse_vary(text: str, base: dict) -> Vary:
-    """`FIELD=V1,V2,...` or `FIELD=START:STOP:COUNT` -> Vary."""
+    """`FIELD=V1,V2,...` or `FIELD=START:STOP:COUNT`, optionally after `LABEL=` -> Vary."""
     if "=" not in text:
-        raise SweepError(f"--vary: {text!r}: expected FIELD=V1,V2,... or FIELD=START:STOP:COUNT")
-    path, _, raw = text.partition("=")
+        raise SweepError(f"--vary: {text!r}: expected [LABEL=]FIELD=V1,V2,... or [LABEL=]FIELD=START:STOP:COUNT")
+    label, path, raw = (None, *text.split("=", 1)) if text.count("=") == 1 else text.split("=", 2)
     path = path.strip()
+    if label is not None and not label.strip():
+        raise SweepError(f"--vary: {text!r}: an empty LABEL (give LABEL=FIELD=VALUES, or FIELD=VALUES)")
     kind = field_kind(path, base)
     where = f"--vary {path}"
     if not raw.strip():
         raise SweepError(f"{where}: no values")
+    label = None if label is None else label.strip()
     if kind == 0:
         items = _split_values(raw)
         if len(items) == 1 and ":" in items[0]:
-            return Vary(path, tuple(_range(items[0], where)))
-        return Vary(path, tuple(_number(x, where) for x in items))
+            return Vary(path, tuple(_range(items[0], where)), label)
+        return Vary(path, tuple(_number(x, where) for x in items), label)
     values = []
     for item in _split_values(raw):
         if not (item.startswith("[") and item.endswith("]")):
             raise SweepError(f"{where}: {item!r}: expected a vector of {kind} numbers, e.g. "
                              f"[{', '.join(['0'] * kind)}]")
-        nums = [x.strip() for x in item[1:-1].split(",")]
-        if len(nums) != kind:
-            raise SweepError(f"{where}: {item!r}: expected {kind} numbers, got {len(nums)}")
-        values.append(tuple(_number(x, where) for x in nums))
-    return Vary(path, tuple(values))
+        values.append(_vector([x.strip() for x in item[1:-1].split(",")], kind, where, item))
+    return Vary(path, tuple(values), label)
+
+
+def _vector(items: list, kind: int, where: str, shown) -> tuple:
+    if len(items) != kind:
+        raise SweepError(f"{where}: {shown!r}: expected {kind} numbers, got {len(items)}")
+    return tuple(_number(x, where) for x in items)
+
+
+def vary_values(path: str, values, base: dict, label: str | None = None) -> Vary:
+    """A varied field given from Python (`swarm.sweep(vary={path: values})`): checked as `--vary` checks its text."""
+    kind = field_kind(path, base)
+    where = f"vary[{path!r}]"
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise SweepError(f"{where}: expected a sequence of values, got {values!r}")
+    values = list(values)
+    if not values:
+        raise SweepError(f"{where}: no values")
+    if kind == 0:
+        return Vary(path, tuple(_number(str(x), where) if not _is_number(x) else float(x) for x in values), label)
+    out = []
+    for item in values:
+        if isinstance(item, (str, bytes)) or not hasattr(item, "__iter__"):
+            raise SweepError(f"{where}: {item!r}: expected a vector of {kind} numbers")
+        out.append(_vector([str(x) for x in item], kind, where, item))
+    return Vary(path, tuple(out), label)
+
+
+# Readable names of the fields a sweep most often varies (units in brackets); others are made from their path.
+FIELD_NAMES = {"gains.rho1": "rho1", "gains.rho2": "rho2", "gains.boundary_layer": "boundary layer",
+               "gains.rho_adaptive.rate": "rho adaptation rate", "gains.rho_adaptive.dead_zone": "rho dead zone",
+               "gains.rho_adaptive.leak": "rho leak", "topology.weight": "edge weight", "dt": "dt [s]",
+               "duration": "duration [s]", "limits.v_max": "v_max [m/s]", "limits.omega_max": "omega_max [rad/s]",
+               "safety.radius": "safety radius [m]", "safety.sensing_range": "sensing range [m]",
+               "safety.gain": "safety gain", "safety.lookahead": "safety lookahead [m]"}
+SIGNAL_UNITS = {"v0": "m/s", "omega0": "rad/s"}
+TERM_PARTS = (("amplitude", None), ("frequency", "rad/s"), ("phase", "rad"))  # None: the signal's unit
+
+
+def readable(path: str) -> str:
+    """A label a person reads for a dotted path: `reference.v0.terms.0.0` -> "v0 amplitude (term 1) [m/s]"."""
+    if path in FIELD_NAMES:
+        return FIELD_NAMES[path]
+    parts = path.split(".")
+    if parts[0] == "gains" and len(parts) == 2:
+        return parts[1]
+    if parts[0] == "reference" and len(parts) >= 2 and parts[1] in SIGNAL_UNITS:
+        unit = SIGNAL_UNITS[parts[1]]
+        if len(parts) == 2:
+            return f"{parts[1]} [{unit}]"
+        if parts[2] == "mean":
+            return f"{parts[1]} mean [{unit}]"
+        if parts[2] == "terms" and len(parts) == 5 and parts[3].isdigit() and parts[4] in ("0", "1", "2"):
+            what, its_unit = TERM_PARTS[int(parts[4])]
+            return f"{parts[1]} {what} (term {int(parts[3]) + 1}) [{its_unit or unit}]"
+    if parts[0] == "robots" and len(parts) >= 3:
+        return f"robot {parts[1]} {' '.join(parts[2:])}"
+    return path.replace(".", " ")
+
+
+def _walk(doc: dict, path: str):
+    try:
+        return walk(doc, path)
+    except FieldPathError as exc:
+        raise SweepError(f"--vary {exc}") from None
 
 
 def apply(doc: dict, path: str, value) -> None:
@@ -231,7 +265,36 @@ def define(base: Scenario, vary_texts: list[str], *, zipped: bool, seeds: int,
     doc = tomllib.loads(base_toml)
     if not vary_texts and perturb_text is None:
         raise SweepError("--vary: nothing to sweep (give --vary FIELD=V1,V2,... or --seeds N --perturb-initial)")
-    vary = [parse_vary(t, doc) for t in vary_texts]
+    sigma = None
+    if perturb_text is not None:
+        items = _split_values(perturb_text)
+        if len(items) != 2:
+            raise SweepError(f"--perturb-initial: {perturb_text!r}: expected SIGMA_XY,SIGMA_THETA (m, rad)")
+        sigma = tuple(_number(x, "--perturb-initial") for x in items)
+    return _assembled(base_toml, [parse_vary(t, doc) for t in vary_texts], zipped, seeds, sigma, perturb_text)
+
+
+def define_values(base: Scenario, vary: dict, *, zipped: bool, seeds: int, perturb: tuple | None,
+                  labels: dict) -> Sweep:
+    """The sweep of `swarm.sweep`: `vary` maps dotted paths to their values; the same checks as `define`."""
+    base_toml = scenario_to_toml(base)
+    doc = tomllib.loads(base_toml)
+    if not vary and perturb is None:
+        raise SweepError("vary: nothing to sweep (give vary={'gains.k1': [1, 2, 4]}, or seeds with perturb_initial)")
+    unknown = [p for p in labels if p not in vary]
+    if unknown:
+        raise SweepError(f"labels: {unknown[0]!r} is not a varied field (varied: {', '.join(vary) or 'none'})")
+    sigma = None
+    if perturb is not None:
+        if len(tuple(perturb)) != 2:
+            raise SweepError(f"perturb_initial: {perturb!r}: expected (sigma_xy, sigma_theta) [m, rad]")
+        sigma = tuple(_number(str(x), "perturb_initial") for x in perturb)
+    return _assembled(base_toml, [vary_values(p, v, doc, labels.get(p)) for p, v in vary.items()], zipped, seeds,
+                      sigma, None if perturb is None else str(tuple(perturb)))
+
+
+def _assembled(base_toml: str, vary: list[Vary], zipped: bool, seeds: int, sigma: tuple | None,
+               perturb_shown: str | None) -> Sweep:
     paths = [v.path for v in vary]
     dup = next((p for p in paths if paths.count(p) > 1), None)
     if dup is not None:
@@ -243,15 +306,9 @@ def define(base: Scenario, vary_texts: list[str], *, zipped: bool, seeds: int,
                              + ", ".join(f"{p}: {n}" for p, n in lengths.items()))
     if seeds < 1:
         raise SweepError(f"--seeds: must be >= 1, got {seeds}")
-    sigma = None
-    if perturb_text is not None:
-        items = _split_values(perturb_text)
-        if len(items) != 2:
-            raise SweepError(f"--perturb-initial: {perturb_text!r}: expected SIGMA_XY,SIGMA_THETA (m, rad)")
-        sigma = tuple(_number(x, "--perturb-initial") for x in items)
-        if min(sigma) < 0:
-            raise SweepError(f"--perturb-initial: {perturb_text!r}: the sigmas must be >= 0")
-    elif seeds > 1:
+    if sigma is not None and min(sigma) < 0:
+        raise SweepError(f"--perturb-initial: {perturb_shown!r}: the sigmas must be >= 0")
+    if sigma is None and seeds > 1:
         raise SweepError(f"--seeds: {seeds} seeds without --perturb-initial would all run the same scenario")
     sweep = Sweep(base_toml, vary, zipped, seeds, sigma)
     sweep.rows = make_rows(sweep)
