@@ -231,3 +231,13 @@ def test_a_zenoh_error_is_one_line_without_its_rust_source_location(text):
     from agents.runtime.process import zenoh_error_line
 
     assert zenoh_error_line(Exception(text)) == "zenoh: Unable to connect to any of [tcp/127.0.0.1:1]. Timeout!"
+
+
+def test_help_lists_the_commands_in_the_order_a_user_meets_them():
+    """`swarm --help`: run (the quick start's), simulate, report, sweep, viewer, scenario first; the processes the
+    launcher starts last."""
+    r = swarm("--help")
+    commands = r.stdout[r.stdout.index("Commands"):]
+    names = [ln.split()[1] for ln in commands.splitlines() if ln.startswith("│ ") and ln[2] != " "]
+    assert names[:6] == ["run", "simulate", "report", "sweep", "viewer", "scenario"], names
+    assert names[-3:] == ["agent", "reference", "ros2-sim"] and len(names) == 12, names

@@ -304,32 +304,37 @@ def test_the_viewer_keeps_up_with_50_robots_and_its_memory_stays_flat(tmp_path):
     assert rows["/world/robots"] == r["logged"] + 1
 
 
-def safety_discs(path) -> tuple[int, set]:
-    """Rows of the safety discs of a saved recording, and the (step, robot index) whose disc is orange."""
+def safety_discs(path) -> tuple[int, set, set]:
+    """Rows of the safety discs of a saved recording, the (step, robot index) whose disc is orange, and the
+    (robot index, colour) of the others."""
     from agents.viewer.recording import DISC_ACTING
 
-    orange = int.from_bytes(bytes(DISC_ACTING.tolist()), "big")
-    rows, acting = 0, set()
+    orange = int.from_bytes(bytes([*DISC_ACTING.tolist(), 255]), "big")
+    rows, acting, idle = 0, set(), set()
     for c in RrdReader(str(path)).stream().to_chunks():
         if c.entity_path == "/world/safety" and not c.is_static:
             rb = c.to_record_batch()
             rows += c.num_rows
             steps = rb.column("step").to_pylist()
-            for col in [n for n in rb.schema.names if n.endswith("Points2D:colors")]:
+            for col in [n for n in rb.schema.names if n.endswith("LineStrips2D:colors")]:
                 for k, v in zip(steps, rb.column(col).to_pylist()):
                     acting |= {(k, j) for j, colour in enumerate(v or []) if colour == orange}
-    return rows, acting
+                    idle |= {(j, colour) for j, colour in enumerate(v or []) if colour != orange}
+    return rows, acting, idle
 
 
 def test_each_robot_has_a_safety_disc_that_turns_orange_while_its_filter_acts(tmp_path):
-    """`swarm simulate crossing`: a disc per robot and sample, orange exactly at the samples whose step the
-    filter changed the command of (the trajectory's own record of it)."""
+    """`swarm simulate crossing`: a disc (a ring) per robot and sample, in the robot's own colour, orange exactly
+    at the samples whose step the filter changed the command of (the trajectory's own record of it)."""
+    from agents.viewer.recording import PALETTE
     from swarm.scenarios import load_scenario
     from swarm.simulator import simulate
 
     code, _, err = Proc("simulate", "crossing", "--duration", "30", "--viewer", "save", "--out", tmp_path).finish()
     assert code == 0, err
-    rows, acting = safety_discs(tmp_path / "recording.rrd")
+    rows, acting, idle = safety_discs(tmp_path / "recording.rrd")
+    own = {(j, int.from_bytes(bytes([*PALETTE[j].tolist(), 255]), "big")) for j in range(6)}
+    assert idle == own, (idle, own)
     traj, _ = simulate(load_scenario("crossing").with_duration(30.0))
     assert rows == len(traj.t)
     want = {(int(k), int(j)) for r, k in enumerate(load_scenario("crossing").with_duration(30.0).record_steps())

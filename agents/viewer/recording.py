@@ -31,8 +31,15 @@ def serve_line(ports: str, keep_serving: bool = False) -> str:
 
 
 GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
-DISC_IDLE = np.array([120, 120, 120, 50], dtype=np.uint8)  # a robot's safety disc, translucent
-DISC_ACTING = np.array([255, 140, 0, 140], dtype=np.uint8)  # ... while its safety filter changes its command
+# A robot's safety disc (radius / 2: two discs touch at the least distance) is a ring in the robot's own colour
+# around its point, which shrinks to fit inside it, label legible on it (rerun's web viewer draws points opaque:
+# a filled disc hid the robot); orange and thicker while its safety filter changes its command.
+DISC_ACTING = np.array([255, 140, 0], dtype=np.uint8)
+DISC_WIDTH, DISC_WIDTH_ACTING = 0.08, 0.16  # the ring's line radius, in disc radii
+DISC_SEGMENTS = 36
+ROBOT_IN_DISC = 0.6  # a robot's point radius, in disc radii (at most the usual ROBOT_RADIUS)
+ROBOT_RADIUS = 0.15  # [m]
+LABEL_COLOUR = np.array([40, 40, 40], dtype=np.uint8)
 SAVE_FLUSH_S = 2.0  # a saved recording is written in chunks of at most this much wall time (or 2 MiB)
 BACKLOG_FRAMES = 50  # a viewer this many complete samples behind jumps to the newest (skipping the others)
 TRAIL_S = 3.0  # simulated seconds of each robot's trail that are drawn
@@ -89,6 +96,9 @@ class SwarmLogger:
         self.last_xy: np.ndarray | None = None
         self.last_paths: list | None = None  # the centroid's and the reference's previous points
         self.shown_team: np.ndarray | None = None
+        self.disc_colors = self.colors  # set with the team, as its colours
+        self.ring = np.zeros((0, 2))
+        self.label_offset = np.zeros(2)
         self.team_offsets: np.ndarray | None = None
         self.edges: list[tuple[int, int]] = []
         self.frames = 0
@@ -104,7 +114,11 @@ class SwarmLogger:
                 ("plots/errors", ["centroid error [m]", "heading error [rad]", "formation error [m]"],
                  [[31, 119, 180], [255, 127, 14], [44, 160, 44]])]:
             rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
-        rec.log("world/robots", rr.Points2D.from_fields(radii=0.15), static=True)
+        disc = 0.5 * scn.safety.radius if scn.safety is not None else None
+        robot = ROBOT_RADIUS if disc is None else min(ROBOT_RADIUS, ROBOT_IN_DISC * disc)
+        rec.log("world/robots", rr.Points2D.from_fields(radii=robot), static=True)
+        self.label_offset = np.full(2, 0.5 * (robot if disc is None else disc) + 0.05)
+        rec.log("world/labels", rr.Points2D.from_fields(radii=0.02), static=True)
         # a visible time range joins each segment with the components logged at its own time: static colours
         rec.log("world/trails", rr.LineStrips2D.from_fields(radii=0.02, colors=self.colors), static=True)
         rec.log("world/graph", rr.LineStrips2D.from_fields(colors=[[120, 120, 120]], radii=0.03), static=True)
@@ -122,8 +136,9 @@ class SwarmLogger:
                                                 colors=np.concatenate([self.colors, self.colors])), static=True)
 
     def _safety_static(self, safety) -> None:
-        """Each robot's safety disc (radius / 2: two discs touch at the least distance) and the arena's walls."""
-        self.rec.log("world/safety", rr.Points2D.from_fields(radii=0.5 * safety.radius), static=True)
+        """The ring of each robot's safety disc (DISC_ACTING) and the arena's walls."""
+        angle = np.linspace(0.0, 2 * np.pi, DISC_SEGMENTS + 1)
+        self.ring = 0.5 * safety.radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)  # (segments + 1, 2)
         if safety.arena is not None:
             x0, x1, y0, y1 = safety.arena
             self.rec.log("world/arena", rr.LineStrips2D([[[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]],
@@ -149,8 +164,12 @@ class SwarmLogger:
             return
         self.shown_team = on.copy()
         colors = np.where(on[:, None], self.colors, GREY)
+        self.disc_colors = colors
         labels = [str(rid) if on[j] else f"{rid} (out)" for j, rid in enumerate(self.ids)]
-        self.rec.log("world/robots", rr.Points2D.from_fields(colors=colors, labels=labels))
+        self.rec.log("world/robots", rr.Points2D.from_fields(colors=colors))
+        # the ids beside the robots, on their own tiny dark points (a label on the robot's point is drawn in its
+        # colour, faint on it)
+        self.rec.log("world/labels", rr.Points2D.from_fields(colors=LABEL_COLOUR, labels=labels, show_labels=True))
         self.rec.log("world/robots/heading", rr.Arrows2D.from_fields(colors=colors))
         self.team_offsets = offsets = shifted_offsets(self.scn.offsets, on).T  # (m, 2), used by every frame's errors
         ring = [j for j in self.pattern_order[:-1] if on[j]]
@@ -169,6 +188,7 @@ class SwarmLogger:
         xy = np.asarray(poses[:, :2], dtype=np.float64)
         heading = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
         rec.log("world/robots", rr.Points2D.from_fields(positions=xy))
+        rec.log("world/labels", rr.Points2D.from_fields(positions=xy + self.label_offset))
         rec.log("world/robots/heading", rr.Arrows2D.from_fields(origins=xy, vectors=0.6 * heading))
         if self.last_xy is not None:
             rec.log("world/trails", rr.LineStrips2D.from_fields(strips=np.stack([self.last_xy, xy], axis=1)))
@@ -177,8 +197,10 @@ class SwarmLogger:
             rec.log("plots/rho", rr.Scalars(np.asarray(rho, dtype=np.float64).reshape(-1)))
         if self.scn.safety is not None:
             acting = np.zeros(len(xy), dtype=bool) if filtering is None else np.asarray(filtering, dtype=bool)
-            rec.log("world/safety", rr.Points2D.from_fields(positions=xy, colors=np.where(
-                acting[:, None], DISC_ACTING, DISC_IDLE)))
+            width = 0.5 * self.scn.safety.radius * np.where(acting, DISC_WIDTH_ACTING, DISC_WIDTH)
+            rec.log("world/safety", rr.LineStrips2D.from_fields(
+                strips=xy[:, None, :] + self.ring[None], radii=width,
+                colors=np.where(acting[:, None], DISC_ACTING, self.disc_colors)))
         index = self.scn.index_of
         segs = [[xy[index[i]], xy[index[j]]] for i, j in self.edges if i in index and j in index]
         rec.log("world/graph", rr.LineStrips2D.from_fields(strips=segs))

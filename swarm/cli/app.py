@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from typer.core import TyperGroup
 
 from swarm.cli.common import (
     EXIT_FAILED,
@@ -44,7 +45,21 @@ from swarm.scenarios import (
     scenario_to_toml,
 )
 
+# `swarm --help` lists the commands in the order a user meets them: the quick start's run, the in-process
+# simulation and its figures, sweeps, watching, scenario files, then what a deployment runs, then the processes
+# the launcher starts (a person starts them by hand only on other hosts).
+HELP_ORDER = ("run", "simulate", "report", "sweep", "viewer", "scenario", "topology", "secure", "router", "agent",
+              "reference", "ros2-sim")
+
+
+class _InOrder(TyperGroup):
+    def list_commands(self, ctx) -> list[str]:
+        names = super().list_commands(ctx)
+        return sorted(names, key=lambda n: HELP_ORDER.index(n) if n in HELP_ORDER else len(HELP_ORDER))
+
+
 app = typer.Typer(
+    cls=_InOrder,
     help="Distributed formation control of wheeled mobile robots (Dong, Ben Ghalia, Farrell).",
     no_args_is_help=True,
     add_completion=False,
