@@ -186,8 +186,11 @@ def _vector(items: list, kind: int, where: str, shown) -> tuple:
 
 def vary_values(path: str, values, base: dict, label: str | None = None) -> Vary:
     """A varied field given from Python (`swarm.sweep(vary={path: values})`): checked as `--vary` checks its text."""
-    kind = field_kind(path, base)
     where = f"vary[{path!r}]"
+    try:
+        kind = field_kind(path, base)
+    except SweepError as exc:
+        raise SweepError(f"vary: {str(exc).removeprefix('--vary ')}") from None
     if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
         raise SweepError(f"{where}: expected a sequence of values, got {values!r}")
     values = list(values)
