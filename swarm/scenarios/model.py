@@ -191,8 +191,8 @@ class Scenario:
 
     def replace(self, changes: str | Mapping[str, Any], value: Any = None, /) -> Scenario:
         """A new validated Scenario with fields changed by their dotted path, as `swarm sweep --vary` names them:
-        `scn.replace("gains.k1", 3.0)` or `scn.replace({"gains.k1": 3.0, "reference.v0.terms.0.0": 2.0})`.
-        Raises ScenarioError (a ValueError) naming the field, as a scenario file's would."""
+        `scn.replace("gains.k1", 3.0)` or `scn.replace({"gains.k1": 3.0, "reference.v0.terms.0.0": 2.0})`; a
+        value None takes the field or section out (`scn.replace("safety", None)`: no safety filter). Raises ScenarioError (a ValueError) naming the field, as a scenario file's would."""
         if isinstance(changes, str):
             return EDITOR[0](self, {changes: value})
         if value is not None:

@@ -57,8 +57,8 @@ def walk(doc: dict, path: str, create: bool = False):
 
 
 def replaced(scn: Scenario, changes: Mapping[str, Any]) -> Scenario:
-    """`scn` with the fields at the dotted paths of `changes` set to their values, validated as a scenario file
-    is (ScenarioError naming the field)."""
+    """`scn` with the fields at the dotted paths of `changes` set to their values (None: the field or section
+    taken out, e.g. `{"safety": None}`), validated as a scenario file is (ScenarioError naming the field)."""
     from swarm.scenarios.builtins import parse_scenario_data
     from swarm.scenarios.to_toml import scenario_to_toml
 
@@ -67,5 +67,8 @@ def replaced(scn: Scenario, changes: Mapping[str, Any]) -> Scenario:
         if not isinstance(path, str) or not path:
             raise FieldPathError(f"{path!r}: a field is named by its dotted path, e.g. 'gains.k1'")
         node, key = walk(doc, path, create=True)
-        node[key] = list(value) if isinstance(value, tuple) else value
+        if value is None:  # a field or a section taken out: the scenario without it (or the parser's refusal)
+            node.pop(key, None) if isinstance(node, dict) else node.pop(key)
+        else:
+            node[key] = list(value) if isinstance(value, tuple) else value
     return parse_scenario_data(doc)

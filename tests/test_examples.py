@@ -1,0 +1,55 @@
+"""The scripts of examples/ run as a researcher would run them (the quick ones in the unit loop), and print what
+they promise."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def example(name: str, *args, cwd=None, timeout_s: float = 300.0) -> str:
+    p = subprocess.run([sys.executable, str(EXAMPLES / name), *map(str, args)], capture_output=True, text=True,
+                       timeout=timeout_s, cwd=cwd)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "Traceback" not in p.stderr, p.stderr[-3000:]
+    return p.stdout
+
+
+def test_every_example_is_tested_here():
+    tested = set(re.findall(r'example\("(\w+\.py)"', Path(__file__).read_text()))
+    assert tested == {p.name for p in EXAMPLES.glob("*.py")}
+
+
+def test_paper_figures(tmp_path):
+    out = example("paper_figures.py", "--duration", 4, "--out", tmp_path)
+    assert out.count("final errors") == 2
+    for name in ("paper-fixed", "paper-switching"):
+        assert {p.name for p in (tmp_path / name).iterdir()} == {"centroid_x.png", "centroid_y.png", "heading.png",
+                                                                 "path.png", "formation.png"}
+
+
+def test_gain_study_over_seeds():
+    out = example("gain_study.py", "--duration", 3, "--seeds", 2, "--workers", 2)
+    rows = [ln.split() for ln in out.splitlines()[1:]]
+    assert [r[0] for r in rows] == ["0.5", "1", "2", "4"] and all(float(x) >= 0 for r in rows for x in r[1:])
+
+
+def test_crossing_with_and_without_the_safety_filter():
+    out = example("crossing_safety.py", "--duration", 40)
+    least = [float(x) for x in re.findall(r"least distance ([0-9.]+) m", out)]
+    assert len(least) == 2 and least[0] >= 0.29 and least[1] < 0.2, out  # the filter keeps the radius (0.3 m)
+
+
+def test_adaptive_gains_against_the_tuned_ones():
+    out = example("adaptive_gains.py", "--duration", 6)
+    assert out.count("adaptive (defaults)") == 2 and out.count("tuned to the bound") == 2
+
+
+@pytest.mark.processes
+def test_distributed_run_from_python(tmp_path):
+    out = example("distributed_run.py", "--duration", 2, "--out", tmp_path / "run", cwd=tmp_path)
+    assert "equal bit for bit: True" in out and (tmp_path / "run" / "metrics.json").is_file()
