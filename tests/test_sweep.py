@@ -100,7 +100,10 @@ def test_an_invalid_variant_is_reported_in_its_row_and_the_others_run(tmp_path):
     (["--vary", "reference.v0.mean=1,2"], "error: --vary reference.v0.mean: reference.v0 is a number; it has no "
                                           "field 'mean'"),
     (["--vary", "robots.2.id=7"], "error: --vary robots.2.id: a robot's id names it; it cannot vary"),
-    (["--vary", "gains.k1"], "error: --vary: 'gains.k1': expected FIELD=V1,V2,... or FIELD=START:STOP:COUNT"),
+    (["--vary", "gains.k1"], "error: --vary: 'gains.k1': expected [LABEL=]FIELD=V1,V2,... or "
+                             "[LABEL=]FIELD=START:STOP:COUNT"),
+    (["--vary", " =gains.k1=1,2"], "error: --vary: ' =gains.k1=1,2': an empty LABEL (give LABEL=FIELD=VALUES"),
+    (["--vary", "gain=gains.k9=1,2"], "error: --vary gains.k9: unknown field (gains has: k1, k2, k3"),
     (["--vary", "gains.k1=1,x"], "error: --vary gains.k1: 'x' is not a number"),
     (["--vary", "gains.k1=1:2:0"], "error: --vary gains.k1: '1:2:0': COUNT must be a whole number >= 1"),
     (["--vary", "robots.9.initial=[0,0,0]"], "error: --vary robots.9.initial: '9' is not a robot id of the "

@@ -53,7 +53,10 @@ def sweep_command(
     try:
         sweep = define(scn, vary or [], zipped=zipped, seeds=seeds, perturb_text=perturb_initial)
         folder = run_folder(out, scn, "sweep-")
-        typer.echo(f"sweep: {len(sweep.rows)} rows of {scn.name} in {folder}", err=True)
+        def announce(todo: int, finished: int) -> None:
+            typer.echo(f"sweep: {len(sweep.rows)} rows of {scn.name} ({todo} to run"
+                       f"{f', {finished} already done' if finished else ''}) in {folder}", err=True)
+
         bar: list[Progress] = []
 
         def progress(done: int, total: int) -> None:
@@ -63,7 +66,7 @@ def sweep_command(
 
         try:
             rows = execute(sweep, scn, workers=workers, cluster=cluster, out=folder, resume=resume, figure=figure,
-                           progress=progress)
+                           progress=progress, announce=announce)
         finally:
             if bar:
                 bar[0].close()

@@ -26,8 +26,10 @@ from swarm.sweeps.spec import Sweep, SweepError
 
 def execute(sweep: Sweep, scn: Scenario, *, workers: int | None = None, cluster: str | None = None,
             out: Path | None = None, resume: bool = False, figure: str = "final_formation_error",
-            progress: Callable[[int, int], None] | None = None) -> SweepRows:
-    """Run `sweep` (whose base is `scn`): its rows, in order; `progress(done, total)` as chunks finish."""
+            progress: Callable[[int, int], None] | None = None,
+            announce: Callable[[int, int], None] | None = None) -> SweepRows:
+    """Run `sweep` (whose base is `scn`): its rows, in order; `announce(to_run, already_done)` before they run,
+    `progress(done, total)` as chunks finish."""
     from swarm.simulator import usable_cores
 
     if cluster is not None and workers is not None:
@@ -40,6 +42,8 @@ def execute(sweep: Sweep, scn: Scenario, *, workers: int | None = None, cluster:
         if finished:  # a torn last line goes before new rows are appended
             rewrite_sorted(out / CSV_NAME, cols)
     todo = [r.index for r in sweep.rows if r.index not in finished]
+    if announce is not None:
+        announce(len(todo), len(finished))
     client, submit = dask_submitter(cluster)
     sink = CsvOut(out / CSV_NAME, cols) if out is not None else None
     lines = dict(finished)
