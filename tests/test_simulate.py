@@ -1,6 +1,5 @@
 """The simulator against the paper's claims (4)-(7), the reference against closed forms, and the metrics."""
 
-import dataclasses
 
 import numpy as np
 import pytest
