@@ -88,6 +88,10 @@ def run(scn: Scenario | str | os.PathLike, *, mode: str = "lockstep", duration: 
     from agents.supervision.faults import parse_fault
 
     scn = _scenario_of(scn, duration)
+    if scn.network is not None:
+        from swarm.network import NOT_DISTRIBUTED
+
+        raise RunError(NOT_DISTRIBUTED)
     parsed = []
     for text in faults:
         try:

@@ -22,7 +22,7 @@ from swarm.simulator import BlockStepper, Trajectory, simulate
 
 
 def batchable(scn: Scenario) -> bool:
-    return scn.safety is None and scn.membership.always_all
+    return scn.safety is None and scn.network is None and scn.membership.always_all
 
 
 def batch_key(scn: Scenario) -> tuple:

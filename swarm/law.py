@@ -303,8 +303,17 @@ def law_step(
     `sensed` (swarm.safety; it writes back which robots it acted on). The next state is written to `out` if given
     (an (N_STATE, n) array or a view of one, not `state` itself).
     """
-    sums = neighbour_sums(nb, neighbour_values)
-    rows, v, omega = _law(np, state, sums, nb.degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits,
+    return law_step_sums(state, neighbour_sums(nb, neighbour_values), nb.degree, informed, theta0, omega0, z20, px,
+                         py, gains, dt_s, limits, out, safety, sensed)
+
+
+def law_step_sums(state: np.ndarray, sums: np.ndarray, degree: np.ndarray, informed: np.ndarray, theta0: float,
+                  omega0: float, z20: float, px: np.ndarray, py: np.ndarray, gains: Gains, dt_s: float,
+                  limits: Limits = NO_LIMITS, out: np.ndarray | None = None, safety: Safety | None = None,
+                  sensed: Sensed | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`law_step` with the neighbour sums (N_EXCHANGED, n) and the degrees (n,) given: the network model
+    (swarm.network) computes them from the messages each robot holds."""
+    rows, v, omega = _law(np, state, sums, degree, informed, theta0, omega0, z20, px, py, gains, dt_s, limits,
                           safety, sensed)
     nxt = np.empty_like(state) if out is None else out
     for i, row in enumerate(rows):

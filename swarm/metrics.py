@@ -113,6 +113,8 @@ def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: flo
         out["safety"] = safety_figures(scn, traj.safety)
     if traj.rho is not None:
         out["rho"] = rho_figures(scn, traj)
+    if traj.network is not None:
+        out["network"] = traj.network
     out.update(extra)
     return out
 

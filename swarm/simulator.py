@@ -21,8 +21,23 @@ from functools import partial
 
 import numpy as np
 
-from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step
+from swarm.law import (
+    N_EXCHANGED,
+    RHO1,
+    RHO2,
+    THETA,
+    ZHAT1,
+    Gains,
+    Limits,
+    Neighbourhood,
+    X,
+    Y,
+    initial_state,
+    law_step,
+    law_step_sums,
+)
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
+from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.safety import SafetyLog, Sensed, lookahead_points, near_pairs, sensed_arrays
 from swarm.scenarios import Scenario
@@ -43,6 +58,7 @@ class Trajectory:
     filtering: np.ndarray | None = None  # (n, m) bool, with [safety]: whose filter changed the sample step's command
     max_command: tuple[float, float] | None = None  # (max |v| [m/s], max |omega| [rad/s]) over the run, if tracked
     rho: np.ndarray | None = None  # (2, n, m) with adaptive sliding gains: rho1, rho2 of every robot at each sample
+    network: dict | None = None  # with [network]: per robot id, its messages sent, suppressed, received, missed
 
 
 class Recorder:
@@ -174,6 +190,24 @@ def _columns(value, lo: int, hi: int):
     return value
 
 
+def link_pairs(scn: Scenario) -> list[tuple[int, int]]:
+    """Every directed link (sender index, receiver index) of the scenario's graphs, both ways of each edge."""
+    index = scn.index_of
+    return sorted({(index[a], index[b]) for g in scn.topology.graphs for i, j, _ in g.edges
+                   for a, b in ((i, j), (j, i))})
+
+
+def networked_sums(links: LinkState, k: int, state: np.ndarray, nb: Neighbourhood,
+                   edge_links: tuple[np.ndarray, np.ndarray], active: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Step k through the network model: every robot sends (or its trigger holds back), the messages of step
+    k - delay reach their links (or are lost), and each robot's sums are taken over what it holds."""
+    links.record_own(k, state[ZHAT1])
+    links.send(k, state[:N_EXCHANGED], active)
+    of_edge, in_use = edge_links
+    links.deliver(k, in_use)
+    return links.sums(k, nb, of_edge, state[ZHAT1])
+
+
 def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int, log: SafetyLog) -> Sensed:
     """What every robot senses at a step: the look-ahead points of the robots in the team whose centres are
     within its sensing range (a cell list); the log keeps the least distance among them."""
@@ -210,14 +244,17 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     log = None if scn.safety is None else SafetyLog(len(scn.robots))
     peak = (0.0, 0.0)
     stepper = BlockStepper(len(scn.robots)) if stepper is None else stepper
+    links = None if scn.network is None else LinkState(scn.network, scn.robot_ids, state, link_pairs(scn))
+    edge_links = None
 
     switch_at = 0
 
     def enter_epoch(k: int) -> None:
         """Step k starts an epoch: its graph, and the team's change (offsets, frozen columns, joiners' seeds)."""
-        nonlocal switch_at, nb, px, py, frozen, was_active
+        nonlocal switch_at, nb, px, py, frozen, was_active, edge_links
         _, switch_at, name, active = next(epochs)
         nb = stepper.prepare(scn.neighbourhood_for(name, active))
+        edge_links = None if links is None else links.links(nb)
         if active != was_active:
             px, py = shifted_offsets(scn.offsets, active)
             frozen = None if all(active) else ~np.array(active)
@@ -238,8 +275,13 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
                 enter_epoch(k)
             old = state
             sensed = None if log is None else sense(state, scn, None if frozen is None else ~frozen, k, log)
-            state, v, w = stepper.step_commands(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k], px,
-                                                py, scn.gains, scn.dt, scn.limits, scn.safety, sensed)
+            if links is None:
+                state, v, w = stepper.step_commands(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k],
+                                                    px, py, scn.gains, scn.dt, scn.limits, scn.safety, sensed)
+            else:  # what each robot holds of its neighbours' messages, as the network model delivered them
+                sums, degree = networked_sums(links, k, state, nb, edge_links, None if frozen is None else ~frozen)
+                state, v, w = law_step_sums(state, sums, degree, informed, table[k, THETA0], table[k, OMEGA0],
+                                            z20[k], px, py, scn.gains, scn.dt, scn.limits, None, scn.safety, sensed)
             if track_commands:
                 on = slice(None) if frozen is None else ~frozen
                 peak = (max(peak[0], float(np.abs(v[on]).max(initial=0.0))),
@@ -261,6 +303,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
         progress(steps)
     traj = rec.trajectory()
     traj.safety = log
+    traj.network = None if links is None else links.figures(scn.robot_ids)
     if track_commands:
         traj.max_command = peak
     return traj, wall

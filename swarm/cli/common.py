@@ -114,6 +114,14 @@ def summary_table(metrics: dict) -> str:
                         f"{acting} robot-steps, {safe['infeasible_steps']} without a safe command")
         if safe.get("sensing_misses"):
             rows.append(f"  safety: {safe['sensing_misses']} robots first heard within sensing range (late)")
+    net = m.get("network")
+    if net is not None:
+        total = {k: sum(v[k] for v in net.values()) for k in ("sent", "suppressed", "received", "missed")}
+        offered = total["sent"] + total["suppressed"]
+        arrived = total["received"] + total["missed"]
+        rows.append(f"  network (model): {total['sent']} of {offered} messages sent "
+                    f"({total['suppressed']} held back by the trigger), {total['missed']} of {arrived} deliveries "
+                    f"lost")
     for r in m.get("restarts", []):
         if r["new_pid"] is None:
             rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")

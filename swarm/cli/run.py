@@ -169,6 +169,10 @@ def _resume(ctx: typer.Context, scenario: str | None, run_dir: Path, connect: li
 def _check_options(scn: Scenario, *, faults, plants, mode: Mode, secure, namespace, zenoh_config, connect,
                    external_agents: bool, plant: str) -> None:
     """The options that depend on one another or on the scenario, each refused in one line."""
+    if scn.network is not None:
+        from swarm.network import NOT_DISTRIBUTED
+
+        raise fail(NOT_DISTRIBUTED)
     if plants and mode is not Mode.REALTIME:
         raise fail(f"--plant {plant}: a ROS 2 robot runs in real time and cannot wait for lockstep between steps "
                    f"(add --mode realtime)")

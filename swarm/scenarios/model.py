@@ -15,6 +15,7 @@ import numpy as np
 from swarm.graph import components, neighbourhood
 from swarm.law import NO_LIMITS, Gains, Limits, Neighbourhood
 from swarm.membership import Membership, shift
+from swarm.network import Network
 from swarm.reference import ReferenceBounds, ReferenceSpec, reference_bounds
 from swarm.safety import Safety
 
@@ -27,7 +28,7 @@ _STEP_TOLERANCE = 1e-6  # how far from an integer number of steps a time may be 
 
 
 TOP_FIELDS = ("name", "duration", "dt", "record_interval", "gains", "limits", "reference", "robots", "topology",
-              "safety")
+              "safety", "network")
 LIMITS_FIELDS = ("v_max", "omega_max")
 GAINS_FIELDS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
 # gains.rho_adaptive's fields and their defaults (`rho_adaptive = true` takes them all; docs/equations.md says why)
@@ -77,6 +78,7 @@ class Scenario:
     topology: Topology
     limits: Limits = NO_LIMITS  # actuator limits (saturation of the law's v and omega); none by default
     safety: Safety | None = None  # the safety filter (swarm.safety); None: the paper's law alone
+    network: Network | None = None  # the network as a model (swarm.network); None: every message read at once
     notices: tuple[str, ...] = field(default=(), compare=False)  # what was changed on loading (re-centring)
 
     # ---- derived, computed once ----

@@ -39,6 +39,7 @@ from swarm.scenarios.model import (
     positive,
     steps_of,
 )
+from swarm.scenarios.network_section import parse_network
 from swarm.scenarios.safety_section import parse_safety
 
 
@@ -117,6 +118,7 @@ def parse_scenario_data(data: dict) -> Scenario:
         if r.active is not None:
             _check_intervals(r.active, f"robots[{k}].active", duration, dt)
     safety = parse_safety(_table(data["safety"], "safety"), robots, limits, _no_unknown) if "safety" in data else None
+    network = parse_network(_table(data["network"], "network"), _no_unknown, _table) if "network" in data else None
     scn = Scenario(
         name=name,
         duration=duration,
@@ -128,6 +130,7 @@ def parse_scenario_data(data: dict) -> Scenario:
         topology=topology,
         limits=limits,
         safety=safety,
+        network=network,
         notices=notices,
     )
     check_membership(scn)

@@ -6,6 +6,7 @@ import math
 
 from swarm.reference import Signal
 from swarm.scenarios.model import GAINS_FIELDS, LIMITS_FIELDS, Scenario
+from swarm.scenarios.network_section import network_toml
 
 
 def _toml_safety(scn: Scenario) -> list[str]:
@@ -81,4 +82,5 @@ def scenario_to_toml(scn: Scenario) -> str:
         edges = ", ".join(f"[{i}, {j}, {_toml_float(w)}]" for i, j, w in gr.edges)
         lines.append(f"{_toml_key(gr.name)} = [{edges}]")
     lines += _toml_safety(scn)
+    lines += network_toml(scn.network, _toml_float)
     return "\n".join(lines) + "\n"
