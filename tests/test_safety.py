@@ -290,5 +290,5 @@ def test_lockstep_with_the_filter_acting_equals_simulate(tmp_path):
     assert 0 < acting_run["3"] <= acting_sim["3"]
     # the live viewer drew the discs of the robots whose filter acted, from the robots' samples
     from test_viewer import safety_discs
-    rows, acting = safety_discs(tmp_path / "run" / "recording.rrd")
+    rows, acting, _ = safety_discs(tmp_path / "run" / "recording.rrd")
     assert rows > 200 and len(acting) > 100

@@ -201,10 +201,12 @@ def test_a_robot_out_of_the_team_is_drawn_grey_where_it_was_left(tmp_path):
     assert_each_sample_logged_once(rows, 101, team_changes=1)
     labels, colors = [], []  # (step, robot 5's) for each row that sets them: at the start and when it leaves
     for c in RrdReader(str(tmp_path / "recording.rrd")).stream().to_chunks():
-        if c.entity_path == "/world/robots" and not c.is_static:
+        if c.entity_path in ("/world/robots", "/world/labels") and not c.is_static:  # ids beside the robots
             rb = c.to_record_batch()
             steps = rb.column("step").to_pylist()
-            for name, out in (("Points2D:labels", labels), ("Points2D:colors", colors)):
+            wanted = (("Points2D:labels", labels),) if c.entity_path == "/world/labels" else (("Points2D:colors",
+                                                                                                colors),)
+            for name, out in wanted:
                 for col in [n for n in rb.schema.names if n.endswith(name)]:
                     out += [(k, v[4]) for k, v in zip(steps, rb.column(col).to_pylist()) if v is not None]
     assert sorted(labels) == [(0, "5"), (500, "5 (out)")]  # in until step 490, out from step 500
