@@ -6,7 +6,8 @@ neighbour sums add in the same order), which the tests check.
 
 A batch holds variants that step alike: the same number of robots, dt, steps, sampling and switching schedule,
 every robot in the team for the whole run, no safety filter (`batchable`, `batch_key`). Others run alone through
-`swarm.simulator.simulate`.
+`swarm.simulator.simulate`. Variants with a `[network]` batch with the others: a batch with one steps through the
+network model (swarm.network) for all its columns, the variants without it on the ideal network (the same bits).
 """
 
 from __future__ import annotations
@@ -15,14 +16,15 @@ import dataclasses
 
 import numpy as np
 
-from swarm.law import RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state
+from swarm.law import RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step_sums
+from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
 from swarm.scenarios import Scenario
-from swarm.simulator import BlockStepper, Trajectory, simulate
+from swarm.simulator import BlockStepper, Trajectory, link_pairs, networked_sums, simulate
 
 
 def batchable(scn: Scenario) -> bool:
-    return scn.safety is None and scn.network is None and scn.membership.always_all
+    return scn.safety is None and scn.membership.always_all
 
 
 def batch_key(scn: Scenario) -> tuple:
@@ -71,10 +73,18 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list
     peak = np.zeros((2, state.shape[1]))
     stepper = BlockStepper(state.shape[1])
     graphs: dict[str, Neighbourhood] = {}
+    links = None
+    if any(s.network is not None for s in scns):
+        ids = np.concatenate([s.robot_ids for s in scns])
+        pairs = [(i + b * m, j + b * m) for b, s in enumerate(scns) for i, j in link_pairs(s)]
+        links = LinkState([s.network for s in scns], m, ids, state, pairs)
+    edge_links: dict[str, tuple] = {}
 
     def graph(name: str) -> Neighbourhood:
         if name not in graphs:
             graphs[name] = stepper.prepare(Neighbourhood.stacked([s.neighbourhood(name) for s in scns]))
+            if links is not None:
+                edge_links[name] = links.links(graphs[name])
         return graphs[name]
 
     sched, r = first.schedule, 0
@@ -85,10 +95,14 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list
                 if rho is not None:
                     rho[:, r] = state[[RHO1, RHO2]]
                 r += 1
-            nb = graph(sched.graph_at(k))
-            state, v, w = stepper.step_commands(state, nb, informed, np.repeat(theta0[k], m),
-                                                np.repeat(omega0[k], m), np.repeat(z20[k], m), px, py, gains,
-                                                first.dt, limits)
+            name = sched.graph_at(k)
+            nb = graph(name)
+            ref = np.repeat(theta0[k], m), np.repeat(omega0[k], m), np.repeat(z20[k], m)
+            if links is None:
+                state, v, w = stepper.step_commands(state, nb, informed, *ref, px, py, gains, first.dt, limits)
+            else:
+                sums, degree = networked_sums(links, k, state, nb, edge_links[name], None)
+                state, v, w = law_step_sums(state, sums, degree, informed, *ref, px, py, gains, first.dt, limits)
             if track_commands:
                 np.maximum(peak[0], np.abs(v), out=peak[0])
                 np.maximum(peak[1], np.abs(w), out=peak[1])
@@ -107,5 +121,7 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True) -> list
             traj.rho = rho[:, :, cols].copy()
         if track_commands:
             traj.max_command = (float(peak[0, cols].max()), float(peak[1, cols].max()))
+        if s.network is not None:
+            traj.network = links.figures(s.robot_ids, cols)
         out.append(traj)
     return out

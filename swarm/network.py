@@ -78,43 +78,62 @@ def _mix(x: np.ndarray) -> np.ndarray:
     return x ^ (x >> np.uint64(31))
 
 
-def draws(seed: int, stream: int, senders, receivers, step: int) -> np.ndarray:
-    """Uniform draws in [0, 1), one per link (sender id, receiver id) at `step`: the same numbers in the
-    simulator and in a robot process, whatever else is asked."""
+def draws(seed, stream: int, senders, receivers, step) -> np.ndarray:
+    """Uniform draws in [0, 1), one per link (sender id, receiver id) at `step` (each of seed and step one value,
+    or one per link): the same numbers in the simulator and in a robot process, whatever else is asked."""
     with np.errstate(over="ignore"):
         s = np.asarray(senders, dtype=np.uint64)
         r = np.asarray(receivers, dtype=np.uint64)
-        key = _mix(np.uint64(seed & 0xFFFFFFFFFFFFFFFF) ^ _mix(np.uint64(stream) + np.uint64(0x9E3779B97F4A7C15)))
-        x = _mix(key ^ _mix(s * np.uint64(0x100000001B3) ^ (r << np.uint64(32)) ^ np.uint64(step)))
+        seeds = np.asarray(seed, dtype=np.uint64)
+        key = _mix(seeds ^ _mix(np.uint64(stream) + np.uint64(0x9E3779B97F4A7C15)))
+        x = _mix(key ^ _mix(s * np.uint64(0x100000001B3) ^ (r << np.uint64(32)) ^ np.asarray(step, dtype=np.uint64)))
         return (x >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
+IDEAL = Network()
+
+
 class LinkState:
-    """The network between the robots of one run as the simulator steps it: what each sender last sent, the
-    messages in flight (the last delay_steps + 1 steps of what was sent), each link's held message and its
-    Gilbert-Elliott state, and the counts of metrics.json's `network`.
+    """The network between the robots of one run (or of a batch of variants side by side) as the simulator steps
+    it: what each sender last sent, the messages in flight (what was sent over the last steps), each link's held
+    message and its Gilbert-Elliott state, and the counts of metrics.json's `network`.
 
-    Links are directed (sender index, receiver index) pairs over robot file order; `ids` are the robot ids the
-    draws are keyed by. `links(nb)` gives each edge of a neighbourhood its link (the union of the scenario's
-    graphs is registered up front, so a link's chain runs whether its edge is in use or not)."""
+    Links are directed (sender column, receiver column) pairs; `ids` (one per column) are the robot ids the draws
+    are keyed by; `nets[b]` is the network of the variant of columns b*m .. (b+1)*m - 1 (None: the ideal one, the
+    same bits as no network). The union of the graphs' links is registered up front, so a link's chain runs whether
+    its edge is in use or not; `links(nb)` gives each edge of a neighbourhood its link."""
 
-    def __init__(self, net: Network, ids, initial: np.ndarray, pairs: list[tuple[int, int]]):
+    def __init__(self, nets: list[Network | None], m: int, ids, initial: np.ndarray, pairs: list[tuple[int, int]]):
         n = initial.shape[1]
-        self.net, self.ids = net, np.asarray(ids, dtype=np.int64)
+        self.ids = np.asarray(ids, dtype=np.int64)
         self.pairs = sorted(set(pairs))
         self.index = {p: e for e, p in enumerate(self.pairs)}
         self.send_of = np.array([p[0] for p in self.pairs], dtype=np.int64)
         self.recv_of = np.array([p[1] for p in self.pairs], dtype=np.int64)
-        L = len(self.pairs)
+        nets = [IDEAL if net is None else net for net in nets]
+        of_link = [nets[c // m] for c in self.send_of]
+        of_sender = [nets[c // m] for c in range(n)]
+        self.delay = np.array([net.delay_steps for net in of_link], dtype=np.int64)
+        self.loss = np.array([net.loss for net in of_link])
+        self.seed = np.array([net.seed for net in of_link], dtype=np.uint64)
+        self.max_age = np.array([net.max_age_steps for net in of_link], dtype=np.int64)
+        self.bursty = np.array([net.bursts is not None for net in of_link], dtype=bool)
+        burst = [net.bursts or Bursts(1.0, 1.0, 0.0) for net in of_link]
+        self.enter, self.leave = np.array([b.enter for b in burst]), np.array([b.leave for b in burst])
+        self.bad_loss = np.array([b.loss for b in burst])
+        # without a trigger a robot sends at every step: no value moves by more than -inf
+        self.threshold = np.array([-np.inf if net.trigger is None else net.trigger.threshold for net in of_sender])
+        self.silence = np.array([0 if net.trigger is None else net.trigger.max_silence_steps for net in of_sender],
+                                dtype=np.int64)
         self.last_sent = initial[:N_EXCHANGED].copy()  # (q, n): the initial state is known to all
         self.last_step = np.zeros(n, dtype=np.int64)
-        depth = net.delay_steps + 1
+        depth = int(self.delay.max(initial=0)) + 1
         self.flight = np.zeros((depth, N_EXCHANGED, n))  # what was sent at step s, at s % depth
         self.flight_sent = np.zeros((depth, n), dtype=bool)
         self.held = initial[:N_EXCHANGED][:, self.send_of].copy()  # (q, L)
-        self.held_step = np.zeros(L, dtype=np.int64)
-        self.bad = np.zeros(L, dtype=bool)
-        self.own_zhat1 = np.zeros((net.max_age_steps + 1, n))  # each robot's zhat1 at its last steps
+        self.held_step = np.zeros(len(self.pairs), dtype=np.int64)
+        self.bad = np.zeros(len(self.pairs), dtype=bool)
+        self.own_zhat1 = np.zeros((int(self.max_age.max(initial=0)) + 1, n))  # each robot's zhat1 of its last steps
         self.sent = np.zeros(n, dtype=np.int64)
         self.suppressed = np.zeros(n, dtype=np.int64)
         self.received = np.zeros(n, dtype=np.int64)
@@ -131,14 +150,10 @@ class LinkState:
     def send(self, k: int, exchanged: np.ndarray, active: np.ndarray | None) -> None:
         """Step k's sending: every robot in the team sends its exchanged values (with the trigger: those whose
         values moved past the threshold, or whose silence is up)."""
-        net = self.net
         on = np.ones(exchanged.shape[1], dtype=bool) if active is None else active
-        if net.trigger is None:
-            go = on.copy()
-        else:
-            moved = np.abs(exchanged - self.last_sent).max(axis=0) > net.trigger.threshold
-            go = on & (moved | (k - self.last_step >= net.trigger.max_silence_steps) | (k == 0))
-            self.suppressed += on & ~go
+        moved = np.abs(exchanged - self.last_sent).max(axis=0) > self.threshold
+        go = on & (moved | (k - self.last_step >= self.silence) | (k == 0))
+        self.suppressed += on & ~go
         self.last_sent[:, go] = exchanged[:, go]
         self.last_step[go] = k
         self.sent += go
@@ -147,26 +162,25 @@ class LinkState:
         self.flight_sent[slot] = go
 
     def deliver(self, k: int, in_use: np.ndarray) -> None:
-        """The messages sent at step k - delay_steps reach their links at step k, or are lost. Every link is
-        listened to (a robot that gains a neighbour at a switch holds its newest message at once), but only the
-        links `in_use` (L,) bool, the current graph's, are counted."""
-        net = self.net
-        s = k - net.delay_steps
-        if s < 0:
-            return
+        """The messages sent at step k - delay reach their links at step k, or are lost. Every link is listened to
+        (a robot that gains a neighbour at a switch holds its newest message at once), but only the links
+        `in_use` (L,) bool, the current graph's, are counted."""
+        s = k - self.delay
+        due = s >= 0
+        s = np.maximum(s, 0)
         senders, receivers = self.ids[self.send_of], self.ids[self.recv_of]
-        loss = np.full(len(self.pairs), net.loss)
-        if net.bursts is not None:  # the chain steps at every send step, whether a message is on the link or not
-            b = net.bursts
-            u = draws(net.seed, BURST_STREAM, senders, receivers, s)
-            self.bad = np.where(self.bad, u >= b.leave, u < b.enter)
-            loss = np.where(self.bad, b.loss, net.loss)
+        loss = self.loss
+        if self.bursty.any():  # each chain steps at every send step, whether a message is on the link or not
+            u = draws(self.seed, BURST_STREAM, senders, receivers, s)
+            step_chain = self.bursty & due
+            self.bad = np.where(step_chain, np.where(self.bad, u >= self.leave, u < self.enter), self.bad)
+            loss = np.where(self.bad, self.bad_loss, self.loss)
         slot = s % len(self.flight)
-        on_link = self.flight_sent[slot][self.send_of]
-        lost = on_link & (draws(net.seed, LOSS_STREAM, senders, receivers, s) < loss)
+        on_link = due & self.flight_sent[slot, self.send_of]
+        lost = on_link & (draws(self.seed, LOSS_STREAM, senders, receivers, s) < loss)
         got = on_link & ~lost
-        self.held[:, got] = self.flight[slot][:, self.send_of[got]]
-        self.held_step[got] = s
+        self.held[:, got] = self.flight[slot[got], :, self.send_of[got]].T
+        self.held_step[got] = s[got]
         np.add.at(self.received, self.recv_of[got & in_use], 1)
         np.add.at(self.missed, self.recv_of[lost & in_use], 1)
 
@@ -176,7 +190,7 @@ class LinkState:
     def sums(self, k: int, nb: Neighbourhood, links: np.ndarray, zhat1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(sums (q, n), degree (n,)) over the held messages, slot by slot in the order of `neighbour_sums` (so
         an ideal network gives its bits): a message of an earlier step with the zhat1 correction, one older than
-        max_age_steps left out."""
+        its link's max_age_steps left out."""
         acc = np.zeros((N_EXCHANGED, nb.n))
         degree = np.zeros(nb.n)
         counts = np.diff(nb.indptr)
@@ -186,20 +200,19 @@ class LinkState:
             link = links[pos]
             step = self.held_step[link]
             age = k - step
-            w = np.where(age <= self.net.max_age_steps, nb.weight[pos], 0.0)
+            w = np.where(age <= self.max_age[link], nb.weight[pos], 0.0)
             values = self.held[:, link]
             late = age > 0
             if late.any():
-                values = values.copy()
                 then = self.own_zhat1[step[late] % len(self.own_zhat1), rows[late]]
                 values[ZHAT1, late] += zhat1[rows[late]] - then
             acc[:, rows] += values * w
             degree[rows] += w
         return acc, degree
 
-    def figures(self, ids) -> dict:
-        """metrics.json's `network`: per robot id, what it sent, what its trigger held back, what reached it and
-        what it missed."""
-        return {str(rid): {"sent": int(self.sent[j]), "suppressed": int(self.suppressed[j]),
-                           "received": int(self.received[j]), "missed": int(self.missed[j])}
-                for j, rid in enumerate(ids)}
+    def figures(self, ids, cols: slice = slice(None)) -> dict:
+        """metrics.json's `network` of the robots of columns `cols`: per robot id, what it sent, what its trigger
+        held back, what reached it and what it missed."""
+        return {str(rid): {"sent": int(a), "suppressed": int(b), "received": int(c), "missed": int(d)}
+                for rid, a, b, c, d in zip(ids, self.sent[cols], self.suppressed[cols], self.received[cols],
+                                           self.missed[cols])}

@@ -244,7 +244,8 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     log = None if scn.safety is None else SafetyLog(len(scn.robots))
     peak = (0.0, 0.0)
     stepper = BlockStepper(len(scn.robots)) if stepper is None else stepper
-    links = None if scn.network is None else LinkState(scn.network, scn.robot_ids, state, link_pairs(scn))
+    links = None if scn.network is None else LinkState([scn.network], len(scn.robots), scn.robot_ids, state,
+                                                       link_pairs(scn))
     edge_links = None
 
     switch_at = 0

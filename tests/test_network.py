@@ -63,7 +63,7 @@ def _links(net: Network, n: int = 4, initial: np.ndarray | None = None):
     nb = _line(n)
     initial = np.zeros((N_EXCHANGED, n)) if initial is None else initial
     recv = np.repeat(np.arange(n), np.diff(nb.indptr))
-    links = LinkState(net, np.arange(1, n + 1), initial, list(zip(nb.src.tolist(), recv.tolist())))
+    links = LinkState([net], n, np.arange(1, n + 1), initial, list(zip(nb.src.tolist(), recv.tolist())))
     of_edge, in_use = links.links(nb)
     return links, nb, of_edge, in_use
 
@@ -184,3 +184,21 @@ def test_a_sweep_over_loss_runs_the_model_and_a_distributed_run_refuses_it(tmp_p
                                                     "swarm sweep only"), r.stderr
     with pytest.raises(swarm.RunError, match="network model runs in swarm simulate"):
         swarm.run(with_network({"loss": 0.1}))
+
+
+def test_network_variants_batch_with_the_others_bit_for_bit():
+    """swarm.batch steps variants with and without [network] together (each link with its own variant's delay,
+    loss, bursts, seed and trigger): every variant's samples and counts are those of simulating it alone."""
+    from swarm.batch import batchable, simulate_batch
+    from swarm.simulator import simulate
+
+    base = swarm.scenario("paper-switching").with_duration(3.0)
+    variants = [base, base.replace("network", {"loss": 0.3, "seed": 2}), base.replace("network", {"delay_steps": 7}),
+                base.replace("network", {"loss": 0.05, "bursts": {"enter": 0.02, "leave": 0.3}, "seed": 4}),
+                base.replace("network", {"trigger": {"threshold": 0.02, "max_silence_steps": 100}, "delay_steps": 2}),
+                base.replace({"gains.k1": 3.0, "network": {"loss": 0.3, "seed": 2}})]
+    assert all(batchable(v) for v in variants)
+    for v, together in zip(variants, simulate_batch(variants, track_commands=False)):
+        alone, _ = simulate(v)
+        assert np.array_equal(alone.x, together.x) and np.array_equal(alone.theta, together.theta)
+        assert alone.network == together.network and (together.network is None) == (v.network is None)
