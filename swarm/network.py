@@ -54,16 +54,28 @@ class Trigger:
 class Network:
     """A scenario's `[network]`. The defaults are the ideal network (every message read at its own step)."""
 
-    delay_steps: int = 0
+    delay_steps: int = 0  # every link's, but those of edge_delays
     loss: float = 0.0
     bursts: Bursts | None = None
     trigger: Trigger | None = None
     seed: int = 0
     max_age_steps: int = 1000  # a held message older than this is not read: the link is unheard
+    edge_delays: tuple[tuple[int, int, int], ...] = ()  # (robot id, robot id, steps): both ways of that edge
+
+    @property
+    def max_delay(self) -> int:
+        return max([self.delay_steps, *(d for _, _, d in self.edge_delays)])
+
+    def delay_of(self, sender: int, receiver: int) -> int:
+        """The delay [steps] of the link sender -> receiver (robot ids)."""
+        for a, b, d in self.edge_delays:
+            if {a, b} == {sender, receiver}:
+                return d
+        return self.delay_steps
 
     @property
     def ideal(self) -> bool:
-        return self.delay_steps == 0 and self.loss == 0.0 and self.bursts is None and self.trigger is None
+        return self.max_delay == 0 and self.loss == 0.0 and self.bursts is None and self.trigger is None
 
 
 _M1, _M2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
@@ -113,7 +125,8 @@ class LinkState:
         nets = [IDEAL if net is None else net for net in nets]
         of_link = [nets[c // m] for c in self.send_of]
         of_sender = [nets[c // m] for c in range(n)]
-        self.delay = np.array([net.delay_steps for net in of_link], dtype=np.int64)
+        self.delay = np.array([net.delay_of(int(self.ids[i]), int(self.ids[j]))
+                               for net, (i, j) in zip(of_link, self.pairs)], dtype=np.int64)
         self.loss = np.array([net.loss for net in of_link])
         self.seed = np.array([net.seed for net in of_link], dtype=np.uint64)
         self.max_age = np.array([net.max_age_steps for net in of_link], dtype=np.int64)

@@ -17,7 +17,7 @@ from swarm.scenarios import Scenario
 from swarm.simulator import Trajectory
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays inside: two results are compared by their arrays, not ==
 class Result:
     """One run of a scenario: its samples, its errors and its figures.
 

@@ -31,9 +31,13 @@ def test_network_section_is_parsed_written_back_and_refused_in_one_line():
                          ({"bursts": {"enter": 0.1}}, "network.bursts.leave: missing (Gilbert-Elliott"),
                          ({"bursts": {"enter": 0.0, "leave": 0.5}}, "network.bursts.enter: must be in (0, 1]"),
                          ({"delay_steps": 10, "max_age_steps": 10}, "network.max_age_steps: 10 must be above "
-                                                                    "delay_steps = 10"),
+                                                                    "the longest delay_steps = 10"),
                          ({"trigger": {"threshold": 0.1, "max_silence_steps": 999}, "delay_steps": 5},
-                          "network.trigger.max_silence_steps: 999 + delay_steps 5 must be at most max_age_steps"),
+                          "network.trigger.max_silence_steps: 999 + the longest delay_steps 5 must be at most"),
+                         ({"delay_steps": {"edges": [[1, 4, 3]]}}, "network.delay_steps.edges[0]: robots 1 and 4 "
+                                                                   "share no edge in any of the scenario's graphs"),
+                         ({"delay_steps": {"edges": [[1, 2]]}}, "network.delay_steps.edges[0]: expected [ID, ID, "
+                                                                "STEPS], got [1, 2]"),
                          ({"jitter": 1}, "network.jitter: unknown field (valid fields: delay_steps, loss, bursts")]:
         with pytest.raises(ScenarioError) as exc:
             with_network(net)
@@ -202,3 +206,13 @@ def test_network_variants_batch_with_the_others_bit_for_bit():
         alone, _ = simulate(v)
         assert np.array_equal(alone.x, together.x) and np.array_equal(alone.theta, together.theta)
         assert alone.network == together.network and (together.network is None) == (v.network is None)
+
+
+def test_a_delay_per_edge_holds_for_both_ways_of_that_edge_only():
+    from swarm.simulator import link_pairs
+
+    scn = with_network({"delay_steps": {"default": 1, "edges": [[2, 3, 20]]}})
+    assert parse_scenario_text(scenario_to_toml(scn)) == scn
+    links = LinkState([scn.network], 5, scn.robot_ids, np.zeros((N_EXCHANGED, 5)), link_pairs(scn))
+    by_ids = {(int(links.ids[i]), int(links.ids[j])): int(d) for (i, j), d in zip(links.pairs, links.delay)}
+    assert by_ids[(2, 3)] == by_ids[(3, 2)] == 20 and {d for p, d in by_ids.items() if 3 not in p or 2 not in p} == {1}

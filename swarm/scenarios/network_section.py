@@ -26,15 +26,35 @@ def _probability(v: Any, name: str, *, one: bool, zero: bool = True) -> float:
     return x
 
 
-def parse_network(t: dict, no_unknown, table) -> Network:
-    """A `[network]` table -> Network."""
+def _delays(raw: Any, table, no_unknown, edges: set[frozenset]) -> tuple[int, tuple]:
+    """network.delay_steps: one number, or { default = D, edges = [[ID, ID, D], ...] } -> (default, per edge)."""
+    if not isinstance(raw, dict):
+        return _whole(raw, "network.delay_steps", 0), ()
+    t = table(raw, "network.delay_steps")
+    no_unknown(t, ("default", "edges"), "network.delay_steps")
+    default = _whole(t.get("default", 0), "network.delay_steps.default", 0)
+    out = []
+    for k, e in enumerate(t.get("edges", [])):
+        where = f"network.delay_steps.edges[{k}]"
+        if not isinstance(e, list) or len(e) != 3:
+            raise ScenarioError(f"{where}: expected [ID, ID, STEPS], got {e!r}")
+        a, b = (_whole(x, where, 0) for x in e[:2])
+        if frozenset((a, b)) not in edges:
+            raise ScenarioError(f"{where}: robots {a} and {b} share no edge in any of the scenario's graphs")
+        out.append((a, b, _whole(e[2], f"{where}[2]", 0)))
+    return default, tuple(out)
+
+
+def parse_network(t: dict, no_unknown, table, edges: set[frozenset]) -> Network:
+    """A `[network]` table -> Network; `edges`: the scenario's edges (robot id pairs) a per-edge delay may name."""
     no_unknown(t, NETWORK_FIELDS, "network")
-    delay = _whole(t.get("delay_steps", 0), "network.delay_steps", 0)
+    delay, edge_delays = _delays(t.get("delay_steps", 0), table, no_unknown, edges)
+    delay = max([delay, *(d for _, _, d in edge_delays)])  # the checks below hold for the longest
     loss = _probability(t.get("loss", 0.0), "network.loss", one=False)
     max_age = _whole(t.get("max_age_steps", Network.max_age_steps), "network.max_age_steps", 1)
     if max_age <= delay:
-        raise ScenarioError(f"network.max_age_steps: {max_age} must be above delay_steps = {delay} (else no "
-                            f"message is ever read)")
+        raise ScenarioError(f"network.max_age_steps: {max_age} must be above the longest delay_steps = {delay} "
+                            f"(else no message is ever read)")
     bursts = None
     if "bursts" in t:
         b = table(t["bursts"], "network.bursts")
@@ -58,18 +78,22 @@ def parse_network(t: dict, no_unknown, table) -> Network:
             raise ScenarioError(f"network.trigger.threshold: must be >= 0, got {g['threshold']!r}")
         silence = _whole(g.get("max_silence_steps", max_age // 2), "network.trigger.max_silence_steps", 1)
         if silence + delay > max_age:
-            raise ScenarioError(f"network.trigger.max_silence_steps: {silence} + delay_steps {delay} must be at most "
+            raise ScenarioError(f"network.trigger.max_silence_steps: {silence} + the longest delay_steps {delay} must be at most "
                                 f"max_age_steps = {max_age} (else a silent robot's neighbours stop hearing it)")
         trigger = Trigger(threshold=threshold, max_silence_steps=silence)
     seed = _whole(t.get("seed", 0), "network.seed", 0)
-    return Network(delay_steps=delay, loss=loss, bursts=bursts, trigger=trigger, seed=seed, max_age_steps=max_age)
+    default = t["delay_steps"].get("default", 0) if isinstance(t.get("delay_steps"), dict) else delay
+    return Network(delay_steps=default, loss=loss, bursts=bursts, trigger=trigger, seed=seed, max_age_steps=max_age,
+                   edge_delays=edge_delays)
 
 
 def network_toml(net: Network | None, fmt) -> list[str]:
     """The `[network]` section written back (every field explicit), or nothing."""
     if net is None:
         return []
-    out = ["", "[network]", f"delay_steps = {net.delay_steps}", f"loss = {fmt(net.loss)}", f"seed = {net.seed}",
+    delay = str(net.delay_steps) if not net.edge_delays else (
+        f"{{ default = {net.delay_steps}, edges = [{', '.join(f'[{a}, {b}, {d}]' for a, b, d in net.edge_delays)}] }}")
+    out = ["", "[network]", f"delay_steps = {delay}", f"loss = {fmt(net.loss)}", f"seed = {net.seed}",
            f"max_age_steps = {net.max_age_steps}"]
     if net.bursts is not None:
         b = net.bursts

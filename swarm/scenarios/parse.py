@@ -118,7 +118,10 @@ def parse_scenario_data(data: dict) -> Scenario:
         if r.active is not None:
             _check_intervals(r.active, f"robots[{k}].active", duration, dt)
     safety = parse_safety(_table(data["safety"], "safety"), robots, limits, _no_unknown) if "safety" in data else None
-    network = parse_network(_table(data["network"], "network"), _no_unknown, _table) if "network" in data else None
+    network = None
+    if "network" in data:
+        edges = {frozenset((i, j)) for g in topology.graphs for i, j, _ in g.edges}
+        network = parse_network(_table(data["network"], "network"), _no_unknown, _table, edges)
     scn = Scenario(
         name=name,
         duration=duration,
