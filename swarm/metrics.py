@@ -82,7 +82,10 @@ def residual_band(t: np.ndarray, err: np.ndarray, since: float = 0.0) -> tuple[f
     if last.max() > 1.1 * third.max():
         return None
     band = 1.25 * float(last.max())
-    return band, float(t[0] - since + settling_time(t, err, band, t[0]))
+    settles = settling_time(t, err, band, t[0])
+    if settles is None or not np.isfinite(band):  # a run that diverged (NaN, inf) has no band
+        return None
+    return band, float(t[0] - since + settles)
 
 
 def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: float, **extra) -> dict:
@@ -115,6 +118,9 @@ def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: flo
         out["rho"] = rho_figures(scn, traj)
     if traj.network is not None:
         out["network"] = traj.network
+    bad = ~(np.isfinite(traj.x) & np.isfinite(traj.y) & np.isfinite(traj.theta)).all(axis=1)
+    if bad.any():  # the state left the floating-point range: every figure after it is NaN
+        out["diverged_at_s"] = float(traj.t[int(np.argmax(bad))])
     out.update(extra)
     return out
 

@@ -267,6 +267,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     nb = None
     enter_epoch(0)  # the first graph is set up before the clock starts, as a later one is while it runs
     started = time.perf_counter()
+    numpy_errors = np.seterr(over="ignore", invalid="ignore")  # a run that diverges says so: diverged_at_s
     try:
         for k in range(steps):
             due = rec.due(k)
@@ -297,6 +298,7 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
             if progress is not None and k % report_every == 0:
                 progress(k)
     finally:
+        np.seterr(**numpy_errors)
         stepper.close()
     wall = time.perf_counter() - started
     rec.record(state)

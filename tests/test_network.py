@@ -26,6 +26,7 @@ def test_network_section_is_parsed_written_back_and_refused_in_one_line():
                          ({"loss": -0.1}, "network.loss: must be in [0, 1), got -0.1"),
                          ({"delay_steps": -1}, "network.delay_steps: must be a whole number >= 0, got -1"),
                          ({"delay_steps": 1.5}, "network.delay_steps: must be a whole number >= 0, got 1.5"),
+                         ({"delay_steps": True}, "network.delay_steps: must be a whole number >= 0, got True"),
                          ({"trigger": {"threshold": -0.1}}, "network.trigger.threshold: must be >= 0, got -0.1"),
                          ({"trigger": {"max_silence_steps": 3}}, "network.trigger.threshold: missing"),
                          ({"bursts": {"enter": 0.1}}, "network.bursts.leave: missing (Gilbert-Elliott"),
@@ -216,3 +217,15 @@ def test_a_delay_per_edge_holds_for_both_ways_of_that_edge_only():
     links = LinkState([scn.network], 5, scn.robot_ids, np.zeros((N_EXCHANGED, 5)), link_pairs(scn))
     by_ids = {(int(links.ids[i]), int(links.ids[j])): int(d) for (i, j), d in zip(links.pairs, links.delay)}
     assert by_ids[(2, 3)] == by_ids[(3, 2)] == 20 and {d for p, d in by_ids.items() if 3 not in p or 2 not in p} == {1}
+
+
+def test_a_run_that_diverges_says_when_and_a_sweep_keeps_its_row():
+    """A delay of 0.3 s destabilises paper-fixed: the run says by when its state left the floating-point range, a
+    sweep's row keeps its NaN figures (no traceback, no numpy warning), and the other rows run."""
+    r = swarm.simulate(with_network({"delay_steps": 300}, duration=15.0))
+    assert 5.0 < r.metrics["diverged_at_s"] < 15.0 and np.isnan(r.final_formation_error)
+    assert "diverged_at_s" not in swarm.simulate("paper-fixed", duration=1.0).metrics
+    rows = swarm.sweep(with_network({"delay_steps": 0}, duration=15.0), vary={"network.delay_steps": [0, 300]},
+                       workers=1)
+    assert [r["status"] for r in rows] == ["ok", "ok"] and np.isnan(rows[1]["final_formation_error"])
+    assert rows[0]["final_formation_error"] < 1.0

@@ -114,6 +114,9 @@ def summary_table(metrics: dict) -> str:
                         f"{acting} robot-steps, {safe['infeasible_steps']} without a safe command")
         if safe.get("sensing_misses"):
             rows.append(f"  safety: {safe['sensing_misses']} robots first heard within sensing range (late)")
+    if m.get("diverged_at_s") is not None:
+        rows.append(f"  diverged: the state left the floating-point range by t = {m['diverged_at_s']:g} s (the errors "
+                    f"after it are NaN)")
     net = m.get("network")
     if net is not None:
         total = {k: sum(v[k] for v in net.values()) for k in ("sent", "suppressed", "received", "missed")}

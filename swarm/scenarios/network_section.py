@@ -14,6 +14,9 @@ TRIGGER_FIELDS = ("threshold", "max_silence_steps")
 
 
 def _whole(v: Any, name: str, least: int) -> int:
+    """A whole number (a float with no fraction too: what `swarm sweep --vary` and Python give) >= least."""
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
     if not isinstance(v, int) or isinstance(v, bool) or v < least:
         raise ScenarioError(f"{name}: must be a whole number >= {least}, got {v!r}")
     return v

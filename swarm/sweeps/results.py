@@ -150,8 +150,8 @@ def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figu
         ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
         ax.set_xlabel(name[a])
         ax.set_ylabel(name[b])
-        annotate_cells(ax, im, grid)
-        fig.colorbar(im, ax=ax, label=figure + " (mean over seeds; blank: never)")
+        annotate_cells(ax, im, grid, blank="never" if figure.startswith("settling") else "diverged")
+        fig.colorbar(im, ax=ax, label=figure + " (mean over seeds)")
         save(fig, "heatmap.png")
         fig, ax = plt.subplots(figsize=(6.4, 4.8))  # the same, as one line per value of the second field
         for iy, y in enumerate(ys):
@@ -192,9 +192,9 @@ def plots(out: Path, sweep: Sweep, cols: list[str], lines: list[list[str]], figu
 HEATMAP_ANNOTATE_MAX = 400  # cells: more than this and their numbers would not be legible
 
 
-def annotate_cells(ax, im, grid: np.ndarray) -> None:
-    """Each heatmap cell's value written in it (3 significant digits; "never" for a blank cell), dark on a light
-    cell and light on a dark one."""
+def annotate_cells(ax, im, grid: np.ndarray, blank: str) -> None:
+    """Each heatmap cell's value written in it (3 significant digits; `blank` for a cell with no value: a settling
+    time that never came, a run that diverged), dark on a light cell and light on a dark one."""
     if grid.size > HEATMAP_ANNOTATE_MAX:
         return
     small = min(9.0, max(5.0, 60.0 / max(grid.shape)))
@@ -204,4 +204,4 @@ def annotate_cells(ax, im, grid: np.ndarray) -> None:
             light = 0.299 * r + 0.587 * g + 0.114 * b > 0.5
             ax.text(ix, iy, f"{v:.3g}", ha="center", va="center", fontsize=small, color="black" if light else "white")
         else:
-            ax.text(ix, iy, "never", ha="center", va="center", fontsize=small, color="0.4")
+            ax.text(ix, iy, blank, ha="center", va="center", fontsize=small, color="0.4")

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 
+import numpy as np
+
 from swarm.batch import batch_key, batchable, simulate_batch
 from swarm.metrics import run_metrics
 from swarm.scenarios import parse_scenario_text
@@ -35,7 +37,14 @@ def figures_of(scn, traj) -> dict:
 
 
 def run_chunk(definition: dict, indices: list[int]) -> list[dict]:
-    """Rows `indices` of the sweep `definition` (sweep.json's object): one result per row, in that order."""
+    """Rows `indices` of the sweep `definition` (sweep.json's object): one result per row, in that order. A variant
+    whose run diverges (its state overflows) is a row like the others, its final errors NaN: numpy's warnings
+    about it are not printed."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _run_chunk(definition, indices)
+
+
+def _run_chunk(definition: dict, indices: list[int]) -> list[dict]:
     sweep = Sweep.from_json(definition)
     results: dict[int, dict] = {}
     groups: dict[tuple, list[tuple[Row, object]]] = {}
