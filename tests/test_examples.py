@@ -53,3 +53,11 @@ def test_adaptive_gains_against_the_tuned_ones():
 def test_distributed_run_from_python(tmp_path):
     out = example("distributed_run.py", "--duration", 2, "--out", tmp_path / "run", cwd=tmp_path)
     assert "equal bit for bit: True" in out and (tmp_path / "run" / "metrics.json").is_file()
+
+
+def test_network_trigger(tmp_path):
+    out = example("network_trigger.py", "--duration", 3, "--workers", 1, "--out", tmp_path / "t.png")
+    rows = [ln.split() for ln in out.splitlines()[1:-1]]
+    sent = [float(r[1].rstrip("%")) for r in rows]  # threshold 0: every step a value moved at all
+    assert len(rows) == 8 and sent[0] > 99.0 and sent[-1] < 10.0 and sent == sorted(sent, reverse=True)
+    assert (tmp_path / "t.png").stat().st_size > 10_000

@@ -14,7 +14,7 @@ import typer
 from swarm.cli.common import DurationOpt, Progress, ScenarioArg, fail, load_checked, run_folder
 from swarm.sweeps.execute import execute
 from swarm.sweeps.results import JSON_NAME, table
-from swarm.sweeps.run import FIGURES
+from swarm.sweeps.run import FIGURES, extra_figures
 from swarm.sweeps.spec import Sweep, SweepError, define
 
 VaryOpt = Annotated[Optional[list[str]], typer.Option(
@@ -47,7 +47,7 @@ def sweep_command(
 ) -> None:
     """Run a scenario over a grid of varied fields and seeds: sweep.csv, sweep.json, a table and plots."""
     scn = load_checked(scenario, duration)
-    valid = [*FIGURES, *(["min_distance"] if scn.safety is not None else [])]
+    valid = [*FIGURES, *extra_figures(scn)]
     if figure not in valid:
         raise fail(f"--figure: {figure!r} is not a figure of a sweep (figures: {', '.join(valid)})")
     try:

@@ -20,7 +20,7 @@ from swarm.sweeps.results import (
     rewrite_sorted,
 )
 from swarm.sweeps.rows import SweepRows, row_dict
-from swarm.sweeps.run import run_rows
+from swarm.sweeps.run import extra_figures, run_rows
 from swarm.sweeps.spec import Sweep, SweepError
 
 
@@ -34,7 +34,7 @@ def execute(sweep: Sweep, scn: Scenario, *, workers: int | None = None, cluster:
 
     if cluster is not None and workers is not None:
         raise SweepError("--workers: with --cluster the cluster's workers run the batches (give one of the two)")
-    cols = columns(sweep, scn.safety is not None)
+    cols = columns(sweep, extra_figures(scn))
     finished = {}
     if out is not None:
         open_folder(out, sweep, resume)

@@ -17,8 +17,9 @@ TABLE_ROWS = 5  # best and worst rows printed
 HIGHER_IS_BETTER = ("min_distance",)  # the others are errors, times and commands: lower is better
 
 
-def columns(sweep: Sweep, safety: bool) -> list[str]:
-    return ["row", *(v.path for v in sweep.vary), "seed", "status", *FIGURES, *(["min_distance"] if safety else [])]
+def columns(sweep: Sweep, extra: list[str]) -> list[str]:
+    """sweep.csv's columns; `extra`: the figures beyond FIGURES its scenario has (swarm.sweeps.run.extra_figures)."""
+    return ["row", *(v.path for v in sweep.vary), "seed", "status", *FIGURES, *extra]
 
 
 def _cell(v) -> str:
@@ -97,9 +98,17 @@ def table(cols: list[str], lines: list[list[str]], figure: str, varied: list[str
     idx = [cols.index(c) for c in head]
     widths = [max(len(h), 12) for h in head]
 
+    shown = {cols.index(c) for c in varied}
+
+    def cell(ln, i: int) -> str:
+        if i == k:
+            return f"{_value(ln[i]):.6g}" if ln[i] else "never"
+        if i in shown and ln[i] and not ln[i].startswith("["):
+            return f"{_value(ln[i]):.6g}"  # 0.6000000000000001 (a range's value) reads 0.6; the csv keeps every bit
+        return ln[i]
+
     def fmt(ln):
-        return "  ".join((ln[i] if i != k else (f"{_value(ln[i]):.6g}" if ln[i] else "never"))[:max(w, 24)]
-                         .rjust(w) for i, w in zip(idx, widths))
+        return "  ".join(cell(ln, i)[:max(w, 24)].rjust(w) for i, w in zip(idx, widths))
 
     out = ["  ".join(h.rjust(w) for h, w in zip(head, widths))]
     if len(ranked) <= 2 * TABLE_ROWS:

@@ -24,6 +24,24 @@ FIGURES = ("final_centroid_error", "final_heading_error", "final_formation_error
            "settling_heading", "settling_formation", "max_abs_v", "max_abs_omega")
 
 
+NETWORK_FIGURES = ("sent_fraction", "lost_fraction")
+
+
+def network_fractions(net: dict) -> dict:
+    """metrics.json's `network` -> (sent of what the robots would send, lost of what was delivered)."""
+    total = {k: sum(v[k] for v in net.values()) for k in ("sent", "suppressed", "received", "missed")}
+    offered, arrived = total["sent"] + total["suppressed"], total["received"] + total["missed"]
+    return {"sent_fraction": total["sent"] / offered if offered else None,
+            "lost_fraction": total["missed"] / arrived if arrived else None}
+
+
+def extra_figures(scn) -> list[str]:
+    """The figures a sweep of `scn` has beyond FIGURES: the least distance with [safety], the messages with
+    [network]."""
+    return [*(["min_distance"] if scn.safety is not None else []), *(NETWORK_FIGURES if scn.network is not None
+                                                                      else [])]
+
+
 def figures_of(scn, traj) -> dict:
     """A row's figures: those of `swarm simulate`'s metrics, the largest commands, and with [safety] the least
     distance."""
@@ -33,6 +51,8 @@ def figures_of(scn, traj) -> dict:
     out["max_abs_v"], out["max_abs_omega"] = traj.max_command
     if "safety" in m:
         out["min_distance"] = m["safety"]["min_distance"]
+    if "network" in m:  # what the robots sent of what they would have, and what of it was lost
+        out.update(network_fractions(m["network"]))
     return out
 
 
