@@ -5,6 +5,7 @@ matplotlib is imported here only (Agg backend, no display needed)."""
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -57,6 +58,7 @@ def write_report(run_dir: Path) -> list[Path]:
         fig.savefig(path, dpi=DPI)
         plt.close(fig)
         written.append(path)
+    traj = until_diverged(traj)
     active, cx, cy = _team_centroid(scn, traj)
     written.append(write_animation(run_dir / ANIMATION, scn, traj, active, cx, cy))
     return written
@@ -71,6 +73,7 @@ def report_figures(scn, traj) -> dict:
         matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    traj = until_diverged(traj)
     active, cx, cy = _team_centroid(scn, traj)
     figures = {"centroid_x": _centroid_figure(plt, traj.t, cx, traj.ref[:, 0], "x"),
                "centroid_y": _centroid_figure(plt, traj.t, cy, traj.ref[:, 1], "y"),
@@ -82,6 +85,27 @@ def report_figures(scn, traj) -> dict:
     for fig in figures.values():
         fig.tight_layout()
     return figures
+
+
+def until_diverged(traj):
+    """The samples before a run's state left the floating-point range (metrics' diverged_at_s): the figures draw
+    what there is to see, not axes scaled to infinity."""
+    finite = np.isfinite(traj.x) & np.isfinite(traj.y) & np.isfinite(traj.theta)
+    finite &= (np.abs(traj.x) < DIVERGED_M) & (np.abs(traj.y) < DIVERGED_M)
+    rows = finite.all(axis=1)
+    if rows.all():
+        return traj
+    n = max(1, int(np.argmin(rows)))
+    cut = {f.name: getattr(traj, f.name) for f in dataclasses.fields(traj)}
+    for name in ("t", "x", "y", "theta", "ref", "active", "filtering"):
+        if cut[name] is not None:
+            cut[name] = cut[name][:n]
+    if cut["rho"] is not None:
+        cut["rho"] = cut["rho"][:, :n]
+    return dataclasses.replace(traj, **cut)
+
+
+DIVERGED_M = 1e9  # a robot farther than this [m] has diverged (its numbers are on their way to overflow)
 
 
 def _team_centroid(scn, traj):

@@ -219,13 +219,28 @@ def test_a_delay_per_edge_holds_for_both_ways_of_that_edge_only():
     assert by_ids[(2, 3)] == by_ids[(3, 2)] == 20 and {d for p, d in by_ids.items() if 3 not in p or 2 not in p} == {1}
 
 
-def test_a_run_that_diverges_says_when_and_a_sweep_keeps_its_row():
-    """A delay of 0.3 s destabilises paper-fixed: the run says by when its state left the floating-point range, a
-    sweep's row keeps its NaN figures (no traceback, no numpy warning), and the other rows run."""
+def test_a_run_that_diverges_says_when_and_a_sweep_keeps_its_row(tmp_path):
+    """A delay of 0.3 s destabilises paper-fixed: the run says by when its state left the floating-point range,
+    `swarm report` draws it up to there, a sweep's row keeps its NaN figures (no traceback, no numpy warning),
+    and the other rows run."""
+    from swarm.report import write_report
+
     r = swarm.simulate(with_network({"delay_steps": 300}, duration=15.0))
     assert 5.0 < r.metrics["diverged_at_s"] < 15.0 and np.isnan(r.final_formation_error)
+    assert len(write_report(r.save(tmp_path / "diverged"))) == 6
     assert "diverged_at_s" not in swarm.simulate("paper-fixed", duration=1.0).metrics
     rows = swarm.sweep(with_network({"delay_steps": 0}, duration=15.0), vary={"network.delay_steps": [0, 300]},
                        workers=1)
     assert [r["status"] for r in rows] == ["ok", "ok"] and np.isnan(rows[1]["final_formation_error"])
     assert rows[0]["final_formation_error"] < 1.0
+
+
+def test_scenario_check_says_what_the_network_model_does(tmp_path):
+    from swarm.cli.app import app
+
+    path = tmp_path / "net.toml"
+    path.write_text(scenario_to_toml(with_network({"delay_steps": 20, "loss": 0.05, "bursts": {"enter": 0.01,
+                                                                                               "leave": 0.2}})))
+    r = CliRunner().invoke(app, ["scenario", "check", str(path)])
+    assert r.exit_code == 0 and ("network (model, simulate and sweep only): delay 20 steps (0.02 s), loss 0.05, "
+                                 "bursts (bad 4.8% of the time, 5 steps each, loss 1 in them)") in r.stdout, r.stdout

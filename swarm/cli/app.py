@@ -176,6 +176,18 @@ def scenario_check(scenario: ScenarioArg) -> None:
         typer.echo(f"safety: radius {s.radius:g} m, sensing range {s.sensing_range:g} m, gain {s.gain:g} /s, "
                    f"lookahead {s.lookahead:g} m{'' if s.arena is None else ', arena ' + str(list(s.arena))}; "
                    f"least distance at least radius - {bound:.3g} m (the discretisation bound, docs/safety.md)")
+    net = scn.network
+    if net is not None:
+        parts = [f"delay {net.delay_steps} steps ({net.delay_steps * scn.dt:g} s)"
+                 + (f", {len(net.edge_delays)} edge(s) their own" if net.edge_delays else ""), f"loss {net.loss:g}"]
+        if net.bursts is not None:
+            b = net.bursts
+            parts.append(f"bursts (bad {b.enter / (b.enter + b.leave):.1%} of the time, {1 / b.leave:.3g} steps "
+                         f"each, loss {b.loss:g} in them)")
+        if net.trigger is not None:
+            parts.append(f"trigger {net.trigger.threshold:g} (silent at most {net.trigger.max_silence_steps} steps)")
+        typer.echo(f"network (model, simulate and sweep only): {', '.join(parts)}; seed {net.seed}, unheard after "
+                   f"{net.max_age_steps} steps (docs/network.md)")
 
 
 @scenario_app.command("generate")
