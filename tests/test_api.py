@@ -163,3 +163,16 @@ def test_run_from_python_equals_the_simulation_and_its_failure_names_the_process
         swarm.run(scn, out=tmp_path / "never", faults=["kill:robot-9@0.5"])
     with pytest.raises(TypeError, match="swarm.run: .*unexpected keyword argument 'no_such_option'"):
         swarm.run(scn, out=tmp_path / "never", no_such_option=1)
+
+
+def test_a_script_that_sweeps_on_workers_without_a_main_guard_is_told_why(tmp_path):
+    """Spawned workers import the calling script again; without `if __name__ == "__main__":` each would start a
+    sweep of its own and die: the sweep says so in one line instead of a broken pool."""
+    script = tmp_path / "sweep_it.py"
+    script.write_text("import swarm\nswarm.sweep('paper-fixed', duration=0.5, vary={'gains.k1': [1.0, 2.0]}, "
+                      "workers=2)\n")
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 1
+    said = "swarm.sweeps.spec.SweepError: workers: a worker process died before its rows were done (a script " \
+           "that sweeps on several processes keeps its work under"
+    assert any(ln.startswith(said) for ln in p.stderr.splitlines()), p.stderr[-2000:]

@@ -16,8 +16,13 @@ from swarm.batch import batch_key, batchable, simulate_batch
 from swarm.metrics import run_metrics
 from swarm.scenarios import parse_scenario_text
 from swarm.simulator import simulate
-from swarm.sweeps.spec import Row, Sweep, check_variant
+from swarm.sweeps.spec import Row, Sweep, SweepError, check_variant
 
+# what a pool of spawned workers breaks on most: each imports the calling script again, and runs it if its work is
+# not under `if __name__ == "__main__":` (which starts another sweep from inside a worker)
+WORKERS_BROKE = ("workers: a worker process died before its rows were done (a script that sweeps on several "
+                 "processes keeps its work under `if __name__ == \"__main__\":`: each worker imports it again; "
+                 "or give workers=1)")
 CHUNK_SAMPLE_BYTES = 48 * 2**20  # a chunk's trajectories (all its rows' samples) stay under this
 CHUNK_MAX_COLUMNS = 20_000  # and it steps at most this many robots at once
 FIGURES = ("final_centroid_error", "final_heading_error", "final_formation_error", "settling_centroid",
@@ -112,11 +117,15 @@ def run_rows(sweep: Sweep, todo: list[int], *, workers: int, submit: Callable | 
     if submit is None:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
 
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = [pool.submit(run_chunk, definition, part) for part in parts]
-            for f in as_completed(futures):
-                done(f.result())
+            try:
+                for f in as_completed(futures):
+                    done(f.result())
+            except BrokenProcessPool:
+                raise SweepError(WORKERS_BROKE) from None
         return
     from dask.distributed import as_completed as dask_completed
 
