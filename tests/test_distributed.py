@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 from conftest import REALTIME_BOUNDS, seven_robot_doc
-from procs import Proc, kernel_has_pidfds, pids_with, wait_until
+from procs import Proc, journal_step, kernel_has_pidfds, pids_with, wait_until
 
 from agents.defaults import (
     HANG_GRACE_S,
@@ -193,6 +193,9 @@ def test_a_killed_launcher_not_resumed_leaves_nothing_behind(tmp_path, request, 
     p, ns = _started("paper-fixed", "--out", tmp_path, "--launcher-grace", str(grace), *extra)
     try:
         assert _run_processes(p, ns) == (RUN_PROCESSES if external else WITH_ROUTER)
+        # killed while it leads the run, not between the joins and its start signal (a loaded machine showed that
+        # window: the robots then end saying the launcher went away before the start, which is another test's)
+        wait_until(lambda: journal_step(tmp_path) > 100, 90, "the run to start")
         os.kill(p.p.pid, signal.SIGKILL)
         p.finish(timeout_s=10)
         try:
