@@ -2,8 +2,11 @@
 send only when what they would send has moved (numpy and the standard library only; docs/network.md).
 
 Every directed link (sender i -> receiver j) of the scenario's graphs carries robot i's exchanged values (the
-first N_EXCHANGED state rows). A message sent at step s is read by j from step s + delay_steps on, unless it is
-lost; j holds the newest message it has from i and uses it until a newer one arrives. A held message older than
+first N_EXCHANGED state rows) while its edge is in j's graph: a message sent at step s is read by j from step
+s + delay_steps on, unless it is lost or the edge was out of j's graph at s or is at s + delay_steps (a robot
+hears only the neighbours it subscribes to, so a robot process decides each delivery alone, from the messages it
+took); j holds the newest message it has from i and uses it until a newer one arrives, and forgets it when the
+edge leaves its graph. A held message older than
 the current step is read with the realtime robot's correction of zhat1 (its own zhat1 now less its own zhat1 at
 the message's step, swarm agents' `Realtime.gather`), and one older than max_age_steps is not read at all: the
 link counts as unheard (it leaves the robot's sums and its degree for that step).
@@ -24,6 +27,7 @@ import numpy as np
 from swarm.law import N_EXCHANGED, ZHAT1, Neighbourhood
 
 LOSS_STREAM, BURST_STREAM = 1, 2  # the two independent draws of a link at a step
+NEVER = -(1 << 60)  # the step of a link that holds nothing: older than any max_age_steps
 # The model runs in the simulator and in sweeps only, so far: a distributed run of such a scenario would silently
 # run over the real network, not the modelled one, so `swarm run` and `swarm.run` refuse it with this line.
 NOT_DISTRIBUTED = ("[network]: the network model runs in swarm simulate and swarm sweep only; swarm run does not "
@@ -113,7 +117,8 @@ class LinkState:
     Links are directed (sender column, receiver column) pairs; `ids` (one per column) are the robot ids the draws
     are keyed by; `nets[b]` is the network of the variant of columns b*m .. (b+1)*m - 1 (None: the ideal one, the
     same bits as no network). The union of the graphs' links is registered up front, so a link's chain runs whether
-    its edge is in use or not; `links(nb)` gives each edge of a neighbourhood its link."""
+    its edge is in use or not (it depends on the draws alone); `links(nb)` gives each edge of a neighbourhood its
+    link and which links are in use."""
 
     def __init__(self, nets: list[Network | None], m: int, ids, initial: np.ndarray, pairs: list[tuple[int, int]]):
         n = initial.shape[1]
@@ -122,6 +127,7 @@ class LinkState:
         self.index = {p: e for e, p in enumerate(self.pairs)}
         self.send_of = np.array([p[0] for p in self.pairs], dtype=np.int64)
         self.recv_of = np.array([p[1] for p in self.pairs], dtype=np.int64)
+        self.every = np.arange(len(self.pairs))
         nets = [IDEAL if net is None else net for net in nets]
         of_link = [nets[c // m] for c in self.send_of]
         of_sender = [nets[c // m] for c in range(n)]
@@ -143,6 +149,7 @@ class LinkState:
         depth = int(self.delay.max(initial=0)) + 1
         self.flight = np.zeros((depth, N_EXCHANGED, n))  # what was sent at step s, at s % depth
         self.flight_sent = np.zeros((depth, n), dtype=bool)
+        self.flight_in_use = np.zeros((depth, len(self.pairs)), dtype=bool)  # its edge in the graph at the send
         self.held = initial[:N_EXCHANGED][:, self.send_of].copy()  # (q, L)
         self.held_step = np.zeros(len(self.pairs), dtype=np.int64)
         self.bad = np.zeros(len(self.pairs), dtype=bool)
@@ -160,9 +167,9 @@ class LinkState:
         in_use[of_edge] = True
         return of_edge, in_use
 
-    def send(self, k: int, exchanged: np.ndarray, active: np.ndarray | None) -> None:
+    def send(self, k: int, exchanged: np.ndarray, active: np.ndarray | None, in_use: np.ndarray) -> None:
         """Step k's sending: every robot in the team sends its exchanged values (with the trigger: those whose
-        values moved past the threshold, or whose silence is up)."""
+        values moved past the threshold, or whose silence is up), on the links `in_use` (L,) bool."""
         on = np.ones(exchanged.shape[1], dtype=bool) if active is None else active
         moved = np.abs(exchanged - self.last_sent).max(axis=0) > self.threshold
         go = on & (moved | (k - self.last_step >= self.silence) | (k == 0))
@@ -173,11 +180,11 @@ class LinkState:
         slot = k % len(self.flight)
         self.flight[slot] = exchanged
         self.flight_sent[slot] = go
+        self.flight_in_use[slot] = in_use
 
     def deliver(self, k: int, in_use: np.ndarray) -> None:
-        """The messages sent at step k - delay reach their links at step k, or are lost. Every link is listened to
-        (a robot that gains a neighbour at a switch holds its newest message at once), but only the links
-        `in_use` (L,) bool, the current graph's, are counted."""
+        """The messages sent at step k - delay reach their links at step k, or are lost: on the links `in_use`
+        (L,) bool, the current graph's, that were in use at the send too. A link out of use holds nothing."""
         s = k - self.delay
         due = s >= 0
         s = np.maximum(s, 0)
@@ -189,13 +196,14 @@ class LinkState:
             self.bad = np.where(step_chain, np.where(self.bad, u >= self.leave, u < self.enter), self.bad)
             loss = np.where(self.bad, self.bad_loss, self.loss)
         slot = s % len(self.flight)
-        on_link = due & self.flight_sent[slot, self.send_of]
+        on_link = due & in_use & self.flight_sent[slot, self.send_of] & self.flight_in_use[slot, self.every]
         lost = on_link & (draws(self.seed, LOSS_STREAM, senders, receivers, s) < loss)
         got = on_link & ~lost
+        self.held_step[~in_use] = NEVER
         self.held[:, got] = self.flight[slot[got], :, self.send_of[got]].T
         self.held_step[got] = s[got]
-        np.add.at(self.received, self.recv_of[got & in_use], 1)
-        np.add.at(self.missed, self.recv_of[lost & in_use], 1)
+        np.add.at(self.received, self.recv_of[got], 1)
+        np.add.at(self.missed, self.recv_of[lost], 1)
 
     def record_own(self, k: int, zhat1: np.ndarray) -> None:
         self.own_zhat1[k % len(self.own_zhat1)] = zhat1

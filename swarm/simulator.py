@@ -202,8 +202,8 @@ def networked_sums(links: LinkState, k: int, state: np.ndarray, nb: Neighbourhoo
     """Step k through the network model: every robot sends (or its trigger holds back), the messages of step
     k - delay reach their links (or are lost), and each robot's sums are taken over what it holds."""
     links.record_own(k, state[ZHAT1])
-    links.send(k, state[:N_EXCHANGED], active)
     of_edge, in_use = edge_links
+    links.send(k, state[:N_EXCHANGED], active, in_use)
     links.deliver(k, in_use)
     return links.sums(k, nb, of_edge, state[ZHAT1])
 

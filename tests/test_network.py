@@ -79,7 +79,7 @@ def _run(links, nb, of_edge, in_use, steps: int, values=lambda k, n: np.full((N_
     for k in range(steps):
         v = values(k, nb.n)
         links.record_own(k, v[ZHAT1])
-        links.send(k, v, None)
+        links.send(k, v, None, in_use)
         links.deliver(k, in_use)
         out = links.sums(k, nb, of_edge, v[ZHAT1])
     return out
@@ -131,7 +131,7 @@ def test_bursts_are_a_gilbert_elliott_chain():
     bad = []
     for k in range(steps):
         v = np.full((N_EXCHANGED, 6), float(k))
-        links.send(k, v, None)
+        links.send(k, v, None, in_use)
         links.deliver(k, in_use)
         bad.append(links.bad.copy())
     bad = np.array(bad)
@@ -149,7 +149,7 @@ def test_the_trigger_sends_when_a_value_moved_past_the_threshold_or_the_silence_
     for k in range(100):
         v = np.full((N_EXCHANGED, 4), 0.1 * k)  # moves 0.1 a step: past 0.25 every third step
         before = links.sent.copy()
-        links.send(k, v, None)
+        links.send(k, v, None, in_use)
         links.deliver(k, in_use)
         sends.append(links.sent - before)
     sends = np.array(sends)
