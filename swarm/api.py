@@ -88,10 +88,8 @@ def run(scn: Scenario | str | os.PathLike, *, mode: str = "lockstep", duration: 
     from agents.supervision.faults import parse_fault
 
     scn = _scenario_of(scn, duration)
-    if scn.network is not None:
-        from swarm.network import NOT_DISTRIBUTED
-
-        raise RunError(NOT_DISTRIBUTED)
+    if scn.network is not None and mode == "realtime" and scn.network.refused_in_realtime():
+        raise RunError(scn.network.refused_in_realtime())
     parsed = []
     for text in faults:
         try:

@@ -28,10 +28,6 @@ from swarm.law import N_EXCHANGED, ZHAT1, Neighbourhood
 
 LOSS_STREAM, BURST_STREAM = 1, 2  # the two independent draws of a link at a step
 NEVER = -(1 << 60)  # the step of a link that holds nothing: older than any max_age_steps
-# The model runs in the simulator and in sweeps only, so far: a distributed run of such a scenario would silently
-# run over the real network, not the modelled one, so `swarm run` and `swarm.run` refuse it with this line.
-NOT_DISTRIBUTED = ("[network]: the network model runs in swarm simulate and swarm sweep only; swarm run does not "
-                   "reproduce it yet (take [network] out to run over the real network)")
 
 
 @dataclass(frozen=True)
@@ -76,6 +72,16 @@ class Network:
             if {a, b} == {sender, receiver}:
                 return d
         return self.delay_steps
+
+    def refused_in_realtime(self) -> str | None:
+        """Why a realtime run cannot have this network (None: it can). A realtime run meets the real network:
+        its delay and loss are the wire's, so a modelled one on top would go unreproduced; the trigger applies."""
+        modelled = [name for name, on in (("delay_steps", self.max_delay > 0), ("loss", self.loss > 0),
+                                           ("bursts", self.bursts is not None)) if on]
+        if not modelled:
+            return None
+        return (f"[network] {', '.join(modelled)}: a realtime run meets the real network's delay and loss, which "
+                f"the model would not reproduce (run it in lockstep, which does, or keep only network.trigger)")
 
     @property
     def ideal(self) -> bool:

@@ -13,7 +13,7 @@ each link's chain is a pure function of its draws, replayed from step 0 as far a
 
 from __future__ import annotations
 
-from swarm.law import N_EXCHANGED, ZHAT1
+from swarm.law import N_EXCHANGED, ZHAT1, initial_state
 from swarm.network import BURST_STREAM, LOSS_STREAM, NEVER, Network, draws
 
 CHAIN_BLOCK = 4096  # steps of a link's burst draws computed at once
@@ -50,6 +50,7 @@ class RobotNetwork:
         trig = net.trigger
         self.threshold = -float("inf") if trig is None else trig.threshold
         self.silence = 0 if trig is None else trig.max_silence_steps
+        self.triggered = trig is not None
         self.last_sent, self.last_step = list(own_initial[:N_EXCHANGED]), 0
         self.own: dict[int, float] = {}  # own zhat1 of the last max_delay + 1 steps
         # sender -> (step, values, own zhat1 then); step 0's are the initial values, kept on the links in use then
@@ -57,6 +58,23 @@ class RobotNetwork:
                                                                 for i, v in initial.items()}
         self.flight: dict[int, dict[int, tuple[list[float], bool]]] = {}  # sender -> step -> (values, sent)
         self.sent = self.suppressed = self.received = self.missed = 0
+
+    @classmethod
+    def for_robot(cls, scn, robot_id: int) -> RobotNetwork:
+        """Robot `robot_id`'s end of scenario `scn`'s network: its senders every robot it shares an edge with in
+        any of the scenario's graphs, with their initial values."""
+        initial = initial_state(*scn.initial_poses, scn.gains)
+        col = {rid: initial[:, j].tolist() for j, rid in enumerate(scn.robot_ids)}
+        senders = {a if b == robot_id else b for g in scn.topology.graphs for a, b, _ in g.edges
+                   if robot_id in (a, b)}
+        return cls(scn.network, robot_id, {i: col[i][:N_EXCHANGED] for i in sorted(senders)}, col[robot_id])
+
+    def _link(self, i: int) -> None:
+        """A sender no graph of the scenario names (a repair edge after a loss): its delay and chain, once."""
+        if i not in self.delay:
+            self.delay[i] = self.net.delay_of(i, self.me)
+            if self.net.bursts is not None:
+                self.chains[i] = Chain(self.net, i, self.me)
 
     def record_own(self, k: int, zhat1: float) -> None:
         self.own[k] = zhat1
@@ -80,8 +98,9 @@ class RobotNetwork:
         current = set(ids)
         for i in [i for i in self.held if i not in current]:
             del self.held[i]  # its edge left the graph: the link holds nothing
-        for i, m in zip(ids, messages):
-            self.flight.setdefault(i, {})[k] = m
+        for i, (q, sent) in zip(ids, messages):
+            self._link(i)
+            self.flight.setdefault(i, {})[k] = (q[:N_EXCHANGED], sent)  # a message may carry more (zhat3, ...)
         for i in ids:
             self._deliver(k, i)
         for i, kept in self.flight.items():  # what can no longer be delivered goes
@@ -155,9 +174,11 @@ class RobotNetwork:
         self.held = {}
         for _ in range(int(next(it))):
             i, s = ints(2)
+            self._link(i)
             self.held[i] = (s, floats(N_EXCHANGED), next(it))
         self.flight = {}
         for _ in range(int(next(it))):
             i, s = ints(2)
             q = floats(N_EXCHANGED)
+            self._link(i)
             self.flight.setdefault(i, {})[s] = (q, next(it) != 0.0)

@@ -175,20 +175,21 @@ def test_simulate_counts_what_the_trigger_saves_and_what_the_loss_costs():
     assert max(quiet.final_centroid_error, lossy.final_centroid_error) < 10 * max(ideal.final_centroid_error, 0.05)
 
 
-def test_a_sweep_over_loss_runs_the_model_and_a_distributed_run_refuses_it(tmp_path):
+def test_a_sweep_over_loss_runs_the_model_and_a_realtime_run_refuses_a_modelled_loss(tmp_path):
     rows = swarm.sweep(with_network({"loss": 0.0}, duration=2.0), vary={"network.loss": [0.0, 0.5]}, workers=1)
     one = swarm.simulate(with_network({"loss": 0.5}, duration=2.0))
     assert rows[1]["final_formation_error"] == one.final_formation_error
     assert rows[0]["final_formation_error"] == swarm.simulate("paper-fixed", duration=2.0).final_formation_error
     path = tmp_path / "net.toml"
-    path.write_text(scenario_to_toml(with_network({"loss": 0.1})))
+    path.write_text(scenario_to_toml(with_network({"loss": 0.1, "delay_steps": 2})))
     from swarm.cli.app import app
 
-    r = CliRunner().invoke(app, ["run", str(path), "--out", str(tmp_path / "run")])
-    assert r.exit_code == 2 and r.stderr.startswith("error: [network]: the network model runs in swarm simulate and "
-                                                    "swarm sweep only"), r.stderr
-    with pytest.raises(swarm.RunError, match="network model runs in swarm simulate"):
-        swarm.run(with_network({"loss": 0.1}))
+    r = CliRunner().invoke(app, ["run", str(path), "--mode", "realtime", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 2 and r.stderr.startswith("error: [network] delay_steps, loss: a realtime run meets the "
+                                                    "real network's delay and loss"), r.stderr
+    assert "\n" not in r.stderr.strip()
+    with pytest.raises(swarm.RunError, match=r"\[network\] loss: a realtime run meets the real network"):
+        swarm.run(with_network({"loss": 0.1}), mode="realtime")
 
 
 def test_network_variants_batch_with_the_others_bit_for_bit():

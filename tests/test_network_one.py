@@ -30,11 +30,7 @@ def robot_by_robot(scn, restore_at: int | None = None):
     z20 = z20_series(table, scn.gains.k3)
     state = initial_state(*scn.initial_poses, scn.gains)
     cols = [state[:, j].tolist() for j in range(m)]
-    initial = {rid: cols[j][:N_EXCHANGED] for j, rid in enumerate(ids)}
-    senders = {rid: {a if b == rid else b for a, b, _ in (e for g in scn.topology.graphs for e in g.edges)
-                     if rid in (a, b)} for rid in ids}
-    nets = [RobotNetwork(scn.network, rid, {i: initial[i] for i in senders[rid]}, cols[j]) for j, rid in
-            enumerate(ids)]
+    nets = [RobotNetwork.for_robot(scn, rid) for rid in ids]
     record = set(scn.record_steps().tolist())
     poses = []
     epochs = scn.epochs()
@@ -43,8 +39,7 @@ def robot_by_robot(scn, restore_at: int | None = None):
         if k == switch_at:
             _, switch_at, name, active = next(epochs)
         if k == restore_at:
-            fresh = [RobotNetwork(scn.network, rid, {i: initial[i] for i in senders[rid]}, cols[j])
-                     for j, rid in enumerate(ids)]
+            fresh = [RobotNetwork.for_robot(scn, rid) for rid in ids]
             for net, new in zip(nets, fresh):
                 new.restore(net.snapshot())
             nets = fresh
@@ -58,7 +53,8 @@ def robot_by_robot(scn, restore_at: int | None = None):
         nxt = []
         for j in range(m):
             src, w = nb.row(j)
-            messages = [(cols[i][:N_EXCHANGED], flags[i]) for i in src.tolist()]
+            # as a robot's inbox holds a message: the exchanged rows, zhat3 and its trigger flag
+            messages = [(cols[i][:N_EXCHANGED + 1] + [float(flags[i])], flags[i]) for i in src.tolist()]
             values, weights = nets[j].take(k, [ids[i] for i in src.tolist()], w.tolist(), messages, cols[j][ZHAT1])
             informed = float(scn.informed[j])
             ref = (table[k, THETA0], table[k, OMEGA0], z20[k]) if informed > 0 else (0.0, 0.0, 0.0)

@@ -54,8 +54,9 @@ class Commands:
         drive = [] if plant is None else ["--plant", plant.kind, "--ros-namespace", plant.namespace,
                                           "--ros-domain", str(plant.domain),
                                           *(["--pose-topic", plant.pose_topic] if plant.pose_topic else [])]
-        return swarm_command("agent", *self._common(f"robot-{robot_id}"), "--robot-id", str(robot_id),
-                             "--receive-window", str(self.config.receive_window), *drive)
+        window = [] if self.config.receive_window is None else ["--receive-window", str(self.config.receive_window)]
+        return swarm_command("agent", *self._common(f"robot-{robot_id}"), "--robot-id", str(robot_id), *window,
+                             *drive)
 
     def viewer(self) -> list[str]:
         sink, target = self.config.viewer

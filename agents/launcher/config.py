@@ -10,7 +10,6 @@ from agents.defaults import (
     JOIN_PER_ROBOT_S,
     LAUNCHER_GRACE_S,
     MAX_RESTARTS,
-    RECEIVE_WINDOW,
     STEP_TIMEOUT_S,
 )
 from agents.kinds import Mode, OnFailure, Repair, ViewerSink, WhenExhausted
@@ -34,7 +33,7 @@ class RunConfig:
     namespace: str | None = None
     step_timeout_s: float = STEP_TIMEOUT_S
     join_timeout_s: float | None = None  # default: JOIN_BASE_S + JOIN_PER_ROBOT_S per robot
-    receive_window: float = RECEIVE_WINDOW
+    receive_window: float | None = None  # None: RECEIVE_WINDOW, or 0 with [network]'s trigger (the robot decides)
     viewer: tuple[ViewerSink, str | None] | None = None
     keep_serving: bool = False  # a web viewer goes on serving the finished run
     on_failure: OnFailure = OnFailure.RESTART

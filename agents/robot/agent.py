@@ -35,7 +35,7 @@ from agents.defaults import (
 )
 from agents.kinds import Mode, PlantKind
 from agents.robot.cells import Sensing
-from agents.robot.inbox import Inbox, NeighbourStore, ReferenceStore, TeamProgress
+from agents.robot.inbox import SENT, Inbox, NeighbourStore, ReferenceStore, TeamProgress
 from agents.robot.link import RobotLink
 from agents.robot.plan import Plan
 from agents.robot.plant import PlantSpec, make_plant
@@ -44,6 +44,7 @@ from agents.robot.sync import Inputs, Lockstep, Realtime, StepSync
 from agents.runtime.process import Context, Role, RunAborted, Start, peak_rss_mb, run_role
 from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, ZHAT1, ZHAT3, X, Y, initial_state, law_step_one, rest_of
 from swarm.membership import SEEDED_ROWS, seed
+from swarm.network_one import RobotNetwork
 from swarm.wire import messages as msg
 from swarm.wire.identity import ProcessId
 from swarm.wire.outages import Hold
@@ -65,7 +66,7 @@ class Tally:
 class RobotAgent(Role):
     reports = True  # its Report carries what it dropped
 
-    def __init__(self, ctx: Context, robot_id: int, *, receive_window: float = RECEIVE_WINDOW,
+    def __init__(self, ctx: Context, robot_id: int, *, receive_window: float | None = None,
                  plant: PlantSpec = PlantSpec()):
         scn = ctx.scn
         if robot_id not in scn.index_of:
@@ -93,6 +94,11 @@ class RobotAgent(Role):
         self.sensing = None if scn.safety is None else Sensing(ctx.session, ctx.keys, scn, robot_id, self.inbox)
         self.plant = make_plant(ctx.session, plant, robot_id=robot_id, initial=scn.robots[j].initial, dt=scn.dt,
                                 say=self.link.say)
+        # with [network]: its trigger (lockstep and realtime) and, in lockstep, its end of the modelled network
+        self.network = None if scn.network is None else RobotNetwork.for_robot(scn, robot_id)
+        if self.network is not None and ctx.resume.network is not None:
+            self.network.restore(ctx.resume.network)
+        self.modelled = False  # lockstep with [network]: the model decides what it reads (set in run)
         self.sync: StepSync | None = None
         self._part: Part | None = None  # its part of the graph at the step being run (for the epoch)
         self._sync_at = 0  # the step at which the subscriptions the plan asks for may change next
@@ -144,7 +150,10 @@ class RobotAgent(Role):
             wait_team = partial(self.progress.wait_for, timeout_s=self.give_up_s, check=self.check_launcher)
             return Lockstep(inputs, catch_up_until=self.start.catch_up_until, keep_sent=self.link.keep_sent,
                             idle_lag_steps=2 * self.scn.record_every, wait_team=wait_team)
-        return Realtime(inputs, start_wall_s=start.wall_s, dt=self.scn.dt, receive_window=self.receive_window,
+        window = self.receive_window
+        if window is None:  # with the trigger a step-k message may never come: the robot does not wait for one
+            window = 0.0 if self.network is not None and self.network.triggered else RECEIVE_WINDOW
+        return Realtime(inputs, start_wall_s=start.wall_s, dt=self.scn.dt, receive_window=window,
                         resumed=self.start.resumed)
 
     def run(self, start: Start) -> None:
@@ -153,6 +162,7 @@ class RobotAgent(Role):
             raise RunAborted(f"--plant {self.plant.kind}: a real robot runs in real time, and this run is in "
                              f"lockstep (start it with swarm run --mode realtime)")
         self.sync = sync = self._make_sync(start)
+        self.modelled = self.network is not None and start.mode == Mode.LOCKSTEP
         if self.start.resumed and not self.start.absent and start.mode == Mode.REALTIME:
             # a realtime restart: the newest state any neighbour heard from it, if newer than the checkpoint (the
             # neighbours have been holding that message meanwhile)
@@ -229,17 +239,27 @@ class RobotAgent(Role):
             self.link.hear(wanted)
         part = self._part_at(k)
         epoch = part.epoch
+        checkpoint = self._is_checkpoint(k)
+        net = self.network
+        held = net.snapshot() if checkpoint and net is not None else None  # its network before step k
         if not epoch.active:  # out of the team: frozen where it left, no messages
             self.plant.hold()
             sync.idle(k)
-            if self._is_checkpoint(k):
-                self._publish_sample(k, self.state, (0.0, 0.0), active=False)
+            if checkpoint:
+                self._publish_sample(k, self.state, (0.0, 0.0), active=False, network=held)
             return
         if epoch.seed is not None and k == epoch.start:  # it joins: estimates from its neighbours'
             self.state[:SEEDED_ROWS] = seed(sync.seed_values(k, list(epoch.seed)) if epoch.seed else [])
         fresh = self.plant.measure(self.state, k)  # a ROS 2 robot's pose replaces the integrated one
-        self._publish_state(k)
+        sent = True
+        if net is not None:
+            net.record_own(k, self.state[ZHAT1])
+            sent = net.send(k, self.state[:N_EXCHANGED])
+        self._publish_state(k, sent)
         values, ref = sync.gather(k, part.ids, self.state[ZHAT1])
+        weights = part.weights
+        if self.modelled:  # what the modelled network delivers of the messages taken
+            values, weights = net.take(k, part.ids, weights, [(v, v[SENT] != 0.0) for v in values], self.state[ZHAT1])
         if ref is None:
             theta0 = omega0 = z20 = 0.0
         else:
@@ -248,7 +268,7 @@ class RobotAgent(Role):
                 theta0 += (k - ref.step) * self.scn.dt * omega0
         before, scn = self.state, self.scn
         sensed = None if self.sensing is None else self._sensed(k, sync)
-        self.state, v, w = law_step_one(before, values, part.weights, self.informed, theta0, omega0, z20,
+        self.state, v, w = law_step_one(before, values, weights, self.informed, theta0, omega0, z20,
                                         part.px, part.py, scn.gains, scn.dt, scn.limits, scn.safety, sensed)
         self.tally.filtering = sensed is not None and bool(sensed.acting[0])
         if sensed is not None:
@@ -261,8 +281,8 @@ class RobotAgent(Role):
             self.plant.hold()
             v = w = 0.0
             self.state[X:THETA + 1] = before[X:THETA + 1]
-        if self._is_checkpoint(k):
-            self._publish_sample(k, before, (v, w))
+        if checkpoint:
+            self._publish_sample(k, before, (v, w), network=held)
         sync.after(k)
 
     def _sensed(self, k: int, sync: StepSync):
@@ -280,18 +300,22 @@ class RobotAgent(Role):
     def _is_checkpoint(self, k: int) -> bool:
         return k % self.scn.record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0
 
-    def _publish_state(self, k: int) -> None:
+    def _publish_state(self, k: int, sent: bool = True) -> None:
+        """Its step-k state to its neighbours: put in lockstep whatever its trigger says (the step's barrier waits
+        for it; `sent` tells the model), in realtime only if the trigger lets it through."""
         s = self.state
         payload = msg.RobotState.pack(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]), s[ZHAT3],
-                                      (s[RHO1], s[RHO2]))
-        self.link.publish_state(k, payload)
+                                      (s[RHO1], s[RHO2]), None if sent else True)
+        if sent or self.modelled:
+            self.link.publish_state(k, payload)
         if self.sensing is not None:
             self.sensing.publish(s, payload)
 
-    def _publish_sample(self, k: int, state: list[float], command, active: bool = True) -> None:
+    def _publish_sample(self, k: int, state: list[float], command, active: bool = True,
+                        network: list[float] | None = None) -> None:
         self.link.publish_sample(k, msg.Sample.pack(
             self.robot_id, k, (state[X], state[Y], state[THETA]), command, rest_of(state), self.start.incarnation,
-            active, active and self.tally.filtering))
+            active, active and self.tally.filtering, network))
 
     def _publish_gap_samples(self, after_step: int, until_step: int) -> None:
         """Checkpoint samples for the steps the robot missed while it was down: it stood where it is now."""
@@ -312,7 +336,19 @@ class RobotAgent(Role):
             held=self.neighbours.held() + (self.reference.held() if self.reference else 0),
             plant=self.plant.kind, stale_steps=self.plant.stale_steps, rejoins=t.rejoins,
             safety=None if self.sensing is None else self.sensing.figures(t.filter_acting, t.filter_infeasible),
+            network=self._network_figures(),
         ))
+
+    def _network_figures(self) -> dict | None:
+        """metrics.json's `network` entry: the model's counts in lockstep; in realtime what its trigger sent and
+        held back and the messages it took (what the real network lost is not told apart from a silence)."""
+        if self.network is None:
+            return None
+        figures = self.network.figures()
+        if not self.modelled:
+            figures.update(received=sum(b - a + 1 for runs in self.neighbours.received().values()
+                                        for a, b in runs), missed=None)
+        return figures
 
     def close(self) -> None:
         """However the process ends (the run's end, an abort, Ctrl-C, SIGTERM): a ROS 2 robot gets a zero Twist."""
@@ -320,7 +356,7 @@ class RobotAgent(Role):
 
 
 def run_agent(*, endpoint: str, namespace: str, robot_id: int, step_timeout_s: float,
-              receive_window: float = RECEIVE_WINDOW, zenoh_config: str | None = None,
+              receive_window: float | None = None, zenoh_config: str | None = None,
               plant: PlantSpec = PlantSpec(), launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
     """The robot process: the skeleton of agents.runtime.process with a RobotAgent."""
     run_role(lambda ctx: RobotAgent(ctx, robot_id, receive_window=receive_window, plant=plant),

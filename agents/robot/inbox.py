@@ -51,6 +51,9 @@ class Inbox:
                 self.until = None
 
 
+SENT = 5  # the index in a stored message's values of its sender's trigger flag
+
+
 class NeighbourStore:
     """The neighbours' step messages: keyed by step (lockstep), the last RECENT_STEPS of each neighbour (realtime),
     and the newest payload of each (what a restarted neighbour asks back). Which neighbours it hears is the agent's
@@ -85,12 +88,15 @@ class NeighbourStore:
                 runs[-1][1] = m.step
             elif not runs or m.step > runs[-1][1]:
                 runs.append([m.step, m.step])
-            values = [*m.exchanged, m.zhat3]  # what the law uses, and zhat3 for a joiner's seed (SEEDED_ROWS)
+            # what the law uses, zhat3 for a joiner's seed (SEEDED_ROWS), and at SENT whether the sender's
+            # [network] trigger let it through (1.0) or held it back (0.0: lockstep puts it for the barrier only)
+            values = [*m.exchanged, m.zhat3, 0.0 if m.quiet else 1.0]
             if self._by_steps and m.step >= self._floor:
                 self._by_step.setdefault(m.step, {})[m.robot_id] = values
             recent = self._recent.setdefault(m.robot_id, {})  # realtime picks from these; cheap in both modes
             recent[m.step] = values
-            recent.pop(m.step - RECENT_STEPS, None)
+            if len(recent) > RECENT_STEPS:  # the first kept goes (by count: a trigger's steps are sparse)
+                del recent[next(iter(recent))]
             if m.robot_id not in self._newest or m.step > self._newest[m.robot_id][0]:
                 self._newest[m.robot_id] = (m.step, payload)
             self.inbox.arrived()

@@ -192,9 +192,10 @@ def agent_main(argv: list[str]) -> int:
     p = parser("agent", "One robot process: publishes its state, follows its current neighbours, runs the law. "
                         "The launcher (`swarm run`) chooses lockstep or realtime.")
     p.add_argument("--robot-id", type=positive_int, required=True, help="this robot's id in the scenario")
-    p.add_argument("--receive-window", type=fraction, default=RECEIVE_WINDOW,
-                   help="realtime: how long after its tick, in steps, a step waits for its neighbours' messages "
-                        "before using the latest it has (0 = pure zero-order hold)")
+    p.add_argument("--receive-window", type=fraction, default=None,
+                   help=f"realtime: how long after its tick, in steps, a step waits for its neighbours' messages "
+                        f"before using the latest it has (0 = pure zero-order hold; default {RECEIVE_WINDOW}, or 0 "
+                        f"with [network]'s trigger)")
     p.add_argument("--plant", choices=("sim", "ros2"), default="sim",
                    help="sim: integrate its own unicycle; ros2: drive a ROS 2 robot over rmw_zenoh (odometry in, "
                         "cmd_vel out; realtime runs only)")

@@ -53,9 +53,11 @@ def run(
     namespace: Annotated[Optional[str], typer.Option("--namespace", help="Key namespace (default: a fresh "
                                                      "random one).")] = None,
     step_timeout: StepTimeoutOpt = STEP_TIMEOUT_S,
-    receive_window: Annotated[float, typer.Option("--receive-window", min=0.0, max=1.0, help="realtime: how long "
-                                                  "after its tick (in steps) a step waits for its neighbours' "
-                                                  "messages before using the latest it has.")] = RECEIVE_WINDOW,
+    receive_window: Annotated[Optional[float], typer.Option(
+        "--receive-window", min=0.0, max=1.0, show_default=False,
+        help=f"realtime: how long after its tick (in steps) a step waits for its neighbours' messages before using "
+             f"the latest it has [default: {RECEIVE_WINDOW}; 0 with [network]'s trigger, whose robots send only "
+             f"when their values move]")] = None,
     viewer: ViewerOpt = None,
     keep_serving: KeepServingOpt = False,
     on_failure: Annotated[OnFailure, typer.Option("--on-failure", help="restart: a robot, the reference or the "
@@ -169,10 +171,8 @@ def _resume(ctx: typer.Context, scenario: str | None, run_dir: Path, connect: li
 def _check_options(scn: Scenario, *, faults, plants, mode: Mode, secure, namespace, zenoh_config, connect,
                    external_agents: bool, plant: str) -> None:
     """The options that depend on one another or on the scenario, each refused in one line."""
-    if scn.network is not None:
-        from swarm.network import NOT_DISTRIBUTED
-
-        raise fail(NOT_DISTRIBUTED)
+    if scn.network is not None and mode is Mode.REALTIME and scn.network.refused_in_realtime():
+        raise fail(scn.network.refused_in_realtime())
     if plants and mode is not Mode.REALTIME:
         raise fail(f"--plant {plant}: a ROS 2 robot runs in real time and cannot wait for lockstep between steps "
                    f"(add --mode realtime)")

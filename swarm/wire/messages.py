@@ -91,6 +91,9 @@ class RobotState(Message):
     pose: list[float] = wire("p", Floats(3), "x [m], y [m], theta [rad]")
     zhat3: float = wire("z", Float(), "zhat3")
     rho: list[float] = wire("r", Floats(2), "its sliding gains rho1, rho2")
+    quiet: bool | None = wire("q", Nullable(Bool()), "true: a lockstep message [network]'s trigger holds back (put "
+                              "for the step's barrier only; its neighbours keep what it last sent); absent: sent",
+                              default=None, omit_none=True)
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order: the exchanged rows, zhat3, x, y, theta, rho1, rho2."""
@@ -146,6 +149,9 @@ class Sample(Message):
     active: bool = wire("a", Bool(), "in the team at this step (else frozen where it left)", default=True)
     filtering: bool = wire("f", Bool(), "with [safety]: the safety filter changed this step's command",
                            default=False)
+    network: list[float] | None = wire("w", Nullable(ListOf(Float())), "with [network] in lockstep: what its end "
+                                       "of the modelled network holds (swarm.network_one's snapshot)", default=None,
+                                       omit_none=True)
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order (rows 0-4, x, y, theta, then rho1, rho2)."""
@@ -155,6 +161,7 @@ class Sample(Message):
 SAFETY = Record(
     min_distance=Nullable(Float()), min_step=Int(lo=-1), min_with=Int(lo=-1), acting=COUNT, infeasible=COUNT,
     misses=COUNT, stale=COUNT, max_age_steps=COUNT, dropped=COUNT)
+NETWORK = Record(sent=COUNT, suppressed=COUNT, received=COUNT, missed=(Nullable(COUNT), None))
 STEP_RUN = Struct(STEP, STEP, make=lambda a, b: [a, b], parts=list, doc="[first, last]")
 
 
@@ -183,6 +190,8 @@ class Report(Message):
                          default=[])
     safety: dict | None = wire("safety", Nullable(SAFETY), "with [safety]: the filter's figures (docs/safety.md)",
                                default=None)
+    network: dict | None = wire("network", Nullable(NETWORK), "with [network]: its messages (docs/network.md)",
+                                default=None, omit_none=True)
 
 
 # ---- topology ------------------------------------------------------------------------------------------------------
@@ -353,6 +362,8 @@ class Resume(Message):
                                         default=None)
     absent: bool = wire("absent", Bool(), "a robot out of the team for good (lost): it may join again",
                         default=False)
+    network: list[float] | None = wire("network", Nullable(ListOf(Float())), "with [network]: its checkpoint's "
+                                       "end of the modelled network", default=None, omit_none=True)
 
 
 @message("restart")

@@ -90,7 +90,12 @@ class Spec:
         made = f"    m = cls({', '.join(args)})\n    m.validate()\n    return m\n" if validates else \
             f"    return cls({', '.join(args)})\n"
         body = f"    get = obj.get\n{''.join(checks)}{made}"
-        self.source = (f"def pack({', '.join(args)}):\n    d = {{{', '.join(items)}}}\n{''.join(optional)}"
+        # the trailing fields with a default may be left out of a positional pack (older callers keep their bytes)
+        first_optional = len(self.fields)
+        while first_optional > 0 and self.fields[first_optional - 1].default is not REQUIRED:
+            first_optional -= 1
+        signature = [a if i < first_optional else f"{a}=default{i}" for i, a in enumerate(args)]
+        self.source = (f"def pack({', '.join(signature)}):\n    d = {{{', '.join(items)}}}\n{''.join(optional)}"
                        f"    return packb(d, use_bin_type=True)\n\n"
                        f"def from_map(obj, where):\n{body.replace('WHERE', 'where + ')}\n"
                        f"def from_payload(obj):\n{body.replace('WHERE', '')}")
