@@ -71,7 +71,7 @@ def measured_run(scn, mode: str, *, warm_s: float) -> tuple[dict, float | None]:
                 return
             pids = [os.getpid(), *(c.proc.pid for c in launcher.supervisor.children.values())]
             while not done.wait(0.2):
-                step = launcher.collected.team_step()
+                step = launcher.ctx.collected.team_step()
                 if step >= scn.steps - 1:
                     return
                 readings.append((cpu_seconds(pids), step, time.monotonic()))
