@@ -73,3 +73,13 @@ def test_the_mesh_model_counts_the_flows_a_site_layout_has():
     assert m["site-2"]["out"] == 4 * 20 + 10 * 20  # its boundary robots' states, its samples
     informed = sum(1 for r in scn.robots if r.informed > 0)
     assert m["launcher"]["in"] == 30 * 20 + informed * 20  # every sample, the informed robots' again
+
+
+def test_the_trigger_benchmark_runs_small_and_prints_both_runs_and_the_floor():
+    """Realtime runs measured from /proc (realtime_speed's sampler, which it shares): tiny, so that it keeps
+    working; its figures are printed, not tested."""
+    p = subprocess.run([sys.executable, "-m", "swarm.benchmarks.trigger_cost", "--seconds", "3", "--pairs", "1",
+                        "--rates", "100"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "100 Hz: floor, the bare exchange paced at 100 Hz" in p.stdout
+    assert "no trigger" in p.stdout and "trigger 0.1" in p.stdout and "x less CPU per robot-step" in p.stdout
