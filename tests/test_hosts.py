@@ -21,6 +21,7 @@ from hosts import Hosts, ensure_nft, skip_reason, swarm_line, watch_step
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
 from test_faults import simulate_to
 
+import swarm
 from swarm.scenarios import parse_scenario_data, scenario_to_toml
 
 pytestmark = pytest.mark.skipif(skip_reason() is not None, reason=skip_reason() or "")
@@ -149,10 +150,18 @@ def test_a_link_that_stays_down_ends_the_run_naming_the_robots_and_their_host(ho
         f"from {hosts.addr['robots-b']} (robots 4, 5)"), err
 
 
+# what 10 % packet loss on TCP gave the realtime robots here: 29 % of their data stale, in bursts (p90 age 130 ms)
+TCP_LOSS_10 = {"loss": 0.0, "bursts": {"enter": 0.031, "leave": 0.077}}  # bad share 0.29, mean burst 13 steps
+
+
 def test_10_percent_loss_on_every_robot_host(hosts, tmp_path):
     """10 % of the packets in and out of each robot host dropped at random: TCP delivers everything, later (each
     loss waits for a retransmission, so lockstep runs at a few tens of steps per second; 300 steps here). Lockstep
-    still equals simulate; the realtime run converges within the suite's bounds."""
+    still equals simulate; the realtime run converges within the suite's bounds, and its final errors are no worse
+    than the modelled network that TCP makes of the loss: not independent losses (each packet is retransmitted),
+    but bursts of stale data while a retransmission is awaited (29-33 % of the data used was stale here, up to
+    1 s), `[network]`'s Gilbert-Elliott model with that share and a mean burst of 13 steps, in simulate over eight
+    seeds. Two runs fell between that model's spread and independent loss at 0.1 (docs/network.md)."""
     if ensure_nft() is None:
         pytest.skip("nftables (nft) is not installed and cannot be installed here: no loss to put on a link")
     for host in ROBOT_HOSTS:
@@ -168,8 +177,17 @@ def test_10_percent_loss_on_every_robot_host(hosts, tmp_path):
     finish(launcher, hosts)
     metrics = json.loads((out / "metrics.json").read_text())
     assert_within_realtime_bounds(metrics)
-    print("neighbour age with 10 % loss [ms]:", metrics["neighbour_age_ms"], "stale", metrics["stale_fraction"],
-          "final", metrics["final"])
+    base = swarm.scenario(str(tmp_path / "realtime" / "my-scenario.toml"))
+    seeds = {"network.seed": list(range(8))}
+    independent = swarm.sweep(base.replace("network", {"loss": 0.1}), vary=seeds, workers=1)
+    bursts = swarm.sweep(base.replace("network", TCP_LOSS_10), vary=seeds, workers=1)
+    for key in ("centroid_error", "formation_error", "heading_error"):
+        spread = [row[f"final_{key}"] for row in bursts]
+        assert metrics["final"][key] <= 2 * max(spread) + 0.01, (key, metrics["final"][key], spread)
+        print(f"final {key} with 10 % packet loss: realtime {metrics['final'][key]:.4f}; simulate over 8 seeds, "
+              f"bursts {min(spread):.4f}-{max(spread):.4f}, independent loss 0.1 "
+              f"{min(r[f'final_{key}'] for r in independent):.4f}-{max(r[f'final_{key}'] for r in independent):.4f}")
+    print("neighbour age with 10 % loss [ms]:", metrics["neighbour_age_ms"], "stale", metrics["stale_fraction"])
 
 
 def test_the_secure_recipe_across_hosts_keeps_forgers_out(hosts, tmp_path):
