@@ -243,5 +243,18 @@ def test_scenario_check_says_what_the_network_model_does(tmp_path):
     path.write_text(scenario_to_toml(with_network({"delay_steps": 20, "loss": 0.05, "bursts": {"enter": 0.01,
                                                                                                "leave": 0.2}})))
     r = CliRunner().invoke(app, ["scenario", "check", str(path)])
-    assert r.exit_code == 0 and ("network (model, simulate and sweep only): delay 20 steps (0.02 s), loss 0.05, "
-                                 "bursts (bad 4.8% of the time, 5 steps each, loss 1 in them)") in r.stdout, r.stdout
+    assert r.exit_code == 0 and ("network (model: simulate, sweep and lockstep; realtime runs the trigger only): "
+                                 "delay 20 steps (0.02 s), loss 0.05, bursts (bad 4.8% of the time, 5 steps each, loss 1 in them)") in r.stdout, r.stdout
+
+
+def test_the_summary_says_what_a_realtime_trigger_did_without_claiming_losses():
+    """A realtime run's `network` has missed = null (a loss on the wire is not told from a silence): its summary
+    line gives the trigger's figures and what arrived, and no loss count."""
+    from swarm.cli.common import network_line
+
+    realtime = {"1": {"sent": 10, "suppressed": 90, "received": 12, "missed": None},
+                "2": {"sent": 20, "suppressed": 80, "received": 9, "missed": None}}
+    assert network_line(realtime) == "  network (trigger): 30 of 200 messages sent (170 held back by the trigger), " \
+                                     "21 received"
+    modelled = {"1": {"sent": 10, "suppressed": 90, "received": 12, "missed": 3}}
+    assert network_line(modelled).endswith("3 of 15 deliveries lost")

@@ -186,8 +186,8 @@ def scenario_check(scenario: ScenarioArg) -> None:
                          f"each, loss {b.loss:g} in them)")
         if net.trigger is not None:
             parts.append(f"trigger {net.trigger.threshold:g} (silent at most {net.trigger.max_silence_steps} steps)")
-        typer.echo(f"network (model, simulate and sweep only): {', '.join(parts)}; seed {net.seed}, unheard after "
-                   f"{net.max_age_steps} steps (docs/network.md)")
+        typer.echo(f"network (model: simulate, sweep and lockstep; realtime runs the trigger only): "
+                   f"{', '.join(parts)}; seed {net.seed}, unheard after {net.max_age_steps} steps (docs/network.md)")
 
 
 @scenario_app.command("generate")

@@ -119,12 +119,7 @@ def summary_table(metrics: dict) -> str:
                     f"after it are NaN)")
     net = m.get("network")
     if net is not None:
-        total = {k: sum(v[k] for v in net.values()) for k in ("sent", "suppressed", "received", "missed")}
-        offered = total["sent"] + total["suppressed"]
-        arrived = total["received"] + total["missed"]
-        rows.append(f"  network (model): {total['sent']} of {offered} messages sent "
-                    f"({total['suppressed']} held back by the trigger), {total['missed']} of {arrived} deliveries "
-                    f"lost")
+        rows.append(network_line(net))
     for r in m.get("restarts", []):
         if r["new_pid"] is None:
             rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")
@@ -261,3 +256,15 @@ def namespace_option(value: str) -> str:
         return check_namespace(value)
     except ValueError as exc:
         raise fail(str(exc)) from None
+
+
+def network_line(net: dict) -> str:
+    """The summary's line of metrics' `network`: the model's (missed counted), or a realtime run's (its trigger's
+    figures; what the wire lost is not known)."""
+    total = {k: sum(v[k] or 0 for v in net.values()) for k in ("sent", "suppressed", "received", "missed")}
+    offered = total["sent"] + total["suppressed"]
+    sent = f"{total['sent']} of {offered} messages sent ({total['suppressed']} held back by the trigger)"
+    if any(v["missed"] is None for v in net.values()):
+        return f"  network (trigger): {sent}, {total['received']} received"
+    arrived = total["received"] + total["missed"]
+    return f"  network (model): {sent}, {total['missed']} of {arrived} deliveries lost"
