@@ -74,17 +74,18 @@ def test_lockstep_checkpoints_resume_from_the_consistent_cut():
         c.take(sample(rid, every))
     for rid in IDS[:-1]:  # the last robot has not reached 2 * every
         c.take(sample(rid, 2 * every))
-    step, state, incarnation, swarm_step, network = c.resume(IDS[0])
-    assert (step, incarnation, swarm_step, network) == (every, 1, 2 * every, None)  # every robot has step `every`
+    step, held, incarnation, swarm_step = c.resume(IDS[0])
+    assert (step, incarnation, swarm_step) == (every, 1, 2 * every)  # every robot has step `every`; not 2 * every
+    assert held.network is None and held.counters is None  # no [network], no [safety]
     assert c.resume_floor() == every
     assert c.next_incarnation(IDS[0]) == 2
 
 
 def test_the_first_restart_resumes_from_the_initial_state():
     c = collected()
-    step, state, incarnation, _, _ = c.resume(IDS[2])
+    step, held, incarnation, _ = c.resume(IDS[2])
     assert step == 0 and incarnation == 1
-    assert state == initial_state(*SCN.initial_poses, SCN.gains)[:, 2].tolist()
+    assert held.state == initial_state(*SCN.initial_poses, SCN.gains)[:, 2].tolist()
 
 
 def test_a_restarted_robot_counts_as_resumed_once_its_new_incarnation_passes_where_it_was():

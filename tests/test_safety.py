@@ -266,7 +266,7 @@ def _crossing_doc() -> dict:
 def test_lockstep_with_the_filter_acting_equals_simulate(tmp_path):
     """The crossing scenario over its first 24 s, as processes (each robot sensing the others through its cells),
     robot 3 killed at 12 s and restarted (it asks who was near at its checkpoint): the trajectory equals `swarm
-    simulate`'s bit for bit, and so do the safety figures."""
+    simulate`'s bit for bit, and so do the safety figures (robot 3's counts too: its checkpoint carries them)."""
     sim = Proc("simulate", "crossing", "--duration", "24", "--out", tmp_path / "sim", "--json")
     code, sout, err = sim.finish()
     assert code == 0, err
@@ -282,12 +282,7 @@ def test_lockstep_with_the_filter_acting_equals_simulate(tmp_path):
     ms, mr = (json.loads(o.strip().splitlines()[-1])["safety"] for o in (sout, rout))
     assert sum(mr["filter_active_steps"].values()) > 500
     assert mr["sensing_misses"] == 0
-    # a restarted robot's counts are its last incarnation's (from its checkpoint on): robot 3's fall short of
-    # simulate's by what its first incarnation had counted before that checkpoint; every other figure is equal
-    acting_sim, acting_run = ms.pop("filter_active_steps"), mr.pop("filter_active_steps")
     assert {k: mr[k] for k in ms} == ms
-    assert {r: n for r, n in acting_run.items() if r != "3"} == {r: n for r, n in acting_sim.items() if r != "3"}
-    assert 0 < acting_run["3"] <= acting_sim["3"]
     # the live viewer drew the discs of the robots whose filter acted, from the robots' samples
     from test_viewer import safety_discs
     rows, acting, _ = safety_discs(tmp_path / "run" / "recording.rrd")

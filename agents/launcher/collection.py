@@ -18,8 +18,8 @@ from agents.defaults import CHECKPOINT_MAX_STEPS
 from agents.kinds import Mode
 from agents.launcher.journal import Kind
 from agents.runtime.receipt import Drops, decoded
-from agents.supervision.checkpoints import LockstepCheckpoints, RealtimeCheckpoints
-from swarm.law import N_STATE, initial_state
+from agents.supervision.checkpoints import Held, LockstepCheckpoints, RealtimeCheckpoints
+from swarm.law import initial_state
 from swarm.reference import THETA0, X0, Y0, reference_table
 from swarm.scenarios import Scenario
 from swarm.simulator import Trajectory
@@ -55,7 +55,7 @@ class Collected:
         self.checkpoints = None
         if checkpoints:
             initial = initial_state(*scn.initial_poses, scn.gains)
-            states = {rid: initial[:, j].tolist() for j, rid in enumerate(scn.robot_ids)}
+            states = {rid: Held(initial[:, j].tolist()) for j, rid in enumerate(scn.robot_ids)}
             self.checkpoints = (RealtimeCheckpoints if mode == Mode.REALTIME else LockstepCheckpoints)(states)
 
     def on_sample(self, sample) -> None:
@@ -88,8 +88,7 @@ class Collected:
                 self.last_step[col] = s.step
                 self.last_active[col] = s.active
             if self.checkpoints is not None:
-                # with [network], its end of the modelled network rides after the state (split in `resume`)
-                self.checkpoints.add(s.robot_id, s.step, s.full_state() + (s.network or []),
+                self.checkpoints.add(s.robot_id, s.step, Held(s.full_state(), s.network, s.counters),
                                      max(s.incarnation, current) if own else s.incarnation)
             watch = self.watches.get(s.robot_id)
             if watch is not None and watch[2] is None and s.incarnation >= watch[0] and s.step > watch[1]:
@@ -264,8 +263,8 @@ class Collected:
         """(in the team at its newest sample, its newest checkpoint (step, state), its incarnation)."""
         with self.lock:
             col = self.scn.index_of[robot_id]
-            step, state = self.checkpoints.newest(robot_id)
-            return bool(self.last_active[col]), (step, state[:N_STATE]), self.checkpoints.incarnation[robot_id]
+            step, held = self.checkpoints.newest(robot_id)
+            return bool(self.last_active[col]), (step, held.state), self.checkpoints.incarnation[robot_id]
 
     def take_out_if_gone(self, robot_id: int, out_from: int) -> tuple[int, list[float], int] | None:
         """A lost robot running once more until it is out: once its samples show it out of the team from
@@ -274,24 +273,23 @@ class Collected:
             col = self.scn.index_of[robot_id]
             if not (self.last_step[col] >= out_from and not self.last_active[col]):
                 return None
-            step, state = self.checkpoints.newest(robot_id)
+            step, held = self.checkpoints.newest(robot_id)
             self._excuse(robot_id)
-            return step, state[:N_STATE], self.checkpoints.incarnation[robot_id]
+            return step, held.state, self.checkpoints.incarnation[robot_id]
 
     def next_incarnation(self, robot_id: int) -> int:
         with self.lock:
             return self.checkpoints.incarnation[robot_id] + 1
 
-    def resume(self, robot_id: int, *, rejoining: bool = False) -> tuple[int, list[float], int, int, list | None]:
-        """A restart of `robot_id`: (step, state, incarnation) from its checkpoints, the swarm's step, and its
-        end of the modelled network there (None without [network]); a robot rejoining the team after a loss is no
-        longer excused."""
+    def resume(self, robot_id: int, *, rejoining: bool = False) -> tuple[int, Held, int, int]:
+        """A restart of `robot_id`: (step, what its checkpoint holds, incarnation) from its checkpoints, and the
+        swarm's step; a robot rejoining the team after a loss is no longer excused."""
         with self.lock:
             self._journal(Kind.RESUMED, [robot_id, rejoining])
-            step, state, incarnation = self.checkpoints.resume(robot_id)
+            step, held, incarnation = self.checkpoints.resume(robot_id)
             if rejoining:
                 self.excused.discard(robot_id)
-            return step, state[:N_STATE], incarnation, int(self.last_step.max()), state[N_STATE:] or None
+            return step, held, incarnation, int(self.last_step.max())
 
     def resume_floor(self) -> int:
         """No robot needs anything from before this step to resume (the reference restarts from here)."""

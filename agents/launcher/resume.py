@@ -117,8 +117,9 @@ class ResumeService:
         if standing is not None:
             # out of the team for good: it may join again (it asks the topology manager next); its stand-in goes
             # on, as this new incarnation, until it joins
-            _, _, inc, swarm_step, _ = c.resume(rid, rejoining=True)
+            _, _, inc, swarm_step = c.resume(rid, rejoining=True)
             return msg.Resume(True, inc, standing.from_step, list(standing.state), swarm_step, absent=True)
-        step, state, inc, swarm_step, network = c.resume(rid)
-        return msg.Resume(True, inc, step, list(state), swarm_step, network=network)
+        step, held, inc, swarm_step = c.resume(rid)
+        return msg.Resume(True, inc, step, list(held.state), swarm_step, network=held.network,
+                          counters=held.counters)
 

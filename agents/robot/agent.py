@@ -81,6 +81,8 @@ class RobotAgent(Role):
         self.start = StartPoint.of(ctx.resume, initial, ahead_steps=scn.record_every + len(scn.robots) + 1)
         self.state = list(self.start.state)
         self.tally = Tally(first_step=self.start.step)
+        if ctx.resume.counters is not None:  # a restart goes on counting from its checkpoint's
+            self.tally.filter_acting, self.tally.filter_infeasible = ctx.resume.counters
         self.inbox = Inbox()
         self.neighbours = NeighbourStore(self.inbox, ctx.drops)
         self.reference = ReferenceStore(self.inbox, ctx.drops) if self.informed > 0 else None
@@ -242,11 +244,12 @@ class RobotAgent(Role):
         checkpoint = self._is_checkpoint(k)
         net = self.network
         held = net.snapshot() if checkpoint and net is not None else None  # its network before step k
+        counted = self._counters() if checkpoint else None  # and its filter's counts
         if not epoch.active:  # out of the team: frozen where it left, no messages
             self.plant.hold()
             sync.idle(k)
             if checkpoint:
-                self._publish_sample(k, self.state, (0.0, 0.0), active=False, network=held)
+                self._publish_sample(k, self.state, (0.0, 0.0), active=False, network=held, counters=counted)
             return
         if epoch.seed is not None and k == epoch.start:  # it joins: estimates from its neighbours'
             self.state[:SEEDED_ROWS] = seed(sync.seed_values(k, list(epoch.seed)) if epoch.seed else [])
@@ -282,7 +285,7 @@ class RobotAgent(Role):
             v = w = 0.0
             self.state[X:THETA + 1] = before[X:THETA + 1]
         if checkpoint:
-            self._publish_sample(k, before, (v, w), network=held)
+            self._publish_sample(k, before, (v, w), network=held, counters=counted)
         sync.after(k)
 
     def _sensed(self, k: int, sync: StepSync):
@@ -312,10 +315,15 @@ class RobotAgent(Role):
             self.sensing.publish(s, payload)
 
     def _publish_sample(self, k: int, state: list[float], command, active: bool = True,
-                        network: list[float] | None = None) -> None:
+                        network: list[float] | None = None, counters: list[int] | None = None) -> None:
         self.link.publish_sample(k, msg.Sample.pack(
             self.robot_id, k, (state[X], state[Y], state[THETA]), command, rest_of(state), self.start.incarnation,
-            active, active and self.tally.filtering, network))
+            active, active and self.tally.filtering, network, counters))
+
+    def _counters(self) -> list[int] | None:
+        """With [safety]: its filter's counts so far, carried in its checkpoints for a successor to go on from."""
+        t = self.tally
+        return None if self.sensing is None else [t.filter_acting, t.filter_infeasible]
 
     def _publish_gap_samples(self, after_step: int, until_step: int) -> None:
         """Checkpoint samples for the steps the robot missed while it was down: it stood where it is now."""

@@ -3,6 +3,19 @@ snapshot in lockstep (as in Flink), each robot's newest in realtime. Pure: no pr
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Held:
+    """What a robot's checkpoint holds for its restart: its state (swarm.law rows), and what else its successor
+    takes back there: its end of the modelled network (`[network]`, swarm.network_one's snapshot) and its safety
+    filter's counters so far (`[safety]`: steps it acted, steps it was infeasible)."""
+
+    state: list[float]
+    network: list[float] | None = None
+    counters: list[int] | None = None
+
 
 class LockstepCheckpoints:
     """The robots' checkpoints as the launcher receives them, and the step a restarted robot resumes from.

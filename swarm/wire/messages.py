@@ -37,6 +37,7 @@ __all__ = ["VERSION", "MessageError"]  # and every message below
 ROBOT_ID = Int(lo=1)
 STEP = Int(lo=0)
 COUNT = Int(lo=0)
+COUNTERS = Struct(COUNT, COUNT, make=lambda a, b: [a, b], parts=list, doc="[acting, infeasible]")
 EDGE = Struct(ROBOT_ID, ROBOT_ID, Float(), make=lambda i, j, w: [i, j, w], parts=list, doc="[i, j, b_ji]")
 REPAIR = Str("chain", "none")
 
@@ -149,9 +150,12 @@ class Sample(Message):
     active: bool = wire("a", Bool(), "in the team at this step (else frozen where it left)", default=True)
     filtering: bool = wire("f", Bool(), "with [safety]: the safety filter changed this step's command",
                            default=False)
-    network: list[float] | None = wire("w", Nullable(ListOf(Float())), "with [network] in lockstep: what its end "
-                                       "of the modelled network holds (swarm.network_one's snapshot)", default=None,
+    network: list[float] | None = wire("w", Nullable(ListOf(Float())), "with [network]: what its end of the "
+                                       "modelled network holds (swarm.network_one's snapshot)", default=None,
                                        omit_none=True)
+    counters: list[int] | None = wire("c", Nullable(COUNTERS), "with [safety]: "
+                                      "its filter's [acting, infeasible] steps before this one (this incarnation's "
+                                      "and its predecessors')", default=None, omit_none=True)
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order (rows 0-4, x, y, theta, then rho1, rho2)."""
@@ -364,6 +368,9 @@ class Resume(Message):
                         default=False)
     network: list[float] | None = wire("network", Nullable(ListOf(Float())), "with [network]: its checkpoint's "
                                        "end of the modelled network", default=None, omit_none=True)
+    counters: list[int] | None = wire("counters", Nullable(COUNTERS),
+                                      "with [safety]: its filter's [acting, infeasible] steps at its checkpoint",
+                                      default=None, omit_none=True)
 
 
 @message("restart")
