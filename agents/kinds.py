@@ -32,6 +32,15 @@ class OnFailure(str, Enum):
     DROP = "drop"
 
 
+class JournalSync(str, Enum):
+    """When the launcher makes its journal durable on disk (`--journal-sync`): at the end only (it is handed to the
+    kernel every 50 ms, which survives the death of processes, not of the machine's power), or at every checkpoint
+    the whole team has (fsync: a power cut then loses at most the steps since)."""
+
+    END = "end"
+    CHECKPOINT = "checkpoint"
+
+
 class WhenExhausted(str, Enum):
     """`--when-exhausted`: a robot past its restarts ends the run or is taken out of the team."""
 

@@ -81,6 +81,29 @@ def test_lockstep_checkpoints_resume_from_the_consistent_cut():
     assert c.next_incarnation(IDS[0]) == 2
 
 
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_journal_sync_checkpoint_fsyncs_once_each_time_the_teams_checkpoint_moves(tmp_path, monkeypatch, mode):
+    """--journal-sync checkpoint: an fsync of the journal each time every robot has a newer checkpoint (lockstep:
+    the consistent one; realtime: the oldest of the newest), not once per sample; none without it."""
+    from agents.launcher.journal import Journal
+
+    synced = []
+    monkeypatch.setattr("os.fsync", lambda fd: synced.append(fd))
+    journal = Journal(tmp_path / "journal.swr", {"run": "test"})
+    c = collected(mode=mode, journal=journal, sync_at_checkpoints=True)
+    every = SCN.record_every
+    for k in (every, 2 * every, 3 * every):
+        for rid in IDS:
+            c.take(sample(rid, k))
+        assert c.syncs == len(synced) == k // every  # only the last robot's sample moved it
+    c.take(sample(IDS[0], 4 * every))
+    assert c.syncs == 3
+    plain = collected(mode=mode, journal=Journal(tmp_path / "plain.swr", {"run": "test"}))
+    for rid in IDS:
+        plain.take(sample(rid, every))
+    assert plain.syncs == 0 and len(synced) == 3
+
+
 def test_the_first_restart_resumes_from_the_initial_state():
     c = collected()
     step, held, incarnation, _ = c.resume(IDS[2])

@@ -186,9 +186,11 @@ def test_the_launcher_alone_killed_then_resumed_equals_simulate(tmp_path, simula
 def test_the_whole_process_group_killed_then_resumed_equals_simulate(tmp_path, simulated):
     """SIGKILL of every process of the run (its process group: launcher, router, fork server, robots, reference,
     topology manager): the resume starts the router again on its endpoint and every process from the last
-    consistent checkpoint on disk; still simulate's trajectory, bit for bit."""
+    consistent checkpoint on disk; still simulate's trajectory, bit for bit. The run asked for `--journal-sync
+    checkpoint`, and its resumed launcher goes on syncing at every checkpoint the team has (the journal's header
+    keeps the option)."""
     run_dir = tmp_path / "run"
-    p = _started_run(run_dir)
+    p = _started_run(run_dir, "--journal-sync", "checkpoint")
     ns = read(run_dir / JOURNAL_NAME).header["namespace"]
     p.kill_group()
     p.finish(timeout_s=10)
@@ -202,6 +204,9 @@ def test_the_whole_process_group_killed_then_resumed_equals_simulate(tmp_path, s
     assert all(3000 < r["first_step"] <= at for r in reports), [r["first_step"] for r in reports]
     (outage,) = m["launcher_outages"]
     assert outage["held_processes"] == [] and outage["at_step"] > 3000
+    # one fsync per record step the team checkpointed after the resume (a few fall within one sync's time)
+    resumed_from = min(r["first_step"] for r in reports)
+    assert 0.5 * (8000 - resumed_from) / 10 <= m["journal_syncs"] <= (8000 - resumed_from) / 10 + 1, m["journal_syncs"]
 
 
 def test_resume_refuses_what_it_cannot_resume_in_one_line(tmp_path):

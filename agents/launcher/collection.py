@@ -34,7 +34,7 @@ class Collected:
     with each sample's step, outside the lock (fault injection)."""
 
     def __init__(self, scn: Scenario, *, mode: Mode = Mode.LOCKSTEP, checkpoints: bool = True,
-                 drops: Drops | None = None, on_step=None, journal=None):
+                 drops: Drops | None = None, on_step=None, journal=None, sync_at_checkpoints: bool = False):
         self.scn = scn
         self.drops = drops if drops is not None else Drops()
         self.lock = threading.Lock()
@@ -51,6 +51,8 @@ class Collected:
         self.on_step = on_step
         self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
         self.journal = journal  # a Journal: every change is appended to it (but a replay of it)
+        self.sync_at_checkpoints = sync_at_checkpoints  # --journal-sync checkpoint: fsync as the team's one moves
+        self.syncs = 0
         self._replaying = False
         self.checkpoints = None
         if checkpoints:
@@ -87,12 +89,18 @@ class Collected:
             if s.step >= self.last_step[col]:
                 self.last_step[col] = s.step
                 self.last_active[col] = s.active
+            moved = False  # the team's checkpoint (--journal-sync checkpoint)
             if self.checkpoints is not None:
+                team = self.checkpoints.floor_of_team if self.sync_at_checkpoints else 0
                 self.checkpoints.add(s.robot_id, s.step, Held(s.full_state(), s.network, s.counters),
                                      max(s.incarnation, current) if own else s.incarnation)
+                moved = self.sync_at_checkpoints and self.checkpoints.floor_of_team > team
             watch = self.watches.get(s.robot_id)
             if watch is not None and watch[2] is None and s.incarnation >= watch[0] and s.step > watch[1]:
                 self.watches[s.robot_id] = (watch[0], watch[1], time.monotonic())
+        if moved and self.journal is not None and not self._replaying:
+            self.journal.sync()  # outside the lock: the other samples go on arriving meanwhile
+            self.syncs += 1
         if self.on_step is not None:
             self.on_step(s.step)
 

@@ -12,7 +12,7 @@ from agents.defaults import (
     MAX_RESTARTS,
     STEP_TIMEOUT_S,
 )
-from agents.kinds import Mode, OnFailure, Repair, ViewerSink, WhenExhausted
+from agents.kinds import JournalSync, Mode, OnFailure, Repair, ViewerSink, WhenExhausted
 from agents.robot.plant import PlantSpec
 from agents.supervision.faults import Fault
 from swarm.scenarios import Scenario
@@ -46,6 +46,7 @@ class RunConfig:
     plants: dict[int, PlantSpec] = field(default_factory=dict)
     extra_env: dict[str, str] = field(default_factory=dict)
     launcher_grace_s: float = LAUNCHER_GRACE_S  # with no launcher, the others hold this long (for --resume)
+    journal_sync: JournalSync = JournalSync.END
 
     def __post_init__(self):
         # the str enums accept their words too (benchmarks and tests write mode="realtime")
@@ -53,6 +54,7 @@ class RunConfig:
         object.__setattr__(self, "on_failure", OnFailure(self.on_failure))
         object.__setattr__(self, "when_exhausted", WhenExhausted(self.when_exhausted))
         object.__setattr__(self, "repair", Repair(self.repair))
+        object.__setattr__(self, "journal_sync", JournalSync(self.journal_sync))
         object.__setattr__(self, "faults", tuple(sorted(self.faults, key=lambda f: f.at_s)))
         if self.viewer is not None:
             object.__setattr__(self, "viewer", (ViewerSink(self.viewer[0]), self.viewer[1]))

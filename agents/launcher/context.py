@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import zenoh
 
 from agents.defaults import CHECKPOINT_MAX_STEPS
+from agents.kinds import JournalSync
 from agents.launcher.absent import Absentees
 from agents.launcher.collection import Collected
 from agents.launcher.config import RunConfig
@@ -65,7 +66,8 @@ def build(launch: Launch, session: zenoh.Session, resumed: Restored | None) -> R
     cfg, keys, scn = launch.config, launch.keys, launch.config.scn
     presence = Presence(session, keys, router_timeout_s=cfg.step_timeout_s)
     collected = Collected(scn, mode=cfg.mode, checkpoints=cfg.keeps_checkpoints, drops=launch.drops,
-                          on_step=launch.on_step, journal=launch.journal)
+                          on_step=launch.on_step, journal=launch.journal,
+                          sync_at_checkpoints=cfg.journal_sync is JournalSync.CHECKPOINT)
     record = RunRecord(scn, collected, launch.status, launch.drops)
     if resumed is not None:
         collected.replay(resumed.replay.records)

@@ -22,7 +22,7 @@ from swarm.wire.keys import Keys, range_selector
 
 # RunConfig's fields a resumed launcher takes from the header as they were (the others: see config_of)
 _PLAIN = ("mode", "connect", "external_agents", "namespace", "step_timeout_s", "join_timeout_s", "receive_window",
-          "on_failure", "max_restarts", "when_exhausted", "repair", "zenoh_config", "launcher_grace_s")
+          "on_failure", "max_restarts", "when_exhausted", "repair", "zenoh_config", "launcher_grace_s", "journal_sync")
 
 
 def header_of(cfg: RunConfig, *, namespace: str, endpoint: str, own_router: bool) -> dict:

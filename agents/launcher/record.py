@@ -104,6 +104,7 @@ class RunRecord:
             "membership": membership,
             "partitions": self.partitions,
             "checkpoints_held": self.collected.checkpoints_held(),
+            "journal_syncs": self.collected.syncs,  # --journal-sync checkpoint: the fsyncs at the team's checkpoints
             "endpoint": endpoint,
             "namespace": namespace,
             "router_moves": [{"process": str(m.process), "from": m.from_endpoint, "to": m.to_endpoint,

@@ -66,6 +66,11 @@ class LockstepCheckpoints:
         return self.complete
 
     @property
+    def floor_of_team(self) -> int:
+        """The newest step every robot has checkpointed (`--journal-sync checkpoint` syncs as it moves)."""
+        return self.complete
+
+    @property
     def held(self) -> int:
         return sum(len(v) for v in self.by_step.values())
 
@@ -95,6 +100,11 @@ class RealtimeCheckpoints:
     @property
     def floor(self) -> int:
         return 0  # the realtime reference restarts from the wall clock
+
+    @property
+    def floor_of_team(self) -> int:
+        """The oldest of the robots' newest checkpoints."""
+        return min(step for step, _ in self._newest.values())
 
     @property
     def held(self) -> int:

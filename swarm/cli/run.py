@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from agents.defaults import LAUNCHER_GRACE_S, MAX_RESTARTS, RECEIVE_WINDOW, STEP_TIMEOUT_S
-from agents.kinds import Mode, OnFailure, Repair, WhenExhausted
+from agents.kinds import JournalSync, Mode, OnFailure, Repair, WhenExhausted
 from swarm.cli.common import (
     EXIT_FAILED,
     DurationOpt,
@@ -68,6 +68,11 @@ def run(
     when_exhausted: Annotated[WhenExhausted, typer.Option("--when-exhausted", help="A robot whose restarts ran out: "
                                                           "fail (end the run) or drop (it leaves the team).",
                                                           case_sensitive=False)] = WhenExhausted.FAIL,
+    journal_sync: Annotated[JournalSync, typer.Option("--journal-sync", help="end: the run folder's journal is "
+                                                      "fsynced when the run ends (it survives the death of "
+                                                      "processes, not a power cut); checkpoint: at every "
+                                                      "checkpoint the whole team has (docs/benchmarks.md: its cost).",
+                                                      case_sensitive=False)] = JournalSync.END,
     repair: Annotated[Repair, typer.Option("--repair", help="A graph that a lost robot would cut: chain (join its "
                                            "former neighbours in id order) or none (the loss ends the run).",
                                            case_sensitive=False)] = Repair.CHAIN,
@@ -134,7 +139,8 @@ def run(
                        step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
                        on_failure=on_failure, max_restarts=max_restarts, faults=tuple(faults),
                        when_exhausted=when_exhausted, repair=repair, secure=secure, zenoh_config=zenoh_config,
-                       keep_serving=keep_serving, plants=plants or {}, launcher_grace_s=launcher_grace)
+                       keep_serving=keep_serving, plants=plants or {}, launcher_grace_s=launcher_grace,
+                       journal_sync=journal_sync)
     _launch(config, as_json)
 
 
