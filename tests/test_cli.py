@@ -56,6 +56,7 @@ def test_simulate_summary_table(tmp_path):
         (["simulate", "paper-fixed", "--duration", "-2"], "error: --duration: must be > 0, got -2.0"),
         (["simulate", "paper-fixed", "--duration", "0.0005"], "error: --duration: 0.0005 s is not a whole number of steps"),
         (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: adaptive-rho, adaptive-wander, crossing, paper-fixed, paper-switching, turtlebot)"),
+        (["run", "paper-fixed", "--serve-bind", "127.0.0.1"], "error: --serve-bind: needs --viewer serve"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message):
@@ -241,3 +242,15 @@ def test_help_lists_the_commands_in_the_order_a_user_meets_them():
     names = [ln.split()[1] for ln in commands.splitlines() if ln.startswith("│ ") and ln[2] != " "]
     assert names[:6] == ["run", "simulate", "report", "sweep", "viewer", "scenario"], names
     assert names[-3:] == ["agent", "reference", "ros2-sim"] and len(names) == 12, names
+
+
+def test_serve_bind_must_be_an_address(tmp_path):
+    import socket
+
+    with socket.socket() as a, socket.socket() as b:
+        a.bind(("0.0.0.0", 0))
+        b.bind(("0.0.0.0", 0))
+        ports = f"{a.getsockname()[1]}:{b.getsockname()[1]}"
+    r = swarm("run", "paper-fixed", "--viewer", f"serve={ports}", "--serve-bind", "here", "--out", str(tmp_path / "r"))
+    assert r.exit_code == 2 and r.stderr.strip() == ("error: --serve-bind: 'here' is not an IP address of this host "
+                                                     "(e.g. 127.0.0.1, or 0.0.0.0 for every interface)"), r.stderr

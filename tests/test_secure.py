@@ -196,3 +196,44 @@ def test_a_secure_mesh_of_two_routers_equals_simulate_through_the_death_of_one(t
         for p in (launcher, r1, r2, *agents):
             p.kill_group()
 
+
+
+def _listening(port: int) -> set[str]:
+    """The IPv4 addresses a TCP socket of this host listens on at `port` (/proc/net/tcp)."""
+    import socket
+    import struct
+    from pathlib import Path
+
+    found = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        address, hex_port = fields[1].split(":")
+        if fields[3] == "0A" and int(hex_port, 16) == port:  # 0A: LISTEN
+            found.add(socket.inet_ntoa(struct.pack("<I", int(address, 16))))
+    return found
+
+
+def test_a_secure_runs_served_viewer_listens_on_loopback_only(secure_dir, tmp_path):
+    """`--viewer serve` in a --secure run: the web viewer and its gRPC server listen on 127.0.0.1 only (its
+    recording would otherwise be open to the network without authentication), and the run says so in its line."""
+    import os
+    import signal
+
+    from test_viewer import _free_ports
+
+    web, grpc = _free_ports(2)
+    run = Proc("run", "paper-fixed", "--duration", "1", "--secure", secure_dir, "--namespace", NS, "--viewer",
+               f"serve={web}:{grpc}", "--keep-serving", "--out", tmp_path / "run")
+    try:
+        line = run.wait_for_line("listening on 127.0.0.1 only", timeout_s=60)
+        assert line.strip() == (f"viewer: web viewer: http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/"
+                                f"proxy (for as long as the run lasts; listening on 127.0.0.1 only (a --secure run's "
+                                f"recording is not open to the network: --serve-bind ADDR opens it))"), line
+        run.wait_for_line("(until Ctrl-C; listening on 127.0.0.1 only)", timeout_s=120)
+        assert _listening(web) == {"127.0.0.1"} and _listening(grpc) == {"127.0.0.1"}
+        os.killpg(run.p.pid, signal.SIGINT)
+        code, _, err = run.finish(timeout_s=60)
+    finally:
+        run.kill_group()
+    assert code == 0, err
+    assert _listening(web) == set() and _listening(grpc) == set()  # its server ended with it

@@ -61,7 +61,8 @@ class Commands:
     def viewer(self) -> list[str]:
         sink, target = self.config.viewer
         flag = {ViewerSink.SAVE: ["--save", str(target)], ViewerSink.SPAWN: ["--spawn"],
-                ViewerSink.SERVE: ["--serve", str(target)] + (["--keep-serving"] if self.config.serves_after else []),
+                ViewerSink.SERVE: ["--serve", str(target)] + (["--keep-serving"] if self.config.serves_after else [])
+                + (["--serve-bind", self.config.serve_bind] if self.config.serve_bind else []),
                 ViewerSink.CONNECT: ["--connect-viewer"] + ([target] if target else [])}[sink]
         return swarm_command("viewer", "--connect", self.endpoint, "--namespace", self.ns, "--launcher-grace",
                              str(self.config.launcher_grace_s), *self._identity("observer"), *flag)

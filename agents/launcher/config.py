@@ -36,6 +36,7 @@ class RunConfig:
     receive_window: float | None = None  # None: RECEIVE_WINDOW, or 0 with [network]'s trigger (the robot decides)
     viewer: tuple[ViewerSink, str | None] | None = None
     keep_serving: bool = False  # a web viewer goes on serving the finished run
+    serve_bind: str | None = None  # the one address a served web viewer listens on (None: every interface)
     on_failure: OnFailure = OnFailure.RESTART
     max_restarts: int = MAX_RESTARTS
     when_exhausted: WhenExhausted = WhenExhausted.FAIL

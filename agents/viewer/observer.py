@@ -228,10 +228,11 @@ class LiveViewer:
 class ViewerProcess(Role):
     """The observer process: logs what it sees until the done signal (nothing waits for it, it is not restarted)."""
 
-    def __init__(self, ctx: Context, sink: str, target: str | None, keep_serving: bool = False):
+    def __init__(self, ctx: Context, sink: str, target: str | None, keep_serving: bool = False,
+                 bind: str | None = None):
         self.presence = ctx.presence
         self.keep_serving = keep_serving
-        self.rec, where = open_recording(sink, target, ctx.scn)
+        self.rec, where = open_recording(sink, target, ctx.scn, bind=bind)
         if where:
             print(where, file=sys.stderr, flush=True)
         self.logger = SwarmLogger(self.rec, ctx.scn)
@@ -260,15 +261,15 @@ class ViewerProcess(Role):
 
 
 def run_viewer(*, endpoint: str, namespace: str, sink: str, target: str | None, zenoh_config: str | None = None,
-               keep_serving: bool = False, launcher_grace_s: float = LAUNCHER_GRACE_S) -> None:
+               keep_serving: bool = False, launcher_grace_s: float = LAUNCHER_GRACE_S, bind: str | None = None) -> None:
     roles: list[ViewerProcess] = []
 
     def make(ctx: Context) -> ViewerProcess:
-        roles.append(ViewerProcess(ctx, sink, target, keep_serving))
+        roles.append(ViewerProcess(ctx, sink, target, keep_serving, bind))
         return roles[0]
 
     run_role(make, process=VIEWER, endpoint=endpoint, namespace=namespace, zenoh_config=zenoh_config,
              launcher_grace_s=launcher_grace_s)
     if keep_serving and roles:
-        print(serve_line(target, keep_serving=True), file=sys.stderr, flush=True)
+        print(serve_line(target, keep_serving=True, bind=bind), file=sys.stderr, flush=True)
         serve_until_interrupted(roles[0].rec)

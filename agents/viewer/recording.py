@@ -6,7 +6,12 @@ and the live observer (`agents.viewer.observer`) frame by frame. Robot processes
 
 from __future__ import annotations
 
+import atexit
+import os
+import socket
+import subprocess
 import threading
+import time
 import uuid
 
 import numpy as np
@@ -20,14 +25,64 @@ from swarm.scenarios import Scenario
 APP_ID = "swarm"
 
 
-def serve_url(ports: str) -> str:
-    """The web viewer's address for `--viewer serve=WEB_PORT:GRPC_PORT`."""
+def serve_url(ports: str, bind: str | None = None) -> str:
+    """The web viewer's address for `--viewer serve=WEB_PORT:GRPC_PORT` (on this host; `bind`: the address it
+    listens on, if one)."""
     web, grpc = ports.split(":")
-    return f"http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
+    host = "127.0.0.1" if bind in (None, "0.0.0.0", "::") else bind
+    return f"http://{host}:{web}/?url=rerun%2Bhttp://{host}:{grpc}/proxy"
 
 
-def serve_line(ports: str, keep_serving: bool = False) -> str:
-    return f"web viewer: {serve_url(ports)} ({'until Ctrl-C' if keep_serving else 'for as long as the run lasts'})"
+def serve_line(ports: str, keep_serving: bool = False, bind: str | None = None, why: str = "") -> str:
+    """The line that says where the web viewer is; `bind`: the one address it listens on (None: every interface);
+    `why`: why that address."""
+    where = "" if bind is None else f"; listening on {bind} only{why}"
+    return (f"web viewer: {serve_url(ports, bind)} ({'until Ctrl-C' if keep_serving else 'for as long as the run lasts'}"
+            f"{where})")
+
+
+def start_bound_server(bind: str, web: int, grpc: int, timeout_s: float = 20.0) -> subprocess.Popen:
+    """rerun's own server (`rerun --serve-web --bind ADDR`) for a web viewer that listens on one address only:
+    rerun's in-process server (`serve_grpc`, `serve_web_viewer`) listens on every interface. It ends with this
+    process (SIGTERM on its death, and at exit); returns once it accepts connections."""
+    import rerun_cli
+
+    exe = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+    server = subprocess.Popen([exe, "--serve-web", "--bind", bind, "--port", str(grpc), "--web-viewer-port", str(web)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              preexec_fn=_die_with_parent)
+    atexit.register(_stop, server)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((bind, grpc), timeout=0.5):
+                return server
+        except OSError:
+            if server.poll() is not None or time.monotonic() > deadline:
+                err = server.stderr.read().decode(errors="replace").strip().splitlines() if server.poll() is not None \
+                    else ["it did not listen in time"]
+                _stop(server)
+                raise OSError(f"the web viewer's server on {bind}: {err[-1] if err else 'exited'}") from None
+            try:  # not up yet: a short wait, which ends at once if it died (the look above then says why)
+                server.wait(0.05)
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def _die_with_parent() -> None:
+    import ctypes
+    import signal
+
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _stop(server: subprocess.Popen) -> None:
+    if server.poll() is None:
+        server.terminate()
+        try:
+            server.wait(5)
+        except subprocess.TimeoutExpired:
+            server.kill()
 
 
 GREY = np.array([170, 170, 170], dtype=np.uint8)  # a robot out of the team
@@ -224,9 +279,11 @@ class SwarmLogger:
         self.frames += 1
 
 
-def open_recording(sink: str, target: str | None, scn: Scenario) -> tuple[rr.RecordingStream, str | None]:
-    """A recording stream on one sink: save (target = .rrd path), spawn, connect (target = URL or None), serve.
-    Returns (stream, a line telling the user where to look, or None)."""
+def open_recording(sink: str, target: str | None, scn: Scenario,
+                   bind: str | None = None) -> tuple[rr.RecordingStream, str | None]:
+    """A recording stream on one sink: save (target = .rrd path), spawn, connect (target = URL or None), serve
+    (on every interface, or on the address `bind` only). Returns (stream, a line telling the user where to look,
+    or None)."""
     # a file is read later: larger chunks. rerun's default flushes every 0.2 s, and each chunk carries its schema
     # (~1.5 kB, at 100 frames/s most of the file). Longer than 2 s buys nothing: the file is no smaller, and the
     # batch waiting to be written costs memory (10 s: ~50 MB more for 50 robots). A viewer watching live gets the
@@ -248,6 +305,10 @@ def open_recording(sink: str, target: str | None, scn: Scenario) -> tuple[rr.Rec
         return rec, None
     if sink == "serve":  # target: "WEB_PORT:GRPC_PORT", checked free by the caller
         web, grpc = (int(p) for p in target.split(":"))
+        if bind is not None:
+            start_bound_server(bind, web, grpc)
+            rec.connect_grpc(f"rerun+http://{bind}:{grpc}/proxy", default_blueprint=bp)
+            return rec, serve_line(target, bind=bind)
         url = rec.serve_grpc(grpc_port=grpc, default_blueprint=bp)
         rr.serve_web_viewer(web_port=web, open_browser=False, connect_to=url)
         return rec, serve_line(target)

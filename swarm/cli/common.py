@@ -201,6 +201,29 @@ def check_keep_serving(keep_serving: bool, sink) -> None:
         raise fail("--keep-serving: needs --viewer serve (it keeps the web viewer's data after the run)")
 
 
+SECURE_BIND = "127.0.0.1"  # a --secure run's served viewer, unless --serve-bind says otherwise
+
+
+def serve_bind_of(bind: str | None, sink, secure) -> tuple[str | None, str]:
+    """--serve-bind ADDR checked -> (the address the served viewer listens on, None for every interface; why, for
+    its line). A --secure run's viewer listens on loopback only unless an address is given: its recording would
+    otherwise be open to the network without authentication."""
+    import ipaddress
+
+    if bind is not None:
+        if sink is None or sink[0] != "serve":
+            raise fail("--serve-bind: needs --viewer serve (it is the address the web viewer listens on)")
+        try:
+            ipaddress.ip_address(bind)
+        except ValueError:
+            raise fail(f"--serve-bind: {bind!r} is not an IP address of this host (e.g. 127.0.0.1, or 0.0.0.0 for "
+                       f"every interface)") from None
+        return (None if bind in ("0.0.0.0", "::") else bind), ""
+    if secure is not None and sink is not None and sink[0] == "serve":
+        return SECURE_BIND, " (a --secure run's recording is not open to the network: --serve-bind ADDR opens it)"
+    return None, ""
+
+
 def run_folder(out: Path | None, scn: Scenario, kind: str = "") -> Path:
     """--out, or runs/<timestamp>-<kind><scenario>/ (git-ignored; `kind` e.g. "sweep-")."""
     from swarm.api import default_folder

@@ -297,9 +297,13 @@ def viewer_main(argv: list[str]) -> int:
                       help=f"serve a web viewer and print its URL (default ports {SERVE_PORTS[0]}:{SERVE_PORTS[1]})")
     p.add_argument("--keep-serving", action="store_true",
                    help="with --serve: go on serving the finished run until Ctrl-C")
+    p.add_argument("--serve-bind", metavar="ADDR", default=None,
+                   help="with --serve: listen on this address only (default: every interface)")
     a = parse(p, argv)
     if a.keep_serving and a.serve is None:
         p.error("--keep-serving: needs --serve (it keeps the web viewer's data after the run)")
+    if a.serve_bind is not None and a.serve is None:
+        p.error("--serve-bind: needs --serve (it is the address the web viewer listens on)")
     if a.spawn:
         sink_name, target = "spawn", None
     elif a.connect_viewer is not None:
@@ -316,7 +320,8 @@ def viewer_main(argv: list[str]) -> int:
 
     install_signal_handlers()
     return run_process("viewer", run_viewer, endpoint=a.connect, namespace=a.namespace, sink=sink_name, target=target,
-                       zenoh_config=a.zenoh_config, keep_serving=a.keep_serving, launcher_grace_s=a.launcher_grace)
+                       zenoh_config=a.zenoh_config, keep_serving=a.keep_serving, launcher_grace_s=a.launcher_grace,
+                       bind=a.serve_bind)
 
 
 def router_main(argv: list[str]) -> int:

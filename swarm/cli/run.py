@@ -30,6 +30,7 @@ from swarm.cli.common import (
     note,
     parse_viewer,
     run_folder,
+    serve_bind_of,
 )
 from swarm.scenarios import Scenario
 
@@ -60,6 +61,10 @@ def run(
              f"when their values move]")] = None,
     viewer: ViewerOpt = None,
     keep_serving: KeepServingOpt = False,
+    serve_bind: Annotated[Optional[str], typer.Option(
+        "--serve-bind", metavar="ADDR", show_default=False,
+        help="With --viewer serve: the one address the web viewer listens on [default: every interface; "
+             "127.0.0.1 with --secure]")] = None,
     on_failure: Annotated[OnFailure, typer.Option("--on-failure", help="restart: a robot, the reference or the "
                                                   "topology manager that dies or hangs is started again and "
                                                   "resumes where the run stands; drop: a robot that fails leaves "
@@ -134,12 +139,13 @@ def run(
     work_dir = run_folder(out, scn)
     sink = parse_viewer(viewer, work_dir.resolve())
     check_keep_serving(keep_serving, sink)
-    _viewer_status(sink)
+    bind, why = serve_bind_of(serve_bind, sink, secure)
+    _viewer_status(sink, bind, why)
     config = RunConfig(scn, work_dir, mode=mode, connect=connect, external_agents=external_agents,
                        step_timeout_s=step_timeout, namespace=namespace, receive_window=receive_window, viewer=sink,
                        on_failure=on_failure, max_restarts=max_restarts, faults=tuple(faults),
                        when_exhausted=when_exhausted, repair=repair, secure=secure, zenoh_config=zenoh_config,
-                       keep_serving=keep_serving, plants=plants or {}, launcher_grace_s=launcher_grace,
+                       keep_serving=keep_serving, serve_bind=bind, plants=plants or {}, launcher_grace_s=launcher_grace,
                        journal_sync=journal_sync)
     _launch(config, as_json)
 
@@ -234,7 +240,7 @@ def _launch(config, as_json: bool, resumed=None) -> None:
     if launcher.keep_serving:
         from agents.viewer.recording import serve_line
 
-        note("viewer", serve_line(sink[1], keep_serving=True))
+        note("viewer", serve_line(sink[1], keep_serving=True, bind=config.serve_bind))
         launcher.serve_finished_run()
 
 
@@ -275,8 +281,8 @@ def parse_plants(text: str, scn: Scenario, namespace_template: str, domain: int,
     return out
 
 
-def _viewer_status(sink) -> None:
+def _viewer_status(sink, bind: str | None = None, why: str = "") -> None:
     if sink is not None and sink[0] == "serve":
         from agents.viewer.recording import serve_line
 
-        note("viewer", serve_line(sink[1]))
+        note("viewer", serve_line(sink[1], bind=bind, why=why))
