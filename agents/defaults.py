@@ -23,6 +23,9 @@ LAUNCHER_GRACE_S = 60.0
 # a child hung only after its token has been gone this long more than HANG_GRACE_S. A router that is killed is
 # left within milliseconds (its TCP link closes); one that hangs after the lease (LEASE_MS), then the move
 MOVE_GRACE_S = 1.5
+STANDBY_GRACE_S = 1.0  # swarm standby --grace: beyond MOVE_GRACE_S without a launcher, a standby takes over
+STANDBY_RUN_WAIT_S = 10.0  # a standby waits this long for the launcher's token of its namespace
+STANDBY_RETRY_S = 10.0  # a standby whose turn it was not stands again if no launcher came within this
 QUERY_TIMEOUT_S = 1.0  # one zenoh get; a lost answer is asked again until the caller's own deadline
 ASK_AGAIN_S = 0.1  # ... and a query nobody answered (it ends at once) is asked again after this, not in a busy loop
 PRESENCE_POLL_S = 0.25  # a wait on liveliness tokens looks again whether the launcher is gone this often

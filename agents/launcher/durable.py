@@ -79,6 +79,7 @@ class Restored:
     outages: list[dict]
     last_written_s: float
     replay: Replay
+    takeover: object | None = None  # a standby's (agents.launcher.standby.Takeover): who took over, from when
 
 
 def restore(replay: Replay, journal_path: Path) -> Restored:
@@ -102,9 +103,16 @@ def restore(replay: Replay, journal_path: Path) -> Restored:
 
 
 def outage(restored: Restored, start_wall_s: float, team_step: int) -> dict:
-    """The launcher outage a resume ends: from the journal's last write to now, seconds since the run's start."""
-    return {"from_s": restored.last_written_s - start_wall_s, "to_s": time.time() - start_wall_s,
-            "at_step": max(0, team_step)}
+    """The launcher outage a resume ends: from the journal's last write to now, seconds since the run's start; a
+    standby's takeover says who took over and how long after it saw the launcher's token go (`takeover_s`)."""
+    now = time.time()
+    out = {"from_s": restored.last_written_s - start_wall_s, "to_s": now - start_wall_s,
+           "at_step": max(0, team_step)}
+    t = restored.takeover
+    if t is not None:  # from when the standby saw the launcher's token go (its mirror's last write is its own)
+        out.update(from_s=t.gone_wall_s - start_wall_s, taken_over_by=f"standby {t.by}",
+                   takeover_s=now - t.gone_wall_s)
+    return out
 
 
 def journaled(journal, topic: str, handler):

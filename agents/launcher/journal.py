@@ -15,6 +15,7 @@ import os
 import struct
 import threading
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -117,6 +118,9 @@ class Journal:
         self._f = open(path, "ab" if header is None else "wb", buffering=1 << 16)
         self._lock = threading.Lock()
         self.dirty = False
+        self.size = os.path.getsize(path)  # the file's length once every record appended is written
+        # tap(offset, frame): each record as it is appended, under the lock, in order (the standbys' mirror)
+        self.tap: Callable[[int, bytes], None] | None = None
         if header is not None:
             self.append_json(Kind.HEADER, {"format": FORMAT, "version": FORMAT_VERSION, **header})
             self.flush()
@@ -124,8 +128,19 @@ class Journal:
     def append(self, kind: Kind, payload: bytes) -> None:
         with self._lock:
             if not self._f.closed:
-                self._f.write(frame(kind, payload))
+                record = frame(kind, payload)
+                self._f.write(record)
                 self.dirty = True
+                if self.tap is not None:
+                    self.tap(self.size, record)
+                self.size += len(record)
+
+    def read_from(self, offset: int, limit: int) -> tuple[bytes, int]:
+        """The file's bytes from `offset` (at most `limit`), everything appended so far written first, and its size."""
+        self.flush()
+        with open(self.path, "rb") as f:
+            f.seek(offset)
+            return f.read(limit), self.size
 
     def append_json(self, kind: Kind, value) -> None:
         self.append(kind, json.dumps(value).encode())

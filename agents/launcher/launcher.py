@@ -58,6 +58,7 @@ from agents.launcher.durable import (
 from agents.launcher.failures import LaunchError
 from agents.launcher.journal import JOURNAL_NAME, Journal, Kind
 from agents.launcher.link import RouterLink, RouterLost
+from agents.launcher.mirror import JournalMirror
 from agents.runtime.moves import watch_moves
 from agents.runtime.presence import Presence
 from agents.runtime.receipt import Drops, decoded
@@ -291,6 +292,7 @@ class Launcher:
             session.declare_subscriber(keys.all_dropped, handlers["dropped"]),
             watch_moves(session, LAUNCHER, lambda m: handlers["moved"](Received(m.encode()))),
         ]
+        mirror = JournalMirror(session, keys, self.journal, self.drops)  # for the standbys, if any come
         start_children()
         launcher_token = session.liveliness().declare_token(keys.launcher_token(False))
         self._link = RouterLink(session, self.endpoint, self.config.step_timeout_s)
@@ -305,6 +307,7 @@ class Launcher:
         self._watch_observer()
         done_token = session.liveliness().declare_token(keys.alive("done"))
         self._await_exits(presence)
+        mirror.close()
         del decls, launcher_token, start_token, done_token
         figures = ctx.record.figures(mode=self.mode, restarts=self.restarts, membership=self.membership,
                                      startup_s=self.startup_s, endpoint=self.endpoint, namespace=keys.ns,

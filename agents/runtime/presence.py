@@ -102,6 +102,12 @@ class Presence:
         with self.cond:
             return self.keys.alive("done") in self.alive
 
+    def done_seen(self) -> bool:
+        """The done signal was given (its token may be gone again: the launcher ended)."""
+        with self.cond:
+            done = self.keys.alive("done")
+            return done in self.alive or done in self.gone
+
     def wait_done(self, timeout_s: float | None) -> None:
         """Until the done signal, or the launcher is gone; at most timeout_s (None: while the launcher lives)."""
         try:

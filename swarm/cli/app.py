@@ -36,6 +36,7 @@ from swarm.cli.common import (
     write_out,
 )
 from swarm.cli.run import run
+from swarm.cli.standby import standby
 from swarm.cli.sweep import sweep_command, sweep_show
 from swarm.scenarios import (
     ScenarioError,
@@ -48,8 +49,8 @@ from swarm.scenarios import (
 # `swarm --help` lists the commands in the order a user meets them: the quick start's run, the in-process
 # simulation and its figures, sweeps, watching, scenario files, then what a deployment runs, then the processes
 # the launcher starts (a person starts them by hand only on other hosts).
-HELP_ORDER = ("run", "simulate", "report", "sweep", "viewer", "scenario", "topology", "secure", "router", "agent",
-              "reference", "ros2-sim")
+HELP_ORDER = ("run", "simulate", "report", "sweep", "viewer", "scenario", "topology", "secure", "router", "standby",
+              "agent", "reference", "ros2-sim")
 
 
 class _InOrder(TyperGroup):
@@ -254,6 +255,7 @@ def secure_init(
 
 
 app.command()(run)
+app.command()(standby)
 
 
 _FORWARD = {"ignore_unknown_options": True, "allow_extra_args": True, "help_option_names": []}

@@ -131,6 +131,25 @@ class Str(Type):
         return [1, None, b"bytes", "x" * (self.max_len + 1)] + (["not-" + self.choices[0]] if self.choices else [])
 
 
+class Bytes(Type):
+    """Raw bytes (msgpack bin), at most `max_len`."""
+
+    def __init__(self, max_len: int):
+        self.max_len = max_len
+        self.doc = f"bytes (at most {max_len})"
+
+    def check(self, v, where):
+        if type(v) is not bytes or len(v) > self.max_len:
+            raise rejected(where, f"{self.doc}", v if type(v) is not bytes else f"{len(v)} bytes")
+        return v
+
+    def invalid(self):
+        return ["text", None, 1, b"x" * (self.max_len + 1)]
+
+    def accepts(self, v):
+        return f"type({v}) is bytes and len({v}) <= {self.max_len}"
+
+
 class Floats(Type):
     """Exactly n finite floats (a list)."""
 

@@ -20,6 +20,9 @@
     swarm/<ns>/supervisor/progress      the step the team has reached, for robots out of it (they keep pace)
     swarm/<ns>/alive/<role>[/<id>]      liveliness tokens: robot/<id>, reference, topology, viewer,
                                         launcher/<router|client>, start/<mode>/<wall time in µs>, done
+    swarm/<ns>/journal/live             the launcher's journal records as it appends them, while a standby is there
+    swarm/<ns>/journal/bytes            queryable (the launcher): the journal file's bytes (?from=<offset>)
+    swarm/<ns>/standby/<syncing|ready>/<name>   liveliness tokens of the standbys (`swarm standby`), oldest first
 """
 
 from __future__ import annotations
@@ -164,6 +167,23 @@ class Keys:
     @property
     def all_dropped(self) -> str:
         return f"{self.root}/dropped/*"
+
+    # ---- the journal's mirror (swarm standby) ------------------------------------------------------------------
+    @property
+    def journal_live(self) -> str:
+        return f"{self.root}/journal/live"
+
+    @property
+    def journal_bytes(self) -> str:
+        return f"{self.root}/journal/bytes"
+
+    def standby(self, name: str = "*") -> str:
+        return f"{self.root}/standby/{name}"
+
+    def standby_name(self, key: str) -> str | None:
+        """`standby/<syncing|ready>/<name>` -> name, or None."""
+        parts = self._tail(key, "standby")
+        return parts[1] if parts and len(parts) == 2 and parts[0] in ("syncing", "ready") else None
 
     # ---- liveliness -------------------------------------------------------------------------------------------
     def alive(self, role: str, robot_id: int | None = None) -> str:

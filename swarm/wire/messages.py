@@ -15,6 +15,7 @@ from swarm.law import N_STATE
 from swarm.planner import Epoch
 from swarm.wire.fields import (
     Bool,
+    Bytes,
     DictOf,
     Float,
     Floats,
@@ -422,3 +423,18 @@ class Dropped(Message):
 
     process: ProcessId = wire("p", Process(), "the process")
     count: int = wire("n", COUNT, "messages and replies dropped")
+
+
+JOURNAL_CHUNK_BYTES = 1 << 20  # a journal query's reply: at most this much of the file
+
+
+@message("journal")
+class JournalChunk(Message):
+    """Bytes of the run folder's journal, for a standby's mirror (`swarm standby`): a record as the launcher appends
+    it (live), or a stretch of the file a standby asked for (`journal/bytes?from=OFFSET`). `leader` names the
+    launcher's incarnation: a standby that sees another starts its mirror again from that one's file."""
+
+    offset: int = wire("o", COUNT, "where `data` starts in the journal file [bytes]")
+    data: bytes = wire("b", Bytes(JOURNAL_CHUNK_BYTES), "the file's bytes from there")
+    size: int = wire("n", COUNT, "the file's size when this was sent [bytes]")
+    leader: str = wire("l", Str(max_len=64), "the launcher incarnation whose journal it is")

@@ -1,0 +1,72 @@
+"""`swarm standby`: a launcher in waiting on another host, that takes the run over by itself when its launcher is
+gone (agents/launcher/standby.py), then completes it as `swarm run --resume` would, from its own mirror."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from agents.defaults import STANDBY_GRACE_S
+from swarm.cli.common import JsonOpt, endpoints_option, fail, namespace_option, note
+
+
+def standby(
+    connect: Annotated[list[str], typer.Option("--connect", help="The routers the run's processes join (EP1,EP2 "
+                                               "or repeated: in order of preference).", show_default=False)],
+    namespace: Annotated[str, typer.Option("--namespace", help="The run's key namespace.", show_default=False)],
+    out: Annotated[Path, typer.Option("--out", help="The folder its mirror of the run folder's journal goes into "
+                                      "(new, empty, or this run's mirror); the run's folder once it takes over.",
+                                      show_default=False)],
+    grace: Annotated[float, typer.Option("--grace", min=0.0, help="Seconds beyond the move grace (1.5 s) without "
+                                         "a launcher before it takes over.")] = STANDBY_GRACE_S,
+    zenoh_config: Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file for "
+                                                        "its session.", show_default=False)] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Stand by for a run's launcher: mirror its journal live, and take the run over by itself (as `swarm run
+    --resume` does) once the launcher has been gone the move grace plus --grace; the oldest of several standbys
+    takes over, the others go on standing by for the new launcher."""
+    from agents.launcher.durable import config_of, restore, resumable
+    from agents.launcher.journal import JOURNAL_NAME, JournalError
+    from agents.launcher.standby import Standby, StandbyError, check_folder
+    from agents.runtime.process import install_signal_handlers
+    from swarm.cli.run import _launch
+    from swarm.wire.keys import Keys
+    from swarm.wire.transport import JoinError, open_client
+
+    endpoints = endpoints_option(connect, "--connect")
+    keys = Keys(namespace_option(namespace))
+    try:
+        check_folder(out, namespace)
+    except StandbyError as exc:
+        raise fail(str(exc)) from None
+    install_signal_handlers()
+    try:
+        with open_client(endpoints, config_file=zenoh_config) as session:
+            sb = Standby(session, keys, out, grace_s=grace, say=lambda line: note("standby", line))
+            try:
+                takeover = sb.run()
+            finally:
+                sb.close()
+    except JoinError as exc:
+        raise fail(f"--connect: {exc}") from None
+    except StandbyError as exc:
+        raise fail(str(exc)) from None
+    except KeyboardInterrupt:
+        raise fail("interrupted (the run goes on without this standby)", 130) from None
+    if takeover is None:
+        note("standby", f"the run finished under its launcher; its journal's mirror is in {out}")
+        return
+    try:
+        replay = resumable(out)
+        config = config_of(replay.header, out)
+        restored = restore(replay, out / JOURNAL_NAME)
+    except JournalError as exc:
+        raise fail(f"standby: cannot take over: {exc}") from None
+    note("standby", f"the launcher has been gone {grace + 1.5:g} s: taking the run over from {out}")
+    replay.header["endpoint"] = endpoints
+    restored.takeover = takeover
+    _launch(dataclasses.replace(config, connect=endpoints), as_json, resumed=restored)
