@@ -150,6 +150,48 @@ def test_a_link_that_stays_down_ends_the_run_naming_the_robots_and_their_host(ho
         f"from {hosts.addr['robots-b']} (robots 4, 5)"), err
 
 
+@pytest.fixture
+def hosts_and_standby():
+    h = Hosts(["router", "launcher", "standby", *ROBOT_HOSTS])
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+def _standby_takes_over(hosts, tmp_path, doc, *, step: int, extra_run=()) -> tuple[dict, Path]:
+    """The plain recipe, a `swarm standby` on a host of its own; at `step` the launcher's host (the launcher, its
+    topology manager and reference) is cut off for good: the standby takes over. Its metrics and folder."""
+    launcher, _, endpoint, _ = deploy(hosts, tmp_path, doc, extra_run=extra_run)
+    standby_dir = tmp_path / "standby"
+    standby = hosts.run("standby", "standby", "--connect", endpoint, "--namespace", NAMESPACE, "--out", standby_dir,
+                        "--json")
+    standby.wait_for_line("standing by", timeout_s=60)
+    w = watch_step(hosts, "standby", endpoint, NAMESPACE, step)
+    assert w.stdout.readline().startswith("reached"), f"the swarm never reached step {step}"
+    hosts.cut("launcher")  # for good: its processes live on, cut off
+    code, stdout, err = standby.finish(timeout_s=240)
+    if code != 0:
+        pytest.fail(f"the standby exited with {code}:\n{err}\n{what_the_others_said(hosts, standby)}")
+    assert "taking the run over" in err and "started again" in err, err
+    m = json.loads(stdout.strip().splitlines()[-1])
+    (outage,) = m["launcher_outages"]
+    assert outage["taken_over_by"].startswith("standby ") and outage["held_processes"], outage
+    print(f"takeover after the launcher's host was cut off: {outage['takeover_s']:.2f} s after the standby saw its "
+          f"token go")
+    return m, standby_dir
+
+
+def test_the_launchers_host_cut_off_for_good_a_standby_on_a_third_host_takes_over(hosts_and_standby, tmp_path):
+    """Lockstep: the launcher's host loses its link for good at step 2000; the standby on a host of its own, which
+    mirrored the journal over zenoh (no shared folder), starts the topology manager and the reference again on its
+    host and leads the robots, which held, to the end: the run, in the standby's folder, equals simulate."""
+    m, standby_dir = _standby_takes_over(hosts_and_standby, tmp_path, fixed(5.0), step=2000)
+    assert_same_trajectory(simulate_to(tmp_path / "sim", str(tmp_path / "my-scenario.toml"), 5.0),
+                           np.load(standby_dir / "trajectory.npz"))
+    assert {r["process"] for r in m["restarts"]} <= {"topology", "reference"}, m["restarts"]
+
+
 # what 10 % packet loss on TCP gave the realtime robots here: 29 % of their data stale, in bursts (p90 age 130 ms)
 TCP_LOSS_10 = {"loss": 0.0, "bursts": {"enter": 0.031, "leave": 0.077}}  # bad share 0.29, mean burst 13 steps
 

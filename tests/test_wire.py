@@ -239,3 +239,15 @@ def test_a_refusal_is_the_outcome_only_without_a_valid_reply():
     with pytest.raises(NoAnswer) as exc:
         quiet.outcome()
     assert exc.value.dropped == 2 and drops.count == 2 and "not msgpack" in exc.value.note()
+
+
+def test_zenohs_own_timeout_reply_is_no_answer_not_a_refusal():
+    """A queryable whose process was cut off from the router lives on there until its lease runs out, and zenoh
+    answers the query with an error reply "Timeout": not the service's refusal (a robot took it for the topology
+    manager refusing its plan and ended), but no answer, to be asked again."""
+    drops = Drops()
+    got = Replies(msg.TopologyPlan.decode, drops=drops, refuses=True)
+    got.err(b"Timeout")
+    with pytest.raises(NoAnswer):
+        got.outcome()
+    assert drops.count == 0

@@ -225,7 +225,8 @@ class Launcher:
             with session:
                 start_rest = lambda: None  # noqa: E731
                 if self.resumed is not None:  # who goes on, asked first thing (see live_tokens)
-                    alive = live_tokens(session, self.keys)
+                    takeover = self.resumed.takeover  # a standby's: the tokens its live subscriber held
+                    alive = set(takeover.alive) if takeover is not None else live_tokens(session, self.keys)
                     if any(self.keys.parse_launcher(k) is not None for k in alive):
                         raise LaunchError(f"--resume: {cfg.work_dir}: this run is still led by a live launcher (its "
                                           f"token is on the router at {self.endpoint}): stop it first, or let it "

@@ -38,10 +38,13 @@ class StandbyError(Exception):
 
 @dataclass(frozen=True)
 class Takeover:
-    """What a standby hands the resume: who takes over, and when it saw the launcher's token go (wall s)."""
+    """What a standby hands the resume: who takes over, when it saw the launcher's token go (wall s), and the run's
+    liveliness tokens it held then (who goes on: its subscriber saw every change, where a fresh liveliness query
+    just after the launcher's host was cut off came back empty now and then)."""
 
     by: str
     gone_wall_s: float
+    alive: frozenset[str] = frozenset()
 
 
 def standby_name() -> str:
@@ -224,8 +227,10 @@ class Standby:
 
     def _hand_over(self, gone_at: float) -> Takeover:
         self.mirror.close()
+        with self.presence.cond:
+            alive = frozenset(self.presence.alive)
         self.close()
-        return Takeover(self.name, gone_at)
+        return Takeover(self.name, gone_at, alive)
 
     def close(self) -> None:
         """Its token and subscribers gone (once: a hand-over closes it before the session ends)."""

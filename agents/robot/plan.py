@@ -98,7 +98,11 @@ class Plan:
                 self._request(self._asked_from)
             self._in_flight.wait(max(0.0, min(2 * QUERY_TIMEOUT_S, deadline - time.monotonic())))
             if self._merge():
-                return
+                if self.covers(self._asked_from) or self._asked_from >= self.steps:
+                    return
+                # a late answer to an earlier request (one sent before a topology manager was cut off, answered
+                # by its successor): merged, and this one asked again
+                self._in_flight = None
             deadline += self.check()  # the time held (no launcher) does not count
             if time.monotonic() > deadline:
                 raise RunAborted(f"no plan from the topology manager for step {self._asked_from} within "

@@ -45,6 +45,11 @@ def decoded(decode: Callable[[bytes], T], payload: bytes, drops: Drops | None = 
         return None
 
 
+# the error reply zenoh itself gives a query whose queryable does not answer in time (its process cut off from the
+# router, whose declaration lives on until its lease runs out): no answer, not the service's refusal
+ZENOH_TIMEOUT = "Timeout"
+
+
 def refusal_text(payload: bytes) -> str | None:
     """An error reply's words, if it reads as a service's refusal: one line of UTF-8 text (else None)."""
     try:
@@ -94,6 +99,9 @@ class Replies(Generic[T]):
 
     def err(self, payload: bytes) -> None:
         text = refusal_text(payload)
+        if text == ZENOH_TIMEOUT:  # zenoh's own: the queryable did not answer in time (its process is cut off)
+            self.last_problem = "the query timed out"
+            return
         if text is None or not self.refuses:
             self._drop("an error reply" if text is not None else "an error reply that is not a line of text")
         elif self.refusal is None:

@@ -45,28 +45,32 @@ def standby(
         raise fail(str(exc)) from None
     install_signal_handlers()
     try:
-        with open_client(endpoints, config_file=zenoh_config) as session:
-            sb = Standby(session, keys, out, grace_s=grace, say=lambda line: note("standby", line))
-            try:
-                takeover = sb.run()
-            finally:
-                sb.close()
+        session = open_client(endpoints, config_file=zenoh_config)
     except JoinError as exc:
         raise fail(f"--connect: {exc}") from None
-    except StandbyError as exc:
-        raise fail(str(exc)) from None
-    except KeyboardInterrupt:
-        raise fail("interrupted (the run goes on without this standby)", 130) from None
-    if takeover is None:
-        note("standby", f"the run finished under its launcher; its journal's mirror is in {out}")
-        return
-    try:
-        replay = resumable(out)
-        config = config_of(replay.header, out)
-        restored = restore(replay, out / JOURNAL_NAME)
-    except JournalError as exc:
-        raise fail(f"standby: cannot take over: {exc}") from None
-    note("standby", f"the launcher has been gone {grace + 1.5:g} s: taking the run over from {out}")
-    replay.header["endpoint"] = endpoints
-    restored.takeover = takeover
-    _launch(dataclasses.replace(config, connect=endpoints), as_json, resumed=restored)
+    # the session stays open through a takeover, its declarations undeclared: the routers keep this host's link
+    # while the launcher joins them (a new session's join just after this one's close failed, now and then, on a
+    # router still busy with the cut-off launcher's links)
+    with session:
+        sb = Standby(session, keys, out, grace_s=grace, say=lambda line: note("standby", line))
+        try:
+            takeover = sb.run()
+        except StandbyError as exc:
+            raise fail(str(exc)) from None
+        except KeyboardInterrupt:
+            raise fail("interrupted (the run goes on without this standby)", 130) from None
+        finally:
+            sb.close()
+        if takeover is None:
+            note("standby", f"the run finished under its launcher; its journal's mirror is in {out}")
+            return
+        try:
+            replay = resumable(out)
+            config = config_of(replay.header, out)
+            restored = restore(replay, out / JOURNAL_NAME)
+        except JournalError as exc:
+            raise fail(f"standby: cannot take over: {exc}") from None
+        note("standby", f"the launcher has been gone {grace + 1.5:g} s: taking the run over from {out}")
+        replay.header["endpoint"] = endpoints
+        restored.takeover = takeover
+        _launch(dataclasses.replace(config, connect=endpoints), as_json, resumed=restored)
