@@ -45,6 +45,7 @@ EXAMPLES = [
     msg.Asker("hostA", 999, "10.0.0.1"),
     msg.Partition([2, 4]),
     msg.Dropped(REFERENCE, 3),
+    msg.JournalChunk(120, b"\x01\x02abc", 125, "a1b2c3"),
     outages.RouterMove(ProcessId.robot(2), "tcp/a:1", "tcp/b:2", 1000.5, 0.75),
     outages.Hold(REFERENCE, 10.0, 12.5, 40, 0),
 ]
