@@ -112,10 +112,10 @@ def fixed(duration):
 
 
 def test_the_recipes_read_as_the_tests_use_them():
-    for title in ("Secure recipe", "Plain recipe (trusted networks only)"):
-        kinds = [swarm_line(c)[0] for c in recipe(title.split(" (")[0])]
-        assert kinds[-3:] == ["router", "run", "agent"], (title, kinds)
-    assert [swarm_line(c)[0] for c in recipe("Secure recipe")][0] == "secure"
+    secure = [swarm_line(c)[0] for c in recipe("Secure recipe")]
+    assert secure == ["secure", "router", "run", "agent"], secure
+    plain = [swarm_line(c)[0] for c in recipe("Plain recipe")]
+    assert plain == ["router", "run", "agent", "standby"], plain
 
 
 def cut_for(hosts, host: str, seconds: float) -> None:
@@ -164,8 +164,10 @@ def _standby_takes_over(hosts, tmp_path, doc, *, step: int, extra_run=()) -> tup
     topology manager and reference) is cut off for good: the standby takes over. Its metrics and folder."""
     launcher, _, endpoint, _ = deploy(hosts, tmp_path, doc, extra_run=extra_run)
     standby_dir = tmp_path / "standby"
-    standby = hosts.run("standby", "standby", "--connect", endpoint, "--namespace", NAMESPACE, "--out", standby_dir,
-                        "--json")
+    line = next(c for c in recipe("Plain recipe") if swarm_line(c)[0] == "standby")  # the recipe's, as it is
+    words = [str(standby_dir) if w == "runs/demo-standby" else w for w in filled(line, router=hosts.addr["router"],
+                                                                                  scenario="", out="")]
+    standby = hosts.run("standby", *words, "--json")
     standby.wait_for_line("standing by", timeout_s=60)
     w = watch_step(hosts, "standby", endpoint, NAMESPACE, step)
     assert w.stdout.readline().startswith("reached"), f"the swarm never reached step {step}"
