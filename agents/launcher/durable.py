@@ -67,6 +67,20 @@ def resumable(run_dir: Path) -> Replay:
     return replay
 
 
+def resumed_run(run_dir: Path, endpoints: str | None = None, *, own_router: bool | None = None):
+    """(the RunConfig, the Restored state) of the run in `run_dir`, its processes joining `endpoints` if given
+    (`own_router` False: the resumed launcher joins them rather than keep the run's own router; None: as the run
+    had it); JournalError naming why it cannot be resumed."""
+    replay = resumable(run_dir)
+    config = config_of(replay.header, run_dir)
+    restored = restore(replay, run_dir / JOURNAL_NAME)
+    if endpoints is not None:
+        replay.header["endpoint"] = endpoints
+        keeps = bool(config.connect) if own_router is None else not own_router
+        config = dataclasses.replace(config, connect=endpoints if keeps else None)
+    return config, restored
+
+
 @dataclasses.dataclass
 class Restored:
     """A launcher's state as the journal left it: the planner state, the start (mode, wall s), the restarts,

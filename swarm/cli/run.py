@@ -153,12 +153,11 @@ def run(
 def _resume(ctx: typer.Context, scenario: str | None, run_dir: Path, connect: list[str] | None,
             as_json: bool) -> None:
     """swarm run --resume RUN_DIR: the run's configuration from its journal, checked, then the launcher."""
-    import dataclasses
 
     from typer._click.core import ParameterSource
 
-    from agents.launcher.durable import config_of, restore, resumable
-    from agents.launcher.journal import JOURNAL_NAME, JournalError
+    from agents.launcher.durable import resumed_run
+    from agents.launcher.journal import JournalError
     from agents.runtime.process import install_signal_handlers
 
     given = [p.opts[0] for p in ctx.command.params if p.name not in ("resume", "connect", "as_json")
@@ -167,15 +166,9 @@ def _resume(ctx: typer.Context, scenario: str | None, run_dir: Path, connect: li
         raise fail(f"--resume: {'SCENARIO' if scenario is not None else given[0]} cannot be given with it (a "
                    f"resumed run keeps the scenario and options of its folder; only --connect and --json may be)")
     try:
-        replay = resumable(run_dir)
-        config = config_of(replay.header, run_dir)
-        restored = restore(replay, run_dir / JOURNAL_NAME)
+        config, restored = resumed_run(run_dir, endpoints_option(connect, "--connect"))
     except JournalError as exc:
         raise fail(f"--resume: {exc}") from None
-    endpoints = endpoints_option(connect, "--connect")
-    if endpoints is not None:
-        replay.header["endpoint"] = endpoints
-        config = dataclasses.replace(config, connect=endpoints if config.connect else None)
     install_signal_handlers()
     _launch(config, as_json, resumed=restored)
 

@@ -3,13 +3,12 @@ gone (agents/launcher/standby.py), then completes it as `swarm run --resume` wou
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from agents.defaults import STANDBY_GRACE_S
+from agents.defaults import MOVE_GRACE_S, STANDBY_GRACE_S
 from swarm.cli.common import JsonOpt, endpoints_option, fail, namespace_option, note
 
 
@@ -29,8 +28,8 @@ def standby(
     """Stand by for a run's launcher: mirror its journal live, and take the run over by itself (as `swarm run
     --resume` does) once the launcher has been gone the move grace plus --grace; the oldest of several standbys
     takes over, the others go on standing by for the new launcher."""
-    from agents.launcher.durable import config_of, restore, resumable
-    from agents.launcher.journal import JOURNAL_NAME, JournalError
+    from agents.launcher.durable import resumed_run
+    from agents.launcher.journal import JournalError
     from agents.launcher.standby import Standby, StandbyError, check_folder
     from agents.runtime.process import install_signal_handlers
     from swarm.cli.run import _launch
@@ -64,13 +63,10 @@ def standby(
         if takeover is None:
             note("standby", f"the run finished under its launcher; its journal's mirror is in {out}")
             return
-        try:
-            replay = resumable(out)
-            config = config_of(replay.header, out)
-            restored = restore(replay, out / JOURNAL_NAME)
+        try:  # the launcher joins the standby's routers (the run's own router went with the launcher's host)
+            config, restored = resumed_run(out, endpoints, own_router=False)
         except JournalError as exc:
             raise fail(f"standby: cannot take over: {exc}") from None
-        note("standby", f"the launcher has been gone {grace + 1.5:g} s: taking the run over from {out}")
-        replay.header["endpoint"] = endpoints
+        note("standby", f"the launcher has been gone {grace + MOVE_GRACE_S:g} s: taking the run over from {out}")
         restored.takeover = takeover
-        _launch(dataclasses.replace(config, connect=endpoints), as_json, resumed=restored)
+        _launch(config, as_json, resumed=restored)
