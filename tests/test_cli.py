@@ -241,7 +241,7 @@ def test_help_lists_the_commands_in_the_order_a_user_meets_them():
     commands = r.stdout[r.stdout.index("Commands"):]
     names = [ln.split()[1] for ln in commands.splitlines() if ln.startswith("│ ") and ln[2] != " "]
     assert names[:6] == ["run", "simulate", "report", "sweep", "viewer", "scenario"], names
-    assert names[-3:] == ["agent", "reference", "ros2-sim"] and len(names) == 12, names
+    assert names[-4:] == ["standby", "agent", "reference", "ros2-sim"] and len(names) == 13, names
 
 
 def test_serve_bind_must_be_an_address(tmp_path):
