@@ -132,8 +132,9 @@ class Standby:
     Takeover when it is its turn to lead, or None when the run finished without needing it."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, out: Path, *, grace_s: float = STANDBY_GRACE_S,
-                 say: Callable[[str], None] = print):
+                 wait_s: float = STANDBY_RUN_WAIT_S, say: Callable[[str], None] = print):
         self.session, self.keys, self.out, self.grace_s, self.say = session, keys, out, grace_s, say
+        self.wait_s = wait_s  # how long it waits for the run's launcher (a standby may start first)
         self.name = standby_name()
         self.drops = Drops()
         self.chunks: queue.Queue[msg.JournalChunk] = queue.Queue()
@@ -168,9 +169,9 @@ class Standby:
 
     def _wait_for_run(self) -> None:
         if not self.presence.wait_until(lambda alive: any(self.keys.parse_launcher(k) is not None for k in alive),
-                                        STANDBY_RUN_WAIT_S):
+                                        self.wait_s):
             raise StandbyError(f"--namespace: no run in namespace {self.keys.ns!r} (no launcher's token on the "
-                               f"routers within {STANDBY_RUN_WAIT_S:g} s)")
+                               f"routers within {self.wait_s:g} s, --wait)")
 
     def _drain(self, timeout_s: float) -> None:
         try:

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from agents.defaults import MOVE_GRACE_S, STANDBY_GRACE_S
+from agents.defaults import MOVE_GRACE_S, STANDBY_GRACE_S, STANDBY_RUN_WAIT_S
 from swarm.cli.common import JsonOpt, endpoints_option, fail, namespace_option, note
 
 
@@ -21,6 +21,8 @@ def standby(
                                       show_default=False)],
     grace: Annotated[float, typer.Option("--grace", min=0.0, help="Seconds beyond the move grace (1.5 s) without "
                                          "a launcher before it takes over.")] = STANDBY_GRACE_S,
+    wait: Annotated[float, typer.Option("--wait", min=0.0, help="Seconds it waits for the run's launcher (a "
+                                        "standby may be started first).")] = STANDBY_RUN_WAIT_S,
     zenoh_config: Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file for "
                                                         "its session.", show_default=False)] = None,
     as_json: JsonOpt = False,
@@ -51,7 +53,7 @@ def standby(
     # while the launcher joins them (a new session's join just after this one's close failed, now and then, on a
     # router still busy with the cut-off launcher's links)
     with session:
-        sb = Standby(session, keys, out, grace_s=grace, say=lambda line: note("standby", line))
+        sb = Standby(session, keys, out, grace_s=grace, wait_s=wait, say=lambda line: note("standby", line))
         try:
             takeover = sb.run()
         except StandbyError as exc:
