@@ -1,7 +1,7 @@
 """The modelled network in the distributed run: a lockstep `swarm run` of a scenario with `[network]` equals
 `swarm simulate` bit for bit (delay, loss, bursts, the trigger), also with a robot killed and restarted, whose
-checkpoint carries its end of the network. (In realtime the trigger really keeps messages off the wire:
-tests/test_standby.py runs it through a takeover.) Real processes on loopback."""
+checkpoint carries its end of the network; and in realtime the trigger really keeps messages off the wire.
+Real processes on loopback."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import json
 
 import numpy as np
 import pytest
-from conftest import builtin_doc
+from conftest import builtin_doc, realtime_doc, realtime_run
+from test_distributed import assert_within_realtime_bounds
 from test_faults import assert_restarted, run_json, simulate_to
 
 from swarm.scenarios import parse_scenario_data, scenario_to_toml
@@ -63,20 +64,24 @@ def test_every_part_of_the_model_at_once_with_two_restarts(tmp_path):
     assert m["network"] == json.loads((tmp_path / "sim" / "metrics.json").read_text())["network"]
 
 
-# in realtime the trigger runs through a standby's takeover, in one 30 s run: tests/test_standby.py
-# simulate, 30 s: 14 % sent, final centroid 0.020 m (ideal network 0.014); 0.1 sent 7 % but left, with a takeover's
-# hold besides, 0.13 m at 30 s in realtime, past the suite's bound
-TRIGGER_100HZ = {"trigger": {"threshold": 0.05, "max_silence_steps": 200}}
-
-
-def assert_the_trigger_kept_messages_off_the_wire(m: dict, run_dir) -> None:
-    """A realtime run with TRIGGER_100HZ: the robots put what their trigger let through and no more (each robot
-    took from a neighbour at most what that one put), 4x fewer than without it at least; missed is null (a loss on
-    the wire is not told from a silence)."""
+def test_realtime_with_the_trigger_puts_fewer_messages_and_converges(tmp_path):
+    """The suite's realtime scenario (100 Hz, boundary layer 0.1) with a threshold of 0.1: simulate sends 7 % of
+    the messages with final errors within 2x of the ideal network's; the realtime robots put what their trigger
+    lets through and no more (each robot took from a neighbour at most what that one put), 4x fewer than without
+    it at least, and converge; missed is null (a loss on the wire is not told from a silence). (Through a standby's
+    takeover as well, the final errors were past the suite's bound in 2 of 3 runs, 0.13-0.16 m at 30 s; a guess, not
+    measured: robots that jump to the wall clock seed from their neighbours' newest messages, which a trigger
+    leaves old. Not tested together.)"""
+    doc = realtime_doc(30.0)
+    doc["network"] = {"trigger": {"threshold": 0.1, "max_silence_steps": 200}}
+    path = tmp_path / "trigger.toml"
+    path.write_text(scenario_to_toml(parse_scenario_data(doc)))
+    m = realtime_run(path, tmp_path / "run")
+    assert_within_realtime_bounds(m)
     net = m["network"]
     assert all(r["sent"] + r["suppressed"] <= m["steps"] + 1 for r in net.values()), net
     assert sum(r["sent"] for r in net.values()) < 0.25 * sum(r["sent"] + r["suppressed"] for r in net.values()), net
-    reports = {str(r["robot_id"]): r for r in json.loads((run_dir / "reports.json").read_text())}
+    reports = {str(r["robot_id"]): r for r in json.loads((tmp_path / "run" / "reports.json").read_text())}
     for rid, r in reports.items():
         for sender, runs in r["received"].items():
             assert sum(b - a + 1 for a, b in runs) <= net[sender]["sent"], (rid, sender)

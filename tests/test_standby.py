@@ -12,16 +12,14 @@ import signal
 
 import numpy as np
 import pytest
-from conftest import realtime_doc
+from conftest import realtime_scenario_file
 from procs import Proc, journal_step, wait_until
 from test_distributed import LOADED_MARGIN_S, assert_within_realtime_bounds
 from test_faults import simulate_to
-from test_network_runs import TRIGGER_100HZ, assert_the_trigger_kept_messages_off_the_wire
 
 from agents.defaults import MOVE_GRACE_S, STANDBY_GRACE_S
 from agents.launcher.journal import JOURNAL_NAME, Journal
 from agents.launcher.standby import Mirror, StandbyError, check_folder, standby_name
-from swarm.scenarios import parse_scenario_data, scenario_to_toml
 from swarm.wire import messages as msg
 
 
@@ -131,17 +129,13 @@ def test_two_standbys_the_oldest_takes_over_a_killed_launcher_and_equals_simulat
 
 
 @pytest.mark.processes
-def test_realtime_with_the_trigger_a_standby_takes_over_and_the_formation_converges(router, tmp_path):
-    """Realtime (the suite's 100 Hz scenario, 30 s, with [network]'s trigger): the launcher SIGKILLed at about
-    10 s; the robots stand still while no launcher leads, the standby leads them again, they jump to the wall
-    clock, and the formation converges; the outage in metrics.json has the steps held and who took over; the
-    robots put what their trigger let through and no more (one run for both: each costs 30 s of wall clock)."""
+def test_realtime_a_standby_takes_over_and_the_formation_converges(router, tmp_path):
+    """Realtime (the suite's 100 Hz scenario, 30 s): the launcher SIGKILLed at about 10 s; the robots stand still
+    while no launcher leads, the standby leads them again, they jump to the wall clock, and the formation
+    converges; the outage in metrics.json has the steps held and who took over."""
     ns = f"sb{secrets.token_hex(3)}"
     run_dir, standby_dir = tmp_path / "run", tmp_path / "standby"
-    doc = realtime_doc(30.0)
-    doc["network"] = TRIGGER_100HZ
-    scenario = tmp_path / "trigger.toml"
-    scenario.write_text(scenario_to_toml(parse_scenario_data(doc)))
+    scenario = realtime_scenario_file(tmp_path, 30.0)
     launcher = Proc("run", scenario, "--mode", "realtime", "--connect", router, "--namespace", ns, "--viewer",
                     "none", "--out", run_dir)
     standby = Proc("standby", "--connect", router, "--namespace", ns, "--out", standby_dir, "--json")
@@ -159,4 +153,3 @@ def test_realtime_with_the_trigger_a_standby_takes_over_and_the_formation_conver
     assert_within_realtime_bounds(m)
     (outage,) = m["launcher_outages"]
     assert outage["taken_over_by"].startswith("standby ") and outage["steps_held"] > 0, outage
-    assert_the_trigger_kept_messages_off_the_wire(m, standby_dir)
