@@ -196,28 +196,28 @@ class Standby:
             raise StandbyError(f"the launcher of namespace {self.keys.ns!r} did not answer for its journal")
         self._set_ready(True)
         self.say(f"standing by: {self.mirror.size:,} bytes of the journal mirrored into {self.out}")
-        ready, gone_at = True, None
+        ready = True
         while True:
             self._drain(0.05)
             if self.presence.done_seen():
                 return None
-            leading = bool(self.presence.launchers)
-            if leading:
-                gone_at = None
-                if not ready and self.mirror.complete:  # a new launcher's journal, caught up
+            # how long no launcher has led the run, as this standby's session sees it: 0 while one leads, and 0
+            # while this standby has no router itself (cut off, it must not take over a run it cannot reach)
+            absent = self.presence.absent_s()
+            if absent == 0.0:
+                if not ready and self.presence.launchers and self.mirror.complete:  # the new launcher's, caught up
                     self._set_ready(True)
                     ready = True
                 continue
-            gone_at = gone_at or time.time()
-            if time.time() - gone_at < MOVE_GRACE_S + self.grace_s:
+            if absent < MOVE_GRACE_S + self.grace_s:
                 continue
             if ready and self._first():
                 self.mirror.catch_up()  # whatever it can still get (nothing, if the launcher's host is gone)
-                return self._hand_over(gone_at)
+                return self._hand_over(time.time() - absent)
             if ready:  # not this one's turn: it mirrors the next launcher's journal from its start
                 self._set_ready(False)
                 ready = False
-            elif time.time() - gone_at > MOVE_GRACE_S + self.grace_s + STANDBY_RETRY_S:
+            elif absent > MOVE_GRACE_S + self.grace_s + STANDBY_RETRY_S:
                 self._set_ready(True)  # no launcher came: the one whose turn it was failed, so stand again
                 ready = True
 

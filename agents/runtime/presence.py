@@ -136,6 +136,11 @@ class Presence:
         self._launcher_absent_at = self._launcher_absent_at or now
         return now - self._launcher_absent_at
 
+    def absent_s(self) -> float:
+        """How long no launcher has led the run, as this session sees it (0 while one does, while this session has
+        no router, and before the first launcher)."""
+        return self._absent_for(time.monotonic())
+
     def leaderless(self) -> bool:
         """No launcher leads the run (its token gone MOVE_GRACE_S): the process holds until one does."""
         return self._absent_for(time.monotonic()) > MOVE_GRACE_S
