@@ -152,7 +152,9 @@ class TopologyManager(Role):
                 if done in p.alive:  # the run is over: robots now leave because it is, not because they are cut off
                     break
                 now_alive = {pid.robot_id for pid in map(robot_of, p.alive) if pid is not None and pid.is_robot}
-            heard |= now_alive
+            with self.lock:  # a robot out of the team for good is not cut off: it is gone
+                out = self.planner.out_for_good()
+            heard = (heard | now_alive) - out
             now = time.monotonic()
             missing_since = {r: missing_since.get(r, now) for r in heard - now_alive}
             missing = sorted(r for r, since in missing_since.items() if now - since > MOVE_GRACE_S)

@@ -80,6 +80,11 @@ class TopologyPlanner:
                 active[self.scn.index_of[c.robot]] = c.kind == "joined"
         return tuple(active)
 
+    def out_for_good(self) -> set[int]:
+        """The robots whose latest runtime change took them out of the team (lost, not joined again)."""
+        latest = {c.robot: c.kind for c in self.changes}
+        return {r for r, kind in latest.items() if kind == "lost"}
+
     def lost_at(self, step: int) -> tuple[Change, ...]:
         """The losses in force at `step` (robots lost and not back), in the order they happened."""
         out = {}

@@ -109,6 +109,48 @@ def test_replaying_a_journal_rebuilds_what_the_launcher_knew(tmp_path):
     assert again.checkpoints.by_step.keys() == first.checkpoints.by_step.keys()
 
 
+class _Puts:
+    """A session that only takes puts (what a stand-in publishes)."""
+
+    def __init__(self):
+        self.steps = []
+
+    def put(self, key, payload, **_):
+        self.steps.append(msg.Sample.decode(payload).step)
+
+
+def _absentees(scn, journal, collected):
+    from agents.launcher.absent import Absentees
+    return Absentees(_Puts(), Keys("t"), scn, mode="lockstep", repair="auto", drops=collected.drops,
+                     checkpoint_every=lambda k: k % scn.record_every == 0, journal=journal,
+                     record=lambda payload: collected.take(payload, own=True))
+
+
+def test_a_resumed_launcher_stands_in_again_where_its_predecessor_stopped(tmp_path):
+    """Robot 3 out of the team from step 1205: the first launcher publishes its stand-in samples up to step 1500;
+    a second one, restored from the journal, goes on from the next checkpoint step, with the state and the
+    incarnation the journal holds; robot 3 joining again at step 1800 ends the stand-in there, and an older join
+    (of a stay out of the team before this one) does not."""
+    scn = load_scenario("paper-fixed")
+    path = tmp_path / JOURNAL_NAME
+    journal = Journal(path, {"run": 1})
+    first_record = Collected(scn, journal=journal)
+    first = _absentees(scn, journal, first_record)
+    state = initial_state(*scn.initial_poses, scn.gains)[:, scn.index_of[3]].tolist()
+    first.stand_in(3, 1205, state, 2)
+    first.publish_up_to(1500)
+    journal.close()
+    again = _absentees(scn, None, Collected(scn))
+    again.restore(read(path).records, [[900, 3, "joined", "auto"], [1200, 3, "lost", "auto"]])
+    (s,) = again.standing.values()
+    assert (s.robot_id, s.from_step, s.state, s.incarnation, s.until) == (3, 1205, state, 2, None)
+    again.publish_up_to(1700)
+    again.joined(3, 1800)
+    again.publish_up_to(3000)
+    assert first.session.steps == list(range(1210, 1501, 10))
+    assert again.session.steps == list(range(1510, 1800, 10))
+
+
 def test_a_move_is_another_router_after_a_lost_link_and_a_reconnection_is_not():
     links = RouterLinks("robot 3", "tcp/10.0.0.2:7447")
     links.removed("tcp/10.0.0.2:7447", wall_s=100.0, mono_s=5.0)
@@ -207,6 +249,36 @@ def test_the_whole_process_group_killed_then_resumed_equals_simulate(tmp_path, s
     # one fsync per record step the team checkpointed after the resume (a few fall within one sync's time)
     resumed_from = min(r["first_step"] for r in reports)
     assert 0.5 * (8000 - resumed_from) / 10 <= m["journal_syncs"] <= (8000 - resumed_from) / 10 + 1, m["journal_syncs"]
+
+
+def test_a_run_with_a_robot_lost_for_good_is_resumed_and_equals_the_replay(tmp_path):
+    """Robot 3 killed under --on-failure drop (out of the team for good, the chain repaired with 2-4, the launcher
+    standing in for its samples), then the launcher SIGKILLed: the resume stands in again where its predecessor
+    was, and the finished folder equals `swarm simulate` of its scenario.toml (the loss in it), bit for bit."""
+    from test_membership_runs import replay_equals_run
+
+    run_dir = tmp_path / "run"
+    p = Proc("run", "--viewer", "none", SCENARIO, "--duration", DURATION, "--out", run_dir, "--on-failure", "drop",
+             "--fault", "kill:robot-3@1.0")
+
+    def stood_in_past(step):
+        try:
+            replay = read(run_dir / JOURNAL_NAME)
+        except JournalError:
+            return False
+        own = [msg.Sample.decode(s).step for s in replay.of(Kind.OWN_SAMPLE)]
+        return bool(replay.of(Kind.STAND_IN)) and bool(own) and max(own) > step
+
+    wait_until(lambda: stood_in_past(3000), 90, "the launcher to stand in for robot 3 past step 3000")
+    os.kill(p.p.pid, signal.SIGKILL)
+    p.finish(timeout_s=10)
+    m, err = _resume(run_dir)
+    assert "7 processes of the run go on, 0 started again" in err, err
+    assert [(c["robot"], c["change"]) for c in m["membership"]] == [(3, "lost"), (3, "repaired")], m["membership"]
+    assert m["partitions"] == [] and "partition" not in err  # a robot out for good is not cut off
+    run = replay_equals_run(tmp_path, run_dir, float(DURATION))
+    assert not run["active"][-1, 2] and len(set(run["x"][run["t"] >= 3.0, 2])) == 1  # frozen where it stopped
+    assert json.loads((run_dir / "reports.json").read_text())[2]["robot_id"] != 3  # no report of its own
 
 
 def test_resume_refuses_what_it_cannot_resume_in_one_line(tmp_path):

@@ -19,6 +19,7 @@ the stand-in ends where it joins.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ import zenoh
 
 from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
 from agents.kinds import Mode
+from agents.launcher.journal import Kind
 from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import ask, newest_heard
@@ -52,8 +54,9 @@ class StandIn:
 
 class Absentees:
     def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, *, mode: str, repair: str,
-                 checkpoint_every, record, drops: Drops):
+                 checkpoint_every, record, drops: Drops, journal=None):
         self.drops = drops  # the launcher's count of what it dropped
+        self.journal = journal  # each stand-in begun goes to it (a resumed launcher stands in again: restore)
         self.session, self.keys, self.scn, self.mode, self.repair = session, keys, scn, mode, repair
         self.checkpoint_every = checkpoint_every  # step -> is a checkpoint step
         self.record = record  # the launcher's own record of a sample (bytes): a stand-in goes in there directly
@@ -110,7 +113,12 @@ class Absentees:
     # ---- standing in ------------------------------------------------------------------------------------------
     def stand_in(self, robot_id: int, from_step: int, state: list[float], incarnation: int) -> None:
         with self.lock:
-            self.standing[robot_id] = StandIn(robot_id, from_step, list(state), incarnation, next_step=from_step)
+            s = self.standing[robot_id] = StandIn(robot_id, from_step, list(state), incarnation, next_step=from_step)
+            self._journal(s)
+
+    def _journal(self, s: StandIn) -> None:
+        if self.journal is not None:
+            self.journal.append_json(Kind.STAND_IN, [s.robot_id, s.from_step, s.state, s.incarnation])
 
     def rejoining(self, robot_id: int, incarnation: int) -> StandIn | None:
         """A robot out of the team asks to come back: its stand-in goes on as its new incarnation until it
@@ -120,14 +128,38 @@ class Absentees:
             if s is None or s.until is not None:
                 return None
             s.incarnation = incarnation
+            self._journal(s)
             return s
 
     def joined(self, robot_id: int, step: int) -> None:
-        """It is back from `step` (its own process publishes from there)."""
+        """It is back from `step` (its own process publishes from there); a join before its stand-in began is an
+        earlier stay out of the team's (a robot lost again after it came back)."""
         with self.lock:
             s = self.standing.get(robot_id)
-            if s is not None and s.until is None:
+            if s is not None and s.until is None and step >= s.from_step:
                 s.until = step
+
+    def restore(self, records, changes) -> None:
+        """A resumed launcher stands in again as its predecessor did: the stand-ins of the journal's `records`,
+        each going on after the last sample of it the journal holds, and the planner's membership `changes`
+        (step, robot, kind, ...) since: who has joined again, who was taken out already."""
+        own_steps: dict[int, list[int]] = {}
+        with self.lock:
+            for kind, payload in records:
+                if kind is Kind.STAND_IN:
+                    rid, from_step, state, incarnation = json.loads(payload)
+                    self.standing[rid] = StandIn(rid, from_step, state, incarnation, next_step=from_step)
+                elif kind is Kind.OWN_SAMPLE:
+                    s = msg.Sample.decode(payload)
+                    own_steps.setdefault(s.robot_id, []).append(s.step)
+            for s in self.standing.values():
+                done = [k for k in own_steps.get(s.robot_id, ()) if k >= s.from_step]
+                s.next_step = max(done) + 1 if done else s.from_step
+        for step, rid, kind, *_ in changes:
+            if kind == "joined":
+                self.joined(rid, step)
+            elif kind == "lost" and rid in self.standing:
+                self._taken_out.add(rid)
 
     def publish_up_to(self, step: int) -> None:
         """Samples of every absent robot, at its checkpoint steps up to `step` (taken under the lock, recorded and

@@ -74,10 +74,14 @@ def build(launch: Launch, session: zenoh.Session, resumed: Restored | None) -> R
     absent = Absentees(session, keys, scn, mode=cfg.mode, repair=cfg.repair.value, drops=launch.drops,
                        checkpoint_every=lambda k: k % scn.record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0
                        or k == scn.steps,
-                       record=lambda payload: collected.take(payload, own=True))
+                       record=lambda payload: collected.take(payload, own=True), journal=launch.journal)
+    if resumed is not None:  # the stand-ins its predecessor had, going on where they were
+        absent.restore(resumed.replay.records, resumed.planner_state.changes if resumed.planner_state else [])
     service = ResumeService(scn, collected, absent=absent, is_running=lambda pid: keys.token(pid) in presence.alive,
                             is_child=launch.is_child, planner_state=launch.planner_state, drops=launch.drops,
                             started=resumed is not None)
+    if resumed is not None:
+        service.leaving.update(resumed.leaving)
     failures = Failures(cfg, keys, supervisor=launch.supervisor, collected=collected, service=service,
                         absent=absent, journal=launch.journal, spawn_robot=launch.spawn_robot, status=launch.status,
                         restarts=resumed.restarts if resumed is not None else ())

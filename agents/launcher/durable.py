@@ -57,10 +57,6 @@ def resumable(run_dir: Path) -> Replay:
     replay = read(run_dir / JOURNAL_NAME)
     if replay.finished or (run_dir / "metrics.json").exists():
         raise JournalError(f"{run_dir}: this run has finished (its metrics.json is written): nothing to resume")
-    lost = sorted({json.loads(p) for p in replay.of(Kind.EXCUSED)})
-    if lost:
-        raise JournalError(f"{run_dir}: robot {', '.join(map(str, lost))} left the team for good in this run; a run "
-                           f"with robots out of the team cannot be resumed yet (their stand-ins are not restored)")
     if not replay.of(Kind.START):
         raise JournalError(f"{run_dir}: this run never started (its launcher died before the start signal): "
                            f"start it again with swarm run")
@@ -94,12 +90,14 @@ class Restored:
     last_written_s: float
     replay: Replay
     takeover: object | None = None  # a standby's (agents.launcher.standby.Takeover): who took over, from when
+    leaving: dict[int, int] = dataclasses.field(default_factory=dict)  # lost robots not out yet -> out from step
 
 
 def restore(replay: Replay, journal_path: Path) -> Restored:
     planner = None
     restarts: dict[int, msg.Restart] = {}
     events, outages = [], []
+    leaving: dict[int, int] = {}
     for kind, payload in replay.records:
         if kind is Kind.PLANNER:
             planner = msg.PlannerState.decode(payload)
@@ -111,9 +109,14 @@ def restore(replay: Replay, journal_path: Path) -> Restored:
             events.append((topic, bytes.fromhex(hex_payload)))
         elif kind is Kind.OUTAGE:
             outages.append(json.loads(payload))
+        elif kind is Kind.LEAVING:
+            rid, out_from = json.loads(payload)
+            leaving[rid] = out_from
+        elif kind is Kind.EXCUSED:  # it got out (or was out at once)
+            leaving.pop(json.loads(payload), None)
     mode, wall_s = json.loads(replay.of(Kind.START)[-1])
     return Restored(planner, (mode, wall_s), [restarts[i] for i in sorted(restarts)], events, outages,
-                    journal_path.stat().st_mtime, replay)
+                    journal_path.stat().st_mtime, replay, leaving=leaving)
 
 
 def outage(restored: Restored, start_wall_s: float, team_step: int) -> dict:

@@ -118,6 +118,7 @@ class Failures:
             raise LaunchError(f"{why}; it cannot be taken out of the team: {exc}") from None
         if self.mode == Mode.LOCKSTEP and answer.from_step < self.scn.steps:
             self.service.leaving[rid] = answer.from_step
+            self.journal.append_json(Kind.LEAVING, [rid, answer.from_step])
         edges = answer.edges_added or []
         repaired = f"; repaired with {', '.join(f'{a}-{b}' for a, b, *_ in edges)}" if edges else ""
         self.status(f"lost: {why}; out of the team from step {answer.from_step}{repaired}")

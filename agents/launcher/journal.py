@@ -42,6 +42,8 @@ class Kind(Enum):
     EVENT = 10  # JSON [topic, payload hex]: a partition, a plant's event, a move, a hold
     OUTAGE = 11  # JSON: a launcher outage (from, to, ...), once a resumed launcher knows it
     FINISHED = 12  # JSON: the run went to its end and its folder is written
+    STAND_IN = 13  # JSON [robot id, from step, state, incarnation]: the launcher stands in for a robot out of the team
+    LEAVING = 14  # JSON [robot id, out from step]: a lost robot runs once more until it is out (lockstep)
 
 
 class JournalError(ValueError):

@@ -268,8 +268,10 @@ class Launcher:
                    and not self.ctx.collected.is_excused(r)]
         if not self.config.external_agents:
             for rid in missing:
-                self._spawn_robot(rid)
+                self._spawn_robot(rid).leaving = rid in self.ctx.service.leaving
         self.adopted = {r for r in self.scn.robot_ids if keys.token(ProcessId.robot(r)) in alive}
+        for rid in self.adopted & set(self.ctx.service.leaving):  # lost, its last run going on: it ends by itself,
+            del self.ctx.service.leaving[rid]  # frozen out of the team to the end, and reports (not stood in for)
         self.status(f"resuming {self.config.work_dir}: {len(alive)} processes of the run go on, "
                     f"{len(self.supervisor.children) - (ROUTER in self.supervisor.children)} started again")
 
@@ -330,7 +332,8 @@ class Launcher:
         recording has the start (it never holds up the run)."""
         keys, scn = self.keys, self.scn
         at_start = scn.membership.active_at(0)
-        waited_for = [r for r, a in zip(scn.robot_ids, at_start) if a or not self.config.external_agents]
+        waited_for = [r for r, a in zip(scn.robot_ids, at_start) if (a or not self.config.external_agents)
+                      and not self.ctx.collected.is_excused(r)]  # a resumed run's robots out for good
         wanted = {keys.token(TOPOLOGY), keys.token(REFERENCE)} | {keys.token(ProcessId.robot(r)) for r in waited_for}
         timeout_s = self.config.join_timeout
         deadline = time.monotonic() + timeout_s
