@@ -23,6 +23,8 @@ LAUNCHER_GRACE_S = 60.0
 # a child hung only after its token has been gone this long more than HANG_GRACE_S. A router that is killed is
 # left within milliseconds (its TCP link closes); one that hangs after the lease (LEASE_MS), then the move
 MOVE_GRACE_S = 1.5
+ADOPTED_MARGIN_S = 2.0  # a resumed launcher starts a service that went on (and then went) once its token has been
+# gone --step-timeout (the time it goes on without a router) and this long more
 STANDBY_GRACE_S = 1.0  # swarm standby --grace: beyond MOVE_GRACE_S without a launcher, a standby takes over
 STANDBY_RUN_WAIT_S = 10.0  # a standby waits this long for the launcher's token of its namespace
 STANDBY_RETRY_S = 10.0  # a standby whose turn it was not stands again if no launcher came within this

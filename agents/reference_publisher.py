@@ -96,6 +96,13 @@ class ReferenceProcess(Role):
             hi = min(rng[1], self.scn.steps, lo + REFERENCE_MAX_REPLY_STEPS)
             query.reply(self.keys.reference_state, self._batch(lo, hi))
 
+    def _go_on_or_end(self) -> None:
+        """A reference cut off from every router for --step-timeout (or left without a launcher for its grace)
+        ends: a resumed launcher starts another one after that long (agents.launcher.adopted), never two at once."""
+        if self.presence.launcher_gone():
+            raise RunAborted("no router or launcher for too long (--step-timeout, --launcher-grace): ending, so that "
+                             "another reference may lead the run")
+
     def run(self, start: Start) -> None:
         scn = self.scn
         if start.mode == "lockstep":
@@ -114,6 +121,7 @@ class ReferenceProcess(Role):
                             raise RunAborted(f"the informed robots did not get past step {progress.slowest()}")
                         progress.cond.wait(STEP_POLL_S)
                     deadline += self.presence.hold()  # no launcher: the robots hold, and so does this wait
+                    self._go_on_or_end()
                 self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
         else:
             # the reference is a planned trajectory: paced by the wall clock, publish each batch of
@@ -127,6 +135,7 @@ class ReferenceProcess(Role):
                 lag = start.wall_s + (k0 - ahead) * scn.dt - time.time()
                 if lag > 0:
                     time.sleep(lag)
+                self._go_on_or_end()
                 self.pub.put(self._batch(k0, min(k0 + REFERENCE_BATCH_STEPS, scn.steps)))
 
 

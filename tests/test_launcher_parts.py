@@ -268,6 +268,49 @@ def test_a_robot_out_of_the_team_whose_last_process_still_holds_its_token_is_tol
                       planner_state=lambda: None, drops=DROPS, started=True).answer(ProcessId.robot(IDS[1]), ME)
 
 
+def test_a_second_reference_or_topology_manager_is_refused_while_the_first_holds_its_token():
+    """Never two incarnations: another process of the role is refused while the token is alive; the launcher's own
+    restart of it is told to ask again (the token is its dead predecessor's); once the token is gone, it resumes."""
+    from agents.kinds import REFERENCE, TOPOLOGY
+
+    c = collected()
+    for role in (TOPOLOGY, REFERENCE):
+        s = service(c, running={role}, child_pids={456})
+        s.start(lambda: None)
+        with pytest.raises(Refused, match=f"the {role} is running already .*never two at once"):
+            s.answer(role, ME)
+        with pytest.raises(NotYet):
+            s.answer(role, Asker("host", 456, ""))
+        assert msg.Resume.decode(service(c).answer(role, ME)).started is False  # before the start: fresh
+        later = service(c)
+        later.start(lambda: None)
+        assert msg.Resume.decode(later.answer(role, ME)).started
+
+
+def test_an_adopted_service_is_started_again_once_gone_past_its_own_give_up_and_only_with_the_link_up():
+    from agents.defaults import ADOPTED_MARGIN_S, LINK_GRACE_S
+    from agents.kinds import REFERENCE, TOPOLOGY
+    from agents.launcher.adopted import AdoptedServices
+    from swarm.wire.keys import Keys
+
+    keys = Keys("t")
+    watch = AdoptedServices(keys, [TOPOLOGY, REFERENCE], step_timeout_s=4.0)
+    both = {keys.token(TOPOLOGY), keys.token(REFERENCE)}
+    assert watch.due(both, 100.0, link_ok_since=0.0) == []
+    assert watch.due({keys.token(REFERENCE)}, 101.0, link_ok_since=0.0) == []  # the topology manager goes
+    assert watch.due({keys.token(REFERENCE)}, 101.0 + 4.0 + ADOPTED_MARGIN_S, link_ok_since=0.0) == []
+    assert watch.due(set(), 110.0, link_ok_since=None) == []  # this launcher's own link is down: nothing counts
+    t = 120.0 + LINK_GRACE_S
+    ref = {keys.token(REFERENCE)}
+    assert watch.due(ref, t, link_ok_since=120.0) == []  # gone from here on
+    assert watch.due(ref, t + 4.0 + ADOPTED_MARGIN_S + 0.1, link_ok_since=120.0) == [
+        (TOPOLOGY, pytest.approx(4.0 + ADOPTED_MARGIN_S + 0.1))]
+    assert watch.watched == {REFERENCE}
+    assert watch.due(set(), t + 10.0, link_ok_since=120.0) == []  # the reference goes now
+    assert [d for d, _ in watch.due(set(), t + 16.5, link_ok_since=120.0)] == [REFERENCE] and not watch.watched
+    assert watch.due(set(), t + 100.0, link_ok_since=120.0) == []  # started again once: the supervisor's now
+
+
 def test_a_lost_robot_still_running_once_more_is_answered_only_for_the_launchers_own_child():
     s = service(collected(), child_pids={123})
     s.start(lambda: None)

@@ -281,6 +281,46 @@ def test_a_run_with_a_robot_lost_for_good_is_resumed_and_equals_the_replay(tmp_p
     assert json.loads((run_dir / "reports.json").read_text())[2]["robot_id"] != 3  # no report of its own
 
 
+def _cmdline(pid) -> str:
+    try:
+        return open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def test_a_reference_and_topology_manager_that_went_on_are_started_again_when_they_die(tmp_path, simulated):
+    """The launcher alone SIGKILLed, the run resumed: its reference and topology manager went on (adopted, not the
+    new launcher's children). Both SIGKILLed after the resume: once their tokens have been gone --step-timeout +
+    ADOPTED_MARGIN_S (the time one cut off would go on by itself), one of each is started here, and the run ends
+    equal to simulate, bit for bit, with two restarts in metrics.json (no pid for those that went)."""
+    from agents.defaults import ADOPTED_MARGIN_S
+
+    run_dir = tmp_path / "run"
+    p = _started_run(run_dir, "--step-timeout", "8")  # the robots wait 2 x 8 s for them, a restart comes after 10
+    ns = read(run_dir / JOURNAL_NAME).header["namespace"]
+    os.kill(p.p.pid, signal.SIGKILL)
+    p.finish(timeout_s=10)
+    resumed = Proc("run", "--resume", run_dir, "--json")
+    try:
+        resumed.wait_for_line("processes of the run go on", timeout_s=60)
+        services = [q for q in pids_with(ns) if " swarm topology " in _cmdline(q) or " swarm reference " in _cmdline(q)]
+        assert len(services) == 2, [_cmdline(q)[:80] for q in pids_with(ns)]
+        for q in services:
+            os.kill(q, signal.SIGKILL)
+        code, out, err = resumed.finish(timeout_s=180)
+    finally:
+        resumed.kill_group()
+    assert code == 0, err
+    m = json.loads(out.strip().splitlines()[-1])
+    _assert_bit_for_bit(run_dir, simulated)
+    assert sorted(r["process"] for r in m["restarts"]) == ["reference", "topology"], m["restarts"]
+    for r in m["restarts"]:
+        assert r["pid"] is None and r["new_pid"] is not None and r["cause"] == "gone", r
+        assert 8.0 + ADOPTED_MARGIN_S <= r["detected_after_s"] < 8.0 + ADOPTED_MARGIN_S + 2.0, r
+        assert r["resumed_after_s"] is not None, r
+    assert "restart: the topology that went on through the resume is gone" in err, err
+
+
 def test_resume_refuses_what_it_cannot_resume_in_one_line(tmp_path):
     cases = [(["--resume", tmp_path / "nowhere"], f"error: --resume: {tmp_path / 'nowhere'}: no such folder"),
              (["--resume", tmp_path], f"error: --resume: {tmp_path}: not a run folder of swarm run (no journal.swr)"),

@@ -90,6 +90,19 @@ class Failures:
         self.status(f"restart: {c.name} (pid {record.pid} -> {new_pid}) {record.cause} at step {record.at_step}, "
                     f"detected after {record.detected_after_s:.2f} s ({c.restarts} of {self.config.max_restarts})")
 
+    def replace_adopted(self, ident: ProcessId, gone_s: float, start: Callable[[], Child], now: float,
+                        session: zenoh.Session) -> None:
+        """A reference or topology manager that went on through a resume, its token gone `gone_s`: one is started
+        here (`start`), and recorded as a restart (no pid for the one that went: this launcher never knew it)."""
+        child = start()
+        record = msg.Restart(process=ident, pid=None, new_pid=child.proc.pid, cause="gone", at_step=self.at_step(ident),
+                             detected_after_s=gone_s, resumed_after_s=None)
+        self._add(record)
+        self._restarted_at[len(self.restarts) - 1] = now
+        session.put(self.keys.supervisor_event, record.encode())
+        self.status(f"restart: the {ident} that went on through the resume is gone (its token for {gone_s:.1f} s); "
+                    f"started again here (pid {child.proc.pid}) at step {record.at_step}")
+
     def lose(self, rid: int, why: str, record: msg.Restart | None, *, child: Child | None = None,
               session=None) -> None:
         """A robot gone for good: out of the team (agents.launcher.absent). In lockstep it runs once more until it

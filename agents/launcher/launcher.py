@@ -42,6 +42,7 @@ from agents.defaults import (
     VIEWER_JOIN_S,
 )
 from agents.kinds import LAUNCHER, REFERENCE, ROUTER, TOPOLOGY, VIEWER, Mode, ProcessId
+from agents.launcher.adopted import AdoptedServices
 from agents.launcher.children import FORK_PLAN, Commands
 from agents.launcher.config import RunConfig
 from agents.launcher.context import Launch, RunContext, build
@@ -106,6 +107,7 @@ class Launcher:
         self.journal: Journal | None = None  # opened first thing in run()
         self.ctx: RunContext | None = None  # the run's collaborators, built once its session is open
         self.adopted: set[int] = set()  # robots of a resumed run that went on by themselves (watched by token)
+        self.adopted_services: AdoptedServices | None = None  # and its reference, topology manager (started again)
         self.outages: list[dict] = list(resumed.outages) if resumed is not None else []
 
     @property
@@ -124,13 +126,19 @@ class Launcher:
     # ---- processes ----------------------------------------------------------------------------------------
     def _start_children(self, commands: Commands, scenario_file) -> None:
         sup, keys = self.supervisor, self.keys
-        sup.spawn(TOPOLOGY, commands.topology(scenario_file), keys.token(TOPOLOGY))
-        sup.spawn(REFERENCE, commands.reference(), keys.token(REFERENCE))
+        self._spawn_service(TOPOLOGY)
+        self._spawn_service(REFERENCE)
         if not self.config.external_agents:
             for rid in self.scn.robot_ids:
                 self._spawn_robot(rid)
         if self.config.viewer is not None:
             sup.spawn(VIEWER, commands.viewer(), keys.token(VIEWER), observer=True)
+
+    def _spawn_service(self, ident: ProcessId) -> Child:
+        """The topology manager or the reference, here."""
+        command = (self._commands.topology(self.config.work_dir / "scenario.toml") if ident == TOPOLOGY
+                   else self._commands.reference())
+        return self.supervisor.spawn(ident, command, self.keys.token(ident))
 
     def _spawn_robot(self, rid: int) -> Child:
         """A robot process here (also for a robot started elsewhere that is gone: it runs until the team lets it
@@ -260,10 +268,11 @@ class Launcher:
         """A resumed run: the processes of the run that are not there (the whole machine was lost, or they ended
         meanwhile) are started here, and resume from the journal's checkpoints; the others go on."""
         keys = self.keys
-        if keys.token(TOPOLOGY) not in alive:
-            self.supervisor.spawn(TOPOLOGY, self._commands.topology(scenario_file), keys.token(TOPOLOGY))
-        if keys.token(REFERENCE) not in alive:
-            self.supervisor.spawn(REFERENCE, self._commands.reference(), keys.token(REFERENCE))
+        for service in (TOPOLOGY, REFERENCE):
+            if keys.token(service) not in alive:
+                self._spawn_service(service)
+        self.adopted_services = AdoptedServices(keys, [s for s in (TOPOLOGY, REFERENCE) if keys.token(s) in alive],
+                                                step_timeout_s=self.config.step_timeout_s)
         missing = [r for r in self.scn.robot_ids if keys.token(ProcessId.robot(r)) not in alive
                    and not self.ctx.collected.is_excused(r)]
         if not self.config.external_agents:
@@ -453,6 +462,9 @@ class Launcher:
             gone = set(presence.gone)
         for failure in self.supervisor.failures(alive, now, self._link.ok_since):
             self.ctx.failures.handle(failure, now, session)
+        if self.adopted_services is not None:
+            for ident, gone_s in self.adopted_services.due(alive, now, self._link.ok_since):
+                self.ctx.failures.replace_adopted(ident, gone_s, partial(self._spawn_service, ident), now, session)
         self.ctx.failures.resolve_restarts(now)
         self._watch_observer()
         if (self.config.external_agents or self.adopted) and self.started:

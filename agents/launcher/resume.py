@@ -95,6 +95,10 @@ class ResumeService:
         c, started = self.collected, self.started
         if started and not c.restarts_enabled:
             raise Refused("this run does not restart processes (--on-failure fail)")
+        if not pid.is_robot and started and self.is_running(pid):
+            if self.is_child(pid, asker):  # its own restart: the token is the last incarnation's, gone a moment later
+                raise NotYet
+            raise Refused(f"the {pid} is running already (another process holds its token): never two at once")
         if pid.role is RoleKind.REFERENCE:
             return msg.Resume(started, step=c.resume_floor() if started else 0, swarm_step=c.swarm_step())
         if pid.role is not RoleKind.ROBOT:

@@ -103,7 +103,7 @@ class LiveViewer:
         r = decoded(msg.Restart.decode, sample.payload.to_bytes(), self.drops)
         if r is None:
             return
-        text = f"restart: {r.process} {r.cause} at step {r.at_step} (pid {r.pid} -> {r.new_pid})"
+        text = f"restart: {r.process} {r.cause} at step {r.at_step} (pid {r.pid or '?'} -> {r.new_pid})"
         with self.lock:
             self.events.append((max(self.logged_until, 0), "restart", text))
 

@@ -125,7 +125,8 @@ def summary_table(metrics: dict) -> str:
             rows.append(f"  failed: {r['process']} (pid {r['pid']}) {r['cause']} at step {r['at_step']}, not restarted")
             continue
         resumed = "not resumed" if r["resumed_after_s"] is None else f"resumed after {r['resumed_after_s']:.2f} s"
-        rows.append(f"  restart: {r['process']} (pid {r['pid']} -> {r['new_pid']}) {r['cause']} at step "
+        was = "one that went on through a resume" if r["pid"] is None else r["pid"]
+        rows.append(f"  restart: {r['process']} (pid {was} -> {r['new_pid']}) {r['cause']} at step "
                     f"{r['at_step']}, detected after {r['detected_after_s']:.2f} s, {resumed}")
     for r in m.get("recoveries", []):
         rows.append(f"  recovery: {r['process']} frozen from {r['frozen_from_s']:.2f} s, back at the wall clock at "

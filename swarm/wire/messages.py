@@ -185,7 +185,8 @@ class Report(Message):
     pulls: int = wire("pulls", COUNT, "lockstep: neighbour messages fetched again after a miss")
     peak_rss_mb: float = wire("peak_rss_mb", Float(lo=0.0), "peak resident memory [MB]")
     wall_seconds: float = wire("wall_seconds", Float(), "its loop's wall time [s]")
-    pid: int = wire("pid", COUNT, "its process id")
+    pid: int | None = wire("pid", Nullable(COUNT), "its process id (null: one this launcher did not start, of a "
+                                                   "resumed run)")
     received: dict = wire("received", DictOf(Str(max_len=16), ListOf(STEP_RUN)),
                           "neighbour id -> runs of steps of the state messages heard from it")
     held: int = wire("held", COUNT, "messages still held at the end (a leak shows here)")
