@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from swarm.membership import shifted_offsets
-from swarm.safety import SafetyLog, near_pairs
+from swarm.safety import SafetyLog, team_near_pairs
 from swarm.scenarios import Scenario
 from swarm.simulator import Trajectory
 
@@ -143,12 +143,13 @@ def safety_figures(scn: Scenario, log: SafetyLog) -> dict:
 
 
 def least_distance_series(traj: Trajectory, reach: float) -> np.ndarray:
-    """The least centre distance between two robots of the team at each sample [m] (a cell list of `reach`;
+    """The least centre distance between a robot of the team and another (in it, or stopped out of it) at each
+    sample [m] (a cell list of `reach`;
     NaN where no two are within it)."""
     out = np.full(len(traj.t), np.nan)
     for k in range(len(traj.t)):
         among = None if traj.active is None else traj.active[k]
-        d2 = near_pairs(traj.x[k], traj.y[k], reach, among)[2]
+        d2 = team_near_pairs(traj.x[k], traj.y[k], reach, among)[2]
         if len(d2):
             out[k] = math.sqrt(float(d2.min()))
     return out

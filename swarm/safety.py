@@ -209,6 +209,16 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
 CELLS_PER_ROBOT = 8  # a dense table of cells while it has at most this many cells per robot, else a sorted search
 
 
+def team_near_pairs(x: np.ndarray, y: np.ndarray, reach: float, active: np.ndarray | None = None):
+    """`near_pairs` of robots in the team (`active`, None: all) with any robot: one out of the team stays where
+    it stopped, an obstacle for the others, and filters nothing itself (it does not move)."""
+    i, j, d2 = near_pairs(x, y, reach)
+    if active is None:
+        return i, j, d2
+    keep = active[i]
+    return i[keep], j[keep], d2[keep]
+
+
 def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | None = None):
     """Every ordered pair (i, j), i != j, of robots whose centres are at most `reach` apart, found through a grid
     of cells `reach` wide (each robot looks in its own cell and the eight around it). `among`: a mask of the

@@ -39,7 +39,7 @@ from swarm.law import (
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
-from swarm.safety import SafetyLog, Sensed, lookahead_points, near_pairs, sensed_arrays
+from swarm.safety import SafetyLog, Sensed, lookahead_points, sensed_arrays, team_near_pairs
 from swarm.scenarios import Scenario
 
 
@@ -213,7 +213,7 @@ def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int
     within its sensing range (a cell list); the log keeps the least distance among them."""
     safety = scn.safety
     x, y, theta = state[X], state[Y], state[THETA]
-    i, j, d2 = near_pairs(x, y, safety.sensing_range, active)
+    i, j, d2 = team_near_pairs(x, y, safety.sensing_range, active)
     log.near(step, i, j, d2)
     px, py = lookahead_points(x, y, np.cos(theta), np.sin(theta), safety.lookahead)
     return sensed_arrays(state.shape[1], i, j, px, py)

@@ -14,6 +14,7 @@ from procs import Proc
 
 from agents.robot.inbox import Inbox
 from agents.robot.sensing import Proximity
+from agents.runtime.errors import RunAborted
 from agents.runtime.receipt import Drops
 from swarm.law import N_EXCHANGED, THETA, Neighbourhood, ScalarOps, X, Y, initial_state, law_step
 from swarm.metrics import errors, least_distance_series, run_metrics
@@ -159,6 +160,54 @@ def test_crossing_collides_without_the_filter_and_keeps_its_radius_with_it(cross
     assert np.nanmin(series) == pytest.approx(least_distance(safe))
 
 
+def _least_to(traj, j: int, when) -> float:
+    """The least centre distance from robot column j to any other robot at the samples `when`."""
+    d = np.hypot(traj.x - traj.x[:, [j]], traj.y - traj.y[:, [j]])
+    d[:, j] = np.inf
+    return float(d[when].min())
+
+
+def test_a_robot_out_of_the_team_is_an_obstacle_where_it_stopped():
+    """The crossing with robot 2 out of the team from 20 s (its schedule): it stays where it stopped, and the
+    formation, coming round its circle, keeps the radius from it (the others alone filter). (Sensed only among the
+    team, as before this rule, a robot drove 0.010 m from it at 64 s: measured once, 2026-12-22.)"""
+    doc = _crossing_doc()
+    doc["robots"][1]["active"] = [[0.0, 20.0]]
+    scn = parse_scenario_data(doc)
+    traj, _ = simulate(scn)
+    out = ~traj.active[:, 1]
+    assert out.sum() > 500 and len(set(traj.x[out, 1])) == 1
+    assert _least_to(traj, 1, out) >= scn.safety.radius - bound(scn)
+    m = run_metrics(scn, traj, mode="simulate", wall_seconds=1.0)
+    assert m["safety"]["min_distance"] >= scn.safety.radius - bound(scn)
+    assert np.nanmin(least_distance_series(traj, scn.safety.sensing_range)) <= _least_to(traj, 1, out)
+
+
+@pytest.mark.processes
+def test_a_lost_robot_is_an_obstacle_in_lockstep_and_the_run_equals_simulate(tmp_path):
+    """Robot 2 of the crossing SIGKILLed under --on-failure drop: it runs once more until it is out (20 s), then the
+    launcher stands in for it, its frozen pose on its cell. The run equals `swarm simulate` of its scenario.toml bit
+    for bit (the others' filters sensed it where it stopped), and nobody came within the radius of it."""
+    run_dir = tmp_path / "run"
+    code, out, err = Proc("run", "--viewer", "none", "crossing", "--out", run_dir, "--json", "--on-failure", "drop",
+                          "--fault", "kill:robot-2@1").finish(timeout_s=240)
+    assert code == 0, err
+    m = json.loads(out.strip().splitlines()[-1])
+    assert [(c["robot"], c["change"]) for c in m["membership"]] == [(2, "lost")], m["membership"]
+    code, _, err = Proc("simulate", run_dir / "scenario.toml", "--out", tmp_path / "sim").finish(timeout_s=240)
+    assert code == 0, err
+    run, sim = np.load(run_dir / "trajectory.npz"), np.load(tmp_path / "sim" / "trajectory.npz")
+    for key in ("x", "y", "theta", "active"):
+        assert np.array_equal(run[key], sim[key]), key
+    scn = load_scenario("crossing")
+    out_of_team = ~run["active"][:, 1]
+    assert out_of_team.sum() > 500
+    d = np.hypot(run["x"] - run["x"][:, [1]], run["y"] - run["y"][:, [1]])
+    d[:, 1] = np.inf
+    assert d[out_of_team].min() >= scn.safety.radius - bound(scn)
+    assert m["safety"]["sensing_misses"] == 0
+
+
 def test_a_wall_keeps_the_robots_in():
     """The turtlebot run needs x down to -1.8 m; with the arena's wall at x = -1.3 m, no robot's centre goes
     below -1.3 + radius / 2 (within the discretisation bound)."""
@@ -177,7 +226,7 @@ def test_a_robot_that_leaves_sensing_range_and_comes_back():
     safety = Safety(radius=0.3, sensing_range=0.8, lookahead=0.075)
     initial = {1: (0.0, 0.0, 0.0), 2: (0.5, 0.0, 0.0), 3: (9.0, 9.0, 0.0)}
     p = Proximity(Inbox(), me=1, safety=safety, v_max=0.2, dt=0.02, order={1: 0, 2: 1, 3: 2},
-                  active=lambda r, k: True, initial=initial, drops=Drops())
+                  initial=initial, drops=Drops())
     assert p.tracked == {2} and p.reach == pytest.approx(0.8 + 2 * 0.2 * 2.0)
 
     def heard(rid, k, x):
@@ -194,19 +243,37 @@ def test_a_robot_that_leaves_sensing_range_and_comes_back():
     assert p.misses == 1 and 3 in p.tracked
 
 
-def test_lockstep_waits_for_every_tracked_robot_in_the_team():
+def test_lockstep_waits_for_every_tracked_robot_and_a_stopped_one_is_sensed_where_it_stopped():
+    """Robot 3 out of the team from step 1 says so once (frozen at (0, 0.6) for steps 1-49): it is not waited for
+    at those steps and is sensed there, in lockstep and, however old its message, in realtime; the launcher
+    standing in for it later tells the same stay further (steps 30-99, merged); past its end it is waited for
+    again (it may have joined the team)."""
     safety = Safety(radius=0.3, sensing_range=0.8, lookahead=0.075)
     initial = {1: (0.0, 0.0, 0.0), 2: (0.5, 0.0, 0.0), 3: (0.0, 0.6, 0.0)}
     p = Proximity(Inbox(), me=1, safety=safety, v_max=0.2, dt=0.02, order={1: 0, 2: 1, 3: 2},
-                  active=lambda r, k: r != 3 or k < 1, initial=initial, drops=Drops())
+                  initial=initial, drops=Drops())
     pulled = []
 
-    def pull(rid, k):  # the sender's queryable answers the missing message
-        pulled.append((rid, k))
-        p.offer(msg.RobotState(rid, k, [0.0] * N_EXCHANGED, [0.5, 0.0, 0.0], 0.0, [2.0, 2.0]).encode())
+    def state(rid, k, pose, out=None):
+        return msg.RobotState(rid, k, [0.0] * N_EXCHANGED, pose, 0.0, [2.0, 2.0], None, out).encode()
 
-    p.wait(1, pull, lambda: 0.0, give_up_s=5.0)  # robot 3 is out of the team at step 1: not waited for
+    def pull(rid, k):  # the sender's queryable answers the missing message (robot 2 only)
+        pulled.append((rid, k))
+        if rid == 2:
+            p.offer(state(rid, k, [0.5, 0.0, 0.0]))
+
+    p.offer(state(3, 1, [0.0, 0.6, math.pi / 2], out=(1, 50)))
+    p.wait(1, pull, lambda: 0.0, give_up_s=5.0)
     assert pulled == [(2, 1)]
+    sensed = p.sense(1, 0.0, 0.0, realtime=False)
+    assert sensed.px.shape[1] == 2 and sensed.py[0, 1] == pytest.approx(0.6 + 0.075)  # robot 3 faces +y
+    assert p.sense(45, 0.0, 0.0, realtime=True).px.shape[1] == 1  # robot 2's pose is too old; robot 3's is not
+    p.offer(state(3, 30, [0.0, 0.6, math.pi / 2], out=(30, 100)))
+    assert p.frozen[3] == (1, 100, (0.0, 0.6, math.pi / 2))
+    pulled.clear()
+    with pytest.raises(RunAborted, match="no pose of step 100 from robot 3"):
+        p.wait(100, pull, lambda: 0.0, give_up_s=0.3)
+    assert (3, 100) in pulled
 
 
 BAD = [

@@ -20,6 +20,7 @@ the stand-in ends where it joins.
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -29,10 +30,11 @@ import zenoh
 from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
 from agents.kinds import Mode
 from agents.launcher.journal import Kind
+from agents.robot.sensing import track_range
 from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import ask, newest_heard
-from swarm.law import THETA, X, Y, rest_of
+from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, X, Y, ZHAT3, rest_of
 from swarm.scenarios import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
@@ -54,9 +56,12 @@ class StandIn:
 
 class Absentees:
     def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, *, mode: str, repair: str,
-                 checkpoint_every, record, drops: Drops, journal=None):
+                 checkpoint_every, record, drops: Drops, journal=None, plans_until=lambda: 0):
         self.drops = drops  # the launcher's count of what it dropped
         self.journal = journal  # each stand-in begun goes to it (a resumed launcher stands in again: restore)
+        self.plans_until = plans_until  # () -> the step plans were handed out up to (a robot joins again only after)
+        # with [safety], a robot out of the team is an obstacle where it stopped: its pose on its cell
+        self.cell_size = None if scn.safety is None else track_range(scn.safety, scn.limits.v_max)
         self.session, self.keys, self.scn, self.mode, self.repair = session, keys, scn, mode, repair
         self.checkpoint_every = checkpoint_every  # step -> is a checkpoint step
         self.record = record  # the launcher's own record of a sample (bytes): a stand-in goes in there directly
@@ -175,6 +180,22 @@ class Absentees:
                     s.next_step += 1
         for robot_id, k, state, incarnation in due:
             self._publish(robot_id, k, state, incarnation, False)
+        if self.cell_size is not None:
+            self._publish_obstacles()
+
+    def _publish_obstacles(self) -> None:
+        """Each absent robot's frozen pose on the key of its cell, for the steps it is out for as far as plans were
+        handed out (it can join again only after), for the others' safety filters (agents.robot.sensing)."""
+        with self.lock:
+            out = [(s.robot_id, s.from_step, s.until if s.until is not None else self.plans_until(), s.state)
+                   for s in self.standing.values()]
+        for rid, first, until, state in out:
+            if until <= first:
+                continue
+            cell = (math.floor(state[X] / self.cell_size), math.floor(state[Y] / self.cell_size))
+            payload = msg.RobotState.pack(rid, first, state[:N_EXCHANGED], (state[X], state[Y], state[THETA]),
+                                          state[ZHAT3], (state[RHO1], state[RHO2]), None, (first, until))
+            self.session.put(self.keys.pose_cell(*cell, rid), payload)
 
     def _publish(self, robot_id: int, step: int, state: list[float], incarnation: int, active: bool) -> None:
         """Into the launcher's record at once (published and received back, it could come in after the robot

@@ -74,7 +74,8 @@ def build(launch: Launch, session: zenoh.Session, resumed: Restored | None) -> R
     absent = Absentees(session, keys, scn, mode=cfg.mode, repair=cfg.repair.value, drops=launch.drops,
                        checkpoint_every=lambda k: k % scn.record_every == 0 or k % CHECKPOINT_MAX_STEPS == 0
                        or k == scn.steps,
-                       record=lambda payload: collected.take(payload, own=True), journal=launch.journal)
+                       record=lambda payload: collected.take(payload, own=True), journal=launch.journal,
+                       plans_until=lambda: getattr(launch.planner_state(), "issued_until", 0))
     if resumed is not None:  # the stand-ins its predecessor had, going on where they were
         absent.restore(resumed.replay.records, resumed.planner_state.changes if resumed.planner_state else [])
     service = ResumeService(scn, collected, absent=absent, is_running=lambda pid: keys.token(pid) in presence.alive,

@@ -104,6 +104,7 @@ class RobotAgent(Role):
         self.sync: StepSync | None = None
         self._part: Part | None = None  # its part of the graph at the step being run (for the epoch)
         self._sync_at = 0  # the step at which the subscriptions the plan asks for may change next
+        self._out_since: int | None = None  # out of the team since this step (its pose frozen there), or None
 
     def check_launcher(self) -> float:
         """Hold while no launcher leads the run (its plant stands still: a ROS 2 robot gets a zero Twist), until a
@@ -245,12 +246,16 @@ class RobotAgent(Role):
         net = self.network
         held = net.snapshot() if checkpoint and net is not None else None  # its network before step k
         counted = self._counters() if checkpoint else None  # and its filter's counts
-        if not epoch.active:  # out of the team: frozen where it left, no messages
+        if not epoch.active:  # out of the team: frozen where it left, an obstacle (its pose on the cells only)
             self.plant.hold()
+            if self.sensing is not None:
+                self._out_since = k if self._out_since is None else self._out_since
+                self._publish_out(k, (self._out_since, self.plan.out_until(k)))
             sync.idle(k)
             if checkpoint:
                 self._publish_sample(k, self.state, (0.0, 0.0), active=False, network=held, counters=counted)
             return
+        self._out_since = None
         if epoch.seed is not None and k == epoch.start:  # it joins: estimates from its neighbours'
             self.state[:SEEDED_ROWS] = seed(sync.seed_values(k, list(epoch.seed)) if epoch.seed else [])
         fresh = self.plant.measure(self.state, k)  # a ROS 2 robot's pose replaces the integrated one
@@ -313,6 +318,12 @@ class RobotAgent(Role):
             self.link.publish_state(k, payload)
         if self.sensing is not None:
             self.sensing.publish(s, payload)
+
+    def _publish_out(self, k: int, out: tuple[int, int]) -> None:
+        """Out of the team at step k: where it stopped, and for which steps, for the others' safety filters."""
+        s = self.state
+        self.sensing.publish(s, msg.RobotState.pack(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]),
+                                                    s[ZHAT3], (s[RHO1], s[RHO2]), None, out))
 
     def _publish_sample(self, k: int, state: list[float], command, active: bool = True,
                         network: list[float] | None = None, counters: list[int] | None = None) -> None:

@@ -27,11 +27,9 @@ class Sensing:
 
     def __init__(self, session: zenoh.Session, keys: Keys, scn: Scenario, robot_id: int, inbox: Inbox):
         self.session, self.keys, self.robot_id = session, keys, robot_id
-        members, idx = scn.membership, scn.index_of
         self.drops = Drops()  # what it dropped of the poses (its figures' `dropped`; the robot's total counts it too)
         self.proximity = Proximity(
-            inbox, me=robot_id, safety=scn.safety, v_max=scn.limits.v_max, dt=scn.dt, order=idx,
-            active=lambda r, k: any(a <= k < b for a, b in members.intervals[idx[r]]),
+            inbox, me=robot_id, safety=scn.safety, v_max=scn.limits.v_max, dt=scn.dt, order=scn.index_of,
             initial={r.id: r.initial for r in scn.robots}, drops=self.drops)
         self.cell_size = self.proximity.reach
         self.cell: tuple[int, int] | None = None

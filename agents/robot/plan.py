@@ -124,6 +124,15 @@ class Plan:
         self.next_check = step + 1 if self._in_flight is not None else self.until - PREFETCH_STEPS
         return changed
 
+    def out_until(self, step: int) -> int:
+        """The end of the stretch of steps out of the team that `step` is in, as far as the plan holds it (plans
+        handed out are not changed in lockstep: every robot may count on it)."""
+        end = self.epoch_at(step).end
+        for e in sorted(self.epochs, key=lambda e: e.start):
+            if e.start == end and not e.active:
+                end = e.end
+        return end
+
     def covers(self, step: int) -> bool:
         return any(e.start <= step < e.end for e in self.epochs)
 

@@ -9,6 +9,11 @@ TRACK_LEAD_S), starting from the scenario's initial poses: a robot can reach sen
 band, while its messages reach the cells this robot listens to. A robot first heard already within sensing range
 of a step this robot has done is a `miss` (counted and reported: the run is then no longer that of simulate).
 In realtime, the newest pose of each robot heard, if no older than SENSE_MAX_AGE_S; older ones are counted.
+
+A robot out of the team (lost, left, or not come yet) stays where it stopped, an obstacle, as in simulate: its
+process (or, once it is gone, the launcher standing in for it) puts its frozen pose on the cells with the steps it
+is out for (RobotState `out`: from its first step out to the end of the plan it holds), so that a robot needs no
+message of it for each of those steps, in lockstep or realtime.
 """
 
 from __future__ import annotations
@@ -34,16 +39,17 @@ def track_range(safety: Safety, v_max: float) -> float:
 
 class Proximity:
     """The poses of the robots near robot `me` by step, who is tracked, and what was sensed. `order` maps a robot
-    id to its column in the scenario (sensed robots go to the filter in that order); `active(rid, k)` says whether
-    a robot is in the team at step k (the scenario's schedule); `initial` the poses at step 0 of every robot."""
+    id to its column in the scenario (sensed robots go to the filter in that order); `initial` the poses at step 0
+    of every robot."""
 
     def __init__(self, inbox: Inbox, *, me: int, safety: Safety, v_max: float, dt: float,
-                 order: dict[int, int], active: Callable[[int, int], bool], initial: dict[int, tuple], drops: Drops):
+                 order: dict[int, int], initial: dict[int, tuple], drops: Drops):
         self.drops = drops
         self.inbox, self.me, self.safety, self.dt = inbox, me, safety, dt
-        self.order, self.active = order, active
+        self.order = order
         self.reach = track_range(safety, v_max)
         self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self.frozen: dict[int, tuple[int, int, tuple[float, float, float]]] = {}  # out of the team: from, until, pose
         self.own: dict[int, tuple[float, float]] = {}
         x0, y0 = initial[me][:2]
         self.tracked = {rid for rid, p in initial.items()
@@ -63,9 +69,12 @@ class Proximity:
             self.drops()  # not a robot of this run
             return
         with self.inbox:
-            if m.robot_id == self.me or m.step <= self.done - KEEP_POSE_STEPS:
+            if m.robot_id == self.me or m.step <= self.done - KEEP_POSE_STEPS and m.out is None:
                 return
-            self.poses.setdefault(m.robot_id, {})[m.step] = tuple(m.pose)
+            if m.out is not None:
+                self.frozen[m.robot_id] = _merged(self.frozen.get(m.robot_id), m.out, tuple(m.pose))
+            else:
+                self.poses.setdefault(m.robot_id, {})[m.step] = tuple(m.pose)
             if m.robot_id not in self.tracked:
                 self._discovered(m.robot_id, m.step, m.pose)
             self.inbox.arrived()
@@ -90,7 +99,7 @@ class Proximity:
         started = pulled = time.monotonic()
 
         def missing() -> list[int]:
-            return [r for r in self.tracked if self.active(r, k) and k not in self.poses.get(r, ())]
+            return [r for r in self.tracked if k not in self.poses.get(r, ()) and self._frozen_at(r, k) is None]
 
         with self.inbox:
             while True:
@@ -123,8 +132,9 @@ class Proximity:
             self.own[k] = (x, y)
             self.own.pop(k - KEEP_POSE_STEPS, None)
             self.done = k
-            for rid, by_step in self.poses.items():
-                pose = self._pose_at(k, by_step, realtime)
+            for rid in self.poses.keys() | self.frozen.keys():
+                by_step = self.poses.setdefault(rid, {})
+                pose = self._pose_at(k, rid, by_step, realtime)
                 if pose is None:
                     continue
                 dx, dy = x - pose[0], y - pose[1]
@@ -143,10 +153,21 @@ class Proximity:
                 self.least = (d, k, rid)
         return Sensed.of_one([(p[0] + ell * math.cos(p[2]), p[1] + ell * math.sin(p[2])) for *_, p in found])
 
-    def _pose_at(self, k: int, by_step: dict, realtime: bool):
+    def _frozen_at(self, rid: int, k: int):
+        """The pose robot `rid` is stopped at out of the team at step k, if a message of it says so."""
+        f = self.frozen.get(rid)
+        if f is None or k < f[0] or (f[1] != -1 and k >= f[1]):
+            return None
+        return f[2]
+
+    def _pose_at(self, k: int, rid: int, by_step: dict, realtime: bool):
         if not realtime:
-            return by_step.get(k)
+            pose = by_step.get(k)
+            return pose if pose is not None else self._frozen_at(rid, k)
         newest = max((s for s in by_step if s <= k), default=None)
+        frozen = self._frozen_at(rid, k)
+        if frozen is not None and (newest is None or newest < self.frozen[rid][0]):
+            return frozen  # stopped: its pose does not age
         if newest is None:
             return None
         age = k - newest
@@ -155,3 +176,18 @@ class Proximity:
             return None
         self.max_age_steps = max(self.max_age_steps, age)
         return by_step[newest]
+
+
+def _later(until: int, than: int) -> bool:
+    """Whether the end `until` of a stay out of the team is later than `than` (-1: no end known, the latest)."""
+    return than != -1 and (until == -1 or until > than)
+
+
+def _merged(old, out: tuple[int, int], pose):
+    """A robot's stay out of the team as the messages so far tell it: one that overlaps or follows the one known
+    is the same stay, told further (the robot, then the launcher standing in for it); a later one replaces it."""
+    if old is None or (old[1] != -1 and out[0] > old[1]):
+        return out[0], out[1], pose
+    if out[1] != -1 and out[1] < old[0]:
+        return old  # an older stay's message, late
+    return min(old[0], out[0]), (out[1] if _later(out[1], old[1]) else old[1]), old[2]

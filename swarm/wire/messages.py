@@ -96,6 +96,10 @@ class RobotState(Message):
     quiet: bool | None = wire("q", Nullable(Bool()), "true: a lockstep message [network]'s trigger holds back (put "
                               "for the step's barrier only; its neighbours keep what it last sent); absent: sent",
                               default=None, omit_none=True)
+    out: tuple[int, int] | None = wire("o", Nullable(Struct(STEP, Int(lo=-1), doc="[from step, until step or -1]")),
+                                       "out of the team and frozen at this pose from step `from` to before `until` "
+                                       "(-1: no end known): an obstacle for the others' safety filters (put on the "
+                                       "pose cells only); absent: in the team", default=None, omit_none=True)
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order: the exchanged rows, zhat3, x, y, theta, rho1, rho2."""
