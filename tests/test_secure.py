@@ -58,8 +58,8 @@ def test_secure_init_writes_a_ca_an_identity_each_and_the_access_control(secure_
     acl = json.loads(text[text.index("\n"):])["access_control"]  # after the comment line, plain JSON
     assert acl["default_permission"] == "deny" and acl == json.loads(json.dumps(access_control(scn, NS)))
     robot3 = [r for r in acl["rules"] if r["id"].startswith("robot-3-")]
-    assert {r["id"]: r["key_exprs"] for r in robot3}["robot-3-put"] == [f"swarm/{NS}/robot/3/*",
-                                                                        f"swarm/{NS}/moved/robot-3"]
+    assert {r["id"]: r["key_exprs"] for r in robot3}["robot-3-put"] == [
+        f"swarm/{NS}/robot/3/*", f"swarm/{NS}/moved/robot-3", f"swarm/{NS}/pose/*/*/3"]
     assert all(k.startswith(f"swarm/{NS}/") for r in acl["rules"] for k in r["key_exprs"])  # the namespace in each
 
 
@@ -133,6 +133,13 @@ def test_each_identity_puts_and_declares_only_its_own(secure_dir, tls_router):
         assert states.got.count("forged by robot-3") == 0 and "put by the observer" not in states.got
         assert reference.got == [] and keys.alive("robot", 2) not in tokens.got
         del forged_token, own_token
+        # [safety]'s pose cells: a robot puts its own pose there, not another's, and hears the others'
+        cells = Heard(listener, keys.pose_cell("*", "*"))
+        time.sleep(0.5)  # ok-sleep: as above
+        robot3.put(keys.pose_cell(0, -1, 2), "robot-3 as robot 2 on a cell")
+        robot3.put(keys.pose_cell(0, -1, 3), "robot-3 on its cell")
+        cells.wait_for("robot-3 on its cell")
+        assert "robot-3 as robot 2 on a cell" not in cells.got
 
 
 def test_forged_states_and_reference_from_a_robot_identity_change_nothing(secure_dir, tls_router, tmp_path):
@@ -164,6 +171,37 @@ def test_forged_states_and_reference_from_a_robot_identity_change_nothing(secure
     assert code == 0, err
     assert json.loads(stdout.strip().splitlines()[-1])["dropped_messages"] == 0  # refused at the router: never seen
     assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 3.0), np.load(tmp_path / "run" / "trajectory.npz"))
+
+
+def test_a_standby_takes_over_a_secure_run_and_equals_simulate(secure_dir, tls_router, tmp_path):
+    """`swarm standby --secure DIR` joins as the launcher (the identity it takes over as): the access control lets
+    it mirror the journal, and once the launcher is SIGKILLed it leads the run to its end with every process on
+    its own identity; the run equals simulate. Without --secure it cannot even join the TLS router (one line)."""
+    import os
+    import signal
+
+    code, _, err = Proc("standby", "--connect", tls_router, "--namespace", NS, "--out", tmp_path / "plain",
+                        "--wait", "1").finish(timeout_s=60)
+    assert code != 0 and "cannot join the zenoh router" in err.strip().splitlines()[-1], err
+    run_dir, standby_dir = tmp_path / "run", tmp_path / "standby"
+    launcher = Proc("run", "--viewer", "none", "paper-fixed", "--duration", "6", "--connect", tls_router, "--secure",
+                    secure_dir, "--namespace", NS, "--out", run_dir)
+    standby = Proc("standby", "--connect", tls_router, "--namespace", NS, "--out", standby_dir, "--secure",
+                   secure_dir, "--json")
+    try:
+        standby.wait_for_line("standing by", timeout_s=60)
+        wait_until(lambda: journal_step(run_dir) > 2000, 90, "the run to get past step 2000")
+        os.kill(launcher.p.pid, signal.SIGKILL)
+        launcher.finish(timeout_s=10)
+        code, stdout, err = standby.finish(timeout_s=180)
+    finally:
+        launcher.kill_group()
+        standby.kill_group()
+    assert code == 0, err
+    m = json.loads(stdout.strip().splitlines()[-1])
+    assert m["launcher_outages"][0]["taken_over_by"].startswith("standby "), m["launcher_outages"]
+    assert m["dropped_messages"] == 0
+    assert_same_trajectory(simulate_to(tmp_path / "sim", "paper-fixed", 6.0), np.load(standby_dir / "trajectory.npz"))
 
 
 def test_a_secure_mesh_of_two_routers_equals_simulate_through_the_death_of_one(tmp_path):

@@ -3,6 +3,7 @@ gone (agents/launcher/standby.py), then completes it as `swarm run --resume` wou
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -25,6 +26,10 @@ def standby(
                                         "standby may be started first).")] = STANDBY_RUN_WAIT_S,
     zenoh_config: Annotated[Optional[str], typer.Option("--zenoh-config", help="A zenoh configuration file for "
                                                         "its session.", show_default=False)] = None,
+    secure: Annotated[Optional[Path], typer.Option("--secure", help="A `swarm secure init` folder (a copy of the "
+                                                   "run's): it joins as the launcher, the identity it takes over "
+                                                   "as, and starts processes with their own.",
+                                                   show_default=False)] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Stand by for a run's launcher: mirror its journal live, and take the run over by itself (as `swarm run
@@ -40,6 +45,13 @@ def standby(
 
     endpoints = endpoints_option(connect, "--connect")
     keys = Keys(namespace_option(namespace))
+    if secure is not None:
+        if zenoh_config is not None:
+            raise fail("--zenoh-config: cannot be given with --secure (the folder's launcher.json5 is the "
+                       "standby's configuration)")
+        if not (secure / "launcher.json5").is_file():
+            raise fail(f"--secure: {secure}: no launcher.json5 there (make the folder with swarm secure init)")
+        zenoh_config = str(secure / "launcher.json5")
     try:
         check_folder(out, namespace)
     except StandbyError as exc:
@@ -69,6 +81,11 @@ def standby(
             config, restored = resumed_run(out, endpoints, own_router=False)
         except JournalError as exc:
             raise fail(f"standby: cannot take over: {exc}") from None
+        if (config.secure is None) != (secure is None):
+            raise fail(f"standby: cannot take over: the run was started {'with' if config.secure else 'without'} "
+                       f"--secure, and this standby {'without' if secure is None else 'with'} it")
+        if secure is not None:  # this host's copy of the run's identities
+            config = dataclasses.replace(config, secure=secure)
         note("standby", f"the launcher has been gone {grace + MOVE_GRACE_S:g} s: taking the run over from {out}")
         restored.takeover = takeover
         _launch(config, as_json, resumed=restored)

@@ -53,17 +53,22 @@ def access_control(scn: Scenario, namespace: str, routers: list[str] = ("router"
     mesh, may forward everything of the namespace to one another."""
     k = Keys(namespace)
     alive = {"declare_liveliness_subscriber": [k.alive_all], "liveliness_query": [k.alive_all]}
+    # the launcher, and a standby (`swarm standby --secure`: it holds the launcher's identity, the one it takes over
+    # as): the journal's mirror both ways, the standbys' tokens
     grants: dict[str, list[dict]] = {
         "launcher": _may("launcher",
                          put=[k.supervisor_event, k.supervisor_progress, k.robot_sample("*"),  # stand-in samples
-                              k.moved(LAUNCHER)],
-                         declare_queryable=[k.all_resume], reply=[k.all_resume],
+                              k.pose_cell("*", "*"), k.moved(LAUNCHER), k.journal_live],  # and stopped robots
+                         declare_queryable=[k.all_resume, k.journal_bytes], reply=[k.all_resume, k.journal_bytes],
                          declare_subscriber=[k.topology_state, k.topology_partition, k.robot_sample("*"),
-                                             k.robot_report("*"), k.robot_event("*"), k.all_moved, k.all_dropped],
+                                             k.robot_report("*"), k.robot_event("*"), k.all_moved, k.all_dropped,
+                                             k.journal_live],
                          query=[k.heard_of("*", "*"), k.robot_sample("*"), k.robot_report("*"),
-                                k.topology_membership, k.all_plans, k.topology_set],
-                         liveliness_token=[k.alive("launcher") + "/*", k.alive("start") + "/**", k.alive("done")],
-                         **alive),
+                                k.topology_membership, k.all_plans, k.topology_set, k.journal_bytes],
+                         liveliness_token=[k.alive("launcher") + "/*", k.alive("start") + "/**", k.alive("done"),
+                                           k.standby("**")],
+                         declare_liveliness_subscriber=[k.alive_all, k.standby("**")],
+                         liveliness_query=[k.alive_all, k.standby("**")]),
         "topology": _may("topology",
                          put=[k.topology_event, k.topology_state, k.topology_membership, k.topology_partition,
                               k.moved(TOPOLOGY), k.dropped(TOPOLOGY)],
@@ -85,10 +90,11 @@ def access_control(scn: Scenario, namespace: str, routers: list[str] = ("router"
         pid = ProcessId.robot(rid)
         grants[pid.slug] = _may(
             pid.slug,
-            put=[k.robot_puts(rid), k.moved(pid)],
+            put=[k.robot_puts(rid), k.moved(pid), k.pose_cell("*", "*", rid)],  # its own pose on its cell ([safety])
             declare_queryable=[k.robot_state(rid), k.robot_sample(rid), k.heard_by(rid), k.robot_report(rid)],
             reply=[k.robot_keys(rid)],
-            declare_subscriber=[k.robot_state("*"), k.reference_state, k.topology_membership, k.supervisor_progress],
+            declare_subscriber=[k.robot_state("*"), k.reference_state, k.topology_membership, k.supervisor_progress,
+                                k.pose_cell("*", "*")],
             query=[k.robot_state("*"), k.heard_of(rid), k.topology_plan(rid), k.scenario, k.resume(pid),
                    k.reference_state, k.topology_membership],
             liveliness_token=[k.token(pid)], **alive)
