@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 from conftest import builtin_doc, realtime_doc
 from hosts import Hosts, ensure_nft, skip_reason, swarm_line, watch_step
-from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
+from test_distributed import LOADED_MARGIN_S, assert_same_trajectory, assert_within_realtime_bounds
 from test_faults import simulate_to
 
 import swarm
+from agents.defaults import MOVE_GRACE_S
 from swarm.scenarios import parse_scenario_data, scenario_to_toml
 
 pytestmark = pytest.mark.skipif(skip_reason() is not None, reason=skip_reason() or "")
@@ -113,7 +114,7 @@ def fixed(duration):
 
 def test_the_recipes_read_as_the_tests_use_them():
     secure = [swarm_line(c)[0] for c in recipe("Secure recipe")]
-    assert secure == ["secure", "router", "run", "agent"], secure
+    assert secure == ["secure", "router", "run", "agent", "standby"], secure
     plain = [swarm_line(c)[0] for c in recipe("Plain recipe")]
     assert plain == ["router", "run", "agent", "standby"], plain
 
@@ -192,6 +193,24 @@ def test_the_launchers_host_cut_off_for_good_a_standby_on_a_third_host_takes_ove
     assert_same_trajectory(simulate_to(tmp_path / "sim", str(tmp_path / "my-scenario.toml"), 5.0),
                            np.load(standby_dir / "trajectory.npz"))
     assert {r["process"] for r in m["restarts"]} <= {"topology", "reference"}, m["restarts"]
+
+
+def test_realtime_the_launchers_host_cut_off_for_good_a_standby_takes_over_and_it_converges(hosts_and_standby,
+                                                                                              tmp_path):
+    """Realtime, 100 Hz: the launcher's host (with the topology manager and the reference) cut off for good at 8 s
+    of 40; the standby takes over and the formation converges within the suite's bounds, the outage in
+    metrics.json. This needs the router to let go of the cut-off host's sessions at once and side by side
+    (swarm.wire.transport: ROUTER_RUNTIME, BLOCK_WAIT_BEFORE_CLOSE_MS): before, the launcher's token stayed 21.7 s
+    after the cut and the robots' sessions went down with it (1 of 5 runs converged). The robots that held while
+    no launcher led fall behind the reference (it runs at about 6 m/s here): a 1.2 s hold left the centroid 2.7 m
+    off, taken back with the law's time constant (about 6 s), so 30 s runs ended 0.02-0.05 m off in 8 of 10 tries
+    and 0.20-0.24 m in 2; 40 s give it the time."""
+    m, _ = _standby_takes_over(hosts_and_standby, tmp_path, realtime_doc(40.0), step=800,
+                               extra_run=("--mode", "realtime"))
+    print(f"final errors after a realtime takeover: {m['final']}; recoveries: {m.get('recoveries')}")
+    assert_within_realtime_bounds(m)
+    (outage,) = m["launcher_outages"]
+    assert outage["from_s"] < 12.0 and outage["takeover_s"] < MOVE_GRACE_S + 3.0 + LOADED_MARGIN_S, outage
 
 
 # what 10 % packet loss on TCP gave the realtime robots here: 29 % of their data stale, in bursts (p90 age 130 ms)

@@ -17,6 +17,12 @@ import zenoh
 
 DEFAULT_ROUTER_PORT = 7447
 LEASE_MS = 1000  # a hung process is noticed within about a lease (default 10 s)
+BLOCK_WAIT_BEFORE_CLOSE_MS = LEASE_MS // 2  # a router closes a link it could not send into this long (default 5 s)
+# zenoh 1.10 closes a TCP link whose peer is gone with a 10 s SO_LINGER, blocking the runtime worker that closes it
+# (eclipse-zenoh/zenoh#1101): with the default 2 receive workers, a router that lost a host of 4 processes took
+# their sessions down one 10 s close after another (the launcher's token went 21.7 s after the cut), and read
+# nothing from the others meanwhile. More workers, so that closes go side by side and the rest is still read
+ROUTER_RUNTIME = "(rx: (worker_threads: 16), net: (worker_threads: 4))"
 # a client whose router went away tries again every 0.1 s, backing off to 0.5 s (zenoh's default backs off from
 # 1 s to 4 s: a router restarted within 2 s would cost up to 4 s more)
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
@@ -62,6 +68,13 @@ def make_config(mode: str, *, listen: list[str] | None = None, connect: list[str
         c.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    if mode == "router":
+        # a router forwarding a BLOCK message into a link that died (its host cut off) waits for room in that
+        # link's queue, and meanwhile reads nothing more from the link the message came in on: past the lease,
+        # it drops that sender's session too (the robots' tokens went with the launcher's host). It closes the dead
+        # link before: as a lease already would for a peer that stopped reading
+        c.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                       str(BLOCK_WAIT_BEFORE_CLOSE_MS * 1000))
     # zenoh's shared-memory optimisation maps a 16 MB pool the first time a message over 3 kB passes (here: the
     # scenario sent to the agents), which would push a robot process from 47 to 65 MB; swarm messages are ~100 B
     c.insert_json5("transport/shared_memory/enabled", "false")
@@ -98,6 +111,7 @@ def open_client(endpoint: str, connect_timeout_ms: int = 5000, config_file: str 
 def open_router(listen: list[str] | None, config_file: str | None = None, peers: list[str] | None = None) -> zenoh.Session:
     """A router listening on `listen`; with `peers`, linked to the routers listening there (a mesh: zenoh routes
     between routers by link state, and a router connects only to the routers named here)."""
+    os.environ.setdefault("ZENOH_RUNTIME", ROUTER_RUNTIME)  # read once, when zenoh's runtimes start (see above)
     return zenoh.open(make_config("router", listen=listen, connect=peers, config_file=config_file))
 
 
