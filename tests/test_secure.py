@@ -177,8 +177,7 @@ def test_a_standby_takes_over_a_secure_run_and_equals_simulate(secure_dir, tls_r
     """`swarm standby --secure DIR` joins as the launcher (the identity it takes over as): the access control lets
     it mirror the journal, and once the launcher is SIGKILLed it leads the run to its end with every process on
     its own identity; the run equals simulate. Without --secure it cannot even join the TLS router (one line)."""
-    import os
-    import signal
+    from test_standby import kill_the_launcher_once_past
 
     code, _, err = Proc("standby", "--connect", tls_router, "--namespace", NS, "--out", tmp_path / "plain",
                         "--wait", "1").finish(timeout_s=60)
@@ -188,15 +187,7 @@ def test_a_standby_takes_over_a_secure_run_and_equals_simulate(secure_dir, tls_r
                     secure_dir, "--namespace", NS, "--out", run_dir)
     standby = Proc("standby", "--connect", tls_router, "--namespace", NS, "--out", standby_dir, "--secure",
                    secure_dir, "--json")
-    try:
-        standby.wait_for_line("standing by", timeout_s=60)
-        wait_until(lambda: journal_step(run_dir) > 2000, 90, "the run to get past step 2000")
-        os.kill(launcher.p.pid, signal.SIGKILL)
-        launcher.finish(timeout_s=10)
-        code, stdout, err = standby.finish(timeout_s=180)
-    finally:
-        launcher.kill_group()
-        standby.kill_group()
+    code, stdout, err = kill_the_launcher_once_past(launcher, standby, run_dir, 2000)
     assert code == 0, err
     m = json.loads(stdout.strip().splitlines()[-1])
     assert m["launcher_outages"][0]["taken_over_by"].startswith("standby "), m["launcher_outages"]

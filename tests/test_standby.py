@@ -128,6 +128,20 @@ def test_two_standbys_the_oldest_takes_over_a_killed_launcher_and_equals_simulat
     assert m["restarts"] == []
 
 
+def kill_the_launcher_once_past(launcher: Proc, standby: Proc, run_dir, step: int, timeout_s: float = 180):
+    """Once the standby stands by and the run is past `step`: SIGKILL the launcher alone; the standby's (exit code,
+    stdout, stderr) once it has ended (both killed whatever happens)."""
+    try:
+        standby.wait_for_line("standing by", timeout_s=60)
+        wait_until(lambda: journal_step(run_dir) > step, 90, f"the run to get past step {step}")
+        os.kill(launcher.p.pid, signal.SIGKILL)
+        launcher.finish(timeout_s=10)
+        return standby.finish(timeout_s=timeout_s)
+    finally:
+        launcher.kill_group()
+        standby.kill_group()
+
+
 @pytest.mark.processes
 def test_realtime_a_standby_takes_over_and_the_formation_converges(router, tmp_path):
     """Realtime (the suite's 100 Hz scenario, 30 s): the launcher SIGKILLed at about 10 s; the robots stand still
@@ -139,15 +153,7 @@ def test_realtime_a_standby_takes_over_and_the_formation_converges(router, tmp_p
     launcher = Proc("run", scenario, "--mode", "realtime", "--connect", router, "--namespace", ns, "--viewer",
                     "none", "--out", run_dir)
     standby = Proc("standby", "--connect", router, "--namespace", ns, "--out", standby_dir, "--json")
-    try:
-        standby.wait_for_line("standing by", timeout_s=60)
-        wait_until(lambda: journal_step(run_dir) > 1000, 60, "the run to get past step 1000")
-        os.kill(launcher.p.pid, signal.SIGKILL)
-        launcher.finish(timeout_s=10)
-        code, stdout, err = standby.finish(timeout_s=120)
-    finally:
-        launcher.kill_group()
-        standby.kill_group()
+    code, stdout, err = kill_the_launcher_once_past(launcher, standby, run_dir, 1000, timeout_s=120)
     assert code == 0, err
     m = json.loads(stdout.strip().splitlines()[-1])
     assert_within_realtime_bounds(m)
