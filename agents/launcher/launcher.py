@@ -124,15 +124,14 @@ class Launcher:
         return self.ctx.record.reports if self.ctx is not None else []
 
     # ---- processes ----------------------------------------------------------------------------------------
-    def _start_children(self, commands: Commands, scenario_file) -> None:
-        sup, keys = self.supervisor, self.keys
+    def _start_children(self) -> None:
         self._spawn_service(TOPOLOGY)
         self._spawn_service(REFERENCE)
         if not self.config.external_agents:
             for rid in self.scn.robot_ids:
                 self._spawn_robot(rid)
         if self.config.viewer is not None:
-            sup.spawn(VIEWER, commands.viewer(), keys.token(VIEWER), observer=True)
+            self.supervisor.spawn(VIEWER, self._commands.viewer(), self.keys.token(VIEWER), observer=True)
 
     def _spawn_service(self, ident: ProcessId) -> Child:
         """The topology manager or the reference, here."""
@@ -207,8 +206,7 @@ class Launcher:
         cfg = self.config
         self._launched = time.perf_counter()
         cfg.work_dir.mkdir(parents=True, exist_ok=True)
-        scenario_file = cfg.work_dir / "scenario.toml"
-        scenario_file.write_text(scenario_to_toml(self.scn), encoding="utf-8")
+        (cfg.work_dir / "scenario.toml").write_text(scenario_to_toml(self.scn), encoding="utf-8")  # the topology's
         own_router = not cfg.connect
         if self.resumed is not None:
             self.endpoint = self.resumed.replay.header["endpoint"]
@@ -223,7 +221,7 @@ class Launcher:
             if self.resumed is None:
                 # children first: forking is cheaper before this process has zenoh's threads and memory, and they
                 # import while the router opens (their connect retries until it is up)
-                self._start_children(self._commands, scenario_file)
+                self._start_children()
             own = str(cfg.secure / "launcher.json5") if cfg.secure else cfg.zenoh_config
             try:
                 session = open_client(self.endpoint, connect_timeout_ms=int(CONNECT_TIMEOUT_S * 1000),
@@ -239,7 +237,7 @@ class Launcher:
                         raise LaunchError(f"--resume: {cfg.work_dir}: this run is still led by a live launcher (its "
                                           f"token is on the router at {self.endpoint}): stop it first, or let it "
                                           f"finish")
-                    start_rest = partial(self._start_missing, alive, scenario_file)
+                    start_rest = partial(self._start_missing, alive)
                 return self._run_in(session, start_rest)
         except RouterLost as exc:
             raise LaunchError(str(exc)) from None
@@ -264,7 +262,7 @@ class Launcher:
                         spawn_robot=self._spawn_robot)
         return build(launch, session, self.resumed)
 
-    def _start_missing(self, alive: set[str], scenario_file) -> None:
+    def _start_missing(self, alive: set[str]) -> None:
         """A resumed run: the processes of the run that are not there (the whole machine was lost, or they ended
         meanwhile) are started here, and resume from the journal's checkpoints; the others go on."""
         keys = self.keys
