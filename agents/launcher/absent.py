@@ -34,7 +34,7 @@ from agents.robot.sensing import track_range
 from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import ask, newest_heard
-from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, X, Y, ZHAT3, rest_of
+from swarm.law import N_EXCHANGED, RHO1, RHO2, THETA, ZHAT3, X, Y, rest_of
 from swarm.scenarios import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.keys import Keys
