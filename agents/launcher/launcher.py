@@ -52,14 +52,13 @@ from agents.launcher.durable import (
     fetch_missed,
     header_of,
     journaled,
-    live_tokens,
-    outage,
     router_answers,
 )
 from agents.launcher.failures import LaunchError
 from agents.launcher.journal import JOURNAL_NAME, Journal, Kind
 from agents.launcher.link import RouterLink, RouterLost
 from agents.launcher.mirror import JournalMirror
+from agents.launcher.resumption import Resumption
 from agents.runtime.moves import watch_moves
 from agents.runtime.presence import Presence
 from agents.runtime.receipt import Drops, decoded
@@ -99,6 +98,7 @@ class Launcher:
         self.startup_s = 0.0  # from then to the start signal
         self.drops = Drops()  # what the launcher itself dropped: malformed or foreign messages and queries
         self.resumed = resumed  # a run resumed from its folder (swarm run --resume): what its journal held
+        self.resumption = None if resumed is None else Resumption(resumed, cfg, self.keys)
         self.planner_state: msg.PlannerState | None = resumed.planner_state if resumed is not None else None
         self._planner_lock = threading.Lock()
         self._fault_lock = threading.Lock()
@@ -208,8 +208,8 @@ class Launcher:
         cfg.work_dir.mkdir(parents=True, exist_ok=True)
         (cfg.work_dir / "scenario.toml").write_text(scenario_to_toml(self.scn), encoding="utf-8")  # the topology's
         own_router = not cfg.connect
-        if self.resumed is not None:
-            self.endpoint = self.resumed.replay.header["endpoint"]
+        if self.resumption is not None:
+            self.endpoint = self.resumption.endpoint
         else:
             self.endpoint = cfg.connect or free_loopback_endpoint("tls" if cfg.secure else "tcp")
         self._commands = Commands(cfg, self.endpoint, self.keys.ns)
@@ -230,14 +230,8 @@ class Launcher:
                 raise LaunchError(f"--connect: {exc}" if cfg.connect else f"the run's router: {exc}") from None
             with session:
                 start_rest = lambda: None  # noqa: E731
-                if self.resumed is not None:  # who goes on, asked first thing (see live_tokens)
-                    takeover = self.resumed.takeover  # a standby's: the tokens its live subscriber held
-                    alive = set(takeover.alive) if takeover is not None else live_tokens(session, self.keys)
-                    if any(self.keys.parse_launcher(k) is not None for k in alive):
-                        raise LaunchError(f"--resume: {cfg.work_dir}: this run is still led by a live launcher (its "
-                                          f"token is on the router at {self.endpoint}): stop it first, or let it "
-                                          f"finish")
-                    start_rest = partial(self._start_missing, alive)
+                if self.resumption is not None:  # who goes on, asked first thing
+                    start_rest = partial(self._start_missing, self.resumption.who_goes_on(session, self.endpoint))
                 return self._run_in(session, start_rest)
         except RouterLost as exc:
             raise LaunchError(str(exc)) from None
@@ -247,14 +241,12 @@ class Launcher:
                 self.journal.flush()  # closed by finish(), once the folder is written
 
     def _open_journal(self, own_router: bool) -> Journal:
-        """The run folder's journal: a new one with the run's configuration, or the resumed one, its torn tail
-        cut off (its records are replayed into the run's collaborators as they are built: agents.launcher.context)."""
+        """The run folder's journal: a new one with the run's configuration, or the resumed one."""
         path = self.config.work_dir / JOURNAL_NAME
-        if self.resumed is None:
-            return Journal(path, header_of(self.config, namespace=self.keys.ns, endpoint=self.endpoint,
-                                           own_router=own_router))
-        r = self.resumed
-        return Journal(path, truncate_at=r.replay.good_bytes if r.replay.torn else None)
+        if self.resumption is not None:
+            return self.resumption.journal(path)
+        return Journal(path, header_of(self.config, namespace=self.keys.ns, endpoint=self.endpoint,
+                                       own_router=own_router))
 
     def _build(self, session: zenoh.Session) -> RunContext:
         launch = Launch(self.config, self.keys, self.journal, self.drops, self.supervisor, self.status,
@@ -263,24 +255,10 @@ class Launcher:
         return build(launch, session, self.resumed)
 
     def _start_missing(self, alive: set[str]) -> None:
-        """A resumed run: the processes of the run that are not there (the whole machine was lost, or they ended
-        meanwhile) are started here, and resume from the journal's checkpoints; the others go on."""
-        keys = self.keys
-        for service in (TOPOLOGY, REFERENCE):
-            if keys.token(service) not in alive:
-                self._spawn_service(service)
-        self.adopted_services = AdoptedServices(keys, [s for s in (TOPOLOGY, REFERENCE) if keys.token(s) in alive],
-                                                step_timeout_s=self.config.step_timeout_s)
-        missing = [r for r in self.scn.robot_ids if keys.token(ProcessId.robot(r)) not in alive
-                   and not self.ctx.collected.is_excused(r)]
-        if not self.config.external_agents:
-            for rid in missing:
-                self._spawn_robot(rid).leaving = rid in self.ctx.service.leaving
-        self.adopted = {r for r in self.scn.robot_ids if keys.token(ProcessId.robot(r)) in alive}
-        for rid in self.adopted & set(self.ctx.service.leaving):  # lost, its last run going on: it ends by itself,
-            del self.ctx.service.leaving[rid]  # frozen out of the team to the end, and reports (not stood in for)
-        self.status(f"resuming {self.config.work_dir}: {len(alive)} processes of the run go on, "
-                    f"{len(self.supervisor.children) - (ROUTER in self.supervisor.children)} started again")
+        """A resumed run: what is not there is started here (agents.launcher.resumption); the others go on."""
+        self.adopted, self.adopted_services = self.resumption.start_missing(
+            alive, self.ctx, self.supervisor, spawn_service=self._spawn_service, spawn_robot=self._spawn_robot,
+            status=self.status)
 
     def _run_in(self, session: zenoh.Session, start_children) -> tuple[Trajectory, float, dict]:
         """The run's phases in order: declare what the children ask of the launcher, start them, wait for them
@@ -370,12 +348,8 @@ class Launcher:
         they come), then the start token, declared under the resume service's lock. A resumed run declares the
         start token it had, and records the outage."""
         keys, scn = self.keys, self.scn
-        if self.resumed is not None:
-            mode, self.ctx.absent.start_wall_s = self.resumed.start
-            self.outages.append(outage(self.resumed, self.ctx.absent.start_wall_s, self.ctx.collected.team_step()))
-            self.journal.append_json(Kind.OUTAGE, self.outages[-1])
-            return self.ctx.service.start(lambda: session.liveliness().declare_token(
-                keys.start_token(mode, self.ctx.absent.start_wall_s)))
+        if self.resumption is not None:
+            return self.resumption.begin(self.ctx, session, self.journal, self.outages)
         self.ctx.absent.start_wall_s = time.time() + (START_LEAD_S if self.mode == Mode.REALTIME else 0.0)
         if self.config.external_agents:
             with presence.cond:
@@ -434,12 +408,8 @@ class Launcher:
                 c.proc.wait(timeout=VIEWER_EXIT_WAIT_S if c.observer else EXIT_WAIT_S)
             except Exception:
                 pass
-        if self.resumed is not None:  # the processes that went on are not its children: they end by themselves
-            def supervised(key: str) -> bool:
-                process = self.keys.token_process(key)
-                return process is not None and process.supervised
-
-            presence.wait_until(lambda alive: not any(map(supervised, alive)), EXIT_WAIT_S)
+        if self.resumption is not None:
+            self.resumption.await_exits(presence)
 
     def _record_what_happened(self) -> None:
         """The run as it happened: the scenario with its membership and graph changes (swarm simulate replays
