@@ -188,7 +188,10 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
         sensed.acting, sensed.infeasible = np.ones(1, dtype=bool), ~ok
         return (float(z1[0]), float(z2[0]) / ell) if ok[0] else (0.0, 0.0)
     n = len(v)
-    g1, g2, b, real = (np.stack([np.broadcast_to(q[c], (n,)) for q in rows], axis=1) for c in range(4))
+    g1, g2, b = (np.empty((n, len(rows))) for _ in range(3))
+    real = np.empty((n, len(rows)), dtype=bool)
+    for q, row in enumerate(rows):  # a column each (a scalar fills its column): the values as they are
+        g1[:, q], g2[:, q], b[:, q], real[:, q] = row
     need = np.flatnonzero(~np.all(_holds(g1, g2, b, v[:, None], z02[:, None]), axis=1))
     acting = np.zeros(n, dtype=bool)
     infeasible = np.zeros(n, dtype=bool)
@@ -207,6 +210,7 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
 # ---- proximity: a cell list, no loop over all pairs ------------------------------------------------------------
 
 CELLS_PER_ROBOT = 8  # a dense table of cells while it has at most this many cells per robot, else a sorted search
+ALL_PAIRS_UP_TO = 48  # robots taking part: up to this many, every pair is looked at (cheaper than the cells)
 
 
 def team_near_pairs(x: np.ndarray, y: np.ndarray, reach: float, active: np.ndarray | None = None):
@@ -228,6 +232,20 @@ def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | N
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0)
     xs, ys = x[idx], y[idx]
+    if len(idx) <= ALL_PAIRS_UP_TO:  # the same pairs, d2 and order as the cells give (rows i, then j)
+        i, j = np.nonzero(~np.eye(len(idx), dtype=bool))
+    else:
+        i, j = _cell_pairs(xs, ys, reach)
+    dx, dy = xs[i] - xs[j], ys[i] - ys[j]
+    d2 = dx * dx + dy * dy
+    keep = d2 <= reach * reach
+    i, j, d2 = idx[i[keep]], idx[j[keep]], d2[keep]
+    order = np.lexsort((j, i))
+    return i[order], j[order], d2[order]
+
+
+def _cell_pairs(xs: np.ndarray, ys: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate pairs (i, j), i != j, of robots in the same or neighbouring cells `reach` wide."""
     cx = np.floor(xs / reach).astype(np.int64)
     cy = np.floor(ys / reach).astype(np.int64)
     cx -= cx.min() - 1  # a free ring of cells around the occupied ones
@@ -236,7 +254,7 @@ def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | N
     key = cx * width + cy
     order = np.argsort(key, kind="stable")
     cells = (int(cx.max()) + 2) * width
-    if cells <= CELLS_PER_ROBOT * len(idx):  # start of each cell in `order`, by table
+    if cells <= CELLS_PER_ROBOT * len(xs):  # start of each cell in `order`, by table
         first = np.zeros(cells + 1, dtype=np.int64)
         np.cumsum(np.bincount(key, minlength=cells), out=first[1:])
 
@@ -259,13 +277,7 @@ def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | N
     i = np.concatenate(out_i)
     j = np.concatenate(out_j)
     keep = i != j
-    i, j = i[keep], j[keep]
-    dx, dy = xs[i] - xs[j], ys[i] - ys[j]
-    d2 = dx * dx + dy * dy
-    keep = d2 <= reach * reach
-    i, j, d2 = idx[i[keep]], idx[j[keep]], d2[keep]
-    order = np.lexsort((j, i))
-    return i[order], j[order], d2[order]
+    return i[keep], j[keep]
 
 
 def sensed_arrays(n: int, i: np.ndarray, j: np.ndarray, px: np.ndarray, py: np.ndarray) -> Sensed:

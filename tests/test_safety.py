@@ -100,6 +100,22 @@ def test_the_filter_is_the_least_change_that_keeps_every_barrier():
     assert checked >= 15
 
 
+def test_every_pair_looked_at_gives_the_cells_pairs_distances_and_order(monkeypatch):
+    """A small swarm's pairs are found by looking at every pair (cheaper than the cells below ALL_PAIRS_UP_TO): the
+    same (i, j, d2), bit for bit and in the same order, as the cell list gives, with and without a mask."""
+    import swarm.safety as safety_module
+
+    rng = np.random.default_rng(5)
+    cases = [(rng.uniform(-3, 3, m), rng.uniform(-3, 3, m), rng.random(m) > 0.3 if k % 2 else None)
+             for m in (2, 5, 12, 48) for k in range(20)]
+    small = [near_pairs(x, y, 0.8, among) for x, y, among in cases]
+    monkeypatch.setattr(safety_module, "ALL_PAIRS_UP_TO", 0)
+    for (x, y, among), got in zip(cases, small):
+        want = near_pairs(x, y, 0.8, among)
+        assert all(np.array_equal(a, b) for a, b in zip(got, want))
+    assert sum(len(p[0]) for p in small) > 100  # the cases have pairs
+
+
 def test_a_robot_filtering_its_own_command_gets_the_simulators_bits():
     """Each robot's row, filtered alone on its floats (what a robot process does, swarm.law.ScalarOps) from the
     look-ahead points it senses in robot order, equals the simulator's row of the whole array, bit for bit."""
