@@ -53,9 +53,11 @@ def test_the_sweep_and_safety_benchmarks_run_small_and_print_their_baselines():
     assert p.returncode == 0, p.stderr
     assert "16 variants of paper-fixed" in p.stdout and "loop of simulate" in p.stdout and "speed-up" in p.stdout
     p = subprocess.run([sys.executable, "-m", "swarm.benchmarks.safety_speed", "--robots", "400", "--steps", "5",
-                        "--rounds", "1", "--seconds", "2"], capture_output=True, text=True, timeout=300)
+                        "--rounds", "1", "--seconds", "2", "--small-s", "0.5"], capture_output=True, text=True,
+                       timeout=300)
     assert p.returncode == 0, p.stderr
     assert "filter off" in p.stdout and "filter on" in p.stdout and "a robot at 50 Hz" in p.stdout
+    assert "turtlebot (5 robots): filter off" in p.stdout and "x the time per step" in p.stdout
 
 
 def test_the_mesh_model_counts_the_flows_a_site_layout_has():

@@ -1,12 +1,14 @@
 """Benchmark: what the safety filter costs, measured here, now, against the same runs without it.
 
-    python -m swarm.benchmarks.safety_speed [--robots 10000] [--steps 50] [--rounds 3] [--seconds 20]
+    python -m swarm.benchmarks.safety_speed [--robots 10000] [--steps 50] [--rounds 3] [--seconds 20] [--small-s 10]
 
 1. The simulator: a dense generated crowd (`swarm scenario generate --safety`: a grid 1 m apart, starts shuffled
    within 4 x 4 blocks, Burger-sized robots, dt = 10 ms) for `--steps` steps, with its `[safety]` and without it,
    alternating, the best round of each: robot-steps/s, and how many robot-steps the filter acted on. Proximity is
    a cell list, so the cost per robot does not grow with the swarm.
-2. A robot process at 50 Hz: the `crossing` scenario in realtime for `--seconds`, with and without `[safety]`:
+2. A small swarm in the simulator: `turtlebot` (5 robots) and `crossing` (6) for `--small-s` seconds, with and
+   without `[safety]`, alternating, the best round of each: steps/s and the cost per step against the plain law.
+3. A robot process at 50 Hz: the `crossing` scenario in realtime for `--seconds`, with and without `[safety]`:
    CPU time per robot-step of the run's whole process tree (launcher, router, robots; /proc, a window in the
    middle of the run), and the pace of the slowest robot.
 """
@@ -42,6 +44,19 @@ def simulator(robots: int, steps: int, rounds: int) -> None:
     print(f"  cost: {max(off) / max(on):.2f} x the time per robot-step")
 
 
+def small(seconds: float, rounds: int) -> None:
+    print(f"a small swarm in the simulator, {seconds:g} s, best of {rounds}, alternating:")
+    for name in ("turtlebot", "crossing"):
+        scn = load_scenario(name).with_duration(seconds)
+        free = dataclasses.replace(scn, safety=None)
+        best = {"off": 0.0, "on": 0.0}
+        for _ in range(rounds):
+            for label, s in (("off", free), ("on", scn)):
+                best[label] = max(best[label], scn.steps / simulate(s)[1])
+        print(f"  {name} ({len(scn.robots)} robots): filter off {best['off']:,.0f} steps/s, on {best['on']:,.0f}: "
+              f"{best['off'] / best['on']:.2f} x the time per step")
+
+
 def robot_cpu(seconds: float, rounds: int) -> None:
     scn = load_scenario("crossing").with_duration(seconds)
     free = dataclasses.replace(scn, safety=None)
@@ -69,8 +84,10 @@ def main(argv=None) -> None:
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--small-s", type=float, default=10.0)
     a = p.parse_args(argv)
     simulator(a.robots, a.steps, a.rounds)
+    small(a.small_s, a.rounds)
     robot_cpu(a.seconds, max(1, a.rounds - 1))
 
 
