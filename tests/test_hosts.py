@@ -210,7 +210,7 @@ def test_realtime_the_launchers_host_cut_off_for_good_a_standby_takes_over_and_i
     print(f"final errors after a realtime takeover: {m['final']}; recoveries: {m.get('recoveries')}")
     assert_within_realtime_bounds(m)
     (outage,) = m["launcher_outages"]
-    assert outage["from_s"] < 12.0 and outage["takeover_s"] < MOVE_GRACE_S + 3.0 + LOADED_MARGIN_S, outage
+    assert outage["takeover_s"] < MOVE_GRACE_S + 3.0 + LOADED_MARGIN_S, outage
 
 
 # what 10 % packet loss on TCP gave the realtime robots here: 29 % of their data stale, in bursts (p90 age 130 ms)

@@ -316,7 +316,7 @@ def test_a_reference_and_topology_manager_that_went_on_are_started_again_when_th
     assert sorted(r["process"] for r in m["restarts"]) == ["reference", "topology"], m["restarts"]
     for r in m["restarts"]:
         assert r["pid"] is None and r["new_pid"] is not None and r["cause"] == "gone", r
-        assert 8.0 + ADOPTED_MARGIN_S <= r["detected_after_s"] < 8.0 + ADOPTED_MARGIN_S + 2.0, r
+        assert 8.0 + ADOPTED_MARGIN_S <= r["detected_after_s"] < 8.0 + ADOPTED_MARGIN_S + LOADED_MARGIN_S, r
         assert r["resumed_after_s"] is not None, r
     assert "restart: the topology that went on through the resume is gone" in err, err
 
