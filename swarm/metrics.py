@@ -114,6 +114,8 @@ def run_metrics(scn: Scenario, traj: Trajectory, *, mode: str, wall_seconds: flo
         out["last_membership_change_s"] = since
     if scn.safety is not None and traj.safety is not None:
         out["safety"] = safety_figures(scn, traj.safety)
+    if traj.graph is not None:
+        out["communication"] = communication_figures(scn, traj)
     if traj.rho is not None:
         out["rho"] = rho_figures(scn, traj)
     if traj.network is not None:
@@ -140,6 +142,18 @@ def safety_figures(scn: Scenario, log: SafetyLog) -> dict:
         "filter_active_steps": {str(rid): int(n) for rid, n in zip(ids, log.acting)},
         "infeasible_steps": int(log.infeasible.sum()),
     }
+
+
+def communication_figures(scn: Scenario, traj: Trajectory) -> dict:
+    """metrics.json's `communication`: the edges added and removed over the run, the least lambda2 of the
+    recorded steps' graphs and when, how many of them were disconnected; with maintain and no [safety], what
+    the connectivity filter did (with [safety] it is counted there)."""
+    c = scn.communication
+    out = {"range": c.range, "hysteresis": c.hysteresis, "maintain": c.maintain, **traj.graph.figures()}
+    if c.maintain and scn.safety is None and traj.safety is not None:
+        out["filter_active_steps"] = {str(rid): int(n) for rid, n in zip(scn.robot_ids, traj.safety.acting)}
+        out["infeasible_steps"] = int(traj.safety.infeasible.sum())
+    return out
 
 
 def least_distance_series(traj: Trajectory, reach: float) -> np.ndarray:

@@ -45,6 +45,7 @@ class Safety:
     gain: float = DEFAULT_GAIN
     lookahead: float = 0.0  # 0: DEFAULT_LOOKAHEAD_FRACTION x radius
     arena: tuple[float, float, float, float] | None = None
+    keep: float = 0.0  # [communication] maintain: look-ahead points of a kept edge stay this close (0: none)
 
     def __post_init__(self):
         if self.lookahead <= 0.0:  # the point must be ahead of the centre: the filter divides by it
@@ -78,22 +79,48 @@ class Sensed:
     valid: np.ndarray
     acting: np.ndarray | None = field(default=None)
     infeasible: np.ndarray | None = field(default=None)
-
-    def col(self, q: int, axis: int, xp):
-        """Column q of the sensed points' x (axis 0) or y (axis 1): the robots' array, or one robot's float."""
-        a = self.px if axis == 0 else self.py
-        return a[:, q] if xp is np else float(a[0, q])
+    # [communication] maintain: the look-ahead points of the robots at the other end of each kept edge, (n, K')
+    kx: np.ndarray | None = field(default=None)
+    ky: np.ndarray | None = field(default=None)
+    kvalid: np.ndarray | None = field(default=None)
 
     def block(self, lo: int, hi: int) -> Sensed:
         """Rows lo..hi-1 alone (one core's block of robots)."""
-        return Sensed(px=self.px[lo:hi], py=self.py[lo:hi], valid=self.valid[lo:hi])
+        kept = {} if self.kx is None else {"kx": self.kx[lo:hi], "ky": self.ky[lo:hi], "kvalid": self.kvalid[lo:hi]}
+        return Sensed(px=self.px[lo:hi], py=self.py[lo:hi], valid=self.valid[lo:hi], **kept)
 
     @classmethod
-    def of_one(cls, points) -> Sensed:
-        """One robot sensing the look-ahead points `points` [(px, py), ...] (already in ascending robot order)."""
-        k = len(points)
-        arr = np.array(points, dtype=np.float64).reshape(1, k, 2) if k else np.zeros((1, 0, 2))
-        return cls(px=arr[:, :, 0].copy(), py=arr[:, :, 1].copy(), valid=np.ones((1, k), dtype=bool))
+    def of_one(cls, points, kept=None) -> Sensed:
+        """One robot sensing the look-ahead points `points` [(px, py), ...] (already in ascending robot order);
+        `kept`: those of the robots at the other end of its kept edges (maintain), likewise, or None."""
+        px, py = _one_row(points)
+        if kept is None:
+            return cls(px=px, py=py, valid=np.ones(px.shape, dtype=bool))
+        kx, ky = _one_row(kept)
+        return cls(px=px, py=py, valid=np.ones(px.shape, dtype=bool), kx=kx, ky=ky,
+                   kvalid=np.ones(kx.shape, dtype=bool))
+
+
+def _one_row(points) -> tuple[np.ndarray, np.ndarray]:
+    k = len(points)
+    arr = np.array(points, dtype=np.float64).reshape(1, k, 2) if k else np.zeros((1, 0, 2))
+    return arr[:, :, 0].copy(), arr[:, :, 1].copy()
+
+
+def _point_rows(xp, px, py, cos_t, sin_t, qx, qy, valid, sign: float, d2: float, gain: float):
+    """One half-plane per column of points (qx, qy): sign +1 keeps p at least sqrt(d2) from them (a collision
+    barrier h = |p - q|^2 - d2), sign -1 within it (a kept edge, h = d2 - |p - q|^2); this robot takes half of
+    h' >= -gain h. Padding: 0 >= -1, never a candidate."""
+    rows = []
+    for q in range(qx.shape[1]):
+        ok = valid[:, q] if xp is np else True
+        dx = px - (qx[:, q] if xp is np else float(qx[0, q]))
+        dy = py - (qy[:, q] if xp is np else float(qy[0, q]))
+        h = sign * (dx * dx + dy * dy - d2)
+        rows.append((xp.where(ok, (2.0 * sign) * (dx * cos_t + dy * sin_t), 0.0),
+                     xp.where(ok, (2.0 * sign) * (dy * cos_t - dx * sin_t), 0.0),
+                     xp.where(ok, (-0.5 * gain) * h, -1.0), ok))
+    return rows
 
 
 def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, cos_t, sin_t, sensed: Sensed):
@@ -111,14 +138,11 @@ def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, 
         for nx, ny, h in ((1.0, 0.0, px - (xmin + m)), (-1.0, 0.0, (xmax - m) - px),
                           (0.0, 1.0, py - (ymin + m)), (0.0, -1.0, (ymax - m) - py)):
             rows.append((nx * cos_t + ny * sin_t, ny * cos_t - nx * sin_t, -gain * h, True))
-    d2 = safety.barrier * safety.barrier
-    for q in range(sensed.px.shape[1]):
-        valid = sensed.valid[:, q] if xp is np else True
-        dx, dy = px - sensed.col(q, 0, xp), py - sensed.col(q, 1, xp)
-        h = dx * dx + dy * dy - d2
-        rows.append((xp.where(valid, 2.0 * (dx * cos_t + dy * sin_t), 0.0),
-                     xp.where(valid, 2.0 * (dy * cos_t - dx * sin_t), 0.0),
-                     xp.where(valid, (-0.5 * gain) * h, -1.0), valid))
+    rows += _point_rows(xp, px, py, cos_t, sin_t, sensed.px, sensed.py, sensed.valid, 1.0,
+                        safety.barrier * safety.barrier, gain)
+    if sensed.kx is not None:
+        rows += _point_rows(xp, px, py, cos_t, sin_t, sensed.kx, sensed.ky, sensed.kvalid, -1.0,
+                            safety.keep * safety.keep, gain)
     return rows
 
 

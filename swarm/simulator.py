@@ -21,6 +21,7 @@ from functools import partial
 
 import numpy as np
 
+from swarm.communication import GraphLog, Links, both_ways
 from swarm.law import (
     N_EXCHANGED,
     RHO1,
@@ -59,6 +60,7 @@ class Trajectory:
     max_command: tuple[float, float] | None = None  # (max |v| [m/s], max |omega| [rad/s]) over the run, if tracked
     rho: np.ndarray | None = None  # (2, n, m) with adaptive sliding gains: rho1, rho2 of every robot at each sample
     network: dict | None = None  # with [network]: per robot id, its messages sent, suppressed, received, missed
+    graph: GraphLog | None = None  # with [communication]: the graph at each sample, the edges added and removed
 
 
 class Recorder:
@@ -208,15 +210,24 @@ def networked_sums(links: LinkState, k: int, state: np.ndarray, nb: Neighbourhoo
     return links.sums(k, nb, of_edge, state[ZHAT1])
 
 
-def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int, log: SafetyLog) -> Sensed:
-    """What every robot senses at a step: the look-ahead points of the robots in the team whose centres are
-    within its sensing range (a cell list); the log keeps the least distance among them."""
-    safety = scn.safety
+def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int, log: SafetyLog,
+          links: Links | None = None) -> Sensed:
+    """What every robot's filter senses at a step: with [safety], the look-ahead points of the robots whose
+    centres are within its sensing range (a cell list; the log keeps the least distance among them); with
+    [communication] maintain, those of the robots at the other end of its kept edges."""
     x, y, theta = state[X], state[Y], state[THETA]
-    i, j, d2 = team_near_pairs(x, y, safety.sensing_range, active)
-    log.near(step, i, j, d2)
-    px, py = lookahead_points(x, y, np.cos(theta), np.sin(theta), safety.lookahead)
-    return sensed_arrays(state.shape[1], i, j, px, py)
+    n = state.shape[1]
+    px, py = lookahead_points(x, y, np.cos(theta), np.sin(theta), scn.filter.lookahead)
+    if scn.safety is not None:
+        i, j, d2 = team_near_pairs(x, y, scn.safety.sensing_range, active)
+        log.near(step, i, j, d2)
+        sensed = sensed_arrays(n, i, j, px, py)
+    else:
+        sensed = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool))
+    if links is not None and scn.communication.maintain:
+        kept = sensed_arrays(n, *both_ways(*links.kept()), px, py)
+        sensed.kx, sensed.ky, sensed.kvalid = kept.px, kept.py, kept.valid
+    return sensed
 
 
 def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
@@ -241,7 +252,10 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
     epochs = scn.epochs()
     was_active = tuple(True for _ in scn.robots)
     frozen = None  # columns of the robots not in the team: their state does not move
-    log = None if scn.safety is None else SafetyLog(len(scn.robots))
+    log = None if scn.filter is None else SafetyLog(len(scn.robots))
+    comm = scn.communication  # the graph of each step from its poses (swarm.communication)
+    graph = None if comm is None else Links(comm, len(scn.robots), scn.offsets)
+    graph_log = None if comm is None else GraphLog()
     peak = (0.0, 0.0)
     stepper = BlockStepper(len(scn.robots)) if stepper is None else stepper
     links = None if scn.network is None else LinkState([scn.network], len(scn.robots), scn.robot_ids, state,
@@ -275,15 +289,21 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
                 rec.record(state)
             if k == switch_at and k > 0:
                 enter_epoch(k)
+            if graph is not None:
+                if graph.update(state[X], state[Y], None if frozen is None else ~frozen):
+                    nb = stepper.prepare(Neighbourhood.from_edges(len(scn.robots), graph.i, graph.j,
+                                                                  np.full(len(graph.i), comm.weight)))
+                if due:
+                    graph_log.record(k * scn.dt, len(scn.robots), graph.i, graph.j, comm.weight)
             old = state
-            sensed = None if log is None else sense(state, scn, None if frozen is None else ~frozen, k, log)
+            sensed = None if log is None else sense(state, scn, None if frozen is None else ~frozen, k, log, graph)
             if links is None:
                 state, v, w = stepper.step_commands(state, nb, informed, table[k, THETA0], table[k, OMEGA0], z20[k],
-                                                    px, py, scn.gains, scn.dt, scn.limits, scn.safety, sensed)
+                                                    px, py, scn.gains, scn.dt, scn.limits, scn.filter, sensed)
             else:  # what each robot holds of its neighbours' messages, as the network model delivered them
                 sums, degree = networked_sums(links, k, state, nb, edge_links, None if frozen is None else ~frozen)
                 state, v, w = law_step_sums(state, sums, degree, informed, table[k, THETA0], table[k, OMEGA0],
-                                            z20[k], px, py, scn.gains, scn.dt, scn.limits, None, scn.safety, sensed)
+                                            z20[k], px, py, scn.gains, scn.dt, scn.limits, None, scn.filter, sensed)
             if track_commands:
                 on = slice(None) if frozen is None else ~frozen
                 peak = (max(peak[0], float(np.abs(v[on]).max(initial=0.0))),
@@ -302,10 +322,14 @@ def simulate(scn: Scenario, *, progress: Callable[[int], None] | None = None,
         stepper.close()
     wall = time.perf_counter() - started
     rec.record(state)
+    if graph is not None:  # the final sample: the graph of the last step
+        graph_log.record(steps * scn.dt, len(scn.robots), graph.i, graph.j, comm.weight)
+        graph_log.added, graph_log.removed = graph.added, graph.removed
     if progress is not None:
         progress(steps)
     traj = rec.trajectory()
     traj.safety = log
+    traj.graph = graph_log
     traj.network = None if links is None else links.figures(scn.robot_ids)
     if track_commands:
         traj.max_command = peak

@@ -92,7 +92,7 @@ def load_scenario_text():
 def test_scenario_list_show_check():
     r = swarm("scenario", "list")
     names = [line.split()[0] for line in r.stdout.splitlines()]
-    assert r.exit_code == 0 and names == ["adaptive-rho", "adaptive-wander", "crossing", "paper-fixed", "paper-switching", "turtlebot"]
+    assert r.exit_code == 0 and names == ["adaptive-rho", "adaptive-wander", "crossing", "paper-fixed", "paper-switching", "range-limited", "turtlebot"]
     r = swarm("scenario", "show", "paper-switching")
     assert r.exit_code == 0
     assert tomllib.loads(r.stdout)["topology"]["schedule"] == [[0.0, "fig2"], [0.5, "fig7"]]

@@ -19,7 +19,7 @@ from swarm.scenarios import (
 
 
 def test_builtins_are_the_paper_scenarios_the_turtlebot_one_and_the_crossing():
-    assert builtin_names() == ["adaptive-rho", "adaptive-wander", "crossing", "paper-fixed", "paper-switching", "turtlebot"]
+    assert builtin_names() == ["adaptive-rho", "adaptive-wander", "crossing", "paper-fixed", "paper-switching", "range-limited", "turtlebot"]
     for name in ("paper-fixed", "paper-switching"):
         scn = load_scenario(name)
         assert len(scn.robots) == 5

@@ -71,6 +71,21 @@ def _fmt_time(t: float | None) -> str:
     return "never" if t is None else f"{t:.2f} s"
 
 
+def communication_line(c: dict) -> str:
+    """The summary's line of a range-limited graph: how it changed, its least lambda2, and a split said plainly."""
+    lam = "lambda2 not computed (too many robots)" if c["min_lambda2"] is None else \
+        f"least lambda2 {c['min_lambda2']:.3g} at {c['min_lambda2_t']:.2f} s"
+    line = (f"  communication: range {c['range']:g} m{', maintained' if c['maintain'] else ''}; "
+            f"{c['edges_added']} edges added, {c['edges_removed']} removed ({c['min_edges']}-{c['max_edges']} at "
+            f"a time); {lam}")
+    if c["disconnected_steps"]:
+        line += (f"\n  communication: the graph SPLIT: disconnected at {c['disconnected_steps']} of "
+                 f"{c['recorded_steps']} recorded steps (robots cut off from the informed ones lose the reference)")
+    if c.get("infeasible_steps"):
+        line += f"\n  communication: {c['infeasible_steps']} robot-steps without a command that keeps the edges"
+    return line
+
+
 def summary_table(metrics: dict) -> str:
     """The short human-readable summary of a run."""
     m = metrics
@@ -114,6 +129,9 @@ def summary_table(metrics: dict) -> str:
                         f"{acting} robot-steps, {safe['infeasible_steps']} without a safe command")
         if safe.get("sensing_misses"):
             rows.append(f"  safety: {safe['sensing_misses']} robots first heard within sensing range (late)")
+    comm = m.get("communication")
+    if comm is not None:
+        rows.append(communication_line(comm))
     if m.get("diverged_at_s") is not None:
         rows.append(f"  diverged: the state left the floating-point range by t = {m['diverged_at_s']:g} s (the errors "
                     f"after it are NaN)")

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.communication import Communication
 from swarm.graph import components, neighbourhood
 from swarm.law import NO_LIMITS, Gains, Limits, Neighbourhood
 from swarm.membership import Membership, shift
@@ -28,7 +29,7 @@ _STEP_TOLERANCE = 1e-6  # how far from an integer number of steps a time may be 
 
 
 TOP_FIELDS = ("name", "duration", "dt", "record_interval", "gains", "limits", "reference", "robots", "topology",
-              "safety", "network")
+              "safety", "network", "communication")
 LIMITS_FIELDS = ("v_max", "omega_max")
 GAINS_FIELDS = ("k1", "k2", "k3", "rho1", "rho2", "boundary_layer")
 # gains.rho_adaptive's fields and their defaults (`rho_adaptive = true` takes them all; docs/equations.md says why)
@@ -79,9 +80,21 @@ class Scenario:
     limits: Limits = NO_LIMITS  # actuator limits (saturation of the law's v and omega); none by default
     safety: Safety | None = None  # the safety filter (swarm.safety); None: the paper's law alone
     network: Network | None = None  # the network as a model (swarm.network); None: every message read at once
+    # range-limited communication (swarm.communication); None: every robot hears its graph neighbours at any range
+    communication: Communication | None = None
     notices: tuple[str, ...] = field(default=(), compare=False)  # what was changed on loading (re-centring)
 
     # ---- derived, computed once ----
+    @cached_property
+    def filter(self) -> Safety | None:
+        """What the law's safety filter keeps: [safety]'s barriers and, with [communication] maintain, the kept
+        edges within range (a filter of the connectivity barrier alone when there is no [safety])."""
+        c = self.communication
+        if c is None or not c.maintain:
+            return self.safety
+        base = self.safety or Safety(radius=0.0, sensing_range=0.0, gain=c.gain, lookahead=c.lookahead)
+        return replace(base, keep=c.keep)
+
     @cached_property
     def robot_ids(self) -> tuple[int, ...]:
         return tuple(r.id for r in self.robots)

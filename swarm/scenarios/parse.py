@@ -14,6 +14,7 @@ import numpy as np
 
 from swarm.law import Gains, Limits
 from swarm.reference import ReferenceSpec, Signal
+from swarm.scenarios.communication_section import parse_communication, proximity_topology
 from swarm.scenarios.model import (
     DEFAULT_RECORD_INTERVAL_S,
     DEFAULT_WEIGHT,
@@ -90,9 +91,15 @@ def _robot_id(v: Any, name: str) -> int:
 def parse_scenario_data(data: dict) -> Scenario:
     """A TOML document (as a dict) -> a validated Scenario. Raises ScenarioError."""
     _no_unknown(data, TOP_FIELDS, "")
-    for key in ("name", "duration", "dt", "reference", "robots", "topology"):
+    for key in ("name", "duration", "dt", "reference", "robots"):
         if key not in data:
             raise ScenarioError(f"{key}: missing (a scenario needs {', '.join(TOP_FIELDS)})")
+    if "topology" not in data and "communication" not in data:
+        raise ScenarioError("topology: missing (a scenario needs [topology], its graphs, or [communication], a "
+                            "range within which the robots hear each other)")
+    if "topology" in data and "communication" in data:
+        raise ScenarioError("topology: not with [communication] (the graph then follows the robots' positions; "
+                            "take out [topology], or [communication] for a graph by schedule)")
     name = data["name"]
     if not isinstance(name, str) or not name.strip():
         raise ScenarioError(f"name: expected a non-empty string, got {name!r}")
@@ -108,7 +115,8 @@ def parse_scenario_data(data: dict) -> Scenario:
     limits = _parse_limits(_table(data.get("limits", {}), "limits"))
     reference = _parse_reference(_table(data["reference"], "reference"))
     robots, notices = _parse_robots(data["robots"])
-    topology = _parse_topology(_table(data["topology"], "topology"), robots, dt)
+    comm_table = _table(data["communication"], "communication") if "communication" in data else None
+    topology = _parse_topology(_table(data["topology"], "topology"), robots, dt) if comm_table is None else None
     if not any(r.informed > 0 for r in robots):
         raise ScenarioError(
             "robots: no informed robot (set informed = a_j > 0 on at least one robot: Lemma 4 needs the reference "
@@ -118,6 +126,9 @@ def parse_scenario_data(data: dict) -> Scenario:
         if r.active is not None:
             _check_intervals(r.active, f"robots[{k}].active", duration, dt)
     safety = parse_safety(_table(data["safety"], "safety"), robots, limits, _no_unknown) if "safety" in data else None
+    communication = None
+    if comm_table is not None:
+        communication, topology = _parse_range_limited(comm_table, data, robots, limits, safety)
     network = None
     if "network" in data:
         edges = {frozenset((i, j)) for g in topology.graphs for i, j, _ in g.edges}
@@ -134,10 +145,25 @@ def parse_scenario_data(data: dict) -> Scenario:
         limits=limits,
         safety=safety,
         network=network,
+        communication=communication,
         notices=notices,
     )
     check_membership(scn)
     return replace(scn, notices=notices + membership_notices(scn))
+
+
+def _parse_range_limited(t: dict, data: dict, robots, limits: Limits, safety):
+    """[communication] and the topology it gives (the graph of step 0); what it does not go with yet."""
+    for k, r in enumerate(robots):
+        if r.active is not None:
+            raise ScenarioError(f"robots[{k}].active: not with [communication] yet (a robot joining a range-limited "
+                                f"graph is not supported; take out active, or [communication])")
+    if "network" in data:
+        raise ScenarioError("network: not with [communication] yet (the network model's links are those of "
+                            "[topology]'s graphs; take out one of the two)")
+    offsets = np.array([r.offset for r in robots], dtype=np.float64).reshape(-1, 2).T
+    comm = parse_communication(t, robots, offsets, limits, safety, _no_unknown)
+    return comm, proximity_topology(comm, robots)
 
 
 def _parse_active(v: Any, name: str) -> tuple[tuple[float, float], ...]:

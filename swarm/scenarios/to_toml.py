@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from swarm.reference import Signal
+from swarm.scenarios.communication_section import communication_toml
 from swarm.scenarios.model import GAINS_FIELDS, LIMITS_FIELDS, Scenario
 from swarm.scenarios.network_section import network_toml
 
@@ -73,6 +74,9 @@ def scenario_to_toml(scn: Scenario) -> str:
         if r.active is not None:
             lines.append("active = [" + ", ".join(f"[{_toml_float(a)}, {_toml_float(b)}]" for a, b in r.active) + "]")
     t = scn.topology
+    if scn.communication is not None:  # its topology is the graph of step 0, derived
+        return "\n".join(lines + _toml_safety(scn) + communication_toml(scn.communication, scn.safety,
+                                                                         _toml_float)) + "\n"
     lines += ["", "[topology]", f"weight = {_toml_float(t.weight)}"]
     lines.append("schedule = [" + ", ".join(f"[{_toml_float(s)}, {_toml_str(n)}]" for s, n in t.schedule) + "]")
     if t.period is not None:

@@ -1,0 +1,181 @@
+"""Range-limited communication (swarm.communication): the hysteresis rule, the simulator's cell-list edges
+against every pair looked at, the connectivity barrier's rows one robot at a time against the whole swarm's bit
+for bit, lambda2, the built-in scenario split without maintenance and connected with it, and bad input."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from swarm.communication import Communication, GraphLog, Links, lambda2, linked
+from swarm.law import ScalarOps
+from swarm.metrics import errors, run_metrics, settling_time
+from swarm.safety import Safety, Sensed, filter_commands, lookahead_points
+from swarm.scenarios import (
+    ScenarioError,
+    builtin_text,
+    load_scenario,
+    parse_scenario_data,
+    parse_scenario_text,
+    scenario_to_toml,
+)
+from swarm.simulator import simulate
+
+COMM = Communication(range=1.0, hysteresis=0.2)
+
+
+def test_an_edge_appears_inside_range_minus_hysteresis_and_goes_beyond_range():
+    appear, stay = 0.8 ** 2, 1.0
+    assert linked(appear, False, COMM) and not linked(appear * 1.0001, False, COMM)
+    assert linked(0.9 ** 2, True, COMM) and not linked(0.9 ** 2, False, COMM)  # the band keeps an edge, makes none
+    assert linked(stay, True, COMM) and not linked(stay * 1.0001, True, COMM)
+    both = linked(np.array([0.5, 0.81, 0.81, 1.2]), np.array([False, False, True, True]), COMM)
+    assert both.tolist() == [True, False, True, False]
+
+
+def _brute_edges(x, y, was: set, comm: Communication) -> set:
+    """Every pair looked at, with the robot's own arithmetic (dx of its own pose minus the other's)."""
+    out = set()
+    for a in range(len(x)):
+        for b in range(a + 1, len(x)):
+            dx, dy = float(x[b]) - float(x[a]), float(y[b]) - float(y[a])  # from b's end: negation is exact
+            if linked(dx * dx + dy * dy, (a, b) in was, comm):
+                out.add((a, b))
+    return out
+
+
+def test_the_cell_list_gives_every_pairs_edges_step_after_step_with_their_hysteresis():
+    rng = np.random.default_rng(3)
+    m = 300  # past ALL_PAIRS_UP_TO: the cells find the pairs
+    x, y = rng.uniform(0, 12, m), rng.uniform(0, 12, m)
+    links, was = Links(COMM, m, np.zeros((2, m))), set()
+    changes = 0
+    for _ in range(25):
+        changed = links.update(x, y)
+        now = _brute_edges(x, y, was, COMM)
+        assert set(zip(links.i.tolist(), links.j.tolist())) == now
+        changes += len(now ^ was)
+        assert changed == (now != was)
+        was = now
+        x, y = x + rng.normal(0, 0.05, m), y + rng.normal(0, 0.05, m)
+    assert links.added + links.removed == changes > 0
+
+
+def test_lambda2_of_a_path_and_of_a_split_graph():
+    n = 6
+    i, j = np.arange(n - 1), np.arange(1, n)
+    assert lambda2(n, i, j, 1.0) == pytest.approx(2 * (1 - math.cos(math.pi / n)))  # a path's algebraic connectivity
+    log = GraphLog()
+    log.record(0.0, n, i, j, 1.0)
+    log.record(0.1, n, i[1:], j[1:], 1.0)  # robot 0 cut off
+    f = log.figures()
+    assert (f["min_lambda2"], f["min_lambda2_t"], f["disconnected_steps"], f["recorded_steps"]) == (0.0, 0.1, 1, 2)
+
+
+def test_a_robot_keeping_its_edges_gets_the_simulators_bits():
+    """The connectivity barrier's rows on one robot's floats and on the whole swarm's arrays: the same commands."""
+    rng = np.random.default_rng(7)
+    n = 40
+    safety = Safety(radius=0.0, sensing_range=0.0, gain=2.0, lookahead=0.05, keep=0.9)
+    x, y, th = rng.uniform(0, 3, n), rng.uniform(0, 3, n), rng.uniform(-math.pi, math.pi, n)
+    v, w = rng.uniform(-0.3, 0.3, n), rng.uniform(-2, 2, n)
+    px, py = lookahead_points(x, y, np.cos(th), np.sin(th), safety.lookahead)
+    kept = [sorted(rng.choice(n, size=3, replace=False).tolist()) for _ in range(n)]
+    kx, ky = np.array([[px[q] for q in row] for row in kept]), np.array([[py[q] for q in row] for row in kept])
+    sensed = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool), kx=kx, ky=ky,
+                    kvalid=np.ones((n, 3), dtype=bool))
+    va, wa = filter_commands(np, safety, 0.3, 2.84, x, y, np.cos(th), np.sin(th), v, w, sensed)
+    assert sensed.acting.sum() >= 10  # the barrier binds for many of them
+    for r in range(n):
+        one = Sensed.of_one([], [(px[q], py[q]) for q in kept[r]])
+        vo, wo = filter_commands(ScalarOps, safety, 0.3, 2.84, float(x[r]), float(y[r]), math.cos(th[r]),
+                                 math.sin(th[r]), float(v[r]), float(w[r]), one)
+        assert (vo, wo) == (va[r], wa[r]) and bool(one.acting[0]) == bool(sensed.acting[r])
+
+
+@pytest.fixture(scope="module")
+def range_runs():
+    scn = load_scenario("range-limited")
+    off = scn.replace("communication.maintain", False)
+    return {"maintain": (scn, simulate(scn)[0]), "free": (off, simulate(off)[0])}
+
+
+def test_range_limited_splits_without_maintenance_and_stays_connected_with_it(range_runs):
+    scn, traj = range_runs["maintain"]
+    m = run_metrics(scn, traj, mode="simulate", wall_seconds=1.0)
+    c = m["communication"]
+    assert c["disconnected_steps"] == 0 and c["min_lambda2"] > 0.26  # never split: a path at the least
+    assert c["edges_added"] >= 10 and c["edges_removed"] >= 10  # the graph does follow the robots
+    e = errors(scn, traj)
+    assert settling_time(traj.t, e["formation"], 0.05) < 50.0 and e["centroid"][-1] < 0.1
+    # the centres of every edge it keeps stay within range: the look-ahead points within range - hysteresis / 2
+    off, free = range_runs["free"]
+    f = run_metrics(off, free, mode="simulate", wall_seconds=1.0)["communication"]
+    assert f["disconnected_steps"] > 0.9 * f["recorded_steps"] and f["min_lambda2"] == 0.0
+    assert errors(off, free)["formation"][-1] > 1.0  # the robots cut off from robot 3 never come back
+
+
+def test_kept_edges_stay_within_range_at_every_sample(range_runs):
+    scn, traj = range_runs["maintain"]
+    ox, oy = scn.offsets
+    c = scn.communication
+    for k in range(len(traj.t)):
+        for a in range(len(scn.robots)):
+            for b in range(a + 1, len(scn.robots)):
+                neighbours_in_line = math.hypot(ox[a] - ox[b], oy[a] - oy[b]) <= c.appear
+                if neighbours_in_line:  # kept from the start (they start within range - hysteresis)
+                    assert math.hypot(traj.x[k, a] - traj.x[k, b], traj.y[k, a] - traj.y[k, b]) <= c.range
+
+
+def test_communication_is_written_back():
+    scn = load_scenario("range-limited")
+    text = scenario_to_toml(scn)
+    assert "[communication]" in text and "[topology]" not in text and parse_scenario_text(text) == scn
+    assert scn.topology.graphs[0].name == "proximity" and len(scn.topology.graphs[0].edges) == 15
+
+
+def _doc() -> dict:
+    return tomllib.loads(builtin_text("range-limited"))
+
+
+BAD = [
+    ({"range": 0}, "communication.range: must be > 0, got 0"),
+    ({"hysteresis": 0.7}, "communication.hysteresis: 0.7 must be a number in [0, range) = [0, 0.7) m"),
+    ({"hysteresis": -0.1}, "communication.hysteresis: -0.1 must be a number in [0, range)"),
+    ({"range": 0.6}, "communication.range: 0.6 m cannot hold the pattern together: in the formation robots"),
+    ({"hysteresis": 0.05, "lookahead": 0.02}, "communication.hysteresis: 0.05 m is too small to maintain"),
+    ({"maintain": "yes"}, "communication.maintain: expected true or false, got 'yes'"),
+    ({"power": 1}, "communication.power: unknown field (valid fields: range, hysteresis, maintain, weight"),
+]
+
+
+@pytest.mark.parametrize("change,message", BAD, ids=[b[1][:40] for b in BAD])
+def test_bad_communication_input_is_one_line_naming_the_field(change, message):
+    doc = _doc()
+    doc["communication"].update(change)
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario_data(doc)
+    assert str(exc.value).startswith(message) and "\n" not in str(exc.value)
+
+
+def test_what_does_not_go_with_communication_is_named():
+    doc = _doc()
+    doc["robots"][5]["initial"] = [3.0, -2.0, 0.0]
+    with pytest.raises(ScenarioError, match=r"^communication.range: at t = 0, with range - hysteresis = 0.5 m: graph "
+                                            r"'proximity' is disconnected \(2 components\): robots 6 are cut off"):
+        parse_scenario_data(doc)
+    doc = _doc()
+    doc["topology"] = {"graphs": {"ring": [[1, 2]]}}
+    with pytest.raises(ScenarioError, match=r"^topology: not with \[communication\]"):
+        parse_scenario_data(doc)
+    doc = _doc()
+    del doc["limits"]
+    with pytest.raises(ScenarioError, match=r"^communication.maintain: needs limits.v_max"):
+        parse_scenario_data(doc)
+    doc = _doc()
+    doc["robots"][0]["active"] = [[0.0, 10.0]]
+    with pytest.raises(ScenarioError, match=r"^robots\[0\].active: not with \[communication\] yet"):
+        parse_scenario_data(doc)
