@@ -197,6 +197,25 @@ class GraphLog:
                 "min_edges": min(self.edges, default=0), "max_edges": max(self.edges, default=0)}
 
 
+def sampled_graph(comm: Communication, m: int, t: np.ndarray, x: np.ndarray, y: np.ndarray, links: dict,
+                  index_of: dict[int, int]) -> GraphLog:
+    """The graph at each recorded step of a distributed run, from its samples alone: the poses of the step and
+    the links each robot carried in (those of the step before: the hysteresis state) decide the step's edges by
+    the same rule and arithmetic as `Links` (the final sample, after the last step, has the last step's links).
+    `links`: row -> {robot id -> the ids it was linked with}."""
+    log = GraphLog()
+    last = len(t) - 1
+    for row in range(len(t)):
+        pairs = sorted({(min(index_of[a], index_of[b]), max(index_of[a], index_of[b]))
+                        for a, ids in links.get(row, {}).items() for b in ids if b in index_of})
+        before = Links(comm, m, np.zeros((2, m)), np.array([p[0] for p in pairs], dtype=np.int64),
+                       np.array([p[1] for p in pairs], dtype=np.int64))
+        if row < last:
+            before.update(x[row], y[row])
+        log.record(float(t[row]), m, before.i, before.j, comm.weight)
+    return log
+
+
 def initial_edges(comm: Communication, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The edges of step 0 (no edge before it): robots within range - hysteresis."""
     links = Links(comm, len(x), np.zeros((2, len(x))))

@@ -4,11 +4,13 @@ for bit, lambda2, the built-in scenario split without maintenance and connected 
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 
 import numpy as np
 import pytest
+from procs import Proc
 
 from swarm.communication import Communication, GraphLog, Links, lambda2, linked
 from swarm.law import ScalarOps
@@ -179,3 +181,26 @@ def test_what_does_not_go_with_communication_is_named():
     doc["robots"][0]["active"] = [[0.0, 10.0]]
     with pytest.raises(ScenarioError, match=r"^robots\[0\].active: not with \[communication\] yet"):
         parse_scenario_data(doc)
+
+
+@pytest.mark.processes
+def test_lockstep_equals_simulate_with_edges_changing_and_a_robot_killed(tmp_path):
+    """range-limited's first 20 s as processes, each robot deciding its own edges from what it senses on the pose
+    cells (25 edge changes), robot 2 killed at 5 s while the cluster unfolds and restarted from its checkpoint (with
+    the links it held there): the trajectory equals `swarm simulate`'s bit for bit, and so does metrics.json's
+    `communication`, rebuilt from the samples and the robots' own counts."""
+    sim = Proc("simulate", "range-limited", "--duration", "20", "--out", tmp_path / "sim", "--json")
+    code, sout, err = sim.finish()
+    assert code == 0, err
+    run = Proc("run", "range-limited", "--duration", "20", "--out", tmp_path / "run", "--json",
+               "--fault", "kill:robot-2@5")
+    code, rout, err = run.finish(240)
+    assert code == 0, err
+    a, b = np.load(tmp_path / "sim" / "trajectory.npz"), np.load(tmp_path / "run" / "trajectory.npz")
+    for key in ("x", "y", "theta"):
+        assert np.array_equal(a[key], b[key]), key
+    ms, mr = (json.loads(o.strip().splitlines()[-1]) for o in (sout, rout))
+    assert [r["process"] for r in mr["restarts"]] == ["robot 2"] and mr["restarts"][0]["new_pid"] is not None
+    assert mr["communication"] == ms["communication"]
+    assert ms["communication"]["edges_added"] + ms["communication"]["edges_removed"] >= 10
+    assert mr["sensing"]["sensing_misses"] == 0

@@ -30,7 +30,7 @@ import zenoh
 from agents.defaults import ACTIVATION_LOOKAHEAD_STEPS, DROP_ASK_S, LOSS_LEAD_S
 from agents.kinds import Mode
 from agents.launcher.journal import Kind
-from agents.robot.sensing import track_range
+from agents.robot.sensing import track_range, tracks
 from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import ask, newest_heard
@@ -60,8 +60,9 @@ class Absentees:
         self.drops = drops  # the launcher's count of what it dropped
         self.journal = journal  # each stand-in begun goes to it (a resumed launcher stands in again: restore)
         self.plans_until = plans_until  # () -> the step plans were handed out up to (a robot joins again only after)
-        # with [safety], a robot out of the team is an obstacle where it stopped: its pose on its cell
-        self.cell_size = None if scn.safety is None else track_range(scn.safety, scn.limits.v_max)
+        # with [safety] (or [communication]), a robot out of the team is an obstacle where it stopped: its pose on
+        # its cell, so that no robot waits for its step messages
+        self.cell_size = track_range(scn.safety, scn.limits.v_max, scn.communication) if tracks(scn) else None
         self.session, self.keys, self.scn, self.mode, self.repair = session, keys, scn, mode, repair
         self.checkpoint_every = checkpoint_every  # step -> is a checkpoint step
         self.record = record  # the launcher's own record of a sample (bytes): a stand-in goes in there directly

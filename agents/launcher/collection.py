@@ -19,8 +19,10 @@ from agents.kinds import Mode
 from agents.launcher.journal import Kind
 from agents.runtime.receipt import Drops, decoded
 from agents.supervision.checkpoints import Held, LockstepCheckpoints, RealtimeCheckpoints
+from swarm.communication import sampled_graph
 from swarm.law import initial_state
 from swarm.reference import THETA0, X0, Y0, reference_table
+from swarm.run_figures import safety_log
 from swarm.scenarios import Scenario
 from swarm.simulator import Trajectory
 from swarm.wire import messages as msg
@@ -54,6 +56,7 @@ class Collected:
         self.sync_at_checkpoints = sync_at_checkpoints  # --journal-sync checkpoint: fsync as the team's one moves
         self.syncs = 0
         self._replaying = False
+        self.links: dict[int, dict[int, list[int]]] = {}  # [communication]: row -> robot -> its links carried in
         self.checkpoints = None
         if checkpoints:
             initial = initial_state(*scn.initial_poses, scn.gains)
@@ -86,13 +89,16 @@ class Collected:
                 self.pose[:, row, col] = s.pose
                 if self.rho is not None:
                     self.rho[:, row, col] = s.rest[5:7]
+                if s.links is not None:
+                    self.links.setdefault(row, {})[s.robot_id] = s.links
             if s.step >= self.last_step[col]:
                 self.last_step[col] = s.step
                 self.last_active[col] = s.active
             moved = False  # the team's checkpoint (--journal-sync checkpoint)
             if self.checkpoints is not None:
                 team = self.checkpoints.floor_of_team if self.sync_at_checkpoints else 0
-                self.checkpoints.add(s.robot_id, s.step, Held(s.full_state(), s.network, s.counters),
+                held = Held(s.full_state(), s.network, s.counters, s.links, s.link_counts)
+                self.checkpoints.add(s.robot_id, s.step, held,
                                      max(s.incarnation, current) if own else s.incarnation)
                 moved = self.sync_at_checkpoints and self.checkpoints.floor_of_team > team
             watch = self.watches.get(s.robot_id)
@@ -215,7 +221,22 @@ class Collected:
             ref=table[:, [X0, Y0, THETA0]].copy(),
             active=(scn or self.scn).membership.mask(self.record_steps),
             rho=None if self.rho is None else self.rho.copy(),
+            graph=self._graph(),
+            # the filter's counts as the robots report them (what metrics' `communication` takes with maintain)
+            safety=None if self.scn.filter is None else safety_log(list(self.reports.values()), self.scn.index_of),
         )
+
+    def _graph(self):
+        """[communication]: the graph at each sample from the samples; edges added and removed from the robots'
+        own counts (each edge is counted at both of its ends)."""
+        comm = self.scn.communication
+        if comm is None:
+            return None
+        log = sampled_graph(comm, len(self.scn.robots), self.record_steps * self.scn.dt, self.pose[0],
+                            self.pose[1], self.links, self.scn.index_of)
+        counts = [r.links for r in self.reports.values() if r.links is not None]
+        log.added, log.removed = (sum(c[q] for c in counts) // 2 for q in (0, 1))
+        return log
 
 
 

@@ -119,6 +119,8 @@ class RunRecord:
         if self.scn.safety is not None:
             out["safety"] = {**safety_figures(self.scn, safety_log(reports, self.scn.index_of)),
                              **sensing_figures(reports, self.scn.dt)}
+        elif self.scn.communication is not None:  # the robots sense each other for their links alone
+            out["sensing"] = sensing_figures(reports, self.scn.dt)
         if self.scn.network is not None:  # per robot id, as swarm simulate's (its last incarnation's report)
             out["network"] = {str(r.robot_id): r.network for r in reports if r.network is not None}
         return out

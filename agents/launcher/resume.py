@@ -125,5 +125,5 @@ class ResumeService:
             return msg.Resume(True, inc, standing.from_step, list(standing.state), swarm_step, absent=True)
         step, held, inc, swarm_step = c.resume(rid)
         return msg.Resume(True, inc, step, list(held.state), swarm_step, network=held.network,
-                          counters=held.counters)
+                          counters=held.counters, links=held.links, link_counts=held.link_counts)
 

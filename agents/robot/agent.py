@@ -39,6 +39,7 @@ from agents.robot.inbox import SENT, Inbox, NeighbourStore, ReferenceStore, Team
 from agents.robot.link import RobotLink
 from agents.robot.plan import Plan
 from agents.robot.plant import PlantSpec, make_plant
+from agents.robot.sensing import tracks
 from agents.robot.start import Part, StartPoint
 from agents.robot.sync import Inputs, Lockstep, Realtime, StepSync
 from agents.runtime.process import Context, Role, RunAborted, Start, peak_rss_mb, run_role
@@ -93,7 +94,11 @@ class RobotAgent(Role):
         self.link = RobotLink(ctx.session, ctx.keys, robot_id, ctx.drops, neighbours=self.neighbours,
                               reference=self.reference, progress=self.progress, on_change=self.plan.revise,
                               keep_sent=keep_sent_steps(len(scn.robots), min(scn.record_every, CHECKPOINT_MAX_STEPS)))
-        self.sensing = None if scn.safety is None else Sensing(ctx.session, ctx.keys, scn, robot_id, self.inbox)
+        self.sensing = Sensing(ctx.session, ctx.keys, scn, robot_id, self.inbox) if tracks(scn) else None
+        # with [communication]: its edges from what it senses (agents.robot.radio), not from the plan's graph
+        self.radio = None if self.sensing is None else self.sensing.radio
+        if self.radio is not None:
+            self.radio.restore(ctx.resume.links, ctx.resume.link_counts)
         self.plant = make_plant(ctx.session, plant, robot_id=robot_id, initial=scn.robots[j].initial, dt=scn.dt,
                                 say=self.link.say)
         # with [network]: its trigger (lockstep and realtime) and, in lockstep, its end of the modelled network
@@ -144,7 +149,15 @@ class RobotAgent(Role):
         """The plan from step k on, and the subscriptions it asks for at step `now` (default k)."""
         self.plan.fetch(k)
         wanted, self._sync_at = self.plan.wanted(k if now is None else now)
-        self.link.hear(wanted)
+        self._hear(wanted)
+
+    def _hear(self, wanted: list[int]) -> None:
+        """Subscribe to the plan's neighbours (a range-limited robot hears its neighbours on the pose cells)."""
+        self.link.hear([] if self.radio is not None else wanted)
+
+    def _plan_ids(self, part: Part) -> list[int]:
+        """Whom it gathers from through its subscriptions: the plan's neighbours (none when range-limited)."""
+        return [] if self.radio is not None else part.ids
 
     def _make_sync(self, start: Start) -> StepSync:
         inputs = Inputs(self.inbox, self.neighbours, self.reference, self.link.pull_neighbour,
@@ -191,7 +204,7 @@ class RobotAgent(Role):
             self._step(k, sync)
             k += 1
         self.plant.stop()
-        self._publish_sample(steps, self.state, (0.0, 0.0))
+        self._publish_sample(steps, self.state, (0.0, 0.0), links=self._links())  # the last step's links
         self.tally.wall_s = sync.elapsed(self.tally.first_step, started)
 
     def _jump(self, k: int, to: int, sync: StepSync, after: int) -> int:
@@ -209,10 +222,11 @@ class RobotAgent(Role):
         self._plan_for(to)
         part = self._part_at(to)
         active = part.epoch.active
-        if active and part.ids and (to - k) * self.scn.dt > FREEZE_JUMP_S:  # a short gap's are still good
-            self.state[:SEEDED_ROWS] = seed(sync.seed_values(to, part.ids, fresh=True))
+        ids = self._plan_ids(part)
+        if active and ids and (to - k) * self.scn.dt > FREEZE_JUMP_S:  # a short gap's are still good
+            self.state[:SEEDED_ROWS] = seed(sync.seed_values(to, ids, fresh=True))
         self.plant.hold()
-        now = min(steps, sync.rejoined(to, part.ids if active else [], after=k))
+        now = min(steps, sync.rejoined(to, ids if active else [], after=k))
         if now != to and now < steps:
             self._plan_for(now)
         if self.reference is not None and now < steps:
@@ -225,7 +239,7 @@ class RobotAgent(Role):
         """The plan covering step k (fetched if it does not), and the subscriptions it asks for there."""
         if self.plan.covers(k):
             wanted, self._sync_at = self.plan.wanted(k)
-            self.link.hear(wanted)
+            self._hear(wanted)
         else:
             self._follow_plan_from(k)
         self._part = None
@@ -239,13 +253,14 @@ class RobotAgent(Role):
             self._part = None
         if self.plan.ensure(k) or k >= self._sync_at:
             wanted, self._sync_at = self.plan.wanted(k)
-            self.link.hear(wanted)
+            self._hear(wanted)
         part = self._part_at(k)
         epoch = part.epoch
         checkpoint = self._is_checkpoint(k)
         net = self.network
         held = net.snapshot() if checkpoint and net is not None else None  # its network before step k
         counted = self._counters() if checkpoint else None  # and its filter's counts
+        links = self._links() if checkpoint else None  # and its links of the step before
         if not epoch.active:  # out of the team: frozen where it left, an obstacle (its pose on the cells only)
             self.plant.hold()
             if self.sensing is not None:
@@ -253,7 +268,8 @@ class RobotAgent(Role):
                 self._publish_out(k, (self._out_since, self.plan.out_until(k)))
             sync.idle(k)
             if checkpoint:
-                self._publish_sample(k, self.state, (0.0, 0.0), active=False, network=held, counters=counted)
+                self._publish_sample(k, self.state, (0.0, 0.0), active=False, network=held, counters=counted,
+                                     links=links)
             return
         self._out_since = None
         if epoch.seed is not None and k == epoch.start:  # it joins: estimates from its neighbours'
@@ -264,7 +280,7 @@ class RobotAgent(Role):
             net.record_own(k, self.state[ZHAT1])
             sent = net.send(k, self.state[:N_EXCHANGED])
         self._publish_state(k, sent)
-        values, ref = sync.gather(k, part.ids, self.state[ZHAT1])
+        values, ref = sync.gather(k, self._plan_ids(part), self.state[ZHAT1])
         weights = part.weights
         if self.modelled:  # what the modelled network delivers of the messages taken
             values, weights = net.take(k, part.ids, weights, [(v, v[SENT] != 0.0) for v in values], self.state[ZHAT1])
@@ -276,8 +292,12 @@ class RobotAgent(Role):
                 theta0 += (k - ref.step) * self.scn.dt * omega0
         before, scn = self.state, self.scn
         sensed = None if self.sensing is None else self._sensed(k, sync)
+        if self.radio is not None:  # its neighbours at step k: the robots in range (decided as it sensed)
+            values, weights = self.radio.values, [scn.communication.weight] * len(self.radio.values)
         self.state, v, w = law_step_one(before, values, weights, self.informed, theta0, omega0, z20,
-                                        part.px, part.py, scn.gains, scn.dt, scn.limits, scn.safety, sensed)
+                                        part.px, part.py, scn.gains, scn.dt, scn.limits, scn.filter, sensed)
+        if scn.filter is None:
+            sensed = None  # sensed for its links only: no filter counted
         self.tally.filtering = sensed is not None and bool(sensed.acting[0])
         if sensed is not None:
             self.tally.filter_acting += int(sensed.acting[0])
@@ -290,7 +310,7 @@ class RobotAgent(Role):
             v = w = 0.0
             self.state[X:THETA + 1] = before[X:THETA + 1]
         if checkpoint:
-            self._publish_sample(k, before, (v, w), network=held, counters=counted)
+            self._publish_sample(k, before, (v, w), network=held, counters=counted, links=links)
         sync.after(k)
 
     def _sensed(self, k: int, sync: StepSync):
@@ -326,10 +346,16 @@ class RobotAgent(Role):
                                                     s[ZHAT3], (s[RHO1], s[RHO2]), None, out))
 
     def _publish_sample(self, k: int, state: list[float], command, active: bool = True,
-                        network: list[float] | None = None, counters: list[int] | None = None) -> None:
+                        network: list[float] | None = None, counters: list[int] | None = None,
+                        links: tuple[list[int], list[int]] | None = None) -> None:
         self.link.publish_sample(k, msg.Sample.pack(
             self.robot_id, k, (state[X], state[Y], state[THETA]), command, rest_of(state), self.start.incarnation,
-            active, active and self.tally.filtering, network, counters))
+            active, active and self.tally.filtering, network, counters, *(links or (None, None))))
+
+    def _links(self) -> tuple[list[int], list[int]] | None:
+        """With [communication]: the robots it is linked with now and its counts, for a checkpoint."""
+        r = self.radio
+        return None if r is None else (r.held(), [r.added, r.removed])
 
     def _counters(self) -> list[int] | None:
         """With [safety]: its filter's counts so far, carried in its checkpoints for a successor to go on from."""
@@ -356,6 +382,7 @@ class RobotAgent(Role):
             plant=self.plant.kind, stale_steps=self.plant.stale_steps, rejoins=t.rejoins,
             safety=None if self.sensing is None else self.sensing.figures(t.filter_acting, t.filter_infeasible),
             network=self._network_figures(),
+            links=None if self.radio is None else [self.radio.added, self.radio.removed],
         ))
 
     def _network_figures(self) -> dict | None:

@@ -3,7 +3,8 @@ key of its grid cell, `swarm/<ns>/pose/<cx>/<cy>/<id>`, and subscribers to the 3
 followed as it moves. Cells are `track_range` wide, so those nine cover everything it tracks; a robot hears the
 robots near it, and the traffic grows with the robots per neighbourhood, not with m^2.
 
-Present only when the scenario has `[safety]`: without it no key, no subscriber, no code path.
+Present only when the scenario has `[safety]` or `[communication]` (whose robots take their neighbours' values
+from these messages too, agents.robot.radio): without them no key, no subscriber, no code path.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import math
 import zenoh
 
 from agents.robot.inbox import Inbox
+from agents.robot.radio import Radio
 from agents.robot.sensing import Proximity
 from agents.runtime.receipt import Drops
 from agents.runtime.waits import replies
@@ -30,7 +32,10 @@ class Sensing:
         self.drops = Drops()  # what it dropped of the poses (its figures' `dropped`; the robot's total counts it too)
         self.proximity = Proximity(
             inbox, me=robot_id, safety=scn.safety, v_max=scn.limits.v_max, dt=scn.dt, order=scn.index_of,
-            initial={r.id: r.initial for r in scn.robots}, drops=self.drops)
+            initial={r.id: r.initial for r in scn.robots}, drops=self.drops, comm=scn.communication,
+            lookahead=0.0 if scn.filter is None else scn.filter.lookahead)
+        comm = scn.communication
+        self.radio = None if comm is None else Radio(comm, me=robot_id, order=scn.index_of, offsets=scn.offsets)
         self.cell_size = self.proximity.reach
         self.cell: tuple[int, int] | None = None
         self.subs: dict[tuple[int, int], zenoh.Subscriber] = {}
@@ -65,11 +70,13 @@ class Sensing:
         pub.put(payload)
 
     def resumed(self, step: int, state: list[float]) -> None:
-        """A restarted robot does not know who was near at `step`: it asks every robot's state of that step once
-        (what it tracks follows from those), and listens to its cells."""
+        """A restarted robot does not know who was near at `step`: it tracks every robot there (its first step waits
+        for, and fetches, every robot's step message; those out of reach are let go at once), asks every robot's
+        state of that step once to begin with (a session just opened may not reach every queryable yet: what
+        does not come is fetched again), and listens to its cells."""
         p = self.proximity
         with p.inbox:
-            p.tracked.clear()
+            p.tracked = set(p.order) - {p.me}
             p.own[step] = (state[X], state[Y])
             p.done = step - 1
         for payload in replies(self.session, range_selector(self.keys.all_states, step, step + 1), self.drops):
@@ -85,7 +92,7 @@ class Sensing:
         """What the filter gets at step k (lockstep: after every tracked robot's step-k pose is in)."""
         if lockstep:
             self.proximity.wait(k, self._pull, check, give_up_s)
-        return self.proximity.sense(k, state[X], state[Y], realtime=not lockstep)
+        return self.proximity.sense(k, state[X], state[Y], realtime=not lockstep, radio=self.radio)
 
     def figures(self, acting: int, infeasible: int) -> dict:
         """What the robot reports of its safety filter (swarm.wire.messages.Report.safety)."""

@@ -137,9 +137,9 @@ class NeighbourStore:
         `timeout` for them, under one hold of the lock (a message arriving meanwhile wakes the wait only once
         they are all in): (values, the reference's state or None), taken if `consume` (later duplicates of step
         k, and earlier steps, are ignored from then on); None if they are not all in by then."""
-        def complete() -> bool:
-            got = self._by_step.get(k)
-            return got is not None and all(i in got for i in ids) and (reference is None or reference.has(k))
+        def complete() -> bool:  # (no ids: a range-limited robot, whose neighbours come on the pose cells)
+            got = self._by_step.get(k, {})
+            return all(i in got for i in ids) and (reference is None or reference.has(k))
 
         with self.inbox:
             if not complete() and timeout > 0:
@@ -151,11 +151,11 @@ class NeighbourStore:
                     self.inbox.wait(left, until=complete)
             if not complete():
                 return None
-            got = self._by_step[k]
+            got = self._by_step.get(k, {})
             values = [got[i] for i in ids]
             if not consume:
                 return values, None
-            del self._by_step[k]
+            self._by_step.pop(k, None)
             self._floor = k + 1
             return values, (reference.take(k) if reference is not None else None)
 

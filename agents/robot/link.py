@@ -43,8 +43,9 @@ class RobotLink:
         self.pub_sample = session.declare_publisher(keys.robot_sample(rid), congestion_control=cc)
         self.pub_event = session.declare_publisher(keys.robot_event(rid), congestion_control=cc)
         self.declared = [
-            session.declare_queryable(keys.robot_state(rid), partial(self._on_range, self.sent)),
-            session.declare_queryable(keys.robot_sample(rid), partial(self._on_range, self.samples)),
+            session.declare_queryable(keys.robot_state(rid), partial(self._on_range, self.sent, keys.robot_state(rid))),
+            session.declare_queryable(keys.robot_sample(rid),
+                                      partial(self._on_range, self.samples, keys.robot_sample(rid))),
             session.declare_queryable(keys.heard_by(rid), self._on_heard),
             session.declare_queryable(keys.robot_report(rid), self._on_report_query),
             session.declare_subscriber(keys.topology_membership, self._on_membership),
@@ -137,15 +138,15 @@ class RobotLink:
         if change is not None:
             self.on_change(change.step)
 
-    def _on_range(self, held: dict[int, bytes], query: zenoh.Query) -> None:
-        """Messages again, for `?from=;to=`: a neighbour that missed some, or the launcher missing samples."""
+    def _on_range(self, held: dict[int, bytes], key: str, query: zenoh.Query) -> None:
+        """Messages again, for `?from=;to=`: a neighbour that missed some, or the launcher missing samples. The
+        reply goes on this robot's own key (a query of every robot's, `robot/*/state`, has no key to reply on)."""
         with query:
             rng = step_range(query.parameters)
             if rng is None:
                 self.drops()
                 query.reply_err("expected ?from=<step>;to=<step>")
                 return
-            key = str(query.key_expr)
             for step in range(*rng):
                 payload = held.get(step)
                 if payload is not None:

@@ -26,15 +26,27 @@ from agents.defaults import PULL_AFTER_S, SENSE_MAX_AGE_S, TRACK_LEAD_S
 from agents.robot.inbox import Inbox
 from agents.runtime.errors import RunAborted
 from agents.runtime.receipt import Drops, decoded
+from swarm.communication import Communication
 from swarm.safety import Safety, Sensed
 from swarm.wire import messages as msg
 
 KEEP_POSE_STEPS = 64  # poses kept per robot behind the step being done
 
 
-def track_range(safety: Safety, v_max: float) -> float:
-    """How far out a robot is tracked: sensing range plus what two robots at top speed close in TRACK_LEAD_S."""
-    return safety.sensing_range + 2.0 * v_max * TRACK_LEAD_S
+def heard_range(safety: Safety | None, comm: Communication | None) -> float:
+    """How far a robot takes others into account: [safety]'s sensing range, [communication]'s range."""
+    return max(0.0 if safety is None else safety.sensing_range, 0.0 if comm is None else comm.range)
+
+
+def track_range(safety: Safety | None, v_max: float, comm: Communication | None = None) -> float:
+    """How far out a robot is tracked: the range it hears others within plus what two robots at top speed close in
+    TRACK_LEAD_S (infinite without a top speed: every robot)."""
+    return heard_range(safety, comm) + 2.0 * v_max * TRACK_LEAD_S
+
+
+def tracks(scn) -> bool:
+    """Whether a scenario's robots sense each other on the pose cells: with [safety] or [communication]."""
+    return scn.safety is not None or scn.communication is not None
 
 
 class Proximity:
@@ -42,12 +54,15 @@ class Proximity:
     id to its column in the scenario (sensed robots go to the filter in that order); `initial` the poses at step 0
     of every robot."""
 
-    def __init__(self, inbox: Inbox, *, me: int, safety: Safety, v_max: float, dt: float,
-                 order: dict[int, int], initial: dict[int, tuple], drops: Drops):
+    def __init__(self, inbox: Inbox, *, me: int, safety: Safety | None, v_max: float, dt: float,
+                 order: dict[int, int], initial: dict[int, tuple], drops: Drops,
+                 comm: Communication | None = None, lookahead: float | None = None):
         self.drops = drops
         self.inbox, self.me, self.safety, self.dt = inbox, me, safety, dt
         self.order = order
-        self.reach = track_range(safety, v_max)
+        self.reach = track_range(safety, v_max, comm)
+        self.heard = heard_range(safety, comm)  # a robot first heard within this of a step done is a miss
+        self.lookahead = safety.lookahead if lookahead is None else lookahead  # of the filter's points
         self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
         self.frozen: dict[int, tuple[int, int, tuple[float, float, float]]] = {}  # out of the team: from, until, pose
         self.own: dict[int, tuple[float, float]] = {}
@@ -73,8 +88,8 @@ class Proximity:
                 return
             if m.out is not None:
                 self.frozen[m.robot_id] = _merged(self.frozen.get(m.robot_id), m.out, tuple(m.pose))
-            else:
-                self.poses.setdefault(m.robot_id, {})[m.step] = tuple(m.pose)
+            else:  # the pose, then what a neighbour in range sums ([communication])
+                self.poses.setdefault(m.robot_id, {})[m.step] = (*m.pose, *m.exchanged)
             if m.robot_id not in self.tracked:
                 self._discovered(m.robot_id, m.step, m.pose)
             self.inbox.arrived()
@@ -89,7 +104,7 @@ class Proximity:
         self.tracked.add(rid)
         if step <= self.done and step in self.own:
             ox, oy = self.own[step]
-            if math.hypot(pose[0] - ox, pose[1] - oy) <= self.safety.sensing_range:
+            if math.hypot(pose[0] - ox, pose[1] - oy) <= self.heard:
                 self.misses += 1  # it was within range at a step already done without it
 
     # ---- lockstep -------------------------------------------------------------------------------------------
@@ -122,11 +137,30 @@ class Proximity:
                 self.inbox.wait(PULL_AFTER_S, until=lambda: not missing())
 
     # ---- what the filter gets -------------------------------------------------------------------------------
-    def sense(self, k: int, x: float, y: float, *, realtime: bool) -> Sensed:
+    def sense(self, k: int, x: float, y: float, *, realtime: bool, radio=None) -> Sensed:
         """The look-ahead points of the robots within sensing range of (x, y) at step k, in scenario order; their
         least centre distance is kept. Lockstep: their step-k poses; realtime: their newest (aged at most
-        SENSE_MAX_AGE_S). Trackers out of reach are let go."""
-        ell, r2 = self.safety.lookahead, self.safety.sensing_range * self.safety.sensing_range
+        SENSE_MAX_AGE_S). Trackers out of reach are let go. With a `radio` ([communication]), the step's edges
+        are decided from the same poses (agents.robot.radio), and with maintain the points of the kept ones go to
+        the filter too."""
+        found = self._scan(k, x, y, realtime)
+        points = []
+        if self.safety is not None:
+            ell, r2 = self.lookahead, self.safety.sensing_range * self.safety.sensing_range
+            for _, rid, d2, pose in found:
+                if d2 > r2:
+                    continue
+                d = math.sqrt(d2)
+                if d < self.least[0]:
+                    self.least = (d, k, rid)
+                points.append((pose[0] + ell * math.cos(pose[2]), pose[1] + ell * math.sin(pose[2])))
+        kept = None if radio is None else radio.decide(found, self.lookahead)
+        return Sensed.of_one(points, kept)
+
+    def _scan(self, k: int, x: float, y: float, realtime: bool) -> list[tuple[int, int, float, tuple]]:
+        """(scenario order, robot id, squared centre distance, its pose entry) of every robot heard at step k
+        within tracking reach, sorted by scenario order; d2 from this robot's x minus the other's, as the other
+        gets it from its own (negation is exact)."""
         found = []
         with self.inbox:
             self.own[k] = (x, y)
@@ -141,17 +175,13 @@ class Proximity:
                 d2 = dx * dx + dy * dy
                 if d2 > self.reach * self.reach:
                     self.tracked.discard(rid)
-                elif d2 <= r2:
+                else:
                     found.append((self.order[rid], rid, d2, pose))
                 if len(by_step) > 2 * KEEP_POSE_STEPS:  # now and then, not every step
                     for old in [s for s in by_step if s <= k - KEEP_POSE_STEPS]:
                         del by_step[old]
         found.sort()
-        for _, rid, d2, _ in found:
-            d = math.sqrt(d2)
-            if d < self.least[0]:
-                self.least = (d, k, rid)
-        return Sensed.of_one([(p[0] + ell * math.cos(p[2]), p[1] + ell * math.sin(p[2])) for *_, p in found])
+        return found
 
     def _frozen_at(self, rid: int, k: int):
         """The pose robot `rid` is stopped at out of the team at step k, if a message of it says so."""

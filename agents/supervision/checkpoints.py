@@ -15,6 +15,8 @@ class Held:
     state: list[float]
     network: list[float] | None = None
     counters: list[int] | None = None
+    links: list[int] | None = None  # [communication]: the robots it was linked with at the step before
+    link_counts: list[int] | None = None  # ... and its edges added and removed so far
 
 
 class LockstepCheckpoints:

@@ -39,6 +39,7 @@ ROBOT_ID = Int(lo=1)
 STEP = Int(lo=0)
 COUNT = Int(lo=0)
 COUNTERS = Struct(COUNT, COUNT, make=lambda a, b: [a, b], parts=list, doc="[acting, infeasible]")
+LINK_COUNTS = Struct(COUNT, COUNT, make=lambda a, b: [a, b], parts=list, doc="[edges added, edges removed]")
 EDGE = Struct(ROBOT_ID, ROBOT_ID, Float(), make=lambda i, j, w: [i, j, w], parts=list, doc="[i, j, b_ji]")
 REPAIR = Str("chain", "none")
 
@@ -161,6 +162,11 @@ class Sample(Message):
     counters: list[int] | None = wire("c", Nullable(COUNTERS), "with [safety]: "
                                       "its filter's [acting, infeasible] steps before this one (this incarnation's "
                                       "and its predecessors')", default=None, omit_none=True)
+    links: list[int] | None = wire("l", Nullable(ListOf(ROBOT_ID)), "with [communication]: the robots it was "
+                                   "linked with at the step before (the hysteresis state its successor starts from)",
+                                   default=None, omit_none=True)
+    link_counts: list[int] | None = wire("lc", Nullable(LINK_COUNTS), "with [communication]: its edges added and "
+                                         "removed before this step", default=None, omit_none=True)
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order (rows 0-4, x, y, theta, then rho1, rho2)."""
@@ -202,6 +208,8 @@ class Report(Message):
                                default=None)
     network: dict | None = wire("network", Nullable(NETWORK), "with [network]: its messages (docs/network.md)",
                                 default=None, omit_none=True)
+    links: list[int] | None = wire("links", Nullable(LINK_COUNTS), "with [communication]: its edges added and "
+                                   "removed over the run", default=None, omit_none=True)
 
 
 # ---- topology ------------------------------------------------------------------------------------------------------
@@ -377,6 +385,10 @@ class Resume(Message):
     counters: list[int] | None = wire("counters", Nullable(COUNTERS),
                                       "with [safety]: its filter's [acting, infeasible] steps at its checkpoint",
                                       default=None, omit_none=True)
+    links: list[int] | None = wire("links", Nullable(ListOf(ROBOT_ID)), "with [communication]: the robots it was "
+                                   "linked with at the step before its checkpoint", default=None, omit_none=True)
+    link_counts: list[int] | None = wire("link_counts", Nullable(LINK_COUNTS), "with [communication]: its edges "
+                                         "added and removed before it", default=None, omit_none=True)
 
 
 @message("restart")

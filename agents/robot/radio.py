@@ -1,0 +1,61 @@
+"""A robot's edges of a range-limited graph ([communication], swarm.communication): decided each step from what it
+senses on the pose cells (agents.robot.sensing), not handed out by the topology manager. A plain value holder,
+no zenoh: the proximity store hands it the step's poses.
+
+At step k a robot is linked with every robot of the team whose step-k pose is within range - hysteresis of its
+own, and stays linked while within range (`swarm.communication.linked`, on the same d2 the other end computes);
+its neighbours' values for the law come from the same state messages (the pose cells carry the exchanged rows),
+summed in scenario order as the simulator's CSR rows are. The hysteresis state is the set linked at the step
+before: carried in the robot's checkpoints (Sample `links`) and handed back to its successor (Resume `links`).
+With maintain, the look-ahead points of the linked robots that are also its neighbours in the formation go to the
+safety filter, whose barrier keeps them within `keep`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from swarm.communication import Communication, formation_linked, linked
+
+
+class Radio:
+    """Robot `me`'s links at the step just decided, and its counts of edges added and removed."""
+
+    def __init__(self, comm: Communication, *, me: int, order: dict[int, int], offsets):
+        self.comm, self.me = comm, me
+        self.ox = [float(v) for v in offsets[0]]
+        self.oy = [float(v) for v in offsets[1]]
+        self.mine = order[me]
+        self.linked: frozenset[int] = frozenset()  # the robots it is linked with (after the step decided)
+        self.ids: list[int] = []  # ... in scenario order, the law's summing order
+        self.values: list[tuple[float, ...]] = []  # their exchanged rows at the step
+        self.added = self.removed = 0
+
+    def restore(self, links: list[int] | None, counts: list[int] | None) -> None:
+        """A restarted robot's hysteresis state and counts, from its checkpoint."""
+        self.linked = frozenset(links or ())
+        if counts is not None:
+            self.added, self.removed = counts
+
+    def decide(self, found, lookahead: float) -> list[tuple[float, float]] | None:
+        """The step's links from `found` [(scenario order, id, d2, pose entry)], sorted by order; returns the
+        look-ahead points of the kept ones (maintain), else None. A robot out of the team (a pose without
+        exchanged rows: stopped) is not linked."""
+        comm, was = self.comm, self.linked
+        now = [(o, rid, pose) for o, rid, d2, pose in found if len(pose) > 3 and linked(d2, rid in was, comm)]
+        ids = frozenset(rid for _, rid, _ in now)
+        self.added += len(ids - was)
+        self.removed += len(was - ids)
+        self.linked = ids
+        self.ids = [rid for _, rid, _ in now]
+        self.values = [pose[3:7] for _, _, pose in now]
+        if not comm.maintain:
+            return None
+        ox, oy = self.ox[self.mine], self.oy[self.mine]
+        return [(p[0] + lookahead * math.cos(p[2]), p[1] + lookahead * math.sin(p[2])) for o, _, p in now
+                if formation_linked(ox - self.ox[o], oy - self.oy[o], comm)]
+
+    def held(self) -> list[int]:
+        """What a checkpoint carries: the robots linked at the step before it."""
+        return sorted(self.linked)
+
