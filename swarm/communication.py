@@ -171,6 +171,7 @@ class GraphLog:
     added: int = 0
     removed: int = 0
     _last: tuple = field(default=(None, None, None), repr=False)  # the edges lambda2 was last computed for
+    pairs: list | None = field(default_factory=list)  # each sample's edges [(i, j)] up to LAMBDA2_MAX_ROBOTS, else None
 
     def record(self, t: float, m: int, i: np.ndarray, j: np.ndarray, weight: float,
                among: np.ndarray | None = None) -> None:
@@ -182,6 +183,10 @@ class GraphLog:
             lam = lambda2(m, i, j, weight, among) if ok else 0.0
             self._last = (len(i), i.copy(), j.copy())
         self.t.append(t)
+        if self.pairs is not None:
+            self.pairs = None if m > LAMBDA2_MAX_ROBOTS else self.pairs
+        if self.pairs is not None:  # the viewer draws them (a sample's edges, as tuples of robot indices)
+            self.pairs.append(self.pairs[-1] if same and self.pairs else list(zip(i.tolist(), j.tolist())))
         self.edges.append(len(i))
         self.lambda2.append(lam)
         self.connected.append(bool(ok))
@@ -197,22 +202,28 @@ class GraphLog:
                 "min_edges": min(self.edges, default=0), "max_edges": max(self.edges, default=0)}
 
 
+def edges_at(comm: Communication, m: int, x: np.ndarray, y: np.ndarray, links: dict, index_of: dict[int, int],
+             *, decide: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The edges of a step from a distributed run's samples of it: its poses and the links each robot carried in
+    (those of the step before: the hysteresis state), by `Links`' rule and arithmetic; `decide` False: the links
+    as carried (the final sample, after the last step). `links`: robot id -> the ids it was linked with."""
+    pairs = sorted({(min(index_of[a], index_of[b]), max(index_of[a], index_of[b]))
+                    for a, ids in links.items() for b in ids if a in index_of and b in index_of})
+    before = Links(comm, m, np.zeros((2, m)), np.array([p[0] for p in pairs], dtype=np.int64),
+                   np.array([p[1] for p in pairs], dtype=np.int64))
+    if decide:
+        before.update(x, y)
+    return before.i, before.j
+
+
 def sampled_graph(comm: Communication, m: int, t: np.ndarray, x: np.ndarray, y: np.ndarray, links: dict,
                   index_of: dict[int, int]) -> GraphLog:
-    """The graph at each recorded step of a distributed run, from its samples alone: the poses of the step and
-    the links each robot carried in (those of the step before: the hysteresis state) decide the step's edges by
-    the same rule and arithmetic as `Links` (the final sample, after the last step, has the last step's links).
-    `links`: row -> {robot id -> the ids it was linked with}."""
+    """The graph at each recorded step of a distributed run, from its samples alone (`edges_at`); `links`: row
+    -> {robot id -> the ids it was linked with}."""
     log = GraphLog()
-    last = len(t) - 1
     for row in range(len(t)):
-        pairs = sorted({(min(index_of[a], index_of[b]), max(index_of[a], index_of[b]))
-                        for a, ids in links.get(row, {}).items() for b in ids if b in index_of})
-        before = Links(comm, m, np.zeros((2, m)), np.array([p[0] for p in pairs], dtype=np.int64),
-                       np.array([p[1] for p in pairs], dtype=np.int64))
-        if row < last:
-            before.update(x[row], y[row])
-        log.record(float(t[row]), m, before.i, before.j, comm.weight)
+        i, j = edges_at(comm, m, x[row], y[row], links.get(row, {}), index_of, decide=row < len(t) - 1)
+        log.record(float(t[row]), m, i, j, comm.weight)
     return log
 
 

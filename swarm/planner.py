@@ -198,6 +198,11 @@ class TopologyPlanner:
         """Switch to a scenario graph or to a new edge list from the first step not yet handed out.
         Returns (from step, graph name). Raises ScenarioError for an unknown graph, bad edges or a disconnected
         graph, naming the problem."""
+        comm = self.scn.communication
+        if comm is not None:
+            raise ScenarioError(f"topology: the graph of this run follows the robots' positions ([communication], "
+                                f"range {comm.range:g} m): each robot links with those in range, so no graph can be "
+                                f"set")
         if graph is not None:
             if graph not in self.graphs:
                 raise ScenarioError(f"graph: {graph!r} is not defined (defined: {', '.join(self.graphs)})")

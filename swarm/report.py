@@ -29,6 +29,7 @@ def figure_names(switching: bool) -> dict[str, str]:
         "path": f"fig{n + 3}_path.png",
         "formation": "formation_error.png",
         "least_distance": "least_distance.png",
+        "graph": "graph_lambda2.png",
     }
 
 
@@ -82,6 +83,8 @@ def report_figures(scn, traj) -> dict:
                "formation": _errors_figure(plt, scn, traj)}
     if scn.safety is not None:
         figures["least_distance"] = _least_distance_figure(plt, scn, traj)
+    if traj.graph is not None:
+        figures["graph"] = _graph_figure(plt, scn, traj)
     for fig in figures.values():
         fig.tight_layout()
     return figures
@@ -114,6 +117,31 @@ def _team_centroid(scn, traj):
     count = active.sum(axis=1)
     return (active, np.where(active, traj.x, 0.0).sum(axis=1) / count,
             np.where(active, traj.y, 0.0).sum(axis=1) / count)
+
+
+def _graph_figure(plt, scn, traj):
+    """[communication]: lambda2 of the graph's Laplacian and its edge count against time; a split shaded."""
+    g = traj.graph
+    t = np.asarray(g.t)
+    fig, ax = plt.subplots(figsize=SIZE_IN)
+    lam = np.array([np.nan if v is None else v for v in g.lambda2])
+    ax.plot(t, lam, "-", label=r"$\lambda_2$ (algebraic connectivity)")
+    split = ~np.asarray(g.connected)
+    if split.any():
+        ax.fill_between(t, 0, 1, where=split, transform=ax.get_xaxis_transform(), color="tab:red", alpha=0.15,
+                        label="disconnected")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\lambda_2$")
+    ax.grid(alpha=0.3)
+    right = ax.twinx()
+    right.step(t, g.edges, "-", where="post", color="tab:gray", alpha=0.7, label="edges")
+    right.set_ylabel("edges")
+    c = scn.communication
+    ax.set_title(f"range {c.range:g} m, hysteresis {c.hysteresis:g} m{', maintained' if c.maintain else ''}")
+    lines = ax.get_legend_handles_labels()
+    more = right.get_legend_handles_labels()
+    ax.legend(lines[0] + more[0], lines[1] + more[1], fontsize="small")
+    return fig
 
 
 def _centroid_figure(plt, t, c, r, label: str):

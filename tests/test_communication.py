@@ -192,7 +192,7 @@ def test_lockstep_equals_simulate_with_edges_changing_and_a_robot_killed(tmp_pat
     sim = Proc("simulate", "range-limited", "--duration", "20", "--out", tmp_path / "sim", "--json")
     code, sout, err = sim.finish()
     assert code == 0, err
-    run = Proc("run", "range-limited", "--duration", "20", "--out", tmp_path / "run", "--json",
+    run = Proc("run", "--viewer", "save", "range-limited", "--duration", "20", "--out", tmp_path / "run", "--json",
                "--fault", "kill:robot-2@5")
     code, rout, err = run.finish(240)
     assert code == 0, err
@@ -204,3 +204,46 @@ def test_lockstep_equals_simulate_with_edges_changing_and_a_robot_killed(tmp_pat
     assert mr["communication"] == ms["communication"]
     assert ms["communication"]["edges_added"] + ms["communication"]["edges_removed"] >= 10
     assert mr["sensing"]["sensing_misses"] == 0
+    # the live viewer drew each sample's edges, as the samples tell them, and logged each change
+    drawn, texts = graph_drawn(tmp_path / "run" / "recording.rrd")
+    assert [drawn[k] for k in sorted(drawn)] == a["graph_edges"].tolist()
+    assert sum("communication: edges" in t for t in texts) >= 10
+
+
+def graph_drawn(path) -> tuple[dict[int, int], list[str]]:
+    """The edges drawn at each step of a saved recording, and the texts of its event log."""
+    from rerun.chunk import RrdReader
+    from test_viewer import rows_and_texts
+
+    drawn = {}
+    for c in RrdReader(str(path)).stream().to_chunks():
+        if c.entity_path == "/world/graph" and not c.is_static:
+            rb = c.to_record_batch()
+            col = [n for n in rb.schema.names if n.endswith("LineStrips2D:strips")][0]
+            for k, v in zip(rb.column("step").to_pylist(), rb.column(col).to_pylist()):
+                drawn[k] = len(v or [])
+    return drawn, rows_and_texts(path)[1]
+
+
+def test_simulate_draws_the_edges_as_they_appear_and_go_and_report_plots_lambda2(tmp_path):
+    from swarm.report import write_report
+
+    sim = Proc("simulate", "--viewer", "save", "range-limited", "--duration", "12", "--out", tmp_path / "sim")
+    code, _, err = sim.finish()
+    assert code == 0, err
+    with np.load(tmp_path / "sim" / "trajectory.npz") as f:
+        counts = f["graph_edges"].tolist()
+    drawn, texts = graph_drawn(tmp_path / "sim" / "recording.rrd")
+    assert [drawn[k] for k in sorted(drawn)] == counts and len(set(counts)) > 3
+    assert any(t.startswith("communication: edges") for t in texts)
+    written = {p.name for p in write_report(tmp_path / "sim")}
+    assert "graph_lambda2.png" in written
+
+
+def test_a_live_topology_change_is_refused_when_the_graph_follows_the_robots():
+    from swarm.planner import TopologyPlanner
+
+    p = TopologyPlanner(load_scenario("range-limited"), horizon_steps=100)
+    with pytest.raises(ScenarioError, match=r"^topology: the graph of this run follows the robots' positions "
+                                            r"\(\[communication\], range 0.7 m\)"):
+        p.set_live(edges=[[1, 2], [2, 3], [3, 4], [4, 5], [5, 6]])

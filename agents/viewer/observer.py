@@ -26,6 +26,7 @@ from agents.viewer.recording import (
     serve_line,
     serve_until_interrupted,
 )
+from swarm.communication import edges_at
 from swarm.scenarios import Scenario, reference_warnings
 from swarm.wire import messages as msg
 from swarm.wire.identity import VIEWER
@@ -73,7 +74,7 @@ class LiveViewer:
         with self.lock:
             if s.step > self.logged_until:
                 by_robot = self.samples.setdefault(s.step, {})
-                by_robot[s.robot_id] = (s.pose, s.active, s.filtering, s.rest[5:7])
+                by_robot[s.robot_id] = (s.pose, s.active, s.filtering, s.rest[5:7], s.links)
                 if len(by_robot) == self.m:
                     self.ready += 1
                     self.lock.notify()
@@ -199,7 +200,9 @@ class LiveViewer:
             self.graph_until = max(replan, self.logged_until + 1 if not frames else frames[0][0])
             self.pending_epochs = [e for e in self.pending_epochs if e.start < self.graph_until]
         for k, by_robot, q0 in frames:
-            while k >= self.graph_until:
+            if self.scn.communication is not None:  # the graph follows the robots: this step's, from the samples
+                self._range_limited_graph(k, by_robot)
+            while self.scn.communication is None and k >= self.graph_until:
                 epochs = self._graph_epochs(self.graph_until)
                 if not epochs:
                     break
@@ -215,7 +218,7 @@ class LiveViewer:
             active = np.ones(self.m, dtype=bool)
             filtering = np.zeros(self.m, dtype=bool)
             rho = np.zeros((2, self.m))
-            for rid, (pose, on, acting, gains) in by_robot.items():
+            for rid, (pose, on, acting, gains, _) in by_robot.items():
                 poses[index[rid]] = pose
                 active[index[rid]] = on
                 filtering[index[rid]] = acting
@@ -223,6 +226,20 @@ class LiveViewer:
             self.logger.frame(k, poses, None if q0 is None else np.asarray(q0), active, filtering,
                               rho if self.scn.gains.adaptive else None)
         return len(frames)
+
+
+    def _range_limited_graph(self, k: int, by_robot: dict) -> None:
+        """[communication]: the edges of step k from its samples (swarm.communication.edges_at), drawn as they
+        appear and go, each change a line of the event log."""
+        index = self.scn.index_of
+        x, y = np.zeros(self.m), np.zeros(self.m)
+        for rid, (pose, *_) in by_robot.items():
+            x[index[rid]], y[index[rid]] = pose[0], pose[1]
+        links = {rid: v[4] or [] for rid, v in by_robot.items()}
+        i, j = edges_at(self.scn.communication, self.m, x, y, links, index, decide=k < self.scn.steps)
+        ids = self.scn.robot_ids
+        edges = [(ids[a], ids[b]) for a, b in zip(i.tolist(), j.tolist())]
+        self.logger.set_edges(k, edges)
 
 
 class ViewerProcess(Role):

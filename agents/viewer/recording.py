@@ -208,6 +208,15 @@ class SwarmLogger:
         self.edges = [(int(e[0]), int(e[1])) for e in edges]
         self.event(step, f"topology: graph {name!r} from step {step} (t = {step * self.scn.dt:g} s)")
 
+    def set_edges(self, step: int, edges: list[tuple[int, int]]) -> None:
+        """A range-limited graph's edges at `step` (robot id pairs, i < j); a change is a line of the log."""
+        old, new = set(self.edges), set(edges)
+        if old != new:
+            gone, came = sorted(old - new), sorted(new - old)
+            text = ", ".join([*(f"+{a}-{b}" for a, b in came), *(f"-{a}-{b}" for a, b in gone)])
+            self.event(step, f"communication: edges {text} ({len(new)} now)")
+        self.edges = list(edges)
+
     def event(self, step: int, text: str, level: str = "INFO") -> None:
         self._time(step)
         self.rec.log("events", rr.TextLog(text, level=level))
@@ -319,11 +328,16 @@ def log_trajectory(logger: SwarmLogger, traj, record_steps: np.ndarray, graph_at
     """Log an in-process run (swarm simulate) sample by sample; `graph_at(step)` -> (name, edges) of the graph
     in use (over the robots in the team)."""
     current = None
+    pairs = None if traj.graph is None else traj.graph.pairs  # [communication]: each sample's own edges
+    ids = logger.scn.robot_ids
     for r, step in enumerate(record_steps):
-        name, edges = graph_at(int(step))
-        if (name, edges) != current:
-            logger.set_graph(int(step), name, edges)
-            current = (name, edges)
+        if pairs is not None:
+            logger.set_edges(int(step), [(ids[a], ids[b]) for a, b in pairs[r]])
+        elif traj.graph is None:
+            name, edges = graph_at(int(step))
+            if (name, edges) != current:
+                logger.set_graph(int(step), name, edges)
+                current = (name, edges)
         poses = np.stack([traj.x[r], traj.y[r], traj.theta[r]], axis=1)
         filtering = None if traj.filtering is None else traj.filtering[r]
         rho = None if traj.rho is None else traj.rho[:, r]
