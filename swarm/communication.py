@@ -170,6 +170,7 @@ class GraphLog:
     connected: list[bool] = field(default_factory=list)
     added: int = 0
     removed: int = 0
+    one_sided: int | None = None  # a distributed realtime run: robot-steps an edge was decided by one end only
     _last: tuple = field(default=(None, None, None), repr=False)  # the edges lambda2 was last computed for
     pairs: list | None = field(default_factory=list)  # each sample's edges [(i, j)] up to LAMBDA2_MAX_ROBOTS, else None
 
@@ -199,7 +200,8 @@ class GraphLog:
                 "min_lambda2": least[0], "min_lambda2_t": least[1],
                 "disconnected_steps": sum(1 for ok in self.connected if not ok),
                 "recorded_steps": len(self.connected),
-                "min_edges": min(self.edges, default=0), "max_edges": max(self.edges, default=0)}
+                "min_edges": min(self.edges, default=0), "max_edges": max(self.edges, default=0),
+                **({} if self.one_sided is None else {"one_sided_steps": self.one_sided})}
 
 
 def edges_at(comm: Communication, m: int, x: np.ndarray, y: np.ndarray, links: dict, index_of: dict[int, int],

@@ -37,7 +37,7 @@ class Collected:
 
     def __init__(self, scn: Scenario, *, mode: Mode = Mode.LOCKSTEP, checkpoints: bool = True,
                  drops: Drops | None = None, on_step=None, journal=None, sync_at_checkpoints: bool = False):
-        self.scn = scn
+        self.scn, self.mode = scn, mode
         self.drops = drops if drops is not None else Drops()
         self.lock = threading.Lock()
         self.record_steps = scn.record_steps()
@@ -235,7 +235,9 @@ class Collected:
         log = sampled_graph(comm, len(self.scn.robots), self.record_steps * self.scn.dt, self.pose[0],
                             self.pose[1], self.links, self.scn.index_of)
         counts = [r.links for r in self.reports.values() if r.links is not None]
-        log.added, log.removed = (sum(c[q] for c in counts) // 2 for q in (0, 1))
+        log.added, log.removed = (sum(c[q] for c in counts) // 2 for q in ("added", "removed"))
+        if self.mode == Mode.REALTIME:  # (lockstep: both ends decide from the same numbers)
+            log.one_sided = sum(c["one_sided"] for c in counts)
         return log
 
 

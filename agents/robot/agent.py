@@ -333,7 +333,8 @@ class RobotAgent(Role):
         for it; `sent` tells the model), in realtime only if the trigger lets it through."""
         s = self.state
         payload = msg.RobotState.pack(self.robot_id, k, s[:N_EXCHANGED], (s[X], s[Y], s[THETA]), s[ZHAT3],
-                                      (s[RHO1], s[RHO2]), None if sent else True)
+                                      (s[RHO1], s[RHO2]), None if sent else True, None,
+                                      None if self.radio is None else self.radio.held())
         if sent or self.modelled:
             self.link.publish_state(k, payload)
         if self.sensing is not None:
@@ -382,7 +383,7 @@ class RobotAgent(Role):
             plant=self.plant.kind, stale_steps=self.plant.stale_steps, rejoins=t.rejoins,
             safety=None if self.sensing is None else self.sensing.figures(t.filter_acting, t.filter_infeasible),
             network=self._network_figures(),
-            links=None if self.radio is None else [self.radio.added, self.radio.removed],
+            links=None if self.radio is None else self.radio.figures(),
         ))
 
     def _network_figures(self) -> dict | None:

@@ -30,6 +30,7 @@ class Radio:
         self.ids: list[int] = []  # ... in scenario order, the law's summing order
         self.values: list[tuple[float, ...]] = []  # their exchanged rows at the step
         self.added = self.removed = 0
+        self.one_sided = 0  # realtime: robot-steps an edge it decided was not (yet) listed by the other end
 
     def restore(self, links: list[int] | None, counts: list[int] | None) -> None:
         """A restarted robot's hysteresis state and counts, from its checkpoint."""
@@ -37,16 +38,22 @@ class Radio:
         if counts is not None:
             self.added, self.removed = counts
 
-    def decide(self, found, lookahead: float) -> list[tuple[float, float]] | None:
+    def decide(self, found, lookahead: float, listed: dict | None = None) -> list[tuple[float, float]] | None:
         """The step's links from `found` [(scenario order, id, d2, pose entry)], sorted by order; returns the
         look-ahead points of the kept ones (maintain), else None. A robot out of the team (a pose without
-        exchanged rows: stopped) is not linked."""
+        exchanged rows: stopped) is not linked. `listed` (realtime): robot id -> the links its newest message
+        lists; an edge is used only while the other end lists it too (each end sees the other's pose at its own
+        age, so near the threshold the two may decide apart: then neither uses it)."""
         comm, was = self.comm, self.linked
         now = [(o, rid, pose) for o, rid, d2, pose in found if len(pose) > 3 and linked(d2, rid in was, comm)]
         ids = frozenset(rid for _, rid, _ in now)
         self.added += len(ids - was)
         self.removed += len(was - ids)
         self.linked = ids
+        if listed is not None:
+            used = [x for x in now if self.me in listed.get(x[1], ())]
+            self.one_sided += len(now) - len(used)
+            now = used
         self.ids = [rid for _, rid, _ in now]
         self.values = [pose[3:7] for _, _, pose in now]
         if not comm.maintain:
@@ -54,6 +61,10 @@ class Radio:
         ox, oy = self.ox[self.mine], self.oy[self.mine]
         return [(p[0] + lookahead * math.cos(p[2]), p[1] + lookahead * math.sin(p[2])) for o, _, p in now
                 if formation_linked(ox - self.ox[o], oy - self.oy[o], comm)]
+
+    def figures(self) -> dict:
+        """What its report says of its links (swarm.wire.messages.Report.links)."""
+        return {"added": self.added, "removed": self.removed, "one_sided": self.one_sided}
 
     def held(self) -> list[int]:
         """What a checkpoint carries: the robots linked at the step before it."""

@@ -65,6 +65,7 @@ class Proximity:
         self.lookahead = safety.lookahead if lookahead is None else lookahead  # of the filter's points
         self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
         self.frozen: dict[int, tuple[int, int, tuple[float, float, float]]] = {}  # out of the team: from, until, pose
+        self.listed: dict[int, tuple[int, frozenset]] = {}  # [communication]: each robot's newest (step, links)
         self.own: dict[int, tuple[float, float]] = {}
         x0, y0 = initial[me][:2]
         self.tracked = {rid for rid, p in initial.items()
@@ -90,6 +91,8 @@ class Proximity:
                 self.frozen[m.robot_id] = _merged(self.frozen.get(m.robot_id), m.out, tuple(m.pose))
             else:  # the pose, then what a neighbour in range sums ([communication])
                 self.poses.setdefault(m.robot_id, {})[m.step] = (*m.pose, *m.exchanged)
+                if m.links is not None and m.step >= self.listed.get(m.robot_id, (-1,))[0]:
+                    self.listed[m.robot_id] = (m.step, frozenset(m.links))
             if m.robot_id not in self.tracked:
                 self._discovered(m.robot_id, m.step, m.pose)
             self.inbox.arrived()
@@ -154,7 +157,8 @@ class Proximity:
                 if d < self.least[0]:
                     self.least = (d, k, rid)
                 points.append((pose[0] + ell * math.cos(pose[2]), pose[1] + ell * math.sin(pose[2])))
-        kept = None if radio is None else radio.decide(found, self.lookahead)
+        listed = {rid: links for rid, (_, links) in self.listed.items()} if realtime else None
+        kept = None if radio is None else radio.decide(found, self.lookahead, listed)
         return Sensed.of_one(points, kept)
 
     def _scan(self, k: int, x: float, y: float, realtime: bool) -> list[tuple[int, int, float, tuple]]:

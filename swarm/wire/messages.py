@@ -101,6 +101,9 @@ class RobotState(Message):
                                        "out of the team and frozen at this pose from step `from` to before `until` "
                                        "(-1: no end known): an obstacle for the others' safety filters (put on the "
                                        "pose cells only); absent: in the team", default=None, omit_none=True)
+    links: list[int] | None = wire("l", Nullable(ListOf(ROBOT_ID)), "with [communication]: the robots it was linked "
+                                   "with at the step before (realtime: an edge is used only while both ends list "
+                                   "it)", default=None, omit_none=True)
 
     def full_state(self) -> list[float]:
         """The state in swarm.law's row order: the exchanged rows, zhat3, x, y, theta, rho1, rho2."""
@@ -177,6 +180,7 @@ SAFETY = Record(
     min_distance=Nullable(Float()), min_step=Int(lo=-1), min_with=Int(lo=-1), acting=COUNT, infeasible=COUNT,
     misses=COUNT, stale=COUNT, max_age_steps=COUNT, dropped=COUNT)
 NETWORK = Record(sent=COUNT, suppressed=COUNT, received=COUNT, missed=(Nullable(COUNT), None))
+LINKS = Record(added=COUNT, removed=COUNT, one_sided=COUNT)
 STEP_RUN = Struct(STEP, STEP, make=lambda a, b: [a, b], parts=list, doc="[first, last]")
 
 
@@ -208,8 +212,9 @@ class Report(Message):
                                default=None)
     network: dict | None = wire("network", Nullable(NETWORK), "with [network]: its messages (docs/network.md)",
                                 default=None, omit_none=True)
-    links: list[int] | None = wire("links", Nullable(LINK_COUNTS), "with [communication]: its edges added and "
-                                   "removed over the run", default=None, omit_none=True)
+    links: dict | None = wire("links", Nullable(LINKS), "with [communication]: its edges added and removed over "
+                              "the run, and (realtime) the steps an edge it decided was not listed by the other end",
+                              default=None, omit_none=True)
 
 
 # ---- topology ------------------------------------------------------------------------------------------------------
