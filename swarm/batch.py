@@ -24,7 +24,7 @@ from swarm.simulator import BlockStepper, Trajectory, link_pairs, networked_sums
 
 
 def batchable(scn: Scenario) -> bool:
-    return scn.safety is None and scn.membership.always_all
+    return scn.safety is None and scn.communication is None and scn.membership.always_all
 
 
 def batch_key(scn: Scenario) -> tuple:

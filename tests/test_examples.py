@@ -61,3 +61,13 @@ def test_network_trigger(tmp_path):
     sent = [float(r[1].rstrip("%")) for r in rows]  # threshold 0: every step a value moved at all
     assert len(rows) == 8 and sent[0] > 99.0 and sent[-1] < 10.0 and sent == sorted(sent, reverse=True)
     assert (tmp_path / "t.png").stat().st_size > 10_000
+
+
+def test_range_sweep(tmp_path):
+    out = example("range_sweep.py", "--ranges", "0.7:1.3:2", "--seeds", 1, "--duration", 20, "--workers", 1,
+                  "--out", tmp_path / "r.png")
+    rows = [ln.split() for ln in out.splitlines()[1:-1]]
+    split = {(r[0], r[1]): float(r[-1].rstrip("%")) for r in rows}
+    assert split[("True", "0.7")] == split[("True", "1.3")] == 0.0  # maintained: never split
+    assert split[("False", "0.7")] > 50.0 and split[("False", "1.3")] == 0.0  # free: split at 0.7 m, not at 1.3 m
+    assert (tmp_path / "r.png").is_file()

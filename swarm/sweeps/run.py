@@ -30,6 +30,7 @@ FIGURES = ("final_centroid_error", "final_heading_error", "final_formation_error
 
 
 NETWORK_FIGURES = ("sent_fraction", "lost_fraction")
+COMMUNICATION_FIGURES = ("disconnected_fraction", "min_lambda2")
 
 
 def network_fractions(net: dict) -> dict:
@@ -42,9 +43,10 @@ def network_fractions(net: dict) -> dict:
 
 def extra_figures(scn) -> list[str]:
     """The figures a sweep of `scn` has beyond FIGURES: the least distance with [safety], the messages with
-    [network]."""
-    return [*(["min_distance"] if scn.safety is not None else []), *(NETWORK_FIGURES if scn.network is not None
-                                                                      else [])]
+    [network], the graph's splits with [communication]."""
+    return [*(["min_distance"] if scn.safety is not None else []),
+            *(NETWORK_FIGURES if scn.network is not None else []),
+            *(COMMUNICATION_FIGURES if scn.communication is not None else [])]
 
 
 def figures_of(scn, traj) -> dict:
@@ -58,6 +60,10 @@ def figures_of(scn, traj) -> dict:
         out["min_distance"] = m["safety"]["min_distance"]
     if "network" in m:  # what the robots sent of what they would have, and what of it was lost
         out.update(network_fractions(m["network"]))
+    if "communication" in m:  # how much of the run the range-limited graph was split, its least lambda2
+        c = m["communication"]
+        out["disconnected_fraction"] = c["disconnected_steps"] / c["recorded_steps"]
+        out["min_lambda2"] = c["min_lambda2"]
     return out
 
 
