@@ -95,9 +95,7 @@ class Links:
     def update(self, x: np.ndarray, y: np.ndarray, active: np.ndarray | None = None) -> bool:
         """The edges of a step from its poses (the robots in the team only) and the edges of the step before;
         whether they changed."""
-        i, j, d2 = near_pairs(x, y, self.comm.range, active)
-        up = i < j
-        i, j, d2 = i[up], j[up], d2[up]
+        i, j, d2 = near_pairs(x, y, self.comm.range, active, upper=True)
         old = self.keys
         keys = i * self.m + j  # sorted: near_pairs sorts by i then j
         if len(old):

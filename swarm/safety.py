@@ -247,10 +247,12 @@ def team_near_pairs(x: np.ndarray, y: np.ndarray, reach: float, active: np.ndarr
     return i[keep], j[keep], d2[keep]
 
 
-def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | None = None):
+def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | None = None, *,
+               upper: bool = False):
     """Every ordered pair (i, j), i != j, of robots whose centres are at most `reach` apart, found through a grid
     of cells `reach` wide (each robot looks in its own cell and the eight around it). `among`: a mask of the
-    robots that take part (None: all). Returns (i, j, d2) sorted by i then j, d2 = squared distance."""
+    robots that take part (None: all); `upper`: the pairs with i < j only. Returns (i, j, d2) sorted by i then j,
+    d2 = squared distance."""
     idx = np.arange(len(x)) if among is None else np.flatnonzero(among)
     if len(idx) < 2:
         empty = np.zeros(0, dtype=np.int64)
@@ -260,12 +262,14 @@ def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | N
         i, j = np.nonzero(~np.eye(len(idx), dtype=bool))
     else:
         i, j = _cell_pairs(xs, ys, reach)
+    if upper:
+        i, j = i[i < j], j[i < j]
     dx, dy = xs[i] - xs[j], ys[i] - ys[j]
     d2 = dx * dx + dy * dy
     keep = d2 <= reach * reach
-    i, j, d2 = idx[i[keep]], idx[j[keep]], d2[keep]
-    order = np.lexsort((j, i))
-    return i[order], j[order], d2[order]
+    i, j, d2 = i[keep], j[keep], d2[keep]
+    order = np.argsort(i * len(idx) + j)  # by i then j: one key per pair (the keys are distinct)
+    return idx[i[order]], idx[j[order]], d2[order]
 
 
 def _cell_pairs(xs: np.ndarray, ys: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:

@@ -19,7 +19,7 @@ from swarm.communication import (
 )
 from swarm.graph import components
 from swarm.law import Limits
-from swarm.safety import DEFAULT_GAIN, Safety
+from swarm.safety import DEFAULT_GAIN, Safety, near_pairs
 from swarm.scenarios.model import Graph, RobotSpec, ScenarioError, Topology, check_connected, positive
 
 COMMUNICATION_FIELDS = ("range", "hysteresis", "maintain", "weight", "lookahead", "gain")
@@ -79,7 +79,7 @@ def _check_pattern(comm: Communication, robots: tuple[RobotSpec, ...], offsets: 
     """The converged formation must be connected at range - hysteresis, or the run cannot settle connected."""
     ox, oy = offsets
     m = len(robots)
-    i, j = np.triu_indices(m, 1)
+    i, j, _ = near_pairs(np.ascontiguousarray(ox), np.ascontiguousarray(oy), comm.appear, upper=True)  # cells
     near = formation_linked(ox[i] - ox[j], oy[i] - oy[j], comm)
     comps = components(m, i[near], j[near])
     if len(comps) > 1:
