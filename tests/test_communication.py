@@ -247,3 +247,20 @@ def test_a_live_topology_change_is_refused_when_the_graph_follows_the_robots():
     with pytest.raises(ScenarioError, match=r"^topology: the graph of this run follows the robots' positions "
                                             r"\(\[communication\], range 0.7 m\)"):
         p.set_live(edges=[[1, 2], [2, 3], [3, 4], [4, 5], [5, 6]])
+
+
+@pytest.mark.processes
+def test_realtime_range_limited_stays_connected_and_closes_in(tmp_path):
+    """range-limited's first 60 s at the wall clock: each robot decides its edges from the newest poses it senses,
+    using an edge only while the other end lists it too. Never split; few one-sided robot-steps; the formation
+    closes in (measured 0.061-0.068 m at 60 s on a quiet machine, 0.195 m beside a sweep; simulate 0.048 m; a 90 s
+    run settles at 74-77 s: docs/communication.md)."""
+    run = Proc("run", "range-limited", "--mode", "realtime", "--duration", "60", "--viewer", "none",
+               "--out", tmp_path / "run", "--json")
+    code, out, err = run.finish(150)
+    assert code == 0, err
+    m = json.loads(out.strip().splitlines()[-1])
+    c = m["communication"]
+    assert c["disconnected_steps"] == 0 and c["edges_added"] >= 10
+    assert c["one_sided_steps"] < 0.01 * 6 * 3000
+    assert m["final"]["formation_error"] < 0.3 and m["final"]["centroid_error"] < 0.3
