@@ -17,7 +17,6 @@ they connect the robots at t = 0; a kept edge never breaks, so the graph stays c
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -233,6 +232,3 @@ def initial_edges(comm: Communication, x: np.ndarray, y: np.ndarray) -> tuple[np
     links.update(x, y)
     return links.i, links.j
 
-
-def default_lookahead(comm: Communication) -> float:
-    return LOOKAHEAD_OF_HYSTERESIS * comm.hysteresis if comm.hysteresis > 0 else math.nan

@@ -55,7 +55,7 @@ def test_simulate_summary_table(tmp_path):
         (["simulate", "nope"], "error: scenario: 'nope' is neither a file nor a built-in scenario"),
         (["simulate", "paper-fixed", "--duration", "-2"], "error: --duration: must be > 0, got -2.0"),
         (["simulate", "paper-fixed", "--duration", "0.0005"], "error: --duration: 0.0005 s is not a whole number of steps"),
-        (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: adaptive-rho, adaptive-wander, crossing, paper-fixed, paper-switching, turtlebot)"),
+        (["scenario", "show", "nope"], "error: scenario: 'nope' is not a built-in scenario (built-ins: adaptive-rho, adaptive-wander, crossing, paper-fixed, paper-switching, range-limited, turtlebot)"),
         (["run", "paper-fixed", "--serve-bind", "127.0.0.1"], "error: --serve-bind: needs --viewer serve"),
     ],
 )
