@@ -121,8 +121,10 @@ def feed_viewer(robots: int, seconds: float, out: Path, progress=None) -> dict:
                     raise RuntimeError("the viewer did not join within 60 s")
             if viewer.poll() is not None:
                 raise RuntimeError(f"the viewer exited with code {viewer.returncode}: see {out / 'viewer.log'}")
-            sample_pubs = [session.declare_publisher(keys.robot_sample(rid)) for rid in scn.robot_ids]
-            ref_pub = session.declare_publisher(keys.reference_state)
+            block = zenoh.CongestionControl.BLOCK  # as a robot's own sample publisher: none dropped under a burst
+            sample_pubs = [session.declare_publisher(keys.robot_sample(rid), congestion_control=block)
+                           for rid in scn.robot_ids]
+            ref_pub = session.declare_publisher(keys.reference_state, congestion_control=block)
             for pub in [*sample_pubs, ref_pub]:  # a put right after a declare can be lost (the notes, A3)
                 deadline = time.monotonic() + 10
                 while not pub.matching_status.matching and time.monotonic() < deadline:
