@@ -125,35 +125,34 @@ def both_ways(i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a[order], b[order]
 
 
-def lambda2(m: int, i: np.ndarray, j: np.ndarray, weight: float, among: np.ndarray | None = None) -> float | None:
-    """The algebraic connectivity (second least eigenvalue of the Laplacian) of the graph over the robots in
-    `among` (None: all): 0 when it is disconnected. None for a swarm too large for a dense solve."""
+def _restricted(m: int, i: np.ndarray, j: np.ndarray, among: np.ndarray | None):
+    """The robots in `among` (None: all) numbered 0..n-1, and the edges between them in those numbers."""
     idx = np.arange(m) if among is None else np.flatnonzero(among)
-    n = len(idx)
-    if n < 2:
-        return None
-    if n > LAMBDA2_MAX_ROBOTS:
-        return None
     where = np.full(m, -1, dtype=np.int64)
-    where[idx] = np.arange(n)
+    where[idx] = np.arange(len(idx))
     a, b = where[i], where[j]
     ok = (a >= 0) & (b >= 0)
+    return len(idx), a[ok], b[ok]
+
+
+def lambda2(m: int, i: np.ndarray, j: np.ndarray, weight: float, among: np.ndarray | None = None) -> float | None:
+    """The algebraic connectivity (second least eigenvalue of the Laplacian) of the graph over the robots in
+    `among` (None: all): 0 when it is disconnected. None for fewer than 2 robots, or a swarm too large for a dense
+    solve."""
+    n, a, b = _restricted(m, i, j, among)
+    if not 2 <= n <= LAMBDA2_MAX_ROBOTS:
+        return None
     lap = np.zeros((n, n))
-    np.add.at(lap, (a[ok], b[ok]), -weight)
-    np.add.at(lap, (b[ok], a[ok]), -weight)
+    np.add.at(lap, (a, b), -weight)
+    np.add.at(lap, (b, a), -weight)
     lap[np.diag_indices(n)] = -lap.sum(axis=1)
     return max(0.0, float(np.linalg.eigvalsh(lap)[1]))
 
 
 def connected(m: int, i: np.ndarray, j: np.ndarray, among: np.ndarray | None = None) -> bool:
-    idx = np.arange(m) if among is None else np.flatnonzero(among)
-    if len(idx) < 2:
-        return True
-    where = np.full(m, -1, dtype=np.int64)
-    where[idx] = np.arange(len(idx))
-    a, b = where[i], where[j]
-    ok = (a >= 0) & (b >= 0)
-    return len(components(len(idx), a[ok], b[ok])) == 1
+    """Whether the graph over the robots in `among` (None: all) is connected (its components counted)."""
+    n, a, b = _restricted(m, i, j, among)
+    return n < 2 or len(components(n, a, b)) == 1
 
 
 @dataclass
@@ -181,9 +180,9 @@ class GraphLog:
             lam = lambda2(m, i, j, weight, among) if ok else 0.0
             self._last = (len(i), i.copy(), j.copy())
         self.t.append(t)
-        if self.pairs is not None:
-            self.pairs = None if m > LAMBDA2_MAX_ROBOTS else self.pairs
-        if self.pairs is not None:  # the viewer draws them (a sample's edges, as tuples of robot indices)
+        if m > LAMBDA2_MAX_ROBOTS:
+            self.pairs = None
+        elif self.pairs is not None:  # the viewer draws them (a sample's edges, as tuples of robot indices)
             self.pairs.append(self.pairs[-1] if same and self.pairs else list(zip(i.tolist(), j.tolist())))
         self.edges.append(len(i))
         self.lambda2.append(lam)

@@ -264,3 +264,22 @@ def test_realtime_range_limited_stays_connected_and_closes_in(tmp_path):
     assert c["disconnected_steps"] == 0 and c["edges_added"] >= 10
     assert c["one_sided_steps"] < 0.01 * 6 * 3000
     assert m["final"]["formation_error"] < 0.3 and m["final"]["centroid_error"] < 0.3
+
+
+def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_both_ends_list():
+    from agents.robot.radio import Radio
+
+    scn = load_scenario("range-limited")
+    c = scn.communication
+    pose = (0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0)  # x, y, theta, then the exchanged rows
+    band = (c.appear + 0.5 * c.hysteresis) ** 2  # between range - hysteresis and range
+    radio = Radio(c, me=1, order=scn.index_of, offsets=scn.offsets)
+    near = [(1, 2, 0.1, pose), (2, 3, band, pose), (3, 4, 0.1, pose[:3])]  # robot 4 is stopped: no rows
+    radio.decide(near, c.lookahead)
+    assert radio.linked == {2} and radio.values == [pose[3:7]]  # 3 is in the band: no new edge there
+    radio.restore([2, 3], [5, 1])  # a restart: its checkpoint's links and counts
+    kept = radio.decide(near, c.lookahead)
+    assert radio.linked == {2, 3} and (radio.added, radio.removed) == (5, 1)  # the band keeps 3
+    assert len(kept) == 1  # robot 2 is robot 1's neighbour in the line, robot 3 is not
+    radio.decide(near, c.lookahead, listed={2: frozenset({1}), 3: frozenset()})  # 3 does not list it (yet)
+    assert radio.linked == {2, 3} and len(radio.values) == 1 and radio.one_sided == 1

@@ -27,8 +27,7 @@ class Radio:
         self.oy = [float(v) for v in offsets[1]]
         self.mine = order[me]
         self.linked: frozenset[int] = frozenset()  # the robots it is linked with (after the step decided)
-        self.ids: list[int] = []  # ... in scenario order, the law's summing order
-        self.values: list[tuple[float, ...]] = []  # their exchanged rows at the step
+        self.values: list[tuple[float, ...]] = []  # the exchanged rows of those it uses, in scenario order
         self.added = self.removed = 0
         self.one_sided = 0  # realtime: robot-steps an edge it decided was not (yet) listed by the other end
 
@@ -54,7 +53,6 @@ class Radio:
             used = [x for x in now if self.me in listed.get(x[1], ())]
             self.one_sided += len(now) - len(used)
             now = used
-        self.ids = [rid for _, rid, _ in now]
         self.values = [pose[3:7] for _, _, pose in now]
         if not comm.maintain:
             return None
