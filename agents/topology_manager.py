@@ -2,7 +2,9 @@
 request for its neighbour sets (and weights) epoch by epoch, ahead of need, so robots re-declare their
 subscribers before a switch and no message of a new neighbour is lost. It also serves the resolved scenario to
 agents, the graph epochs to observers, and accepts live changes on `swarm/<ns>/topology/set`, refusing a
-graph that would be disconnected.
+graph that would be disconnected. With `[communication]` the graph is the robots' own (they decide their edges from
+the poses they sense): the manager watches it from their samples and publishes each record step's edges, lambda2
+and parts on `topology/observed` (swarm.graph_watch); its graph epochs are then the observed ones.
 
 Its state (how far plans were handed out, the live changes) goes to the launcher on every change, before the
 answer that changed it, so a restarted manager takes it back and hands out exactly the plans its predecessor
@@ -11,20 +13,32 @@ would have.
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
+from collections.abc import Callable
 
 import zenoh
 
-from agents.defaults import LAUNCHER_GRACE_S, MOVE_GRACE_S, PARTITION_POLL_S, SET_TIMEOUT_S, STATE_REPUBLISH_S
+from agents.defaults import (
+    LAUNCHER_GRACE_S,
+    MOVE_GRACE_S,
+    PARTITION_POLL_S,
+    PRESENCE_POLL_S,
+    SET_TIMEOUT_S,
+    STATE_REPUBLISH_S,
+    WATCH_WAIT_S,
+)
 from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
-from agents.runtime.receipt import Drops
+from agents.runtime.receipt import Drops, decoded
 from agents.runtime.waits import ask
+from swarm.graph_watch import GraphWatch, Observation, change_line
 from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
 from swarm.scenarios import ScenarioError, scenario_to_toml
 from swarm.wire import messages as msg
 from swarm.wire.identity import TOPOLOGY
+from swarm.wire.keys import robot_id_of
 from swarm.wire.spec import MessageError
 
 
@@ -53,6 +67,11 @@ class TopologyManager(Role):
             ctx.session.declare_queryable(ctx.keys.scenario, self._on_scenario),
             ctx.session.declare_queryable(ctx.keys.topology_membership, self._on_membership),
         ]
+        self.watch = GraphWatch(self.scn) if self.scn.communication is not None else None
+        if self.watch is not None:  # the graph follows the robots: watch it (from the samples that come from now)
+            self.observed = ctx.session.declare_publisher(ctx.keys.topology_observed,
+                                                          congestion_control=zenoh.CongestionControl.BLOCK)
+            self.queryables.append(ctx.session.declare_subscriber(ctx.keys.all_samples, self._on_sample))
 
     def _publish_state(self) -> None:
         """Caller holds the lock."""
@@ -88,10 +107,32 @@ class TopologyManager(Role):
                     self._publish_state()
             query.reply(self.keys.topology_plan(rid), msg.TopologyPlan(rid, epochs).encode())
 
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """[communication]: a robot's sample; a record step's last one gives that step's graph, published."""
+        s = decoded(msg.Sample.decode, sample.payload.to_bytes(), self.drops)
+        if s is None:
+            return
+        if s.robot_id not in self.scn.index_of or robot_id_of(str(sample.key_expr)) != s.robot_id:
+            self.drops()
+            return
+        with self.lock:
+            seen = self.watch.add(s.robot_id, s.step, s.pose, s.links)
+        if seen is not None:
+            self.observed.put(msg.GraphObserved(seen.step, seen.step * self.scn.dt, [list(e) for e in seen.edges],
+                                                seen.lambda2, seen.parts).encode())
+
+    def _graph_epochs(self, from_step: int) -> list[tuple]:
+        """The graph epochs from `from_step`: the plan's, or with [communication] the observed ones so far."""
+        if self.watch is None:
+            return self.planner.graph_epochs(from_step)
+        w = self.scn.communication.weight
+        return [(e.start, e.end, "proximity", [[a, b, w] for a, b in e.edges], list(self.scn.robot_ids))
+                for e in self.watch.epochs_from(from_step)]
+
     def _on_graph(self, query: zenoh.Query) -> None:
         with query:
             with self.lock:
-                epochs = self.planner.graph_epochs(max(0, self._from(query)))
+                epochs = self._graph_epochs(max(0, self._from(query)))
             query.reply(self.keys.topology_graph, msg.GraphEpochs([msg.GraphEpoch(*e) for e in epochs]).encode())
 
     def _on_scenario(self, query: zenoh.Query) -> None:
@@ -197,3 +238,52 @@ def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: lis
         except NoAnswer as exc:
             raise RunAborted(f"no topology manager answered on {keys.topology_set} within {timeout_s:g} s"
                              f"{exc.note()}") from None
+
+
+def watch_topology(*, endpoint: str, namespace: str, echo: Callable[[str], None], every: bool = False,
+                   timeout_s: float = WATCH_WAIT_S, zenoh_config: str | None = None) -> int:
+    """`swarm topology watch`: print a running [communication] swarm's graph as it changes (a line per record step
+    whose edges changed, every record step with `every`; swarm.graph_watch.change_line) until the run is over and
+    its topology manager has gone, or the launcher is gone. Returns the record steps seen. RunAborted when no
+    manager answers within `timeout_s` (it may be started before the run); ValueError when the swarm's graph is a schedule of its own ([topology])."""
+    from agents.runtime.presence import Presence
+    from agents.runtime.process import fetch_scenario
+    from swarm.wire.keys import Keys
+    from swarm.wire.transport import JoinError, open_client
+
+    keys = Keys(namespace)
+    try:
+        session = open_client(endpoint, config_file=zenoh_config)
+    except JoinError as exc:
+        raise RunAborted(f"--connect: {exc}") from None
+    with session:
+        got: queue.SimpleQueue = queue.SimpleQueue()  # subscribed first: a lockstep run may be over in a second
+        sub = session.declare_subscriber(keys.topology_observed, lambda s: got.put(s.payload.to_bytes()))
+        presence, drops = Presence(session, keys), Drops()
+        scn = fetch_scenario(session, keys, presence, drops, timeout_s)
+        if scn.communication is None:
+            raise ValueError(f"{scn.name}: its graph is the scenario's [topology] schedule, not the robots' own; "
+                             f"`swarm topology watch` follows a [communication] run (range-limited graphs)")
+        manager = keys.token(TOPOLOGY)
+        before, seen = None, 0
+
+        def running() -> bool:
+            with presence.cond:
+                manager_there = manager in presence.alive
+            return not (presence.done_seen() and not manager_there) and not presence.launcher_gone()
+
+        while running() or not got.empty():
+            try:
+                payload = got.get(timeout=PRESENCE_POLL_S)
+            except queue.Empty:
+                continue
+            o = decoded(msg.GraphObserved.decode, payload, drops)
+            if o is None:
+                continue
+            now = Observation(o.step, [tuple(e) for e in o.edges], o.lambda2, o.parts)
+            line = change_line(before, now, o.t, every=every)
+            if line is not None:
+                echo(line)
+            before, seen = now, seen + 1
+        sub.undeclare()
+        return seen

@@ -196,6 +196,9 @@ def test_generate_sets_the_period_and_the_sampling(tmp_path):
         (["topology", "set", "--connect", "tcp/127.0.0.1:1", "--graph", "fig2"], 1,
          "error: --connect: cannot join the zenoh router at tcp/127.0.0.1:1: it refused this process or could not "
          "be reached (zenoh reports both the same way"),
+        (["topology", "watch", "--connect", "tcp/127.0.0.1:1"], 1,
+         "error: --connect: cannot join the zenoh router at tcp/127.0.0.1:1"),
+        (["topology", "watch", "--wait", "-1"], 2, "error: Invalid value for '--wait'"),
         (["router", "--zenoh-config", "/nonexistent.json5"], 2, "error: --zenoh-config: '/nonexistent.json5' is not a file"),
         (["agent", "--robot-id", "1", "--zenoh-config", "/nonexistent.json5"], 2,
          "error: --zenoh-config: '/nonexistent.json5' is not a file"),

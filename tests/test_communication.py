@@ -283,3 +283,83 @@ def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_b
     assert len(kept) == 1  # robot 2 is robot 1's neighbour in the line, robot 3 is not
     radio.decide(near, c.lookahead, listed={2: frozenset({1}), 3: frozenset()})  # 3 does not list it (yet)
     assert radio.linked == {2, 3} and len(radio.values) == 1 and radio.one_sided == 1
+
+
+def _sample(scn, traj, row: int, ids: list[int], links_of: dict) -> list[tuple]:
+    """Row `row` of a trajectory as the robots' samples of it: (id, step, pose, links of the step before)."""
+    step = row * scn.record_every
+    return [(rid, step, (traj.x[row, n], traj.y[row, n], traj.theta[row, n]), links_of.get(rid, []))
+            for n, rid in enumerate(ids)]
+
+
+def test_the_graph_watched_from_samples_is_the_simulators_at_each_record_step(range_runs):
+    """What the topology manager reports of a [communication] run (swarm.graph_watch): each record step's edges,
+    lambda2 and parts from the robots' samples (their poses and the links of the step before) are simulate's own;
+    a step completes with its last robot's sample; the epochs it serves join the steps with the same edges."""
+    from swarm.graph_watch import GraphWatch, change_line
+
+    off, traj = range_runs["free"]
+    ids = list(off.robot_ids)
+    log, watch = traj.graph, GraphWatch(off)
+    # the hysteresis state each sample carries: the edges decided at the step before, from the full-step run
+    full = simulate(off.replace("record_interval", off.dt).with_duration(12.0))[0].graph.pairs
+    lines, seen = [], None
+    for row in range(int(12.0 / (off.dt * off.record_every))):
+        step = row * off.record_every
+        before = full[step - 1] if step else []
+        links_of: dict[int, list[int]] = {}
+        for a, b in before:
+            links_of.setdefault(ids[a], []).append(ids[b])
+            links_of.setdefault(ids[b], []).append(ids[a])
+        got = [watch.add(*s) for s in _sample(off, traj, row, ids, links_of)]
+        assert got[:-1] == [None] * (len(ids) - 1)  # only the step's last sample completes it
+        now = got[-1]
+        assert now.edges == [(ids[a], ids[b]) for a, b in log.pairs[row]]
+        assert now.lambda2 == log.lambda2[row] and (not now.split) == log.connected[row]
+        line = change_line(seen, now, log.t[row])
+        lines += [line] if line else []
+        seen = now
+    assert any("SPLIT into {" in t for t in lines) and len(lines) >= 5
+    assert watch.add(ids[0], 0, (0.0, 0.0, 0.0), []) is None  # a step after a later one: too late
+    epochs = watch.epochs
+    assert all(a.end == b.start for a, b in zip(epochs, epochs[1:])) and len(epochs) == len(lines)
+    assert watch.epochs_from(epochs[-1].start)[0] is epochs[-1]
+
+
+@pytest.mark.processes
+def test_the_topology_manager_watches_the_graph_the_robots_make(tmp_path, router):
+    """range-limited without maintenance, 12 s as processes in lockstep: `swarm topology watch` (started before
+    the run) prints the graph the topology manager watches from the robots' samples, a line per record step, the
+    same edges, lambda2 and split as simulate's at each; it ends by itself when the run does."""
+    import secrets
+    import threading
+
+    from agents.topology_manager import watch_topology
+    from swarm.graph import components
+    from swarm.graph_watch import Observation, change_line
+
+    off = load_scenario("range-limited").replace("communication.maintain", False).with_duration(12.0)
+    path = tmp_path / "free.toml"
+    path.write_text(scenario_to_toml(off))
+    ns = f"w{secrets.token_hex(4)}"
+    lines: list[str] = []
+    watcher = threading.Thread(target=lambda: lines.append(watch_topology(
+        endpoint=router, namespace=ns, echo=lines.append, every=True)), daemon=True)
+    watcher.start()
+    run = Proc("run", "--viewer", "none", str(path), "--connect", router, "--namespace", ns, "--out", tmp_path / "run")
+    code, _, err = run.finish(120)
+    assert code == 0, err
+    watcher.join(30)
+    assert not watcher.is_alive() and lines and lines[-1] == len(lines) - 1  # it ended by itself, counting the lines
+    log, ids = simulate(off)[0].graph, list(off.robot_ids)
+    expected, before = [], None
+    for row, pairs in enumerate(log.pairs):
+        now = Observation(row * off.record_every, [(ids[a], ids[b]) for a, b in pairs], log.lambda2[row],
+                          [[ids[a] for a in part] for part in components(len(ids), *zip(*pairs))] if pairs else
+                          [[rid] for rid in ids])
+        expected.append(change_line(before, now, log.t[row], every=True))
+        before = now
+    seen = lines[:-1]
+    first = next(n for n, e in enumerate(expected) if e.split("edges")[0] == seen[0].split("edges")[0])
+    assert seen[1:] == expected[first + 1:], "the watch's lines after its first are simulate's"
+    assert first < len(expected) // 3 and any("SPLIT" in t for t in seen)

@@ -275,6 +275,10 @@ def test_live_topology_change_and_refusal(tmp_path, router):
         assert code == 2
         assert err.startswith("error: refused: graph live-2: graph 'live-2' is disconnected (2 components): robots "
                               "1, 2 are cut off"), err
+        watch = Proc("topology", "watch", "--connect", router, "--namespace", ns)  # a schedule: nothing to watch
+        code, _, err = watch.finish(timeout_s=20)
+        assert code == 2 and err.startswith("error: paper-fixed: its graph is the scenario's [topology] schedule, "
+                                            "not the robots' own"), err
         code, _, err = p.finish(timeout_s=60)
     finally:
         p.kill_group()

@@ -97,6 +97,8 @@ GOLDEN = {  # the encoders' bytes before the declarations (commit aa275fb), for 
     "progress": "83a17601a174a870726f6772657373a16bff",
     "asker": "85a17601a174a561736b6572a4686f7374a5686f737441a3706964cd03e7a461646472a831302e302e302e31",
     "partition": "83a17601a174a9706172746974696f6ea7756e6865617264920204",
+    "observed": ("87a17601a174a86f62736572766564a16b28a474696d65cb3fe999999999999aa16592920102920203a26c32cb3fe000"
+                 "0000000000a570617274739193010203"),  # new with [communication]'s watch
     "journal": "86a17601a174a76a6f75726e616ca16f78a162c4050102616263a16e7da16ca6613162326333",  # new with the standby (no encoder before it)
     "router_move": (
         "87a17601a174ab726f757465725f6d6f7665a170a7726f626f742032a466726f6da77463702f613a31a2746fa7746370"
@@ -142,6 +144,7 @@ MESSAGES = {
     "progress": msg.TeamProgress(-1),
     "asker": msg.Asker("hostA", 999, "10.0.0.1"),
     "partition": msg.Partition([2, 4]),
+    "observed": msg.GraphObserved(40, 0.8, [[1, 2], [2, 3]], 0.5, [[1, 2, 3]]),
     "journal": msg.JournalChunk(120, b"\x01\x02abc", 125, "a1b2c3"),
     "router_move": outages.RouterMove(ProcessId.robot(2), "tcp/a:1", "tcp/b:2", 1000.5, 0.75),
     "hold": outages.Hold(REFERENCE, 10.0, 12.5, 40, 0),

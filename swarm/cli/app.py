@@ -12,6 +12,7 @@ from typing import Annotated, Optional
 import typer
 from typer.core import TyperGroup
 
+from agents.defaults import WATCH_WAIT_S
 from swarm.cli.common import (
     EXIT_FAILED,
     ConnectOpt,
@@ -295,7 +296,8 @@ def viewer(ctx: typer.Context) -> None:
 
 @topology_app.callback(invoke_without_command=True, context_settings=_FORWARD)
 def topology(ctx: typer.Context) -> None:
-    """The switching-topology manager (--help for options); `swarm topology set` changes a running one's graph."""
+    """The switching-topology manager (--help for options); `swarm topology set` changes a running one's graph,
+    `swarm topology watch` follows a range-limited one's."""
     if ctx.invoked_subcommand is not None:
         return
     from swarm.cli.processes import topology_main
@@ -346,6 +348,36 @@ def topology_set(
     except RunAborted as exc:
         raise fail(str(exc), EXIT_FAILED) from None
     typer.echo(f"ok: graph {ack.graph!r} from step {ack.from_step} (t = {ack.from_time:g} s)")
+
+
+@topology_app.command("watch", context_settings={"help_option_names": ["--help"]})
+def topology_watch(
+    connect: ConnectOpt = None,
+    namespace: NamespaceOpt = "default",
+    zenoh_config: ZenohConfigOpt = None,
+    every: Annotated[bool, typer.Option("--every", help="A line for every record step, not only those whose edges "
+                                                        "changed.")] = False,
+    wait: Annotated[float, typer.Option("--wait", min=0.0, help="Wait this long for the run's topology manager "
+                                                                "(seconds): the watch may start before the run.")]
+    = WATCH_WAIT_S,
+) -> None:
+    """Follow a running range-limited swarm's graph (a scenario with communication): edges as they come and go,
+    lambda2, splits."""
+    from agents.runtime.process import RunAborted
+    from agents.topology_manager import watch_topology
+    from swarm.cli.processes import DEFAULT_CONNECT
+
+    try:
+        seen = watch_topology(endpoint=endpoints_option(connect, "--connect", DEFAULT_CONNECT),
+                              namespace=namespace_option(namespace), echo=typer.echo, every=every,
+                              timeout_s=wait, zenoh_config=zenoh_config)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    except RunAborted as exc:
+        raise fail(str(exc), EXIT_FAILED) from None
+    except KeyboardInterrupt:
+        raise typer.Exit(130) from None
+    typer.echo(f"ok: the run is over ({seen} record steps seen)")
 
 
 @app.command(context_settings=_FORWARD)

@@ -1,4 +1,5 @@
-"""The `swarm` console script. The swarm-side processes (`agent`, `reference`, `topology` without `set`, `viewer`, `ros2-sim`, `router`) are
+"""The `swarm` console script. The swarm-side processes (`agent`, `reference`, `topology` without `set` or `watch`,
+`viewer`, `ros2-sim`, `router`) are
 dispatched before typer is imported, to keep them light (see swarm.cli.processes); everything else is the typer
 app in swarm.cli.app. A usage error of the typer app (an unknown option, a value out of range) ends, like every other
 bad input, with one line `error: ...` and exit code 2, not typer's framed panel."""
@@ -10,7 +11,8 @@ import sys
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] in ("agent", "reference", "topology", "viewer", "ros2-sim", "router") and not (argv[0] == "topology" and "set" in argv[1:2]):
+    typer_topology = argv[:1] == ["topology"] and argv[1:2] in (["set"], ["watch"])  # the typer app's subcommands
+    if argv and argv[0] in ("agent", "reference", "topology", "viewer", "ros2-sim", "router") and not typer_topology:
         from swarm.cli.processes import LIGHT_COMMANDS
 
         sys.exit(LIGHT_COMMANDS[argv[0]](argv[1:]))

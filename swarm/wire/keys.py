@@ -14,6 +14,7 @@
     swarm/<ns>/topology/state           the planner's state, kept by the launcher for a restarted manager
     swarm/<ns>/topology/membership      queryable: lose or join a robot at run time; and a publication per change
     swarm/<ns>/topology/partition       the robots the topology manager cannot hear, whenever that changes
+    swarm/<ns>/topology/observed        [communication]: the graph of each record step, from the robots' samples
     swarm/<ns>/scenario                 queryable: the resolved scenario TOML, for agents started without a file
     swarm/<ns>/supervisor/resume/<role>[/<id>]   queryable (the launcher): where a (re)started process resumes
     swarm/<ns>/supervisor/event         the launcher's record of each failure and restart
@@ -130,6 +131,10 @@ class Keys:
     @property
     def topology_partition(self) -> str:
         return f"{self.root}/topology/partition"
+
+    @property
+    def topology_observed(self) -> str:
+        return f"{self.root}/topology/observed"
 
     @property
     def scenario(self) -> str:

@@ -41,6 +41,7 @@ COUNT = Int(lo=0)
 COUNTERS = Struct(COUNT, COUNT, make=lambda a, b: [a, b], parts=list, doc="[acting, infeasible]")
 LINK_COUNTS = Struct(COUNT, COUNT, make=lambda a, b: [a, b], parts=list, doc="[edges added, edges removed]")
 EDGE = Struct(ROBOT_ID, ROBOT_ID, Float(), make=lambda i, j, w: [i, j, w], parts=list, doc="[i, j, b_ji]")
+PAIR = Struct(ROBOT_ID, ROBOT_ID, make=lambda i, j: [i, j], parts=list, doc="[i, j]")
 REPAIR = Str("chain", "none")
 
 
@@ -436,6 +437,18 @@ class Partition(Message):
     """The robots the topology manager cannot hear (their liveliness tokens gone while the run goes on)."""
 
     unheard: list[int] = wire("unheard", ListOf(ROBOT_ID), "the robots, sorted")
+
+
+@message("observed")
+class GraphObserved(Message):
+    """[communication]: the graph of a record step as the robots' samples give it (swarm.graph_watch), published by
+    the topology manager for observers (`swarm topology watch`)."""
+
+    step: int = wire("k", STEP, "the record step")
+    t: float = wire("time", Float(), "its time [s]")
+    edges: list = wire("e", ListOf(PAIR), "[[i, j], ...]: robot ids, in scenario order")
+    lambda2: float | None = wire("l2", Nullable(Float()), "the Laplacian's lambda2 (0: split; null: too large)")
+    parts: list = wire("parts", ListOf(ListOf(ROBOT_ID)), "the connected components, robot ids; one: connected")
 
 
 @message("dropped")

@@ -71,7 +71,8 @@ def access_control(scn: Scenario, namespace: str, routers: list[str] = ("router"
                          liveliness_query=[k.alive_all, k.standby("**")]),
         "topology": _may("topology",
                          put=[k.topology_event, k.topology_state, k.topology_membership, k.topology_partition,
-                              k.moved(TOPOLOGY), k.dropped(TOPOLOGY)],
+                              k.topology_observed, k.moved(TOPOLOGY), k.dropped(TOPOLOGY)],
+                         declare_subscriber=[k.robot_sample("*")],  # [communication]: the graph it watches
                          declare_queryable=[k.topology_keys, k.scenario], reply=[k.topology_keys, k.scenario],
                          query=[k.resume(TOPOLOGY)], liveliness_token=[k.token(TOPOLOGY)], **alive),
         "reference": _may("reference",
@@ -81,8 +82,8 @@ def access_control(scn: Scenario, namespace: str, routers: list[str] = ("router"
                           liveliness_token=[k.token(REFERENCE)], **alive),
         "observer": _may("observer",
                          declare_subscriber=[k.robot_sample("*"), k.reference_state, k.topology_event,
-                                             k.topology_membership, k.topology_partition, k.supervisor_event,
-                                             k.robot_event("*")],
+                                             k.topology_membership, k.topology_partition, k.topology_observed,
+                                             k.supervisor_event, k.robot_event("*")],
                          query=[k.scenario, k.topology_graph], put=[k.moved(VIEWER), k.dropped(VIEWER)],
                          liveliness_token=[k.token(VIEWER)], **alive),
     }

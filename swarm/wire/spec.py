@@ -63,6 +63,8 @@ class Spec:
         self.fields: list[Field] = []
         for f in dataclasses.fields(cls):
             key, type_, omit_none, doc = f.metadata["wire"]
+            if key in ("v", "t"):  # the envelope's: a field there would be read as the version or the type
+                raise TypeError(f"{cls.__name__}.{f.name}: wire key {key!r} is the envelope's (v: version, t: type)")
             default = f.default if f.default is not dataclasses.MISSING else (
                 f.default_factory() if f.default_factory is not dataclasses.MISSING else REQUIRED)
             self.fields.append(Field(f.name, key, type_, default, omit_none, doc))
