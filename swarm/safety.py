@@ -62,6 +62,55 @@ class Safety:
         return 0.5 * self.radius + self.lookahead
 
 
+@dataclass(frozen=True)
+class SafetyColumns:
+    """Variants' `[safety]` side by side (swarm.batch): every parameter one value per column (robot), read by the
+    filter as Safety's own with the same arithmetic, element by element. `barrier` and `wall_margin` are each
+    variant's own Safety's, repeated (so their bits are that variant's); the walls are all there or all absent."""
+
+    radius: np.ndarray
+    sensing_range: np.ndarray
+    gain: np.ndarray
+    lookahead: np.ndarray
+    barrier: np.ndarray
+    wall_margin: np.ndarray
+    xmin: np.ndarray | None = None
+    xmax: np.ndarray | None = None
+    ymin: np.ndarray | None = None
+    ymax: np.ndarray | None = None
+    keep: float = 0.0
+
+    @classmethod
+    def of(cls, safeties: list[Safety], m: int) -> SafetyColumns:
+        """m columns for each variant's Safety, in order (their arenas all given or all None)."""
+        def col(values):
+            return np.repeat(np.asarray(values, dtype=np.float64), m)
+
+        walls = {} if safeties[0].arena is None else {
+            name: col([s.arena[q] for s in safeties]) for q, name in enumerate(("xmin", "xmax", "ymin", "ymax"))}
+        return cls(*(col([getattr(s, name) for s in safeties]) for name in
+                     ("radius", "sensing_range", "gain", "lookahead", "barrier", "wall_margin")), **walls)
+
+    @property
+    def arena(self):
+        return None if self.xmin is None else (self.xmin, self.xmax, self.ymin, self.ymax)
+
+
+def _bounded(omega_max) -> bool:
+    """Whether omega is limited: a float, or a column per robot (a batch's are all limited or none)."""
+    return bool(np.isfinite(omega_max).all()) if isinstance(omega_max, np.ndarray) else omega_max < math.inf
+
+
+def _col(value):
+    """A per-robot parameter against (n, R) rows: a scalar as it is, an array (n,) as a column (n, 1)."""
+    return value[:, None] if isinstance(value, np.ndarray) else value
+
+
+def _of(value, rows):
+    """A per-robot parameter at robots `rows`: a scalar as it is."""
+    return value[rows] if isinstance(value, np.ndarray) else value
+
+
 def lookahead_points(x, y, cos_t, sin_t, lookahead: float):
     """The point the barriers are put on, `lookahead` ahead of the robot's centre (arrays or floats)."""
     return x + lookahead * cos_t, y + lookahead * sin_t
@@ -129,7 +178,7 @@ def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, 
     numpy, a row per robot) or on one robot's floats (xp = swarm.law.ScalarOps): the same arithmetic."""
     ell, gain = safety.lookahead, safety.gain
     rows = [(-1.0, 0.0, -v_max, True), (1.0, 0.0, -v_max, True)]
-    if omega_max < math.inf:
+    if _bounded(omega_max):
         rows += [(0.0, -1.0, -ell * omega_max, True), (0.0, 1.0, -ell * omega_max, True)]
     if safety.arena is not None:
         xmin, xmax, ymin, ymax = safety.arena
@@ -154,8 +203,8 @@ def _holds(g1, g2, b, z1, z2):
 def _essential(g1, g2, b, real, box_v: float, box_w: float):
     """The rows that can bind: a barrier kept at every corner of the actuator box holds wherever the box does, so
     it goes; the others move left, in order (every robot's candidates keep their order, so does the choice)."""
-    keep = real & ~(-np.abs(g1) * box_v - np.abs(g2) * box_w - b >= 0.0)
-    keep[:, :4 if math.isfinite(box_w) else 2] = True  # the box itself
+    keep = real & ~(-np.abs(g1) * _col(box_v) - np.abs(g2) * _col(box_w) - b >= 0.0)
+    keep[:, :4 if _bounded(box_w) else 2] = True  # the box itself
     n = len(keep)
     width = int(keep.sum(axis=1).max())
     col = np.cumsum(keep, axis=1) - 1
@@ -221,10 +270,10 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
     infeasible = np.zeros(n, dtype=bool)
     v_out, omega_out = v.copy(), omega.copy()
     if len(need):
-        rows_need = _essential(g1[need], g2[need], b[need], real[need], v_max, ell * omega_max)
+        rows_need = _essential(g1[need], g2[need], b[need], real[need], _of(v_max, need), _of(ell * omega_max, need))
         z1, z2, ok = _solve(*rows_need, v[need], z02[need])
         v_out[need] = np.where(ok, z1, 0.0)
-        omega_out[need] = np.where(ok, z2 / ell, 0.0)
+        omega_out[need] = np.where(ok, z2 / _of(ell, need), 0.0)
         acting[need] = True
         infeasible[need] = ~ok
     sensed.acting, sensed.infeasible = acting, infeasible

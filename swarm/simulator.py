@@ -40,7 +40,7 @@ from swarm.law import (
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
-from swarm.safety import SafetyLog, Sensed, lookahead_points, sensed_arrays, team_near_pairs
+from swarm.safety import SafetyColumns, SafetyLog, Sensed, lookahead_points, sensed_arrays, team_near_pairs
 from swarm.scenarios import Scenario
 
 
@@ -170,7 +170,7 @@ class BlockStepper:
             cut = partial(_columns, lo=lo, hi=hi)
             _, v[lo:hi], w[lo:hi] = law_step(
                 state[:, lo:hi], source, self._parts[b], informed[lo:hi], cut(theta0), cut(omega0), cut(z20),
-                px[lo:hi], py[lo:hi], cut(gains), dt, cut(limits), out=nxt[:, lo:hi], safety=safety, sensed=part)
+                px[lo:hi], py[lo:hi], cut(gains), dt, cut(limits), out=nxt[:, lo:hi], safety=cut(safety), sensed=part)
             if part is not None:
                 sensed.acting[lo:hi], sensed.infeasible[lo:hi] = part.acting, part.infeasible
 
@@ -182,10 +182,11 @@ class BlockStepper:
 
 
 def _columns(value, lo: int, hi: int):
-    """Columns lo..hi-1 of a per-column value (an array, or Gains and Limits of arrays); a scalar as it is."""
+    """Columns lo..hi-1 of a per-column value (an array, or Gains, Limits and SafetyColumns of arrays); a scalar
+    (or a Safety of scalars) as it is."""
     if isinstance(value, np.ndarray):
         return value[lo:hi]
-    if isinstance(value, (Gains, Limits)) and any(isinstance(getattr(value, f.name), np.ndarray)
+    if isinstance(value, (Gains, Limits, SafetyColumns)) and any(isinstance(getattr(value, f.name), np.ndarray)
                                                    for f in dataclasses.fields(value)):
         return dataclasses.replace(value, **{f.name: _columns(getattr(value, f.name), lo, hi)
                                              for f in dataclasses.fields(value)})

@@ -50,6 +50,65 @@ def test_a_batch_is_each_variant_simulated_alone_bit_for_bit():
         assert figures_of(scn, alone) == figures_of(scn, traj)
 
 
+@pytest.mark.parametrize("name, changes", [
+    ("crossing", [{}, {"safety.radius": 0.25}, {"safety.gain": 1.0, "gains.k1": 3.0}, {"limits.v_max": 0.3},
+                  {"safety.sensing_range": 0.65}]),
+    ("turtlebot", [{}, {"safety.arena": [-2.5, 2.5, -3.5, 2.0]}, {"safety.lookahead": 0.08}]),
+])
+def test_safety_variants_batch_each_one_as_simulated_alone(name, changes):
+    """Variants with [safety] (radius, gain, sensing range, look-ahead, walls and limits varied) in one batch:
+    each variant's robots sense only each other, and its trajectory, the samples its filter acted at, and
+    metrics' `safety` (the least distance, when and between whom; the filter's counts) equal `simulate` alone."""
+    from swarm.batch import batch_key, batchable
+    from swarm.metrics import run_metrics
+
+    base = load_scenario(name).with_duration(25.0)
+    variants = [base.replace(c) if c else base for c in changes]
+    assert all(batchable(v) for v in variants) and len({batch_key(v) for v in variants}) == 1
+    for scn, traj in zip(variants, simulate_batch(variants)):
+        alone, _ = simulate(scn, track_commands=True)
+        for key in ("x", "y", "theta", "filtering"):
+            assert np.array_equal(getattr(alone, key), getattr(traj, key)), key
+        assert alone.max_command == traj.max_command
+        a, b = (run_metrics(scn, t, mode="simulate", wall_seconds=0.0)["safety"] for t in (alone, traj))
+        assert a == b and a["min_distance"] is not None and sum(a["filter_active_steps"].values()) > 0
+
+
+def test_a_safety_batch_cut_over_threads_steps_as_one_block():
+    """A batch of 24 safety variants (144 columns) stepped in two blocks of columns, as a large batch is on two
+    cores: the filter's parameters are cut with the columns; the same bits as one block."""
+    from swarm.simulator import BlockStepper
+
+    base = load_scenario("crossing").with_duration(8.0)
+    variants = [base.replace({"safety.radius": float(r), "limits.v_max": float(v)})
+                for r in np.linspace(0.2, 0.34, 8) for v in (0.2, 0.22, 0.25)]
+    two = simulate_batch(variants, stepper=BlockStepper(6 * len(variants), workers=2, min_robots=4))
+    for one, cut in zip(simulate_batch(variants), two):
+        assert np.array_equal(one.x, cut.x) and np.array_equal(one.filtering, cut.filtering)
+    assert two[5].safety.acting.sum() > 0
+
+
+def test_a_batch_senses_within_each_variant_as_near_pairs_does_alone():
+    """BatchSensing's pairs, side by side: those near_pairs finds in each variant alone (its own range; every
+    pair up to ALL_PAIRS_UP_TO robots, the cell list beyond), offset to the variant's columns, in the same order."""
+    from swarm.batch import BatchSensing
+    from swarm.safety import near_pairs
+
+    rng = np.random.default_rng(3)
+    for m in (6, 60):
+        base = load_scenario("crossing")
+        scns = [dataclasses.replace(base, robots=base.robots[:1] * m, safety=dataclasses.replace(
+            base.safety, sensing_range=r)) for r in (0.8, 1.3, 0.9)]
+        sensing = BatchSensing(scns)
+        x, y = rng.uniform(0, 4, 3 * m), rng.uniform(0, 4, 3 * m)
+        got = sensing.near(x, y)
+        want = [near_pairs(x[v * m:(v + 1) * m], y[v * m:(v + 1) * m], s.safety.sensing_range)
+                for v, s in enumerate(scns)]
+        for part, offset in ((0, True), (1, True), (2, False)):
+            expected = np.concatenate([w[part] + (v * m if offset else 0) for v, w in enumerate(want)])
+            assert np.array_equal(got[part], expected)
+
+
 def test_rows_equal_swarm_simulate_of_their_scenario(tmp_path):
     """A grid of two gains and the reference's speed, over two seeds of perturbed starts, on two workers: each
     row's figures in sweep.csv are those of `swarm simulate` of the scenario `swarm sweep show` prints for it."""
