@@ -4,12 +4,11 @@ column. The law is the one body of `swarm.law`, called once per step for the who
 are those `swarm simulate` gives its variant alone, bit for bit (the law is element by element, and each robot's
 neighbour sums add in the same order), which the tests check.
 
-A batch holds variants that step alike: the same number of robots, dt, steps, sampling and switching schedule,
-every robot in the team for the whole run, no `[communication]` (its graph is each variant's own, step by step),
-all with `[safety]` or none, with walls or without (`batchable`, `batch_key`). Others run alone through
-`swarm.simulator.simulate`. With `[safety]` each variant's robots sense only each other (`BatchSensing`: the pairs,
-distances and order the variant alone finds), and the filter reads its parameters per column
-(swarm.safety.SafetyColumns). Variants with a `[network]` batch with the others: a batch with one steps through the
+A batch holds variants that step alike: the same number of robots, dt, steps, sampling and switching schedule (or
+all a `[communication]` graph, maintained alike), every robot in the team for the whole run, all with `[safety]` or
+none, with walls or without (`batchable`, `batch_key`). Others run alone through `swarm.simulator.simulate`. Each
+variant's robots sense and hear only each other (swarm.batch_sensing: the pairs, distances and order the variant
+alone finds), and the filter reads its parameters per column (swarm.safety.SafetyColumns). Variants with a `[network]` batch with the others: a batch with one steps through the
 network model (swarm.network) for all its columns, the variants without it on the ideal network (the same bits).
 """
 
@@ -20,31 +19,25 @@ import math
 
 import numpy as np
 
+from swarm.batch_sensing import BatchLinks, BatchSensing, batch_sensed
 from swarm.law import RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step_sums
 from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
-from swarm.safety import (
-    ALL_PAIRS_UP_TO,
-    SafetyColumns,
-    SafetyLog,
-    Sensed,
-    lookahead_points,
-    near_pairs,
-    sensed_arrays,
-)
+from swarm.safety import SafetyColumns, SafetyLog
 from swarm.scenarios import Scenario
 from swarm.simulator import BlockStepper, Trajectory, link_pairs, networked_sums, simulate
 
 
 def batchable(scn: Scenario) -> bool:
-    return scn.communication is None and scn.membership.always_all
+    return scn.membership.always_all
 
 
 def batch_key(scn: Scenario) -> tuple:
     """Variants with equal keys can share a batch."""
-    s, f = scn.schedule, scn.safety
+    s, f, c = scn.schedule, scn.safety, scn.communication
     kind = None if f is None else (f.arena is not None, math.isfinite(scn.limits.omega_max))
-    return (len(scn.robots), scn.dt, scn.steps, scn.record_every, s.starts, s.names, s.period, kind)
+    graph = (s.starts, s.names, s.period) if c is None else ("proximity", c.maintain, math.isfinite(scn.limits.omega_max))
+    return (len(scn.robots), scn.dt, scn.steps, scn.record_every, graph, kind)
 
 
 def _per_column(scns: list[Scenario], values) -> np.ndarray:
@@ -62,64 +55,12 @@ def _limits(scns: list[Scenario]) -> Limits:
                   omega_max=_per_column(scns, [s.limits.omega_max for s in scns]))
 
 
-class BatchSensing:
-    """What the robots of variants side by side sense with [safety]: the robots of their own variant within its
-    sensing range, the same pairs, distances and order as `swarm.simulator.sense` finds for the variant alone
-    (every pair of a variant up to ALL_PAIRS_UP_TO robots, else its cell list); each variant's SafetyLog."""
-
-    def __init__(self, scns: list[Scenario]):
-        self.m, self.b = m, b = len(scns[0].robots), len(scns)
-        self.reach = [s.safety.sensing_range for s in scns]
-        self.reach2 = np.repeat(np.array([r * r for r in self.reach]), m)
-        self.logs = [SafetyLog(m) for _ in scns]
-        self.counts = SafetyLog(m * b)  # the filter's acting and infeasible steps, per column
-        self.pairs_i = self.pairs_j = None
-        if m <= ALL_PAIRS_UP_TO:  # near_pairs' order: rows i, then j
-            i, j = np.nonzero(~np.eye(m, dtype=bool))
-            offset = (np.arange(b) * m)[:, None]
-            self.pairs_i, self.pairs_j = (i + offset).ravel(), (j + offset).ravel()
-
-    def near(self, x: np.ndarray, y: np.ndarray):
-        """(i, j, d2) of every variant's pairs within its range, sorted by i then j (variant by variant)."""
-        if self.pairs_i is not None:
-            i, j = self.pairs_i, self.pairs_j
-            dx, dy = x[i] - x[j], y[i] - y[j]
-            d2 = dx * dx + dy * dy
-            keep = d2 <= self.reach2[i]
-            return i[keep], j[keep], d2[keep]
-        m, parts = self.m, []
-        for v in range(self.b):
-            i, j, d2 = near_pairs(x[v * m:(v + 1) * m], y[v * m:(v + 1) * m], self.reach[v])
-            parts.append((i + v * m, j + v * m, d2))
-        return tuple(np.concatenate(p) for p in zip(*parts))
-
-    def sense(self, step: int, state: np.ndarray, safety: SafetyColumns) -> Sensed:
-        x, y, theta = state[X], state[Y], state[THETA]
-        px, py = lookahead_points(x, y, np.cos(theta), np.sin(theta), safety.lookahead)
-        i, j, d2 = self.near(x, y)
-        if len(d2):  # each variant's least distance: looked into where it may have gone down
-            m = self.m
-            starts = np.flatnonzero(np.r_[True, (i[1:] // m) != (i[:-1] // m)])
-            ends = np.r_[starts[1:], len(i)]
-            for lo, hi, least in zip(starts, ends, np.minimum.reduceat(d2, starts)):
-                v = int(i[lo]) // m
-                if math.sqrt(float(least)) < self.logs[v].min_distance:
-                    self.logs[v].near(step, i[lo:hi] - v * m, j[lo:hi] - v * m, d2[lo:hi])
-        return sensed_arrays(len(x), i, j, px, py)
-
-    def log_of(self, v: int) -> SafetyLog:
-        """Variant v's SafetyLog, as its run alone keeps it."""
-        cols = slice(v * self.m, (v + 1) * self.m)
-        log = self.logs[v]
-        return dataclasses.replace(log, acting=self.counts.acting[cols].copy(),
-                                   infeasible=self.counts.infeasible[cols].copy())
-
-
 def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
                    stepper: BlockStepper | None = None) -> list[Trajectory]:
     """Run variants that share a `batch_key` together; returns each one's trajectory (with `max_command` if
-    `track_commands`); `stepper`: how the columns are spread over the cores (as simulate's). The loop of `swarm.simulator.simulate` over many columns, kept whole for the same reason: its
-    step reads in the simulator's order."""
+    `track_commands`); `stepper`: how the columns are spread over the cores (as simulate's). The loop of
+    `swarm.simulator.simulate` over many columns, kept whole for the same reason: its step reads in the
+    simulator's order."""
     if len({batch_key(s) for s in scns}) != 1 or not all(batchable(s) for s in scns):
         raise ValueError("simulate_batch: the variants do not share a batch key (swarm.batch.batch_key)")
     if len(scns) == 1:
@@ -147,9 +88,12 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
         pairs = [(i + b * m, j + b * m) for b, s in enumerate(scns) for i, j in link_pairs(s)]
         links = LinkState([s.network for s in scns], m, ids, state, pairs)
     edge_links: dict[str, tuple] = {}
-    safety = None if first.safety is None else SafetyColumns.of([s.filter for s in scns], m)
-    sensing = None if safety is None else BatchSensing(scns)
+    safety = None if first.filter is None else SafetyColumns.of([s.filter for s in scns], m)
+    sensing = None if first.safety is None else BatchSensing(scns)
+    comm = None if first.communication is None else BatchLinks(scns)
+    nb = None
     filtering = None if safety is None else np.zeros((len(record), state.shape[1]), dtype=bool)
+    counts = SafetyLog(state.shape[1])  # the filter's acting and infeasible steps, per column
 
     def graph(name: str) -> Neighbourhood:
         if name not in graphs:
@@ -167,10 +111,16 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
                 if rho is not None:
                     rho[:, r] = state[[RHO1, RHO2]]
                 r += 1
-            name = sched.graph_at(k)
-            nb = graph(name)
+            if comm is None:
+                name = sched.graph_at(k)
+                nb = graph(name)
+            else:  # each variant's graph of this step, from its poses
+                if comm.update(state[X], state[Y]) or nb is None:
+                    nb = stepper.prepare(comm.neighbourhood())
+                if due:
+                    comm.record(k * first.dt)
             ref = np.repeat(theta0[k], m), np.repeat(omega0[k], m), np.repeat(z20[k], m)
-            sensed = None if sensing is None else sensing.sense(k, state, safety)
+            sensed = None if safety is None else batch_sensed(k, state, safety, sensing, comm)
             if links is None:
                 state, v, w = stepper.step_commands(state, nb, informed, *ref, px, py, gains, first.dt, limits,
                                                     safety, sensed)
@@ -179,7 +129,7 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
                 state, v, w = law_step_sums(state, sums, degree, informed, *ref, px, py, gains, first.dt, limits,
                                             None, safety, sensed)
             if sensed is not None:
-                sensing.counts.filtered(sensed)
+                counts.filtered(sensed)
                 if due:  # whose filter changed the command of the recorded step
                     filtering[r - 1] = sensed.acting
             if track_commands:
@@ -188,6 +138,8 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
     finally:
         stepper.close()
     pose[:, r] = state[[X, Y, THETA]]
+    if comm is not None:  # the final sample: the graph of the last step
+        comm.record(steps * first.dt)
     if rho is not None:
         rho[:, r] = state[[RHO1, RHO2]]
     out = []
@@ -203,7 +155,11 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
             traj.max_command = (float(peak[0, cols].max()), float(peak[1, cols].max()))
         if s.network is not None:
             traj.network = links.figures(s.robot_ids, cols)
-        if sensing is not None:
-            traj.safety = sensing.log_of(b)
+        if safety is not None:
+            log = sensing.logs[b] if sensing is not None else SafetyLog(m)
+            traj.safety = dataclasses.replace(log, acting=counts.acting[cols].copy(),
+                                              infeasible=counts.infeasible[cols].copy())
+        if comm is not None:
+            traj.graph = comm.log_of(b)
         out.append(traj)
     return out

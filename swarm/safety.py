@@ -78,7 +78,7 @@ class SafetyColumns:
     xmax: np.ndarray | None = None
     ymin: np.ndarray | None = None
     ymax: np.ndarray | None = None
-    keep: float = 0.0
+    keep: np.ndarray | float = 0.0
 
     @classmethod
     def of(cls, safeties: list[Safety], m: int) -> SafetyColumns:
@@ -89,7 +89,8 @@ class SafetyColumns:
         walls = {} if safeties[0].arena is None else {
             name: col([s.arena[q] for s in safeties]) for q, name in enumerate(("xmin", "xmax", "ymin", "ymax"))}
         return cls(*(col([getattr(s, name) for s in safeties]) for name in
-                     ("radius", "sensing_range", "gain", "lookahead", "barrier", "wall_margin")), **walls)
+                     ("radius", "sensing_range", "gain", "lookahead", "barrier", "wall_margin")), **walls,
+                   keep=col([s.keep for s in safeties]))
 
     @property
     def arena(self):

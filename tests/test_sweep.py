@@ -74,6 +74,55 @@ def test_safety_variants_batch_each_one_as_simulated_alone(name, changes):
         assert a == b and a["min_distance"] is not None and sum(a["filter_active_steps"].values()) > 0
 
 
+@pytest.mark.parametrize("maintain", [True, False])
+def test_range_limited_variants_batch_each_one_as_simulated_alone(maintain):
+    """range-limited with its range, hysteresis and a gain varied, kept connected or not, in one batch: each
+    variant's graph is decided step by step from its own poses, and its trajectory, per-sample edges and metrics'
+    `communication` (edges added and removed, least lambda2, split samples; the filter's counts with maintain)
+    equal `simulate` alone."""
+    from swarm.batch import batch_key
+    from swarm.metrics import run_metrics
+
+    base = load_scenario("range-limited").with_duration(30.0).replace("communication.maintain", maintain)
+    variants = [base] + [base.replace(c) for c in ({"communication.range": 0.8}, {"gains.k1": 3.0},
+                                                   {"communication.range": 0.9, "communication.hysteresis": 0.25})]
+    assert len({batch_key(v) for v in variants}) == 1
+    for scn, traj in zip(variants, simulate_batch(variants)):
+        alone, _ = simulate(scn, track_commands=True)
+        for key in ("x", "y", "theta"):
+            assert np.array_equal(getattr(alone, key), getattr(traj, key)), key
+        assert alone.graph.pairs == traj.graph.pairs and alone.max_command == traj.max_command
+        a, b = (run_metrics(scn, t, mode="simulate", wall_seconds=0.0)["communication"] for t in (alone, traj))
+        assert a == b and a["edges_added"] > 0 and (a["disconnected_steps"] > 0) != maintain
+
+
+def test_a_batchs_graphs_are_each_variants_links_alone():
+    """BatchLinks, step after step over random moves: each variant's edges, added and removed, are those
+    swarm.communication.Links decides for it alone (every pair up to ALL_PAIRS_UP_TO robots, the cells beyond)."""
+    from swarm.batch_sensing import BatchLinks
+    from swarm.communication import Links
+
+    rng = np.random.default_rng(5)
+    for m in (6, 60):
+        base = load_scenario("range-limited")
+        scns = [dataclasses.replace(base, robots=base.robots[:1] * m, communication=dataclasses.replace(
+            base.communication, range=r, hysteresis=h)) for r, h in ((0.7, 0.2), (1.1, 0.3), (0.9, 0.0))]
+        offsets = np.zeros((2, m))
+        batch = BatchLinks(scns)
+        alone = [Links(s.communication, m, offsets) for s in scns]
+        side = 0.4 * m ** 0.5
+        x, y = rng.uniform(0, side, 3 * m), rng.uniform(0, side, 3 * m)
+        for _ in range(40):
+            x, y = x + rng.normal(0, 0.1, 3 * m), y + rng.normal(0, 0.1, 3 * m)
+            batch.update(x, y)
+            for v, links in enumerate(alone):
+                links.update(x[v * m:(v + 1) * m], y[v * m:(v + 1) * m])
+                i, j = batch._variant(v)
+                assert np.array_equal(i, links.i) and np.array_equal(j, links.j)
+                assert (batch.added[v], batch.removed[v]) == (links.added, links.removed)
+        assert batch.added.min() > 0 and batch.removed.min() > 0
+
+
 def test_a_safety_batch_cut_over_threads_steps_as_one_block():
     """A batch of 24 safety variants (144 columns) stepped in two blocks of columns, as a large batch is on two
     cores: the filter's parameters are cut with the columns; the same bits as one block."""
@@ -91,7 +140,7 @@ def test_a_safety_batch_cut_over_threads_steps_as_one_block():
 def test_a_batch_senses_within_each_variant_as_near_pairs_does_alone():
     """BatchSensing's pairs, side by side: those near_pairs finds in each variant alone (its own range; every
     pair up to ALL_PAIRS_UP_TO robots, the cell list beyond), offset to the variant's columns, in the same order."""
-    from swarm.batch import BatchSensing
+    from swarm.batch_sensing import BatchSensing
     from swarm.safety import near_pairs
 
     rng = np.random.default_rng(3)
