@@ -23,7 +23,7 @@ from swarm.batch_sensing import BatchLinks, BatchSensing, batch_sensed
 from swarm.law import RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step_sums
 from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
-from swarm.safety import SafetyColumns, SafetyLog
+from swarm.safety import SafetyColumns, SafetyLog, Sensed
 from swarm.scenarios import Scenario
 from swarm.simulator import BlockStepper, Trajectory, link_pairs, networked_sums, simulate
 
@@ -55,6 +55,55 @@ def _limits(scns: list[Scenario]) -> Limits:
                   omega_max=_per_column(scns, [s.limits.omega_max for s in scns]))
 
 
+class _Samples:
+    """What a batch keeps of its run, every column: the recorded poses (and rho), the largest commands, the
+    samples its filter acted at and its counts; then each variant's trajectory of them."""
+
+    def __init__(self, m: int, records: int, n: int, adaptive: bool, filtered: bool, track_commands: bool):
+        self.m, self.track = m, track_commands
+        self.pose = np.empty((3, records, n))
+        self.rho = np.empty((2, records, n)) if adaptive else None
+        self.peak = np.zeros((2, n))
+        self.filtering = np.zeros((records, n), dtype=bool) if filtered else None
+        self.counts = SafetyLog(n)  # the filter's acting and infeasible steps, per column
+
+    def take(self, r: int, state: np.ndarray) -> None:
+        self.pose[:, r] = state[[X, Y, THETA]]
+        if self.rho is not None:
+            self.rho[:, r] = state[[RHO1, RHO2]]
+
+    def stepped(self, recorded: int | None, v: np.ndarray, w: np.ndarray, sensed: Sensed | None) -> None:
+        """A step's commands, and what the filter did (`recorded`: the sample of this step, if one)."""
+        if sensed is not None:
+            self.counts.filtered(sensed)
+            if recorded is not None:  # whose filter changed the command of the recorded step
+                self.filtering[recorded] = sensed.acting
+        if self.track:
+            np.maximum(self.peak[0], np.abs(v), out=self.peak[0])
+            np.maximum(self.peak[1], np.abs(w), out=self.peak[1])
+
+    def trajectory(self, b: int, s: Scenario, table: np.ndarray, record: np.ndarray, links, sensing, comm):
+        """Variant b's trajectory, as `simulate` of it alone gives it."""
+        cols = slice(b * self.m, (b + 1) * self.m)
+        traj = Trajectory(t=record * s.dt, x=self.pose[0][:, cols].copy(), y=self.pose[1][:, cols].copy(),
+                          theta=self.pose[2][:, cols].copy(), ref=table[record][:, [X0, Y0, THETA0]].copy(),
+                          active=s.membership.mask(record),
+                          filtering=None if self.filtering is None else self.filtering[:, cols].copy())
+        if self.rho is not None and s.gains.adaptive:
+            traj.rho = self.rho[:, :, cols].copy()
+        if self.track:
+            traj.max_command = (float(self.peak[0, cols].max()), float(self.peak[1, cols].max()))
+        if s.network is not None:
+            traj.network = links.figures(s.robot_ids, cols)
+        if self.filtering is not None:
+            log = sensing.logs[b] if sensing is not None else SafetyLog(self.m)
+            traj.safety = dataclasses.replace(log, acting=self.counts.acting[cols].copy(),
+                                              infeasible=self.counts.infeasible[cols].copy())
+        if comm is not None:
+            traj.graph = comm.log_of(b)
+        return traj
+
+
 def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
                    stepper: BlockStepper | None = None) -> list[Trajectory]:
     """Run variants that share a `batch_key` together; returns each one's trajectory (with `max_command` if
@@ -77,9 +126,6 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
     py = np.concatenate([s.offsets[1] for s in scns])
     gains, limits = _gains(scns), _limits(scns)
     record = first.record_steps()
-    pose = np.empty((3, len(record), state.shape[1]))
-    rho = np.empty((2, len(record), state.shape[1])) if gains.adaptive else None
-    peak = np.zeros((2, state.shape[1]))
     stepper = BlockStepper(state.shape[1]) if stepper is None else stepper
     graphs: dict[str, Neighbourhood] = {}
     links = None
@@ -92,8 +138,7 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
     sensing = None if first.safety is None else BatchSensing(scns)
     comm = None if first.communication is None else BatchLinks(scns)
     nb = None
-    filtering = None if safety is None else np.zeros((len(record), state.shape[1]), dtype=bool)
-    counts = SafetyLog(state.shape[1])  # the filter's acting and infeasible steps, per column
+    samples = _Samples(m, len(record), state.shape[1], gains.adaptive, safety is not None, track_commands)
 
     def graph(name: str) -> Neighbourhood:
         if name not in graphs:
@@ -107,9 +152,7 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
         for k in range(steps):
             due = r < len(record) and record[r] == k
             if due:
-                pose[:, r] = state[[X, Y, THETA]]
-                if rho is not None:
-                    rho[:, r] = state[[RHO1, RHO2]]
+                samples.take(r, state)
                 r += 1
             if comm is None:
                 name = sched.graph_at(k)
@@ -128,38 +171,11 @@ def simulate_batch(scns: list[Scenario], *, track_commands: bool = True,
                 sums, degree = networked_sums(links, k, state, nb, edge_links[name], None)
                 state, v, w = law_step_sums(state, sums, degree, informed, *ref, px, py, gains, first.dt, limits,
                                             None, safety, sensed)
-            if sensed is not None:
-                counts.filtered(sensed)
-                if due:  # whose filter changed the command of the recorded step
-                    filtering[r - 1] = sensed.acting
-            if track_commands:
-                np.maximum(peak[0], np.abs(v), out=peak[0])
-                np.maximum(peak[1], np.abs(w), out=peak[1])
+            samples.stepped(r - 1 if due else None, v, w, sensed)
     finally:
         stepper.close()
-    pose[:, r] = state[[X, Y, THETA]]
+    samples.take(r, state)
     if comm is not None:  # the final sample: the graph of the last step
         comm.record(steps * first.dt)
-    if rho is not None:
-        rho[:, r] = state[[RHO1, RHO2]]
-    out = []
-    for b, (s, table) in enumerate(zip(scns, tables)):
-        cols = slice(b * m, (b + 1) * m)
-        traj = Trajectory(t=record * s.dt, x=pose[0][:, cols].copy(), y=pose[1][:, cols].copy(),
-                          theta=pose[2][:, cols].copy(), ref=table[record][:, [X0, Y0, THETA0]].copy(),
-                          active=s.membership.mask(record),
-                          filtering=None if filtering is None else filtering[:, cols].copy())
-        if rho is not None and s.gains.adaptive:
-            traj.rho = rho[:, :, cols].copy()
-        if track_commands:
-            traj.max_command = (float(peak[0, cols].max()), float(peak[1, cols].max()))
-        if s.network is not None:
-            traj.network = links.figures(s.robot_ids, cols)
-        if safety is not None:
-            log = sensing.logs[b] if sensing is not None else SafetyLog(m)
-            traj.safety = dataclasses.replace(log, acting=counts.acting[cols].copy(),
-                                              infeasible=counts.infeasible[cols].copy())
-        if comm is not None:
-            traj.graph = comm.log_of(b)
-        out.append(traj)
-    return out
+    return [samples.trajectory(b, s, table, record, links, sensing, comm) for b, (s, table) in
+            enumerate(zip(scns, tables))]
