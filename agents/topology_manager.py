@@ -71,7 +71,7 @@ class TopologyManager(Role):
         if self.watch is not None:  # the graph follows the robots: watch it (from the samples that come from now)
             self.observed = ctx.session.declare_publisher(ctx.keys.topology_observed,
                                                           congestion_control=zenoh.CongestionControl.BLOCK)
-            self.queryables.append(ctx.session.declare_subscriber(ctx.keys.all_samples, self._on_sample))
+            self.queryables.append(ctx.session.declare_subscriber(ctx.keys.all_samples, self._on_sample))  # kept
 
     def _publish_state(self) -> None:
         """Caller holds the lock."""
@@ -245,7 +245,8 @@ def watch_topology(*, endpoint: str, namespace: str, echo: Callable[[str], None]
     """`swarm topology watch`: print a running [communication] swarm's graph as it changes (a line per record step
     whose edges changed, every record step with `every`; swarm.graph_watch.change_line) until the run is over and
     its topology manager has gone, or the launcher is gone. Returns the record steps seen. RunAborted when no
-    manager answers within `timeout_s` (it may be started before the run); ValueError when the swarm's graph is a schedule of its own ([topology])."""
+    manager answers within `timeout_s` (it may be started before the run); ValueError when the swarm's graph is a
+    schedule of its own ([topology])."""
     from agents.runtime.presence import Presence
     from agents.runtime.process import fetch_scenario
     from swarm.wire.keys import Keys

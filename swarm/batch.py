@@ -8,8 +8,9 @@ A batch holds variants that step alike: the same number of robots, dt, steps, sa
 all a `[communication]` graph, maintained alike), every robot in the team for the whole run, all with `[safety]` or
 none, with walls or without (`batchable`, `batch_key`). Others run alone through `swarm.simulator.simulate`. Each
 variant's robots sense and hear only each other (swarm.batch_sensing: the pairs, distances and order the variant
-alone finds), and the filter reads its parameters per column (swarm.safety.SafetyColumns). Variants with a `[network]` batch with the others: a batch with one steps through the
-network model (swarm.network) for all its columns, the variants without it on the ideal network (the same bits).
+alone finds), and the filter reads its parameters per column (swarm.safety.SafetyColumns). Variants with a
+`[network]` batch with the others: a batch with one steps through the network model (swarm.network) for all its
+columns, the variants without it on the ideal network (the same bits).
 """
 
 from __future__ import annotations
@@ -35,9 +36,10 @@ def batchable(scn: Scenario) -> bool:
 def batch_key(scn: Scenario) -> tuple:
     """Variants with equal keys can share a batch."""
     s, f, c = scn.schedule, scn.safety, scn.communication
-    kind = None if f is None else (f.arena is not None, math.isfinite(scn.limits.omega_max))
-    graph = (s.starts, s.names, s.period) if c is None else ("proximity", c.maintain, math.isfinite(scn.limits.omega_max))
-    return (len(scn.robots), scn.dt, scn.steps, scn.record_every, graph, kind)
+    graph = (s.starts, s.names, s.period) if c is None else ("proximity", c.maintain)
+    filtered = None if scn.filter is None else (f is not None, f is not None and f.arena is not None,
+                                                 math.isfinite(scn.limits.omega_max))
+    return (len(scn.robots), scn.dt, scn.steps, scn.record_every, graph, filtered)
 
 
 def _per_column(scns: list[Scenario], values) -> np.ndarray:

@@ -12,7 +12,15 @@ import numpy as np
 
 from swarm.communication import GraphLog, both_ways
 from swarm.law import THETA, Neighbourhood, X, Y
-from swarm.safety import ALL_PAIRS_UP_TO, SafetyColumns, SafetyLog, Sensed, lookahead_points, near_pairs, sensed_arrays
+from swarm.safety import (
+    ALL_PAIRS_UP_TO,
+    SafetyColumns,
+    SafetyLog,
+    Sensed,
+    lookahead_points,
+    near_pairs,
+    sensed_arrays,
+)
 from swarm.scenarios import Scenario
 
 

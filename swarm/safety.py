@@ -271,8 +271,8 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
     infeasible = np.zeros(n, dtype=bool)
     v_out, omega_out = v.copy(), omega.copy()
     if len(need):
-        rows_need = _essential(g1[need], g2[need], b[need], real[need], _of(v_max, need), _of(ell * omega_max, need))
-        z1, z2, ok = _solve(*rows_need, v[need], z02[need])
+        binding = _essential(g1[need], g2[need], b[need], real[need], _of(v_max, need), _of(ell * omega_max, need))
+        z1, z2, ok = _solve(*binding, v[need], z02[need])
         v_out[need] = np.where(ok, z1, 0.0)
         omega_out[need] = np.where(ok, z2 / _of(ell, need), 0.0)
         acting[need] = True

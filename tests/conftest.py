@@ -26,6 +26,21 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.processes)
 
 
+# The suite runs on two workers (pytest-xdist, pyproject's addopts: a file to a worker), so a test paced by the
+# wall clock (marked `realtime`: its runs' bounds were measured on a quiet machine) may run beside one that keeps
+# both cores busy. Every other test runs at this niceness, the processes it starts too (they inherit it), so that
+# a realtime run's robots get the CPU when they wake, as on a quiet machine. Only root can lower a niceness again
+# (the next realtime test); elsewhere every test keeps the priority it had.
+NICE_BESIDE_REALTIME = 10
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    """Before the test's fixtures (a module's or the session's run is made by its first test): its niceness."""
+    if os.environ.get("PYTEST_XDIST_WORKER") and os.geteuid() == 0:
+        os.setpriority(os.PRIO_PROCESS, 0, 0 if item.get_closest_marker("realtime") else NICE_BESIDE_REALTIME)
+
+
 def builtin_doc(name: str, duration: float | None = None) -> dict:
     """A built-in scenario as a fresh TOML document (dict) to change, run for `duration` seconds if given."""
     doc = copy.deepcopy(tomllib.loads(builtin_text(name)))

@@ -23,6 +23,7 @@ def test_chain_neighbours():
     assert [neighbours(i, 4, 0) for i in range(4)] == [[1], [0, 2], [1, 3], [2]]
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("delivery", ["thread", "fifo"])
 def test_paced_exchange_never_runs_ahead_of_the_wall_clock(delivery):
     steps, rate = 60, 200.0
@@ -77,6 +78,7 @@ def test_the_mesh_model_counts_the_flows_a_site_layout_has():
     assert m["launcher"]["in"] == 30 * 20 + informed * 20  # every sample, the informed robots' again
 
 
+@pytest.mark.realtime
 def test_the_trigger_benchmark_runs_small_and_prints_both_runs_and_the_floor():
     """Realtime runs measured from /proc (realtime_speed's sampler, which it shares): tiny, so that it keeps
     working; its figures are printed, not tested."""

@@ -105,6 +105,7 @@ def assert_within_realtime_bounds(m):
         assert m["final"][key] < bound, (key, m["final"])
 
 
+@pytest.mark.realtime
 def test_realtime_converges_at_the_wall_clock_pace(realtime_runs):
     """Each robot steps at 1/dt: the run takes the scenario's duration (never less: it does not race ahead), and
     the formation converges within the suite's bounds. The pace margin is safe on any machine of our kind: at
@@ -129,6 +130,7 @@ def test_realtime_converges_at_the_wall_clock_pace(realtime_runs):
     assert f"pace {m['pace']:.3f} of real time (slowest robot)" in summary_table(m)
 
 
+@pytest.mark.realtime
 def test_realtime_holds_late_neighbours_data(realtime_runs):
     """With a receive window of 0 a robot never waits: it uses each neighbour's newest message, which is mostly
     the previous step's (zero-order hold, zhat1 shifted). Most data is held, and the formation converges anyway."""

@@ -19,6 +19,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from procs import Proc, pids_with, start_router, wait_until
 from test_distributed import LOADED_MARGIN_S, assert_same_trajectory, assert_within_realtime_bounds
 
@@ -141,6 +142,7 @@ def test_restarts_run_out_one_error_line_and_every_process_stopped(tmp_path):
         p.kill_group()
 
 
+@pytest.mark.realtime
 def test_realtime_robot_killed_at_20_s_rejoins_and_the_formation_converges(realtime_runs):
     """A restarted robot rejoins at the current wall-clock step from the newest state its neighbours heard; they
     held its last message meanwhile. The run still meets the suite's realtime bounds."""

@@ -17,6 +17,8 @@ import pytest
 from conftest import realtime_scenario_file
 from procs import Proc
 
+pytestmark = pytest.mark.realtime
+
 RUNS = {
     "fault-free": [],
     "informed robot hung": ["--fault", "stop:robot-1@9"],

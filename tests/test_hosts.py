@@ -195,6 +195,7 @@ def test_the_launchers_host_cut_off_for_good_a_standby_on_a_third_host_takes_ove
     assert {r["process"] for r in m["restarts"]} <= {"topology", "reference"}, m["restarts"]
 
 
+@pytest.mark.realtime
 def test_realtime_the_launchers_host_cut_off_for_good_a_standby_takes_over_and_it_converges(hosts_and_standby,
                                                                                               tmp_path):
     """Realtime, 100 Hz: the launcher's host (with the topology manager and the reference) cut off for good at 8 s
@@ -217,6 +218,7 @@ def test_realtime_the_launchers_host_cut_off_for_good_a_standby_takes_over_and_i
 TCP_LOSS_10 = {"loss": 0.0, "bursts": {"enter": 0.031, "leave": 0.077}}  # bad share 0.29, mean burst 13 steps
 
 
+@pytest.mark.realtime
 def test_10_percent_loss_on_every_robot_host(hosts, tmp_path):
     """10 % of the packets in and out of each robot host dropped at random: TCP delivers everything, later (each
     loss waits for a retransmission, so lockstep runs at a few tens of steps per second; 300 steps here). Lockstep

@@ -7,6 +7,7 @@ import json
 import secrets
 
 import numpy as np
+import pytest
 from conftest import builtin_doc, realtime_doc, seven_robot_doc
 from procs import Proc
 from test_distributed import assert_same_trajectory, assert_within_realtime_bounds
@@ -117,6 +118,7 @@ def test_a_late_join_converges_and_the_replay_equals_the_run(tmp_path, router):
     assert_within_realtime_bounds(m)  # the team, robot 5 in it again, has converged
 
 
+@pytest.mark.realtime
 def test_realtime_drop_the_survivors_converge(realtime_runs):
     """Robot 3 (the middle of the chain) dropped at t = 20 s of the realtime run: out of the team a moment later,
     the chain repaired with 2-4, the pattern re-centred over the four survivors, which end within the bounds."""

@@ -64,6 +64,7 @@ def test_every_part_of_the_model_at_once_with_two_restarts(tmp_path):
     assert m["network"] == json.loads((tmp_path / "sim" / "metrics.json").read_text())["network"]
 
 
+@pytest.mark.realtime
 def test_realtime_with_the_trigger_puts_fewer_messages_and_converges(tmp_path):
     """The suite's realtime scenario (100 Hz, boundary layer 0.1) with a threshold of 0.1: simulate sends 7 % of
     the messages with final errors within 2x of the ideal network's; the realtime robots put what their trigger

@@ -248,6 +248,7 @@ def assert_stopped_at_the_end(tap: Tap, namespaces, run_dir=None, err: str = "")
             assert seqs == list(range(1, len(seqs) + 1)), ns
 
 
+@pytest.mark.realtime
 def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tap, tmp_path):
     """Five `swarm ros2-sim` TurtleBots driven by five robot processes over rmw_zenoh keys: the errors, computed
     from the poses the robots report (their odometry), come down as in `swarm simulate` (50 s: 0.024 m centroid,
@@ -284,6 +285,7 @@ def test_turtlebot_on_ros2_sim_robots_converges_in_realtime(router, tap, tmp_pat
     wait_until(lambda: not graph(), 30, "the robot processes' ROS 2 nodes to leave the graph")
 
 
+@pytest.mark.realtime
 def test_mixed_plants_and_a_stale_pose_stops_the_robot_until_it_is_back(router, tap, tmp_path):
     """Robots 2 and 4 are ROS 2 robots located by a (simulated) motion-capture system, the others simulate
     themselves. Robot 2's pose source is frozen (SIGSTOP) mid-run: its process sends zero Twists and says so,
@@ -336,6 +338,7 @@ def test_mixed_plants_and_a_stale_pose_stops_the_robot_until_it_is_back(router, 
         assert abs(m["final"][k] - v) < within[k], (k, m["final"][k], v)
 
 
+@pytest.mark.realtime
 def test_an_interrupted_run_stops_its_ros2_robots(router, tap, tmp_path):
     sims = start_sims(router.endpoint, (1,))
     run = Proc("run", "turtlebot", "--mode", "realtime", "--plant", "ros2:1", "--connect", router.endpoint,

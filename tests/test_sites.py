@@ -128,6 +128,7 @@ def test_lockstep_across_sites_through_a_dead_router_and_a_dead_launcher_equals_
     assert all(p.p.returncode == 0 for p in agents.values()), what_the_others_said(hosts, resumed)
 
 
+@pytest.mark.realtime
 def test_realtime_across_sites_through_a_cut_a_dead_router_and_a_dead_launcher_converges(hosts, tmp_path):
     """Site b's uplink cut for 3 s at t = 10 s (robots 3 and 4 hold, cut off from the launcher, and the partition
     is reported and heals), site b's router killed at 20 s (they move), the launcher SIGKILLed at 25 s and

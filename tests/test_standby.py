@@ -142,6 +142,7 @@ def kill_the_launcher_once_past(launcher: Proc, standby: Proc, run_dir, step: in
         standby.kill_group()
 
 
+@pytest.mark.realtime
 @pytest.mark.processes
 def test_realtime_a_standby_takes_over_and_the_formation_converges(router, tmp_path):
     """Realtime (the suite's 100 Hz scenario, 30 s): the launcher SIGKILLed at about 10 s; the robots stand still

@@ -284,6 +284,7 @@ def test_the_web_viewer_shows_a_served_run_in_a_browser(tmp_path):
     assert pids_with(ns) == []
 
 
+@pytest.mark.realtime
 def test_the_viewer_keeps_up_with_50_robots_and_its_memory_stays_flat(tmp_path):
     """The live observer (`swarm viewer --save`) against a stand-in swarm of 50 robots at record_interval = 10 ms,
     5,000 samples a second, for 40 s (`python -m swarm.benchmarks.viewer_load`; docs/benchmarks.md gives its
