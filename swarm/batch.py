@@ -8,8 +8,8 @@ A batch holds variants that step alike: the same number of robots, dt, steps, sa
 all a `[communication]` graph, maintained alike), every robot in the team for the whole run, all with `[safety]` or
 none, with walls or without (`batchable`, `batch_key`). Others run alone through `swarm.simulator.simulate`. Each
 variant's robots sense and hear only each other (swarm.batch_sensing: the pairs, distances and order the variant
-alone finds), and the filter reads its parameters per column (swarm.safety.SafetyColumns). Variants with a
-`[network]` batch with the others: a batch with one steps through the network model (swarm.network) for all its
+alone finds), and the filter reads its parameters per column (swarm.batch_sensing.SafetyColumns). Variants with
+a `[network]` batch with the others: a batch with one steps through the network model (swarm.network) for all its
 columns, the variants without it on the ideal network (the same bits).
 """
 
@@ -20,11 +20,11 @@ import math
 
 import numpy as np
 
-from swarm.batch_sensing import BatchLinks, BatchSensing, batch_sensed
+from swarm.batch_sensing import BatchLinks, BatchSensing, SafetyColumns, batch_sensed
 from swarm.law import RHO1, RHO2, THETA, Gains, Limits, Neighbourhood, X, Y, initial_state, law_step_sums
 from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
-from swarm.safety import SafetyColumns, SafetyLog, Sensed
+from swarm.safety import SafetyLog, Sensed
 from swarm.scenarios import Scenario
 from swarm.simulator import BlockStepper, Trajectory, link_pairs, networked_sums, simulate
 

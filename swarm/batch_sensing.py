@@ -7,6 +7,7 @@ its cell list), so each variant's numbers are its run's alone, bit for bit (nump
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -14,7 +15,7 @@ from swarm.communication import GraphLog, both_ways
 from swarm.law import THETA, Neighbourhood, X, Y
 from swarm.safety import (
     ALL_PAIRS_UP_TO,
-    SafetyColumns,
+    Safety,
     SafetyLog,
     Sensed,
     lookahead_points,
@@ -22,6 +23,41 @@ from swarm.safety import (
     sensed_arrays,
 )
 from swarm.scenarios import Scenario
+
+
+@dataclass(frozen=True)
+class SafetyColumns:
+    """Variants' `[safety]` side by side (swarm.batch): every parameter one value per column (robot), read by the
+    filter as Safety's own with the same arithmetic, element by element. `barrier` and `wall_margin` are each
+    variant's own Safety's, repeated (so their bits are that variant's); the walls are all there or all absent."""
+
+    radius: np.ndarray
+    sensing_range: np.ndarray
+    gain: np.ndarray
+    lookahead: np.ndarray
+    barrier: np.ndarray
+    wall_margin: np.ndarray
+    xmin: np.ndarray | None = None
+    xmax: np.ndarray | None = None
+    ymin: np.ndarray | None = None
+    ymax: np.ndarray | None = None
+    keep: np.ndarray | float = 0.0
+
+    @classmethod
+    def of(cls, safeties: list[Safety], m: int) -> SafetyColumns:
+        """m columns for each variant's Safety, in order (their arenas all given or all None)."""
+        def col(values):
+            return np.repeat(np.asarray(values, dtype=np.float64), m)
+
+        walls = {} if safeties[0].arena is None else {
+            name: col([s.arena[q] for s in safeties]) for q, name in enumerate(("xmin", "xmax", "ymin", "ymax"))}
+        return cls(*(col([getattr(s, name) for s in safeties]) for name in
+                     ("radius", "sensing_range", "gain", "lookahead", "barrier", "wall_margin")), **walls,
+                   keep=col([s.keep for s in safeties]))
+
+    @property
+    def arena(self):
+        return None if self.xmin is None else (self.xmin, self.xmax, self.ymin, self.ymax)
 
 
 def _pairs(m: int, b: int, upper: bool):

@@ -62,41 +62,6 @@ class Safety:
         return 0.5 * self.radius + self.lookahead
 
 
-@dataclass(frozen=True)
-class SafetyColumns:
-    """Variants' `[safety]` side by side (swarm.batch): every parameter one value per column (robot), read by the
-    filter as Safety's own with the same arithmetic, element by element. `barrier` and `wall_margin` are each
-    variant's own Safety's, repeated (so their bits are that variant's); the walls are all there or all absent."""
-
-    radius: np.ndarray
-    sensing_range: np.ndarray
-    gain: np.ndarray
-    lookahead: np.ndarray
-    barrier: np.ndarray
-    wall_margin: np.ndarray
-    xmin: np.ndarray | None = None
-    xmax: np.ndarray | None = None
-    ymin: np.ndarray | None = None
-    ymax: np.ndarray | None = None
-    keep: np.ndarray | float = 0.0
-
-    @classmethod
-    def of(cls, safeties: list[Safety], m: int) -> SafetyColumns:
-        """m columns for each variant's Safety, in order (their arenas all given or all None)."""
-        def col(values):
-            return np.repeat(np.asarray(values, dtype=np.float64), m)
-
-        walls = {} if safeties[0].arena is None else {
-            name: col([s.arena[q] for s in safeties]) for q, name in enumerate(("xmin", "xmax", "ymin", "ymax"))}
-        return cls(*(col([getattr(s, name) for s in safeties]) for name in
-                     ("radius", "sensing_range", "gain", "lookahead", "barrier", "wall_margin")), **walls,
-                   keep=col([s.keep for s in safeties]))
-
-    @property
-    def arena(self):
-        return None if self.xmin is None else (self.xmin, self.xmax, self.ymin, self.ymax)
-
-
 def _bounded(omega_max) -> bool:
     """Whether omega is limited: a float, or a column per robot (a batch's are all limited or none)."""
     return bool(np.isfinite(omega_max).all()) if isinstance(omega_max, np.ndarray) else omega_max < math.inf

@@ -28,8 +28,6 @@ from swarm.law import (
     RHO2,
     THETA,
     ZHAT1,
-    Gains,
-    Limits,
     Neighbourhood,
     X,
     Y,
@@ -40,7 +38,7 @@ from swarm.law import (
 from swarm.membership import SEEDED_ROWS, seed, seed_sources, shifted_offsets
 from swarm.network import LinkState
 from swarm.reference import OMEGA0, THETA0, X0, Y0, reference_table, z20_series
-from swarm.safety import SafetyColumns, SafetyLog, Sensed, lookahead_points, sensed_arrays, team_near_pairs
+from swarm.safety import SafetyLog, Sensed, lookahead_points, sensed_arrays, team_near_pairs
 from swarm.scenarios import Scenario
 
 
@@ -182,14 +180,13 @@ class BlockStepper:
 
 
 def _columns(value, lo: int, hi: int):
-    """Columns lo..hi-1 of a per-column value (an array, or Gains, Limits and SafetyColumns of arrays); a scalar
-    (or a Safety of scalars) as it is."""
+    """Columns lo..hi-1 of a per-column value (an array, or a dataclass of them: Gains, Limits, a batch's
+    SafetyColumns); a scalar (or a dataclass of scalars) as it is."""
     if isinstance(value, np.ndarray):
         return value[lo:hi]
-    if isinstance(value, (Gains, Limits, SafetyColumns)) and any(isinstance(getattr(value, f.name), np.ndarray)
-                                                   for f in dataclasses.fields(value)):
-        return dataclasses.replace(value, **{f.name: _columns(getattr(value, f.name), lo, hi)
-                                             for f in dataclasses.fields(value)})
+    fields = dataclasses.fields(value) if dataclasses.is_dataclass(value) and not isinstance(value, type) else ()
+    if any(isinstance(getattr(value, f.name), np.ndarray) for f in fields):
+        return dataclasses.replace(value, **{f.name: _columns(getattr(value, f.name), lo, hi) for f in fields})
     return value
 
 
