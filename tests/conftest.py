@@ -28,9 +28,10 @@ def pytest_collection_modifyitems(items):
 
 # The suite runs on two workers (pytest-xdist, pyproject's addopts: a file to a worker), so a test paced by the
 # wall clock (marked `realtime`: its runs' bounds were measured on a quiet machine) may run beside one that keeps
-# both cores busy. Every other test runs at this niceness, the processes it starts too (they inherit it), so that
-# a realtime run's robots get the CPU when they wake, as on a quiet machine. Only root can lower a niceness again
-# (the next realtime test); elsewhere every test keeps the priority it had.
+# both cores busy. Every other test runs at this niceness, the processes it starts too (they inherit it, and the
+# session each `swarm` command starts in is set to it: procs.session_niceness), so that a realtime run's robots get
+# the CPU when they wake, as on a quiet machine. Only root can lower a niceness again (the next realtime test);
+# elsewhere every test keeps the priority it had.
 NICE_BESIDE_REALTIME = 10
 
 

@@ -23,6 +23,7 @@ class Proc:
     def __init__(self, *args: str, cwd=None, prefix=()):
         self.p = subprocess.Popen([*prefix, *swarm_cmd(*args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True, env=ENV, start_new_session=True, cwd=cwd)
+        session_niceness(self.p.pid)
         self.lines: queue.Queue[str] = queue.Queue()
         self.err: list[str] = []
         self.out: list[str] = []
@@ -67,6 +68,19 @@ class Proc:
             os.killpg(self.p.pid, 9)
         except ProcessLookupError:
             pass
+
+
+def session_niceness(pid: int) -> None:
+    """The session `pid` leads (a command started in a session of its own) at the niceness of the test that
+    started it (conftest.py: NICE_BESIDE_REALTIME while a test not paced by the wall clock runs). With the
+    kernel's autogroups (sched_autogroup_enabled) a session is scheduled as one group against the others, whatever
+    the niceness of its processes: the group's own is set here."""
+    nice = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice > 0:
+        try:
+            Path(f"/proc/{pid}/autogroup").write_text(str(nice))
+        except OSError:
+            pass  # no autogroups on this kernel: the processes' own niceness, inherited, is what counts
 
 
 def kernel_has_pidfds() -> bool:
