@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -32,6 +33,8 @@ DEFAULT_GAIN = 2.0  # [1/s] barrier rate: two robots close in at most about gain
 DEFAULT_LOOKAHEAD_FRACTION = 0.25  # lookahead l = this x radius when a scenario does not set it
 FEASIBLE_TOL = 1e-9  # a candidate breaking a half-plane by less than this (relative) still counts as on it
 PARALLEL_TOL = 1e-12  # two constraint lines this close to parallel (relative |det|) do not give a vertex
+BROADCAST_MAX = 1 << 20  # the QP checks every candidate against every row at once up to this many (robot, row,
+# candidate) triples (8 MB a float array), a row at a time beyond
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,36 @@ def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, 
     return rows
 
 
+def _point_block(px, py, cos_t, sin_t, qx, qy, valid, sign: float, d2, gain):
+    """`_point_rows` on arrays (a row per robot), every column of points at once: (g1, g2, b) of shape (n, K),
+    the same values (the same operations, element by element)."""
+    dx, dy = px[:, None] - qx, py[:, None] - qy
+    c, s = cos_t[:, None], sin_t[:, None]
+    h = sign * (dx * dx + dy * dy - _col(d2))
+    return (np.where(valid, (2.0 * sign) * (dx * c + dy * s), 0.0),
+            np.where(valid, (2.0 * sign) * (dy * c - dx * s), 0.0),
+            np.where(valid, _col(-0.5 * gain) * h, -1.0))
+
+
+def constraint_arrays(safety: Safety, v_max, omega_max, px, py, cos_t, sin_t, sensed: Sensed) -> list:
+    """`constraint_rows` on arrays as four (n, R) arrays g1, g2, b, real: the same values in the same columns,
+    made a block of columns at a time (the box and walls, the robots sensed, the kept edges)."""
+    n = len(px)
+    none = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool))
+    fixed = constraint_rows(np, safety, v_max, omega_max, px, py, cos_t, sin_t, none)
+    head = [np.empty((n, len(fixed))) for _ in range(3)] + [np.ones((n, len(fixed)), dtype=bool)]
+    for q, row in enumerate(fixed):  # a scalar fills its column
+        head[0][:, q], head[1][:, q], head[2][:, q] = row[:3]
+    blocks = [head]
+    points = [(sensed.px, sensed.py, sensed.valid, 1.0, safety.barrier * safety.barrier)]
+    if sensed.kx is not None:
+        points.append((sensed.kx, sensed.ky, sensed.kvalid, -1.0, safety.keep * safety.keep))
+    for qx, qy, valid, sign, d2 in points:
+        if qx.shape[1]:
+            blocks.append([*_point_block(px, py, cos_t, sin_t, qx, qy, valid, sign, d2, safety.gain), valid])
+    return head if len(blocks) == 1 else [np.concatenate(parts, axis=1) for parts in zip(*blocks)]
+
+
 def _holds(g1, g2, b, z1, z2):
     """Whether z = (z1, z2) keeps the half-plane (to FEASIBLE_TOL), element by element."""
     return g1 * z1 + g2 * z2 - b >= -FEASIBLE_TOL * (1.0 + abs(b))
@@ -181,6 +214,15 @@ def _essential(g1, g2, b, real, box_v: float, box_w: float):
     return out
 
 
+@lru_cache(maxsize=128)
+def _row_pairs(r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair of r rows (a < b), in lexicographic order: made once per r (read only)."""
+    pairs = np.triu_indices(r, 1)
+    for a in pairs:
+        a.flags.writeable = False
+    return pairs
+
+
 def _solve(g1, g2, b, real, z01, z02):
     """The QP by enumeration over (n, R) rows: (z1, z2, feasible) of the nearest feasible candidate."""
     n, r = g1.shape
@@ -189,7 +231,7 @@ def _solve(g1, g2, b, real, z01, z02):
     ok1 = real & (norm2 > 0.0)
     t = np.where(ok1, viol / np.where(ok1, norm2, 1.0), 0.0)
     c1 = [z01[:, None] + t * g1, z02[:, None] + t * g2]
-    ia, ib = np.triu_indices(r, 1)  # every pair of rows, in lexicographic order
+    ia, ib = _row_pairs(r)  # every pair of rows, in lexicographic order
     det = g1[:, ia] * g2[:, ib] - g2[:, ia] * g1[:, ib]
     scale = np.sqrt(norm2[:, ia] * norm2[:, ib])
     ok2 = real[:, ia] & real[:, ib] & (np.abs(det) > PARALLEL_TOL * scale)
@@ -199,8 +241,12 @@ def _solve(g1, g2, b, real, z01, z02):
     z1 = np.concatenate([c1[0], c2[0]], axis=1)
     z2 = np.concatenate([c1[1], c2[1]], axis=1)
     feasible = np.concatenate([ok1, ok2], axis=1)
-    for q in range(r):
-        feasible &= _holds(g1[:, q:q + 1], g2[:, q:q + 1], b[:, q:q + 1], z1, z2)
+    if n * r * z1.shape[1] <= BROADCAST_MAX:  # every row against every candidate at once
+        feasible &= np.all(_holds(g1[:, :, None], g2[:, :, None], b[:, :, None], z1[:, None, :], z2[:, None, :]),
+                           axis=1)
+    else:  # a row at a time: memory n x candidates, not n x rows x candidates
+        for q in range(r):
+            feasible &= _holds(g1[:, q:q + 1], g2[:, q:q + 1], b[:, q:q + 1], z1, z2)
     d1, d2 = z1 - z01[:, None], z2 - z02[:, None]
     dist = np.where(feasible, d1 * d1 + d2 * d2, np.inf)
     best = np.argmin(dist, axis=1)  # the first nearest: the same choice whatever padding follows
@@ -216,9 +262,9 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
     `sensed.acting` and `sensed.infeasible` (one entry per robot)."""
     ell = safety.lookahead
     px, py = lookahead_points(x, y, cos_t, sin_t, ell)
-    rows = constraint_rows(xp, safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
     z02 = ell * omega
     if xp is not np:
+        rows = constraint_rows(xp, safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
         if all(_holds(g1, g2, b, v, z02) for g1, g2, b, _ in rows):
             sensed.acting, sensed.infeasible = np.zeros(1, dtype=bool), np.zeros(1, dtype=bool)
             return v, omega
@@ -227,10 +273,7 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
         sensed.acting, sensed.infeasible = np.ones(1, dtype=bool), ~ok
         return (float(z1[0]), float(z2[0]) / ell) if ok[0] else (0.0, 0.0)
     n = len(v)
-    g1, g2, b = (np.empty((n, len(rows))) for _ in range(3))
-    real = np.empty((n, len(rows)), dtype=bool)
-    for q, row in enumerate(rows):  # a column each (a scalar fills its column): the values as they are
-        g1[:, q], g2[:, q], b[:, q], real[:, q] = row
+    g1, g2, b, real = constraint_arrays(safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
     need = np.flatnonzero(~np.all(_holds(g1, g2, b, v[:, None], z02[:, None]), axis=1))
     acting = np.zeros(n, dtype=bool)
     infeasible = np.zeros(n, dtype=bool)
