@@ -31,14 +31,13 @@ from agents.defaults import (
 )
 from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.process import Context, Role, RunAborted, Start, run_role
-from agents.runtime.receipt import Drops, decoded
+from agents.runtime.receipt import Drops, decoded, robot_sample
 from agents.runtime.waits import ask
 from swarm.graph_watch import GraphWatch, Observation, change_line
 from swarm.planner import PLAN_HORIZON_STEPS, TopologyPlanner
 from swarm.scenarios import ScenarioError, scenario_to_toml
 from swarm.wire import messages as msg
 from swarm.wire.identity import TOPOLOGY
-from swarm.wire.keys import robot_id_of
 from swarm.wire.spec import MessageError
 
 
@@ -109,11 +108,8 @@ class TopologyManager(Role):
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """[communication]: a robot's sample; a record step's last one gives that step's graph, published."""
-        s = decoded(msg.Sample.decode, sample.payload.to_bytes(), self.drops)
+        s = robot_sample(sample.payload.to_bytes(), str(sample.key_expr), self.scn.index_of, self.drops)
         if s is None:
-            return
-        if s.robot_id not in self.scn.index_of or robot_id_of(str(sample.key_expr)) != s.robot_id:
-            self.drops()
             return
         with self.lock:
             seen = self.watch.add(s.robot_id, s.step, s.pose, s.links)
@@ -216,19 +212,24 @@ def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_s
              launcher_grace_s=launcher_grace_s)
 
 
+def _client(endpoint: str, zenoh_config: str | None) -> zenoh.Session:
+    """A client session for a command against a running swarm; RunAborted naming --connect if it cannot join."""
+    from swarm.wire.transport import JoinError, open_client
+
+    try:
+        return open_client(endpoint, config_file=zenoh_config)
+    except JoinError as exc:
+        raise RunAborted(f"--connect: {exc}") from None
+
+
 def set_topology(*, endpoint: str, namespace: str, graph: str | None, edges: list | None,
                  timeout_s: float = SET_TIMEOUT_S, zenoh_config: str | None = None) -> msg.SetAck:
     """Ask a running topology manager for a live change. Returns its SetAck; raises ValueError with its refusal.
     A malformed or foreign reply is dropped, and the wait goes on for the manager's own."""
     from swarm.wire.keys import Keys
-    from swarm.wire.transport import JoinError, open_client
 
     keys = Keys(namespace)
-    try:
-        session = open_client(endpoint, config_file=zenoh_config)
-    except JoinError as exc:
-        raise RunAborted(f"--connect: {exc}") from None
-    with session:
+    with _client(endpoint, zenoh_config) as session:
         try:
             return ask(session, keys.topology_set, msg.SetAck.decode, timeout_s=timeout_s, drops=Drops(),
                        payload=msg.TopologySet(graph, edges).encode(), refuses=True,
@@ -250,14 +251,9 @@ def watch_topology(*, endpoint: str, namespace: str, echo: Callable[[str], None]
     from agents.runtime.presence import Presence
     from agents.runtime.process import fetch_scenario
     from swarm.wire.keys import Keys
-    from swarm.wire.transport import JoinError, open_client
 
     keys = Keys(namespace)
-    try:
-        session = open_client(endpoint, config_file=zenoh_config)
-    except JoinError as exc:
-        raise RunAborted(f"--connect: {exc}") from None
-    with session:
+    with _client(endpoint, zenoh_config) as session:
         got: queue.SimpleQueue = queue.SimpleQueue()  # subscribed first: a lockstep run may be over in a second
         sub = session.declare_subscriber(keys.topology_observed, lambda s: got.put(s.payload.to_bytes()))
         presence, drops = Presence(session, keys), Drops()

@@ -12,6 +12,8 @@ from collections.abc import Callable
 from typing import Generic, TypeVar
 
 from agents.runtime.errors import NoAnswer, Refused
+from swarm.wire import messages as msg
+from swarm.wire.keys import robot_id_of
 from swarm.wire.spec import MessageError
 
 T = TypeVar("T")
@@ -43,6 +45,16 @@ def decoded(decode: Callable[[bytes], T], payload: bytes, drops: Drops | None = 
         if drops is not None:
             drops()
         return None
+
+
+def robot_sample(payload: bytes, key: str, robots, drops: Drops) -> msg.Sample | None:
+    """A robot's checkpoint sample put on `key`, or None, counted in `drops`, for one that is malformed, of a
+    robot not in `robots` (the run's ids), or not on its own robot's key."""
+    s = decoded(msg.Sample.decode, payload, drops)
+    if s is not None and (s.robot_id not in robots or robot_id_of(key) != s.robot_id):
+        drops()
+        return None
+    return s
 
 
 # the error reply zenoh itself gives a query whose queryable does not answer in time (its process cut off from the

@@ -17,7 +17,7 @@ import zenoh
 
 from agents.defaults import LAUNCHER_GRACE_S, VIEWER_POLL_S
 from agents.runtime.process import Context, Role, run_role
-from agents.runtime.receipt import Drops, decoded
+from agents.runtime.receipt import Drops, decoded, robot_sample
 from agents.runtime.waits import replies
 from agents.viewer.recording import (
     BACKLOG_FRAMES,
@@ -30,7 +30,7 @@ from swarm.communication import edges_at
 from swarm.scenarios import Scenario, reference_warnings
 from swarm.wire import messages as msg
 from swarm.wire.identity import VIEWER
-from swarm.wire.keys import range_selector, robot_id_of
+from swarm.wire.keys import range_selector
 
 
 class LiveViewer:
@@ -63,11 +63,8 @@ class LiveViewer:
         ]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        s = decoded(msg.Sample.decode, sample.payload.to_bytes(), self.drops)
+        s = robot_sample(sample.payload.to_bytes(), str(sample.key_expr), self.scn.index_of, self.drops)
         if s is None:
-            return
-        if s.robot_id not in self.scn.index_of or robot_id_of(str(sample.key_expr)) != s.robot_id:
-            self.drops()
             return
         if s.step % self.scn.record_every and s.step != self.scn.steps:
             return  # a checkpoint between record steps: not a frame
