@@ -18,6 +18,7 @@ from swarm.planner import Epoch
 from swarm.wire import messages as msg
 from swarm.wire import outages
 from swarm.wire.identity import REFERENCE, ProcessId
+from swarm.wire.report import Report
 from swarm.wire.spec import REQUIRED
 
 # one valid message of each declared type: what the malformed variants are made from
@@ -25,7 +26,7 @@ EXAMPLES = [
     msg.RobotState(3, 17, [0.1, 0.2, 0.3, 0.4], [1.0, 2.0, 0.5], 0.25, [1.5, 2.5]),
     msg.ReferenceBatch(5, [[0.0, 1.0, 0.1]], [[1.0, 0.1]], [0.3]),
     msg.Sample(2, 40, [1.0, 2.0, 0.1], [0.5, 0.05], [0.1] * 7, 1, False, True),
-    msg.Report(robot_id=1, steps=10, first_step=0, incarnation=0, late_steps=2, age_bin_s=0.01, age_hist=[3, 4],
+    Report(robot_id=1, steps=10, first_step=0, incarnation=0, late_steps=2, age_bin_s=0.01, age_hist=[3, 4],
                dropped=5, pulls=1, peak_rss_mb=50.5, wall_seconds=1.25, pid=1234, received={"2": [[0, 9]]}, held=0,
                safety={"min_distance": 0.5, "min_step": 3, "min_with": 2, "acting": 1, "infeasible": 0, "misses": 0,
                        "stale": 0, "max_age_steps": 1, "dropped": 0}),
@@ -75,7 +76,7 @@ def payloads(*classes) -> list[bytes]:
 def _puts(root: str, ids: list[int]) -> list[tuple[str, list[bytes]]]:
     """Every key the run's processes subscribe to, with the malformed versions of what it carries."""
     per_robot = [(f"{root}/robot/{i}/{kind}", payloads(cls)) for i in ids for kind, cls in
-                 (("state", msg.RobotState), ("sample", msg.Sample), ("report", msg.Report),
+                 (("state", msg.RobotState), ("sample", msg.Sample), ("report", Report),
                   ("event", msg.RobotEvent))]
     return per_robot + [
         (f"{root}/reference/state", payloads(msg.ReferenceBatch)),
@@ -96,7 +97,7 @@ def _replies_for(key: str) -> list[bytes]:
     parts = key.split("/")[2:]
     kinds = {"plan": msg.TopologyPlan, "graph": msg.GraphEpochs, "set": msg.SetAck, "membership": msg.MemberAck,
              "resume": msg.Resume, "state": msg.RobotState, "heard": msg.RobotState, "sample": msg.Sample,
-             "report": msg.Report}
+             "report": Report}
     if parts[:1] == ["scenario"]:
         return [b"\xff\xfe", b"not = [toml", b'name = "nothing"\n']
     cls = next((kinds[p] for p in reversed(parts) if p in kinds), None)

@@ -14,6 +14,7 @@ from swarm.scenarios import ScenarioError, load_scenario
 from swarm.wire import messages as msg
 from swarm.wire.identity import REFERENCE, TOPOLOGY, VIEWER, ProcessId
 from swarm.wire.keys import Keys, check_namespace, robot_id_of, step_range
+from swarm.wire.report import Report
 
 
 def _sample_of(rid, step, pose, command, rest, incarnation=0, active=True):
@@ -141,7 +142,7 @@ def test_collector_names_what_is_missing_and_drops_garbage():
     # every robot's newest sample is the last before the end (20: robot 4) or the end (30): none has reported, so
     # each may have finished with its report lost: they are asked for it
     assert c.unreported_finished() == [1, 2, 3, 4, 5]
-    report = msg.Report(robot_id=2, steps=30, first_step=0, incarnation=0, late_steps=0, age_bin_s=0.001, age_hist=[],
+    report = Report(robot_id=2, steps=30, first_step=0, incarnation=0, late_steps=0, age_bin_s=0.001, age_hist=[],
                         dropped=0, pulls=0, peak_rss_mb=40.0, wall_seconds=1.0, pid=1, received={}, held=0)
     c.on_report(_Sample(report.encode(), 2, "report"))
     assert c.unreported_finished() == [1, 3, 4, 5]

@@ -12,8 +12,9 @@ from agents.runtime.errors import NoAnswer, Refused
 from agents.runtime.receipt import Drops, Replies, decoded
 from swarm.planner import Epoch
 from swarm.wire import messages as msg
-from swarm.wire import outages, protocol_doc
+from swarm.wire import outages, protocol_doc, report
 from swarm.wire.identity import REFERENCE, ProcessId
+from swarm.wire.report import Report
 from swarm.wire.spec import MessageError, all_messages
 
 GOLDEN = {  # the encoders' bytes before the declarations (commit aa275fb), for the same values
@@ -122,7 +123,7 @@ MESSAGES = {
     "ref": msg.ReferenceBatch(5, [[0.0, 1.0, 0.1], [0.1, 1.1, 0.2]], [[1.0, 0.1], [1.0, 0.2]], [0.3, 0.4]),
     "sample": msg.Sample(2, 40, [1.0, 2.0, 0.1], [0.5, 0.05], [0.1] * 7, 1, False, True),
     "sample_defaults": msg.Sample(2, 40, [1.0, 2.0, 0.1], [0.5, 0.05], [0.1] * 7),
-    "report": msg.Report(robot_id=1, steps=10, first_step=0, incarnation=0, late_steps=2, age_bin_s=0.01,
+    "report": Report(robot_id=1, steps=10, first_step=0, incarnation=0, late_steps=2, age_bin_s=0.01,
                          age_hist=[3, 4], dropped=5, pulls=1, peak_rss_mb=50.5, wall_seconds=1.25, pid=1234,
                          received={"2": [[0, 9]]}, held=0, plant="sim", stale_steps=0, rejoins=[[3, 5]],
                          safety=SAFETY),
@@ -167,7 +168,7 @@ def test_the_hot_path_packs_without_the_dataclass():
         GOLDEN["sample_defaults"]
 
 
-DECLARED = [cls for module in (msg, outages) for cls in all_messages(module)]
+DECLARED = [cls for module in (msg, report, outages) for cls in all_messages(module)]
 
 
 def test_every_declared_message_has_a_golden_value():

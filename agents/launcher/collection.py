@@ -27,6 +27,7 @@ from swarm.scenarios import Scenario
 from swarm.simulator import Trajectory
 from swarm.wire import messages as msg
 from swarm.wire.keys import robot_id_of
+from swarm.wire.report import Report
 
 
 class Collected:
@@ -48,7 +49,7 @@ class Collected:
         self.filled = 0
         self.last_step = np.full(m, -1)
         self.last_active = np.ones(m, dtype=bool)  # the newest sample had the robot in the team
-        self.reports: dict[int, msg.Report] = {}
+        self.reports: dict[int, Report] = {}
         self.excused: set[int] = set()  # robots gone for good: no report expected
         self.on_step = on_step
         self.watches: dict[int, tuple[int, int, float | None]] = {}  # robot -> (incarnation, past step, seen at)
@@ -114,7 +115,7 @@ class Collected:
         self.take_report(sample.payload.to_bytes(), key_robot=robot_id_of(str(sample.key_expr)))
 
     def take_report(self, payload: bytes, key_robot: int | None = None) -> None:
-        r = decoded(msg.Report.decode, payload, self.drops)
+        r = decoded(Report.decode, payload, self.drops)
         if r is None:
             return
         if r.robot_id not in self.scn.index_of or (key_robot is not None and key_robot != r.robot_id):
@@ -261,7 +262,7 @@ class Collected:
         with self.lock:
             return set(self.reports)
 
-    def ordered_reports(self) -> list[msg.Report]:
+    def ordered_reports(self) -> list[Report]:
         """The reports in, in the scenario's robot order."""
         with self.lock:
             return [self.reports[r] for r in self.scn.robot_ids if r in self.reports]

@@ -15,6 +15,7 @@ from swarm.run_figures import realtime_figures, report_figures, safety_log, sens
 from swarm.scenarios import Scenario
 from swarm.wire import messages as msg
 from swarm.wire.outages import Hold, RouterMove
+from swarm.wire.report import Report
 
 
 class RunRecord:
@@ -90,7 +91,7 @@ class RunRecord:
                 endpoint: str, namespace: str, start_wall_s: float = 0.0, outages: list[dict] = ()) -> dict:
         """The run's own figures for metrics.json (swarm.run_figures), and `reports` for reports.json."""
         reports = self.collected.ordered_reports()
-        self.reports = [{k: getattr(r, k) for k in msg.Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
+        self.reports = [{k: getattr(r, k) for k in Report.__dataclass_fields__ if k != "age_hist"} for r in reports]
         by_process = {**{f"robot {r.robot_id}": r.dropped for r in reports}, **self.dropped_by,
                       "launcher": self.drops.count}
         figures = report_figures(reports, dropped_elsewhere=self.drops.count + sum(self.dropped_by.values()))

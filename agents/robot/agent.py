@@ -49,6 +49,7 @@ from swarm.network_one import RobotNetwork
 from swarm.wire import messages as msg
 from swarm.wire.identity import ProcessId
 from swarm.wire.outages import Hold
+from swarm.wire.report import Report
 
 
 @dataclass
@@ -373,7 +374,7 @@ class RobotAgent(Role):
         sync, t, link = self.sync, self.tally, self.link
         dropped = (link.drops.count + self.plant.dropped  # a ROS 2 robot's malformed odometry too
                    + (self.sensing.drops.count if self.sensing is not None else 0))
-        link.send_report(msg.Report(
+        link.send_report(Report(
             robot_id=self.robot_id, steps=self.scn.steps - t.first_step, first_step=t.first_step,
             incarnation=self.start.incarnation, late_steps=sync.late_steps, age_bin_s=AGE_BIN_S,
             age_hist=sync.age_hist, dropped=dropped, pulls=sync.pulls,

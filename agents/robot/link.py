@@ -23,6 +23,7 @@ from swarm.wire import messages as msg
 from swarm.wire.identity import ProcessId
 from swarm.wire.keys import Keys, range_selector, step_range
 from swarm.wire.outages import Hold
+from swarm.wire.report import Report
 
 
 class RobotLink:
@@ -75,7 +76,7 @@ class RobotLink:
         """How long it held while no launcher led the run, for the launcher that leads it again."""
         self.session.put(self.keys.moved(ProcessId.robot(self.robot_id)), hold.encode())
 
-    def send_report(self, report: msg.Report) -> None:
+    def send_report(self, report: Report) -> None:
         self.report = report.encode()
         self.session.put(self.keys.robot_report(self.robot_id), self.report,
                          congestion_control=zenoh.CongestionControl.BLOCK)

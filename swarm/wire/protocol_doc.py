@@ -7,7 +7,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from swarm.wire import messages, outages
+from swarm.wire import messages, outages, report
 from swarm.wire.spec import REQUIRED, Message, all_messages
 
 BEGIN = "<!-- messages: made by `python -m swarm.wire.protocol_doc` from swarm/wire/messages.py; do not edit -->"
@@ -37,7 +37,7 @@ def describe(cls: type[Message]) -> str:
 
 def section() -> str:
     """The generated section, markers included."""
-    parts = [describe(cls) for module in (messages, outages) for cls in all_messages(module)]
+    parts = [describe(cls) for module in (messages, report, outages) for cls in all_messages(module)]
     return "\n\n".join([BEGIN, *parts, END])
 
 
