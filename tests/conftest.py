@@ -14,7 +14,8 @@ from swarm.scenarios import builtin_text
 from swarm.wire.transport import free_loopback_endpoint
 
 # test modules whose every test starts processes (robots, routers, servers, browsers): the suite's slow part.
-# `python3 -m pytest -m "not processes"` runs the rest (the core, the wire, the parts held alone) in about two minutes (114 s on the 2-core machine, 2026-12-22)
+# `python3 -m pytest -m "not processes"` runs the rest (the core, the wire, the parts held alone): 114 s on the 2-core
+# machine serially (2026-12-22), 92 s on two workers (2026-12-23)
 PROCESS_MODULES = {"test_distributed", "test_faults", "test_hosts", "test_membership_runs", "test_secure",
                    "test_ros2", "test_viewer", "test_forkserver", "test_benchmarks", "test_freeze", "test_sweep", "test_resume", "test_sites",
                    "test_network_runs"}
