@@ -1,7 +1,9 @@
 import copy
+import fcntl
 import json
 import os
 import sys
+import tempfile
 import threading
 import tomllib
 from concurrent.futures import ThreadPoolExecutor
@@ -28,19 +30,40 @@ def pytest_collection_modifyitems(items):
 
 
 # The suite runs on two workers (pytest-xdist, pyproject's addopts: a file to a worker), so a test paced by the
-# wall clock (marked `realtime`: its runs' bounds were measured on a quiet machine) may run beside one that keeps
-# both cores busy. Every other test runs at this niceness, the processes it starts too (they inherit it, and the
-# session each `swarm` command starts in is set to it: procs.session_niceness), so that a realtime run's robots get
-# the CPU when they wake, as on a quiet machine. Only root can lower a niceness again (the next realtime test);
-# elsewhere every test keeps the priority it had.
+# wall clock (marked `realtime`: its runs' bounds were measured on a quiet machine) could run beside another. Two
+# rules keep its machine as quiet as that: the realtime tests run one at a time (a file lock both workers take,
+# REALTIME_LOCK), and every other test runs at NICE_BESIDE_REALTIME, the processes it starts too (they inherit it,
+# and the session each `swarm` command starts in is set to it: procs.session_niceness), so that a realtime run's
+# robots get the CPU when they wake. Only root can lower a niceness again (the next realtime test); elsewhere every
+# test keeps the priority it had. Seen without the lock: range-limited's realtime run split its graph beside
+# another realtime test; without the niceness, 0.49 m out of formation beside a lockstep run.
 NICE_BESIDE_REALTIME = 10
+REALTIME_LOCK = Path(tempfile.gettempdir()) / f"swarm-tests-realtime-{os.environ.get('PYTEST_XDIST_TESTRUNUID', 'x')}"
+_held: list = []  # the lock's file while this worker's realtime test runs
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
-    """Before the test's fixtures (a module's or the session's run is made by its first test): its niceness."""
-    if os.environ.get("PYTEST_XDIST_WORKER") and os.geteuid() == 0:
-        os.setpriority(os.PRIO_PROCESS, 0, 0 if item.get_closest_marker("realtime") else NICE_BESIDE_REALTIME)
+    """Before the test's fixtures (a module's or the session's run is made by its first test): its niceness, and
+    for a realtime test the lock."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    realtime = item.get_closest_marker("realtime") is not None
+    if os.geteuid() == 0:
+        os.setpriority(os.PRIO_PROCESS, 0, 0 if realtime else NICE_BESIDE_REALTIME)
+    if realtime:
+        f = open(REALTIME_LOCK, "a")
+        fcntl.flock(f, fcntl.LOCK_EX)  # until the other worker's realtime test is over
+        _held.append(f)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    """After the test's own fixtures are gone: the lock goes to the other worker."""
+    while _held:
+        f = _held.pop()
+        fcntl.flock(f, fcntl.LOCK_UN)
+        f.close()
 
 
 def builtin_doc(name: str, duration: float | None = None) -> dict:
