@@ -36,34 +36,55 @@ def pytest_collection_modifyitems(items):
 # and the session each `swarm` command starts in is set to it: procs.session_niceness), so that a realtime run's
 # robots get the CPU when they wake. Only root can lower a niceness again (the next realtime test); elsewhere every
 # test keeps the priority it had. Seen without the lock: range-limited's realtime run split its graph beside
-# another realtime test; without the niceness, 0.49 m out of formation beside a lockstep run.
+# another realtime test; without the niceness, 0.49 m out of formation beside a lockstep run; with both, 0.34 m
+# (its bound 0.3): that test is marked `alone` as well.
 NICE_BESIDE_REALTIME = 10
-REALTIME_LOCK = Path(tempfile.gettempdir()) / f"swarm-tests-realtime-{os.environ.get('PYTEST_XDIST_TESTRUNUID', 'x')}"
-_held: list = []  # the lock's file while this worker's realtime test runs
+_RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID", "x")
+REALTIME_LOCK = Path(tempfile.gettempdir()) / f"swarm-tests-realtime-{_RUN}"
+# A test marked `alone` (a realtime run whose bounds hold only on an idle machine) runs with the other worker
+# paused: every other test holds QUIET_LOCK shared, it holds it alone; TURNSTILE lets it in before the next one.
+QUIET_LOCK = Path(tempfile.gettempdir()) / f"swarm-tests-quiet-{_RUN}"
+TURNSTILE = Path(tempfile.gettempdir()) / f"swarm-tests-turnstile-{_RUN}"
+_held: list = []  # this worker's locks while its test runs, the last taken first
+
+
+def _lock(path: Path, how: int) -> None:
+    f = open(path, "a")
+    fcntl.flock(f, how)
+    _held.append(f)
+
+
+def _unlock() -> None:
+    f = _held.pop()
+    fcntl.flock(f, fcntl.LOCK_UN)
+    f.close()
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
-    """Before the test's fixtures (a module's or the session's run is made by its first test): its niceness, and
-    for a realtime test the lock."""
+    """Before the test's fixtures (a module's or the session's run is made by its first test): its niceness and
+    its locks."""
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
     realtime = item.get_closest_marker("realtime") is not None
     if os.geteuid() == 0:
         os.setpriority(os.PRIO_PROCESS, 0, 0 if realtime else NICE_BESIDE_REALTIME)
+    if item.get_closest_marker("alone") is not None:
+        _lock(TURNSTILE, fcntl.LOCK_EX)  # no other test starts from now
+        _lock(QUIET_LOCK, fcntl.LOCK_EX)  # and the other worker's is over
+    else:
+        _lock(TURNSTILE, fcntl.LOCK_EX)
+        _unlock()
+        _lock(QUIET_LOCK, fcntl.LOCK_SH)
     if realtime:
-        f = open(REALTIME_LOCK, "a")
-        fcntl.flock(f, fcntl.LOCK_EX)  # until the other worker's realtime test is over
-        _held.append(f)
+        _lock(REALTIME_LOCK, fcntl.LOCK_EX)  # until the other worker's realtime test is over
 
 
 @pytest.hookimpl(trylast=True)
 def pytest_runtest_teardown(item, nextitem):
-    """After the test's own fixtures are gone: the lock goes to the other worker."""
+    """After the test's own fixtures are gone: the locks go to the other worker."""
     while _held:
-        f = _held.pop()
-        fcntl.flock(f, fcntl.LOCK_UN)
-        f.close()
+        _unlock()
 
 
 def builtin_doc(name: str, duration: float | None = None) -> dict:

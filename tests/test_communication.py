@@ -249,6 +249,7 @@ def test_a_live_topology_change_is_refused_when_the_graph_follows_the_robots():
         p.set_live(edges=[[1, 2], [2, 3], [3, 4], [4, 5], [5, 6]])
 
 
+@pytest.mark.alone  # 0.34 m at 60 s beside the other worker's niced tests (conftest.py)
 @pytest.mark.realtime
 @pytest.mark.processes
 def test_realtime_range_limited_stays_connected_and_closes_in(tmp_path):
