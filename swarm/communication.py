@@ -204,9 +204,12 @@ def edges_at(comm: Communication, m: int, x: np.ndarray, y: np.ndarray, links: d
              *, decide: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The edges of a step from a distributed run's samples of it: its poses and the links each robot carried in
     (those of the step before: the hysteresis state), by `Links`' rule and arithmetic; `decide` False: the links
-    as carried (the final sample, after the last step). `links`: robot id -> the ids it was linked with."""
+    as carried (the final sample, after the last step). `links`: robot id -> the ids it was linked with. An edge
+    carried in is one both ends list (in realtime one end may decide an edge the other has not: neither uses it;
+    in lockstep both always agree); one whose other end has no sample here, as its one end lists it."""
     pairs = sorted({(min(index_of[a], index_of[b]), max(index_of[a], index_of[b]))
-                    for a, ids in links.items() for b in ids if a in index_of and b in index_of})
+                    for a, ids in links.items() for b in ids
+                    if a in index_of and b in index_of and (b not in links or a in links[b])})
     before = Links(comm, m, np.zeros((2, m)), np.array([p[0] for p in pairs], dtype=np.int64),
                    np.array([p[1] for p in pairs], dtype=np.int64))
     if decide:

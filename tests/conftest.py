@@ -36,15 +36,11 @@ def pytest_collection_modifyitems(items):
 # and the session each `swarm` command starts in is set to it: procs.session_niceness), so that a realtime run's
 # robots get the CPU when they wake. Only root can lower a niceness again (the next realtime test); elsewhere every
 # test keeps the priority it had. Seen without the lock: range-limited's realtime run split its graph beside
-# another realtime test; without the niceness, 0.49 m out of formation beside a lockstep run; with both, 0.34 m
-# (its bound 0.3): that test is marked `alone` as well.
+# another realtime test; with the processes' niceness but not their sessions', a freeze run's pace 0.854 against
+# its fault-free partner's 0.896 (test_freeze).
 NICE_BESIDE_REALTIME = 10
 _RUN = os.environ.get("PYTEST_XDIST_TESTRUNUID", "x")
 REALTIME_LOCK = Path(tempfile.gettempdir()) / f"swarm-tests-realtime-{_RUN}"
-# A test marked `alone` (a realtime run whose bounds hold only on an idle machine) runs with the other worker
-# paused: every other test holds QUIET_LOCK shared, it holds it alone; TURNSTILE lets it in before the next one.
-QUIET_LOCK = Path(tempfile.gettempdir()) / f"swarm-tests-quiet-{_RUN}"
-TURNSTILE = Path(tempfile.gettempdir()) / f"swarm-tests-turnstile-{_RUN}"
 _held: list = []  # this worker's locks while its test runs, the last taken first
 
 
@@ -69,13 +65,6 @@ def pytest_runtest_setup(item):
     realtime = item.get_closest_marker("realtime") is not None
     if os.geteuid() == 0:
         os.setpriority(os.PRIO_PROCESS, 0, 0 if realtime else NICE_BESIDE_REALTIME)
-    if item.get_closest_marker("alone") is not None:
-        _lock(TURNSTILE, fcntl.LOCK_EX)  # no other test starts from now
-        _lock(QUIET_LOCK, fcntl.LOCK_EX)  # and the other worker's is over
-    else:
-        _lock(TURNSTILE, fcntl.LOCK_EX)
-        _unlock()
-        _lock(QUIET_LOCK, fcntl.LOCK_SH)
     if realtime:
         _lock(REALTIME_LOCK, fcntl.LOCK_EX)  # until the other worker's realtime test is over
 

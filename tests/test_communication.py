@@ -249,25 +249,25 @@ def test_a_live_topology_change_is_refused_when_the_graph_follows_the_robots():
         p.set_live(edges=[[1, 2], [2, 3], [3, 4], [4, 5], [5, 6]])
 
 
-@pytest.mark.alone  # run with the other worker paused (conftest.py): the least load it can have in the suite
 @pytest.mark.realtime
 @pytest.mark.processes
-def test_realtime_range_limited_stays_connected_and_closes_in(tmp_path):
-    """range-limited's first 60 s at the wall clock: each robot decides its edges from the newest poses it senses,
-    using an edge only while the other end lists it too. Mostly connected, few one-sided robot-steps, the formation
-    closing in, far from the run without maintenance (split at 96 % of the samples, 1.87 m in simulate). Measured
-    on this VM at the full pace: 0.061-0.068 m at 60 s on 2026-12-22; on 2026-12-23, six runs in the suite and
-    alone, 0.16-0.49 m, 64-573 one-sided robot-steps of 18,000, and one run split at 15 of 121 samples (the
-    realtime barrier acts on stale poses: docs/communication.md says so); simulate 0.048 m."""
-    run = Proc("run", "range-limited", "--mode", "realtime", "--duration", "60", "--viewer", "none",
-               "--out", tmp_path / "run", "--json")
-    code, out, err = run.finish(150)
+def test_realtime_range_limited_stays_connected_through_a_freeze_and_converges(tmp_path):
+    """range-limited's 90 s at the wall clock, robot 2 frozen for 0.8 s at 10 s (SIGSTOP, SIGCONT) while the
+    cluster unfolds: each robot decides its edges from the newest poses it senses, uses an edge only while the other
+    end lists it too, and keeps deciding a robot's edge on its newest pose while it is not heard (the frozen one).
+    Connected at every sample, few one-sided robot-steps (246 of 27,000 measured), converged by the end. Any staleness makes this start take its slower
+    way (docs/communication.md, 'Realtime'): in-process with the others' state 1-5 steps old it settles at 74-81 s,
+    within 0.041 m at 90 s; realtime runs on this VM 79.5 s, 0.038 m (2026-12-23); simulate 40.7 s."""
+    run = Proc("run", "range-limited", "--mode", "realtime", "--viewer", "none", "--out", tmp_path / "run",
+               "--json", "--fault", "stop:robot-2@10", "--fault", "cont:robot-2@10.8")
+    code, out, err = run.finish(200)
     assert code == 0, err
     m = json.loads(out.strip().splitlines()[-1])
+    assert [r["process"] for r in m["recoveries"]] == ["robot 2"]
     c = m["communication"]
-    assert c["disconnected_steps"] <= 0.25 * c["recorded_steps"] and c["edges_added"] >= 10
-    assert c["one_sided_steps"] < 0.05 * 6 * 3000
-    assert m["final"]["formation_error"] < 0.75 and m["final"]["centroid_error"] < 0.3
+    assert c["disconnected_steps"] == 0 and c["edges_added"] >= 10
+    assert c["one_sided_steps"] < 0.02 * 6 * 4500
+    assert m["final"]["formation_error"] < 0.1 and m["final"]["centroid_error"] < 0.2
 
 
 def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_both_ends_list():
@@ -278,7 +278,7 @@ def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_b
     pose = (0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0)  # x, y, theta, then the exchanged rows
     band = (c.appear + 0.5 * c.hysteresis) ** 2  # between range - hysteresis and range
     radio = Radio(c, me=1, order=scn.index_of, offsets=scn.offsets)
-    near = [(1, 2, 0.1, pose), (2, 3, band, pose), (3, 4, 0.1, pose[:3])]  # robot 4 is stopped: no rows
+    near = [(1, 2, 0.1, pose, True), (2, 3, band, pose, True), (3, 4, 0.1, pose[:3], True)]  # 4 stopped: no rows
     radio.decide(near, c.lookahead)
     assert radio.linked == {2} and radio.values == [pose[3:7]]  # 3 is in the band: no new edge there
     radio.restore([2, 3], [5, 1])  # a restart: its checkpoint's links and counts
@@ -287,6 +287,68 @@ def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_b
     assert len(kept) == 1  # robot 2 is robot 1's neighbour in the line, robot 3 is not
     radio.decide(near, c.lookahead, listed={2: frozenset({1}), 3: frozenset()})  # 3 does not list it (yet)
     assert radio.linked == {2, 3} and len(radio.values) == 1 and radio.one_sided == 1
+    # realtime, robot 2 not heard for a while: its edge is decided on its newest pose and kept by the barrier,
+    # but its old values are not summed
+    stale = [(1, 2, 0.1, pose, False), (2, 3, band, pose, True)]
+    kept = radio.decide(stale, c.lookahead, listed={2: frozenset({1}), 3: frozenset({1})})
+    assert radio.linked == {2, 3} and radio.values == [pose[3:7]] and len(kept) == 1 and radio.one_sided == 1
+
+
+def test_in_realtime_a_robot_not_heard_for_a_while_keeps_its_edge_and_barrier_but_not_its_values():
+    """Robot 2, in the hysteresis band of robot 1 (0.6 m: an edge kept, not one that would come back), is not heard
+    for 0.8 s (frozen): robot 1 keeps the edge decided on its newest pose, and its barrier, without its old values;
+    before, robot 1 dropped it after 0.5 s and would not take it back until within 0.5 m. Robot 6, heard once and
+    now beyond tracking reach, is not counted stale."""
+    from agents.robot.inbox import Inbox
+    from agents.robot.radio import Radio
+    from agents.robot.sensing import Proximity
+    from agents.runtime.receipt import Drops
+    from swarm.law import N_EXCHANGED
+    from swarm.wire import messages as msg
+
+    scn = load_scenario("range-limited")
+    c = scn.communication
+    initial = {r.id: (9.0 * r.id, 0.0, 0.0) for r in scn.robots} | {1: (0.0, 0.0, 0.0), 2: (0.6, 0.0, 0.0)}
+    p = Proximity(Inbox(), me=1, safety=None, v_max=0.22, dt=scn.dt, order=scn.index_of, initial=initial,
+                  drops=Drops(), comm=c, lookahead=c.lookahead)
+    radio = Radio(c, me=1, order=scn.index_of, offsets=scn.offsets)
+    radio.restore([2], [1, 0])
+
+    def heard(rid, k, x):
+        p.offer(msg.RobotState(rid, k, [float(rid)] * N_EXCHANGED, [x, 0.0, 0.0], 0.0, [1.0, 1.0], None, None,
+                               [1]).encode())
+
+    heard(2, 0, 0.6)
+    heard(6, 0, 1.0)
+    p.sense(0, 0.0, 0.0, realtime=True, radio=radio)
+    assert radio.linked == {2} and len(radio.values) == 1  # 6 (1.0 m) is heard, not linked
+    heard(6, 1, 3.0)  # then out of reach (its cells no longer listened to: not heard again)
+    for k in range(1, 41):  # 2 is not heard
+        sensed = p.sense(k, 0.0, 0.0, realtime=True, radio=radio)
+    assert radio.linked == {2} and radio.values == [] and sensed.kx.shape == (1, 1)  # the barrier still holds it
+    assert p.stale == 40 - 25 and radio.one_sided == 0  # robot 2 from 26 steps old on; robot 6 never
+    heard(2, 41, 0.65)
+    p.sense(41, 0.0, 0.0, realtime=True, radio=radio)
+    assert radio.linked == {2} and radio.values == [(2.0,) * N_EXCHANGED]
+
+
+def test_a_sampled_edge_in_the_band_is_one_both_ends_carried_in():
+    """The graph metrics and the topology manager rebuild from a realtime run's samples: an edge between range -
+    hysteresis and range stays only if both ends listed it at the step before (one that only one end decided was
+    used by neither); within range - hysteresis it is an edge whatever was listed; a robot without a sample there
+    is taken at its partner's word."""
+    from swarm.communication import edges_at
+
+    c = load_scenario("range-limited").communication
+    band = c.appear + 0.5 * c.hysteresis
+    x, y = np.array([0.0, band, 2 * band, 2 * band + 0.1]), np.zeros(4)
+    index = {1: 0, 2: 1, 3: 2, 4: 3}
+    both = {1: [2], 2: [1, 3], 3: [4], 4: [3]}  # 2-3 listed by 2 only
+    def pairs(links):
+        return list(zip(*(a.tolist() for a in edges_at(c, 4, x, y, links, index))))
+
+    assert pairs(both) == [(0, 1), (2, 3)]  # robots 1-2 and 3-4: not 2-3
+    assert pairs({1: [2], 3: [2]}) == [(0, 1), (1, 2), (2, 3)]  # robot 2 has no sample: 1's and 3's word
 
 
 def _sample(scn, traj, row: int, ids: list[int], links_of: dict) -> list[tuple]:

@@ -71,3 +71,16 @@ def test_range_sweep(tmp_path):
     assert split[("True", "0.7")] == split[("True", "1.3")] == 0.0  # maintained: never split
     assert split[("False", "0.7")] > 50.0 and split[("False", "1.3")] == 0.0  # free: split at 0.7 m, not at 1.3 m
     assert (tmp_path / "r.png").is_file()
+
+
+def test_realtime_delay():
+    """d = 0 is simulate's run (range-limited settles at 40.7 s, the summary's figure); one step of staleness
+    takes it the slow way (not settled by 45 s). A scenario without [communication] is one line."""
+    out = example("realtime_delay.py", "--delays", "0,1", "--duration", 45)
+    rows = [ln.split() for ln in out.splitlines()[1:]]
+    assert rows[0][:2] == ["0", "own"] and rows[0][-2:] == ["40.7", "s"]
+    assert rows[1][:2] == ["1", "own"] and rows[1][-1] == "never" and float(rows[1][4]) > 0.5  # at 45 s
+    p = subprocess.run([sys.executable, str(EXAMPLES / "realtime_delay.py"), "--scenario", "paper-fixed"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0 and p.stderr.strip() == "--scenario: 'paper-fixed' has no [communication]; give one " \
+                                                     "with a range"

@@ -38,14 +38,17 @@ class Radio:
             self.added, self.removed = counts
 
     def decide(self, found, lookahead: float, listed: dict | None = None) -> list[tuple[float, float]] | None:
-        """The step's links from `found` [(scenario order, id, d2, pose entry)], sorted by order; returns the
-        look-ahead points of the kept ones (maintain), else None. A robot out of the team (a pose without
+        """The step's links from `found` [(scenario order, id, d2, pose entry, fresh)], sorted by order; returns
+        the look-ahead points of the kept ones (maintain), else None. A robot out of the team (a pose without
         exchanged rows: stopped) is not linked. `listed` (realtime): robot id -> the links its newest message
         lists; an edge is used only while the other end lists it too (each end sees the other's pose at its own
-        age, so near the threshold the two may decide apart: then neither uses it)."""
+        age, so near the threshold the two may decide apart: then neither uses it). A robot whose pose is not
+        `fresh` (realtime: not heard for a while) keeps the edge its newest pose decides, and its barrier, but
+        its values are not summed."""
         comm, was = self.comm, self.linked
-        now = [(o, rid, pose) for o, rid, d2, pose in found if len(pose) > 3 and linked(d2, rid in was, comm)]
-        ids = frozenset(rid for _, rid, _ in now)
+        now = [(o, rid, pose, fresh) for o, rid, d2, pose, fresh in found
+               if len(pose) > 3 and linked(d2, rid in was, comm)]
+        ids = frozenset(x[1] for x in now)
         self.added += len(ids - was)
         self.removed += len(was - ids)
         self.linked = ids
@@ -53,11 +56,11 @@ class Radio:
             used = [x for x in now if self.me in listed.get(x[1], ())]
             self.one_sided += len(now) - len(used)
             now = used
-        self.values = [pose[3:7] for _, _, pose in now]
+        self.values = [pose[3:7] for _, _, pose, fresh in now if fresh]
         if not comm.maintain:
             return None
         ox, oy = self.ox[self.mine], self.oy[self.mine]
-        return [(p[0] + lookahead * math.cos(p[2]), p[1] + lookahead * math.sin(p[2])) for o, _, p in now
+        return [(p[0] + lookahead * math.cos(p[2]), p[1] + lookahead * math.sin(p[2])) for o, _, p, _ in now
                 if formation_linked(ox - self.ox[o], oy - self.oy[o], comm)]
 
     def figures(self) -> dict:

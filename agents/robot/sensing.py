@@ -8,7 +8,8 @@ it tracks every robot it has heard within `track_range` (sensing_range plus what
 TRACK_LEAD_S), starting from the scenario's initial poses: a robot can reach sensing range only by crossing that
 band, while its messages reach the cells this robot listens to. A robot first heard already within sensing range
 of a step this robot has done is a `miss` (counted and reported: the run is then no longer that of simulate).
-In realtime, the newest pose of each robot heard, if no older than SENSE_MAX_AGE_S; older ones are counted.
+In realtime, the newest pose of each robot heard, if no older than SENSE_MAX_AGE_S; older ones (within reach)
+are counted, and with [communication] still decide that robot's edge (agents.robot.radio).
 
 A robot out of the team (lost, left, or not come yet) stays where it stopped, an obstacle, as in simulate: its
 process (or, once it is gone, the launcher standing in for it) puts its frozen pose on the cells with the steps it
@@ -145,13 +146,14 @@ class Proximity:
         least centre distance is kept. Lockstep: their step-k poses; realtime: their newest (aged at most
         SENSE_MAX_AGE_S). Trackers out of reach are let go. With a `radio` ([communication]), the step's edges
         are decided from the same poses (agents.robot.radio), and with maintain the points of the kept ones go to
-        the filter too."""
+        the filter too; in realtime a robot heard last longer ago than SENSE_MAX_AGE_S keeps its edge decided on
+        its newest pose (its absence is no evidence of its distance), but its values are not used."""
         found = self._scan(k, x, y, realtime)
         points = []
         if self.safety is not None:
             ell, r2 = self.lookahead, self.safety.sensing_range * self.safety.sensing_range
-            for _, rid, d2, pose in found:
-                if d2 > r2:
+            for _, rid, d2, pose, fresh in found:
+                if d2 > r2 or not fresh:
                     continue
                 d = math.sqrt(d2)
                 if d < self.least[0]:
@@ -161,10 +163,11 @@ class Proximity:
         kept = None if radio is None else radio.decide(found, self.lookahead, listed)
         return Sensed.of_one(points, kept)
 
-    def _scan(self, k: int, x: float, y: float, realtime: bool) -> list[tuple[int, int, float, tuple]]:
-        """(scenario order, robot id, squared centre distance, its pose entry) of every robot heard at step k
-        within tracking reach, sorted by scenario order; d2 from this robot's x minus the other's, as the other
-        gets it from its own (negation is exact)."""
+    def _scan(self, k: int, x: float, y: float, realtime: bool) -> list[tuple[int, int, float, tuple, bool]]:
+        """(scenario order, robot id, squared centre distance, its pose entry, whether it is fresh) of every robot
+        heard at step k within tracking reach, sorted by scenario order; d2 from this robot's x minus the other's,
+        as the other gets it from its own (negation is exact). Realtime: a pose older than SENSE_MAX_AGE_S within
+        reach is counted stale (a robot beyond reach is not: its cells are no longer listened to)."""
         found = []
         with self.inbox:
             self.own[k] = (x, y)
@@ -172,7 +175,7 @@ class Proximity:
             self.done = k
             for rid in self.poses.keys() | self.frozen.keys():
                 by_step = self.poses.setdefault(rid, {})
-                pose = self._pose_at(k, rid, by_step, realtime)
+                pose, age = self._pose_at(k, rid, by_step, realtime)
                 if pose is None:
                     continue
                 dx, dy = x - pose[0], y - pose[1]
@@ -180,7 +183,12 @@ class Proximity:
                 if d2 > self.reach * self.reach:
                     self.tracked.discard(rid)
                 else:
-                    found.append((self.order[rid], rid, d2, pose))
+                    fresh = age * self.dt <= SENSE_MAX_AGE_S
+                    if fresh:
+                        self.max_age_steps = max(self.max_age_steps, age)
+                    else:
+                        self.stale += 1
+                    found.append((self.order[rid], rid, d2, pose, fresh))
                 if len(by_step) > 2 * KEEP_POSE_STEPS:  # now and then, not every step
                     for old in [s for s in by_step if s <= k - KEEP_POSE_STEPS]:
                         del by_step[old]
@@ -194,22 +202,19 @@ class Proximity:
             return None
         return f[2]
 
-    def _pose_at(self, k: int, rid: int, by_step: dict, realtime: bool):
+    def _pose_at(self, k: int, rid: int, by_step: dict, realtime: bool) -> tuple[tuple | None, int]:
+        """Robot `rid`'s pose entry at step k and its age in steps: lockstep, its step-k pose (age 0); realtime,
+        its newest (a stopped robot's does not age)."""
         if not realtime:
             pose = by_step.get(k)
-            return pose if pose is not None else self._frozen_at(rid, k)
+            return (pose if pose is not None else self._frozen_at(rid, k)), 0
         newest = max((s for s in by_step if s <= k), default=None)
         frozen = self._frozen_at(rid, k)
         if frozen is not None and (newest is None or newest < self.frozen[rid][0]):
-            return frozen  # stopped: its pose does not age
+            return frozen, 0  # stopped: its pose does not age
         if newest is None:
-            return None
-        age = k - newest
-        if age * self.dt > SENSE_MAX_AGE_S:
-            self.stale += 1
-            return None
-        self.max_age_steps = max(self.max_age_steps, age)
-        return by_step[newest]
+            return None, 0
+        return by_step[newest], k - newest
 
 
 def _later(until: int, than: int) -> bool:
