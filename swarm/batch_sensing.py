@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.communication import GraphLog, both_ways
+from swarm.communication import GraphLog, both_ways, formation_within, next_edges
 from swarm.law import THETA, Neighbourhood, X, Y
 from swarm.safety import (
     ALL_PAIRS_UP_TO,
@@ -141,16 +141,10 @@ class BatchLinks:
     def update(self, x: np.ndarray, y: np.ndarray) -> bool:
         """The edges of a step from its poses and the edges of the step before; whether any variant's changed."""
         i, j, d2 = _near(x, y, self.m, self.reach, self.reach2, self.pairs, upper=True)
-        old = self.i * self.n + self.j
-        keys = i * self.n + j
-        if len(old):
-            was = old[np.minimum(np.searchsorted(old, keys), len(old) - 1)] == keys
-        else:
-            was = np.zeros(len(keys), dtype=bool)
-        on = (d2 <= self.appear_d2[i]) | (was & (d2 <= self.range_d2[i]))  # swarm.communication.linked
-        new = keys[on]
-        if len(new) == len(old) and np.array_equal(new, old):
+        decided = next_edges(i, j, d2, self.i, self.j, self.n, self.appear_d2[i], self.range_d2[i])
+        if decided is None:
             return False
+        on, was = decided
         count = np.bincount
         kept = count(i[on][was[on]] // self.m, minlength=self.b)
         self.added += count(i[on] // self.m, minlength=self.b) - kept
@@ -174,8 +168,7 @@ class BatchLinks:
     def kept(self) -> tuple[np.ndarray, np.ndarray]:
         """The edges maintenance keeps (swarm.communication.Links.kept, per variant's own distance)."""
         i, j = self.i, self.j
-        dox, doy = self.ox[i] - self.ox[j], self.oy[i] - self.oy[j]
-        keep = dox * dox + doy * doy <= self.appear_d2[i]
+        keep = formation_within(self.ox[i] - self.ox[j], self.oy[i] - self.oy[j], self.appear_d2[i])
         return i[keep], j[keep]
 
     def log_of(self, v: int) -> GraphLog:

@@ -66,13 +66,41 @@ class Communication:
 def linked(d2, was, comm: Communication):
     """Whether two robots at squared centre distance `d2` are linked at a step, `was` whether they were at the
     step before: floats and bools (a robot) or arrays (every pair at once), the same comparisons."""
-    return (d2 <= comm.appear_d2) | (was & (d2 <= comm.range_d2))
+    return linked_within(d2, was, comm.appear_d2, comm.range_d2)
+
+
+def linked_within(d2, was, appear_d2, range_d2):
+    """`linked` with the squared distances given (scalars, or one per pair: a sweep's batch of variants)."""
+    return (d2 <= appear_d2) | (was & (d2 <= range_d2))
 
 
 def formation_linked(dox, doy, comm: Communication):
     """Whether two robots are neighbours in the formation: their pattern offsets (dox, doy apart) within the
     distance at which an edge appears. Maintenance keeps only these edges."""
-    return dox * dox + doy * doy <= comm.appear_d2
+    return formation_within(dox, doy, comm.appear_d2)
+
+
+def formation_within(dox, doy, appear_d2):
+    """`formation_linked` with the squared distance given (a scalar, or one per pair)."""
+    return dox * dox + doy * doy <= appear_d2
+
+
+def next_edges(i: np.ndarray, j: np.ndarray, d2: np.ndarray, old_i: np.ndarray, old_j: np.ndarray, n: int,
+               appear_d2, range_d2) -> tuple[np.ndarray, np.ndarray] | None:
+    """The edges of a step among the near pairs (i, j) at squared distances d2 (sorted by i then j, over n
+    robots), given the edges of the step before (old_i, old_j, sorted alike): (linked, linked before), masks over
+    the pairs; None when the edge set did not change."""
+    old = old_i * n + old_j
+    keys = i * n + j
+    if len(old):
+        was = old[np.minimum(np.searchsorted(old, keys), len(old) - 1)] == keys
+    else:
+        was = np.zeros(len(keys), dtype=bool)
+    on = linked_within(d2, was, appear_d2, range_d2)
+    new = keys[on]
+    if len(new) == len(old) and np.array_equal(new, old):
+        return None
+    return on, was
 
 
 @dataclass
@@ -87,27 +115,17 @@ class Links:
     added: int = 0
     removed: int = 0
 
-    @property
-    def keys(self) -> np.ndarray:
-        return self.i * self.m + self.j
-
     def update(self, x: np.ndarray, y: np.ndarray, active: np.ndarray | None = None) -> bool:
         """The edges of a step from its poses (the robots in the team only) and the edges of the step before;
         whether they changed."""
-        i, j, d2 = near_pairs(x, y, self.comm.range, active, upper=True)
-        old = self.keys
-        keys = i * self.m + j  # sorted: near_pairs sorts by i then j
-        if len(old):
-            was = old[np.minimum(np.searchsorted(old, keys), len(old) - 1)] == keys
-        else:
-            was = np.zeros(len(keys), dtype=bool)
-        on = linked(d2, was, self.comm)
-        new = keys[on]
-        if len(new) == len(old) and np.array_equal(new, old):
+        i, j, d2 = near_pairs(x, y, self.comm.range, active, upper=True)  # sorted by i then j
+        decided = next_edges(i, j, d2, self.i, self.j, self.m, self.comm.appear_d2, self.comm.range_d2)
+        if decided is None:
             return False
+        on, was = decided
         kept = int(was[on].sum())
-        self.added += len(new) - kept
-        self.removed += len(old) - kept
+        self.added += int(on.sum()) - kept
+        self.removed += len(self.i) - kept
         self.i, self.j = i[on], j[on]
         return True
 
