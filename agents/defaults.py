@@ -34,6 +34,7 @@ PRESENCE_POLL_S = 0.25  # a wait on liveliness tokens looks again whether the la
 HOLD_POLL_S = 0.1  # while no launcher leads the run, a process looks this often whether one is back
 SET_TIMEOUT_S = 5.0  # `swarm topology set` waits this long for the manager's answer
 WATCH_WAIT_S = 60.0  # `swarm topology watch` waits this long for a run's topology manager (it may start first)
+OBSERVER_DRAIN_S = 5.0  # the topology manager at a run's end: at most this long to publish the steps complete
 DROP_ASK_S = 5 * QUERY_TIMEOUT_S  # the launcher asks the topology manager this long to take a robot out
 JOIN_BASE_S = 30.0  # the launcher waits JOIN_BASE_S + JOIN_PER_ROBOT_S * robots for every process to join
 JOIN_PER_ROBOT_S = 0.5

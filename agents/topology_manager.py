@@ -23,6 +23,7 @@ import zenoh
 from agents.defaults import (
     LAUNCHER_GRACE_S,
     MOVE_GRACE_S,
+    OBSERVER_DRAIN_S,
     PARTITION_POLL_S,
     PRESENCE_POLL_S,
     SET_TIMEOUT_S,
@@ -68,6 +69,10 @@ class TopologyManager(Role):
         ]
         self.watch = GraphWatch(self.scn) if self.scn.communication is not None else None
         if self.watch is not None:  # the graph follows the robots: watch it (from the samples that come from now)
+            self.watch_lock = threading.Lock()  # the watch's own: its lambda2 never holds up the planner's queries
+            self.complete: queue.SimpleQueue = queue.SimpleQueue()  # record steps whose samples are all in
+            self.observer = threading.Thread(target=self._observe, name="graph-watch", daemon=True)
+            self.observer.start()
             self.observed = ctx.session.declare_publisher(ctx.keys.topology_observed,
                                                           congestion_control=zenoh.CongestionControl.BLOCK)
             self.queryables.append(ctx.session.declare_subscriber(ctx.keys.all_samples, self._on_sample))  # kept
@@ -107,13 +112,22 @@ class TopologyManager(Role):
             query.reply(self.keys.topology_plan(rid), msg.TopologyPlan(rid, epochs).encode())
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """[communication]: a robot's sample; a record step's last one gives that step's graph, published."""
+        """[communication]: a robot's sample; a record step's last one goes to the observer thread."""
         s = robot_sample(sample.payload.to_bytes(), str(sample.key_expr), self.scn.index_of, self.drops)
         if s is None:
             return
-        with self.lock:
-            seen = self.watch.add(s.robot_id, s.step, s.pose, s.links)
-        if seen is not None:
+        with self.watch_lock:
+            complete = self.watch.gather(s.robot_id, s.step, s.pose, s.links)
+        if complete is not None:
+            self.complete.put(complete)
+
+    def _observe(self) -> None:
+        """The observer thread: each complete record step's graph (edges, parts, lambda2: swarm.graph_watch), in the
+        order the steps completed, joined to the epochs and published; off zenoh's callback threads."""
+        while (complete := self.complete.get()) is not None:
+            seen = self.watch.observe(*complete)
+            with self.watch_lock:
+                self.watch.record(seen)
             self.observed.put(msg.GraphObserved(seen.step, seen.step * self.scn.dt, [list(e) for e in seen.edges],
                                                 seen.lambda2, seen.parts).encode())
 
@@ -127,7 +141,7 @@ class TopologyManager(Role):
 
     def _on_graph(self, query: zenoh.Query) -> None:
         with query:
-            with self.lock:
+            with self.lock if self.watch is None else self.watch_lock:
                 epochs = self._graph_epochs(max(0, self._from(query)))
             query.reply(self.keys.topology_graph, msg.GraphEpochs([msg.GraphEpoch(*e) for e in epochs]).encode())
 
@@ -202,6 +216,9 @@ class TopologyManager(Role):
                 with self.lock:
                     self._publish_state()
                 next_state = time.monotonic() + STATE_REPUBLISH_S
+        if self.watch is not None:  # the steps already complete are still published
+            self.complete.put(None)
+            self.observer.join(OBSERVER_DRAIN_S)
 
 
 def run_topology(*, endpoint: str, namespace: str, scenario_text: str, horizon_steps: int = PLAN_HORIZON_STEPS,

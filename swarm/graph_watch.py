@@ -56,6 +56,15 @@ class GraphWatch:
 
     def add(self, robot_id: int, step: int, pose, links: list[int] | None) -> Observation | None:
         """One robot's sample of `step`; the step's observation when this sample completed it."""
+        complete = self.gather(robot_id, step, pose, links)
+        if complete is None:
+            return None
+        seen = self.observe(*complete)
+        self.record(seen)
+        return seen
+
+    def gather(self, robot_id: int, step: int, pose, links: list[int] | None) -> tuple[int, dict] | None:
+        """`add`'s first part, cheap: (step, every robot's (x, y, links)) when this sample completed the step."""
         if step <= self.observed_until or (step % self.record_every and step != self.steps):
             return None
         by_robot = self.pending.setdefault(step, {})
@@ -66,12 +75,20 @@ class GraphWatch:
         for k in [k for k in self.pending if k < step]:
             del self.pending[k]
         self.observed_until = step
-        seen = self.observe(step, by_robot)
-        self._extend(seen)
-        return seen
+        return step, by_robot
+
+    def record(self, seen: Observation) -> None:
+        """`add`'s last part: the observation joins the epochs (in the order the steps completed)."""
+        if self.epochs and self.epochs[-1].edges == seen.edges:
+            self.epochs[-1].end = seen.step + 1
+            return
+        if self.epochs:
+            self.epochs[-1].end = seen.step
+        self.epochs.append(WatchedEpoch(seen.step, seen.step + 1, seen.edges))
 
     def observe(self, step: int, by_robot: dict) -> Observation:
-        """The graph of `step` from every robot's (x, y, links)."""
+        """The graph of `step` from every robot's (x, y, links): its edges, parts and lambda2 (a dense eigenvalue
+        solve: the costly part at hundreds of robots). Reads nothing that `gather` changes."""
         x, y = np.zeros(self.m), np.zeros(self.m)
         for rid, (px, py, _) in by_robot.items():
             x[self.index_of[rid]], y[self.index_of[rid]] = px, py
@@ -82,14 +99,6 @@ class GraphWatch:
         ids = self.ids
         return Observation(step, [(ids[a], ids[b]) for a, b in zip(i.tolist(), j.tolist())], lam,
                            [[ids[a] for a in part] for part in parts])
-
-    def _extend(self, seen: Observation) -> None:
-        if self.epochs and self.epochs[-1].edges == seen.edges:
-            self.epochs[-1].end = seen.step + 1
-            return
-        if self.epochs:
-            self.epochs[-1].end = seen.step
-        self.epochs.append(WatchedEpoch(seen.step, seen.step + 1, seen.edges))
 
     def epochs_from(self, step: int) -> list[WatchedEpoch]:
         """The observed epochs that end after `step`."""

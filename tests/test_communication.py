@@ -396,26 +396,42 @@ def test_the_graph_watched_from_samples_is_the_simulators_at_each_record_step(ra
 def test_the_topology_manager_watches_the_graph_the_robots_make(tmp_path, router):
     """range-limited without maintenance, 12 s as processes in lockstep: `swarm topology watch` (started before
     the run) prints the graph the topology manager watches from the robots' samples, a line per record step, the
-    same edges, lambda2 and split as simulate's at each; it ends by itself when the run does."""
+    same edges, lambda2 and split as simulate's at each; it ends by itself when the run does. Asked at the first
+    split, the manager's `topology/graph` answers with the epochs observed so far: simulate's edges at each."""
     import secrets
     import threading
 
+    from agents.runtime.receipt import Drops
+    from agents.runtime.waits import replies
     from agents.topology_manager import watch_topology
     from swarm.graph import components
     from swarm.graph_watch import Observation, change_line
+    from swarm.wire import messages as msg
+    from swarm.wire.keys import Keys
+    from swarm.wire.transport import open_client
 
     off = load_scenario("range-limited").replace("communication.maintain", False).with_duration(12.0)
     path = tmp_path / "free.toml"
     path.write_text(scenario_to_toml(off))
     ns = f"w{secrets.token_hex(4)}"
     lines: list[str] = []
+    answers: list = []
+    client = open_client(router)
+
+    def echo(line: str) -> None:
+        lines.append(line)
+        if "SPLIT" in line and not answers:
+            answers.extend(msg.GraphEpochs.decode(p) for p in replies(client, f"{Keys(ns).topology_graph}?from=0",
+                                                                      Drops()))
+
     watcher = threading.Thread(target=lambda: lines.append(watch_topology(
-        endpoint=router, namespace=ns, echo=lines.append, every=True)), daemon=True)
+        endpoint=router, namespace=ns, echo=echo, every=True)), daemon=True)
     watcher.start()
     run = Proc("run", "--viewer", "none", str(path), "--connect", router, "--namespace", ns, "--out", tmp_path / "run")
     code, _, err = run.finish(120)
     assert code == 0, err
     watcher.join(30)
+    client.close()
     assert not watcher.is_alive() and lines and lines[-1] == len(lines) - 1  # it ended by itself, counting the lines
     log, ids = simulate(off)[0].graph, list(off.robot_ids)
     expected, before = [], None
@@ -429,3 +445,11 @@ def test_the_topology_manager_watches_the_graph_the_robots_make(tmp_path, router
     first = next(n for n, e in enumerate(expected) if e.split("edges")[0] == seen[0].split("edges")[0])
     assert seen[1:] == expected[first + 1:], "the watch's lines after its first are simulate's"
     assert first < len(expected) // 3 and any("SPLIT" in t for t in seen)
+    (answer,) = answers
+    epochs = answer.epochs
+    assert [e.start for e in epochs[1:]] == [e.end for e in epochs[:-1]] and {e.graph for e in epochs} == {"proximity"}
+    split_step = int(next(t for t in seen if "SPLIT" in t).split("step")[1].split()[0])
+    assert epochs[-1].end > split_step and len(epochs) >= 3  # edges went before the split
+    for e in epochs:
+        for row in range(-(-e.start // off.record_every), -(-e.end // off.record_every)):
+            assert e.edges == [[ids[a], ids[b], 1.0] for a, b in log.pairs[row]], (e.start, row)
