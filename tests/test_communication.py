@@ -404,8 +404,6 @@ def test_the_topology_manager_watches_the_graph_the_robots_make(tmp_path, router
     from agents.runtime.receipt import Drops
     from agents.runtime.waits import replies
     from agents.topology_manager import watch_topology
-    from swarm.graph import components
-    from swarm.graph_watch import Observation, change_line
     from swarm.wire import messages as msg
     from swarm.wire.keys import Keys
     from swarm.wire.transport import open_client
@@ -434,17 +432,9 @@ def test_the_topology_manager_watches_the_graph_the_robots_make(tmp_path, router
     client.close()
     assert not watcher.is_alive() and lines and lines[-1] == len(lines) - 1  # it ended by itself, counting the lines
     log, ids = simulate(off)[0].graph, list(off.robot_ids)
-    expected, before = [], None
-    for row, pairs in enumerate(log.pairs):
-        now = Observation(row * off.record_every, [(ids[a], ids[b]) for a, b in pairs], log.lambda2[row],
-                          [[ids[a] for a in part] for part in components(len(ids), *zip(*pairs))] if pairs else
-                          [[rid] for rid in ids])
-        expected.append(change_line(before, now, log.t[row], every=True))
-        before = now
     seen = lines[:-1]
-    first = next(n for n, e in enumerate(expected) if e.split("edges")[0] == seen[0].split("edges")[0])
-    assert seen[1:] == expected[first + 1:], "the watch's lines after its first are simulate's"
-    assert first < len(expected) // 3 and any("SPLIT" in t for t in seen)
+    first = assert_watched_as_simulated(off, seen, every=True)
+    assert first < len(log.t) // 3 and any("SPLIT" in t for t in seen)
     (answer,) = answers
     epochs = answer.epochs
     assert [e.start for e in epochs[1:]] == [e.end for e in epochs[:-1]] and {e.graph for e in epochs} == {"proximity"}
@@ -453,3 +443,23 @@ def test_the_topology_manager_watches_the_graph_the_robots_make(tmp_path, router
     for e in epochs:
         for row in range(-(-e.start // off.record_every), -(-e.end // off.record_every)):
             assert e.edges == [[ids[a], ids[b], 1.0] for a, b in log.pairs[row]], (e.start, row)
+
+
+def assert_watched_as_simulated(scn, seen: list[str], *, every: bool) -> int:
+    """`swarm topology watch`'s lines `seen` (without its last, 'ok: ...') are simulate's from the record step of
+    the first on (that first line lists the edges as new: the watch began there); returns that step's row."""
+    from swarm.graph import components
+    from swarm.graph_watch import Observation, change_line
+
+    log, ids = simulate(scn)[0].graph, list(scn.robot_ids)
+    expected, starts, before = [], [], None
+    for row, pairs in enumerate(log.pairs):
+        now = Observation(row * scn.record_every, [(ids[a], ids[b]) for a, b in pairs], log.lambda2[row],
+                          [[ids[a] for a in part] for part in components(len(ids), *zip(*pairs))] if pairs else
+                          [[rid] for rid in ids])
+        expected.append(change_line(before, now, log.t[row], every=every))
+        starts.append(change_line(None, now, log.t[row]))  # the line of a watch begun at this row
+        before = now
+    first = starts.index(seen[0])
+    assert seen[1:] == [e for e in expected[first + 1:] if e is not None], "the lines after the first are simulate's"
+    return first

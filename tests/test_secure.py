@@ -266,3 +266,31 @@ def test_a_secure_runs_served_viewer_listens_on_loopback_only(secure_dir, tmp_pa
         run.kill_group()
     assert code == 0, err
     assert _listening(web) == set() and _listening(grpc) == set()  # its server ended with it
+
+
+def test_the_observer_identity_watches_a_secure_range_limited_run(tmp_path):
+    """`swarm topology watch` on the observer's identity, against a TLS router with the access control `swarm
+    secure init --scenario range-limited` writes: the topology manager may hear the robots' samples and put the
+    graph it observes, the observer may hear that; its lines are simulate's, and it ends with the run."""
+    from test_communication import assert_watched_as_simulated
+
+    sec, ns = tmp_path / "secure", "watched"
+    code, _, err = Proc("secure", "init", "--scenario", "range-limited", "--namespace", ns, "--out", sec).finish()
+    assert code == 0, err
+    endpoint = free_loopback_endpoint("tls")
+    router = start_router(endpoint, "--zenoh-config", sec / "router.json5")
+    try:
+        watch = Proc("topology", "watch", "--connect", endpoint, "--namespace", ns, "--zenoh-config",
+                     sec / "observer.json5")
+        code, _, err = Proc("run", "--viewer", "none", "range-limited", "--duration", "4", "--connect", endpoint,
+                            "--secure", sec, "--namespace", ns, "--out", tmp_path / "run").finish(timeout_s=120)
+        assert code == 0, err
+        code, out, err = watch.finish(timeout_s=60)
+        assert code == 0, err
+    finally:
+        router.kill_group()
+        router.finish(timeout_s=5)
+    lines = out.strip().splitlines()
+    assert lines[-1].startswith("ok: the run is over (") and len(lines) >= 3, out
+    scn = load_scenario("range-limited").with_duration(4.0)
+    assert_watched_as_simulated(scn, lines[:-1], every=False)
