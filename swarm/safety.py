@@ -10,8 +10,8 @@ Each wall of the arena has h = (distance of p_i to the wall) - (radius / 2 + l),
 
     min |z - z0|^2  over the intersection of the half-planes,  z0 = the law's command after the limits,
 
-exactly, by enumeration: the optimum of a strictly convex quadratic over a polygon in the plane is z0, the
-projection of z0 on one constraint's line, or a vertex where two lines cross; the filter takes the feasible
+exactly, by enumeration (swarm.qp): the optimum of a strictly convex quadratic over a polygon in the plane is z0,
+the projection of z0 on one constraint's line, or a vertex where two lines cross; the filter takes the feasible
 candidate nearest z0 (the first of them in a fixed order on a tie). If there is none (a barrier already broken, a
 squeeze), the robot stops: v = omega = 0, counted as infeasible. A robot whose z0 is feasible keeps it unchanged,
 bit for bit.
@@ -25,17 +25,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
+from swarm.qp import bounded, column, essential, holds, nearest_feasible, of
+
 DEFAULT_GAIN = 2.0  # [1/s] barrier rate: two robots close in at most about gain x (gap to the barrier)
 DEFAULT_LOOKAHEAD_FRACTION = 0.25  # lookahead l = this x radius when a scenario does not set it
-FEASIBLE_TOL = 1e-9  # a candidate breaking a half-plane by less than this (relative) still counts as on it
-PARALLEL_TOL = 1e-12  # two constraint lines this close to parallel (relative |det|) do not give a vertex
-BROADCAST_MAX = 1 << 20  # the QP checks every candidate against every row at once up to this many (robot, row,
-# candidate) triples (8 MB a float array), a row at a time beyond
-
 
 @dataclass(frozen=True)
 class Safety:
@@ -63,21 +59,6 @@ class Safety:
     def wall_margin(self) -> float:
         """How far a look-ahead point stays from a wall: the centre then stays radius / 2 from it."""
         return 0.5 * self.radius + self.lookahead
-
-
-def _bounded(omega_max) -> bool:
-    """Whether omega is limited: a float, or a column per robot (a batch's are all limited or none)."""
-    return bool(np.isfinite(omega_max).all()) if isinstance(omega_max, np.ndarray) else omega_max < math.inf
-
-
-def _col(value):
-    """A per-robot parameter against (n, R) rows: a scalar as it is, an array (n,) as a column (n, 1)."""
-    return value[:, None] if isinstance(value, np.ndarray) else value
-
-
-def _of(value, rows):
-    """A per-robot parameter at robots `rows`: a scalar as it is."""
-    return value[rows] if isinstance(value, np.ndarray) else value
 
 
 def lookahead_points(x, y, cos_t, sin_t, lookahead: float):
@@ -147,7 +128,7 @@ def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, 
     numpy, a row per robot) or on one robot's floats (xp = swarm.law.ScalarOps): the same arithmetic."""
     ell, gain = safety.lookahead, safety.gain
     rows = [(-1.0, 0.0, -v_max, True), (1.0, 0.0, -v_max, True)]
-    if _bounded(omega_max):
+    if bounded(omega_max):
         rows += [(0.0, -1.0, -ell * omega_max, True), (0.0, 1.0, -ell * omega_max, True)]
     if safety.arena is not None:
         xmin, xmax, ymin, ymax = safety.arena
@@ -169,21 +150,42 @@ def _point_block(px, py, cos_t, sin_t, qx, qy, valid, sign: float, d2, gain):
     the same values (the same operations, element by element)."""
     dx, dy = px[:, None] - qx, py[:, None] - qy
     c, s = cos_t[:, None], sin_t[:, None]
-    h = sign * (dx * dx + dy * dy - _col(d2))
+    h = sign * (dx * dx + dy * dy - column(d2))
     return (np.where(valid, (2.0 * sign) * (dx * c + dy * s), 0.0),
             np.where(valid, (2.0 * sign) * (dy * c - dx * s), 0.0),
-            np.where(valid, _col(-0.5 * gain) * h, -1.0))
+            np.where(valid, column(-0.5 * gain) * h, -1.0))
+
+
+def _fixed_block(safety: Safety, v_max, omega_max, px, py, cos_t, sin_t) -> list:
+    """`constraint_rows`' actuator box and walls on arrays, every row at once: (n, F) arrays g1, g2, b, real with
+    the same values (the same operations, element by element, as its row-by-row arithmetic)."""
+    n, ell, gain = len(px), safety.lookahead, safety.gain
+    box = 4 if bounded(omega_max) else 2
+    walls = 0 if safety.arena is None else 4
+    g1, g2, b = (np.empty((n, box + walls)) for _ in range(3))
+    g1[:, :box], g2[:, :box] = _BOX_G1[:box], _BOX_G2[:box]
+    b[:, 0] = b[:, 1] = -v_max
+    if box == 4:
+        b[:, 2] = b[:, 3] = -ell * omega_max
+    if walls:
+        xmin, xmax, ymin, ymax = safety.arena
+        m = safety.wall_margin
+        h = np.stack((px - (xmin + m), (xmax - m) - px, py - (ymin + m), (ymax - m) - py), axis=1)
+        c, s = cos_t[:, None], sin_t[:, None]
+        g1[:, box:] = _WALL_NX * c + _WALL_NY * s
+        g2[:, box:] = _WALL_NY * c - _WALL_NX * s
+        b[:, box:] = column(-gain) * h
+    return [g1, g2, b, np.ones((n, box + walls), dtype=bool)]
+
+
+_BOX_G1, _BOX_G2 = np.array([-1.0, 1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0, 1.0])  # constraint_rows' box
+_WALL_NX, _WALL_NY = np.array([1.0, -1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0, -1.0])  # its walls' normals
 
 
 def constraint_arrays(safety: Safety, v_max, omega_max, px, py, cos_t, sin_t, sensed: Sensed) -> list:
     """`constraint_rows` on arrays as four (n, R) arrays g1, g2, b, real: the same values in the same columns,
     made a block of columns at a time (the box and walls, the robots sensed, the kept edges)."""
-    n = len(px)
-    none = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool))
-    fixed = constraint_rows(np, safety, v_max, omega_max, px, py, cos_t, sin_t, none)
-    head = [np.empty((n, len(fixed))) for _ in range(3)] + [np.ones((n, len(fixed)), dtype=bool)]
-    for q, row in enumerate(fixed):  # a scalar fills its column
-        head[0][:, q], head[1][:, q], head[2][:, q] = row[:3]
+    head = _fixed_block(safety, v_max, omega_max, px, py, cos_t, sin_t)
     blocks = [head]
     points = [(sensed.px, sensed.py, sensed.valid, 1.0, safety.barrier * safety.barrier)]
     if sensed.kx is not None:
@@ -192,66 +194,6 @@ def constraint_arrays(safety: Safety, v_max, omega_max, px, py, cos_t, sin_t, se
         if qx.shape[1]:
             blocks.append([*_point_block(px, py, cos_t, sin_t, qx, qy, valid, sign, d2, safety.gain), valid])
     return head if len(blocks) == 1 else [np.concatenate(parts, axis=1) for parts in zip(*blocks)]
-
-
-def _holds(g1, g2, b, z1, z2):
-    """Whether z = (z1, z2) keeps the half-plane (to FEASIBLE_TOL), element by element."""
-    return g1 * z1 + g2 * z2 - b >= -FEASIBLE_TOL * (1.0 + abs(b))
-
-
-def _essential(g1, g2, b, real, box_v: float, box_w: float):
-    """The rows that can bind: a barrier kept at every corner of the actuator box holds wherever the box does, so
-    it goes; the others move left, in order (every robot's candidates keep their order, so does the choice)."""
-    keep = real & ~(-np.abs(g1) * _col(box_v) - np.abs(g2) * _col(box_w) - b >= 0.0)
-    keep[:, :4 if _bounded(box_w) else 2] = True  # the box itself
-    n = len(keep)
-    width = int(keep.sum(axis=1).max())
-    col = np.cumsum(keep, axis=1) - 1
-    rows, cols = np.nonzero(keep)
-    out = [np.zeros((n, width)), np.zeros((n, width)), np.full((n, width), -1.0), np.zeros((n, width), dtype=bool)]
-    for dst, src in zip(out, (g1, g2, b, real)):
-        dst[rows, col[rows, cols]] = src[rows, cols]
-    return out
-
-
-@lru_cache(maxsize=128)
-def _row_pairs(r: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every pair of r rows (a < b), in lexicographic order: made once per r (read only)."""
-    pairs = np.triu_indices(r, 1)
-    for a in pairs:
-        a.flags.writeable = False
-    return pairs
-
-
-def _solve(g1, g2, b, real, z01, z02):
-    """The QP by enumeration over (n, R) rows: (z1, z2, feasible) of the nearest feasible candidate."""
-    n, r = g1.shape
-    viol = b - (g1 * z01[:, None] + g2 * z02[:, None])
-    norm2 = g1 * g1 + g2 * g2
-    ok1 = real & (norm2 > 0.0)
-    t = np.where(ok1, viol / np.where(ok1, norm2, 1.0), 0.0)
-    c1 = [z01[:, None] + t * g1, z02[:, None] + t * g2]
-    ia, ib = _row_pairs(r)  # every pair of rows, in lexicographic order
-    det = g1[:, ia] * g2[:, ib] - g2[:, ia] * g1[:, ib]
-    scale = np.sqrt(norm2[:, ia] * norm2[:, ib])
-    ok2 = real[:, ia] & real[:, ib] & (np.abs(det) > PARALLEL_TOL * scale)
-    safe_det = np.where(ok2, det, 1.0)
-    c2 = [(b[:, ia] * g2[:, ib] - b[:, ib] * g2[:, ia]) / safe_det,
-          (g1[:, ia] * b[:, ib] - g1[:, ib] * b[:, ia]) / safe_det]
-    z1 = np.concatenate([c1[0], c2[0]], axis=1)
-    z2 = np.concatenate([c1[1], c2[1]], axis=1)
-    feasible = np.concatenate([ok1, ok2], axis=1)
-    if n * r * z1.shape[1] <= BROADCAST_MAX:  # every row against every candidate at once
-        feasible &= np.all(_holds(g1[:, :, None], g2[:, :, None], b[:, :, None], z1[:, None, :], z2[:, None, :]),
-                           axis=1)
-    else:  # a row at a time: memory n x candidates, not n x rows x candidates
-        for q in range(r):
-            feasible &= _holds(g1[:, q:q + 1], g2[:, q:q + 1], b[:, q:q + 1], z1, z2)
-    d1, d2 = z1 - z01[:, None], z2 - z02[:, None]
-    dist = np.where(feasible, d1 * d1 + d2 * d2, np.inf)
-    best = np.argmin(dist, axis=1)  # the first nearest: the same choice whatever padding follows
-    rows = np.arange(n)
-    return z1[rows, best], z2[rows, best], feasible[rows, best]
 
 
 def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, cos_t, sin_t, v, omega,
@@ -265,24 +207,24 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
     z02 = ell * omega
     if xp is not np:
         rows = constraint_rows(xp, safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
-        if all(_holds(g1, g2, b, v, z02) for g1, g2, b, _ in rows):
+        if all(holds(g1, g2, b, v, z02) for g1, g2, b, _ in rows):
             sensed.acting, sensed.infeasible = np.zeros(1, dtype=bool), np.zeros(1, dtype=bool)
             return v, omega
         one = [np.array([[q[c] for q in rows]], dtype=bool if c == 3 else np.float64) for c in range(4)]
-        z1, z2, ok = _solve(*_essential(*one, v_max, ell * omega_max), np.array([v]), np.array([z02]))
+        z1, z2, ok = nearest_feasible(*essential(*one, v_max, ell * omega_max), np.array([v]), np.array([z02]))
         sensed.acting, sensed.infeasible = np.ones(1, dtype=bool), ~ok
         return (float(z1[0]), float(z2[0]) / ell) if ok[0] else (0.0, 0.0)
     n = len(v)
     g1, g2, b, real = constraint_arrays(safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
-    need = np.flatnonzero(~np.all(_holds(g1, g2, b, v[:, None], z02[:, None]), axis=1))
+    need = np.flatnonzero(~np.all(holds(g1, g2, b, v[:, None], z02[:, None]), axis=1))
     acting = np.zeros(n, dtype=bool)
     infeasible = np.zeros(n, dtype=bool)
     v_out, omega_out = v.copy(), omega.copy()
     if len(need):
-        binding = _essential(g1[need], g2[need], b[need], real[need], _of(v_max, need), _of(ell * omega_max, need))
-        z1, z2, ok = _solve(*binding, v[need], z02[need])
+        binding = essential(g1[need], g2[need], b[need], real[need], of(v_max, need), of(ell * omega_max, need))
+        z1, z2, ok = nearest_feasible(*binding, v[need], z02[need])
         v_out[need] = np.where(ok, z1, 0.0)
-        omega_out[need] = np.where(ok, z2 / _of(ell, need), 0.0)
+        omega_out[need] = np.where(ok, z2 / of(ell, need), 0.0)
         acting[need] = True
         infeasible[need] = ~ok
     sensed.acting, sensed.infeasible = acting, infeasible
