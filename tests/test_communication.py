@@ -332,6 +332,30 @@ def test_in_realtime_a_robot_not_heard_for_a_while_keeps_its_edge_and_barrier_bu
     assert radio.linked == {2} and radio.values == [(2.0,) * N_EXCHANGED]
 
 
+def test_a_robot_back_from_a_freeze_seeds_from_those_it_is_linked_with_and_still_in_range_of():
+    """Realtime, robot 1 back at step 100 after a freeze: its estimates from the newest messages of robots 2 and 5
+    (linked, still within range; in scenario order), not robot 3's (linked, now out of range) nor robot 4's (in
+    range, not linked), nor robot 6's (linked, never heard)."""
+    from agents.robot.inbox import Inbox
+    from agents.robot.sensing import Proximity
+    from agents.runtime.receipt import Drops
+    from swarm.law import N_EXCHANGED
+    from swarm.membership import seed
+    from swarm.wire import messages as msg
+
+    scn = load_scenario("range-limited")
+    c = scn.communication
+    initial = {r.id: (0.1 * r.id, 0.0, 0.0) for r in scn.robots}
+    p = Proximity(Inbox(), me=1, safety=None, v_max=0.22, dt=scn.dt, order=scn.index_of, initial=initial,
+                  drops=Drops(), comm=c, lookahead=c.lookahead)
+    for rid, step, x in [(5, 98, 0.3), (2, 40, 0.1), (2, 99, 0.2), (3, 99, 0.9), (4, 99, 0.2)]:
+        p.offer(msg.RobotState(rid, step, [rid + 0.5 * step] * N_EXCHANGED, [x, 0.0, 0.0], -float(rid),
+                               [1.0, 1.0], None, None, [1]).encode())
+    rows = p.seed_rows(100, 0.0, 0.0, {2, 3, 5, 6}, recent_steps=12, wait_s=0.0)
+    assert rows == [(2 + 49.5,) * N_EXCHANGED + (-2.0,), (5 + 49.0,) * N_EXCHANGED + (-5.0,)]
+    assert seed(rows) == [(51.5 + 54.0) / 2] * N_EXCHANGED + [-3.5]
+
+
 def test_a_sampled_edge_in_the_band_is_one_both_ends_carried_in():
     """The graph metrics and the topology manager rebuild from a realtime run's samples: an edge between range -
     hysteresis and range stays only if both ends listed it at the step before (one that only one end decided was

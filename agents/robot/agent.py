@@ -28,6 +28,7 @@ from agents.defaults import (
     AGE_BIN_S,
     CHECKPOINT_MAX_STEPS,
     FREEZE_JUMP_S,
+    FRESH_SEED_WAIT_S,
     LAUNCHER_GRACE_S,
     RECEIVE_WINDOW,
     REFERENCE_PULL_STEPS,
@@ -213,7 +214,8 @@ class RobotAgent(Role):
         clock is at step `to`. It does not replay the steps it missed: its samples say where it stood, its plan,
         subscriptions and reference are brought to the step it rejoins at, and after a gap of more than
         FREEZE_JUMP_S its estimates are taken from its neighbours' newest messages, as a joiner's are (its own are
-        as old as its freeze: they would pull the team back). It rejoins at the wall clock's step once that is
+        as old as its freeze: they would pull the team back); with [communication], from those it is linked with
+        and still in range of. It rejoins at the wall clock's step once that is
         done, or where its neighbours are if they are behind it (a machine too slow for the rate): never ahead of
         the team. `after`: the last step whose sample it has sent. Returns the step to run."""
         steps = self.scn.steps
@@ -224,8 +226,15 @@ class RobotAgent(Role):
         part = self._part_at(to)
         active = part.epoch.active
         ids = self._plan_ids(part)
-        if active and ids and (to - k) * self.scn.dt > FREEZE_JUMP_S:  # a short gap's are still good
-            self.state[:SEEDED_ROWS] = seed(sync.seed_values(to, ids, fresh=True))
+        if active and (to - k) * self.scn.dt > FREEZE_JUMP_S:  # a short gap's are still good
+            if ids:
+                self.state[:SEEDED_ROWS] = seed(sync.seed_values(to, ids, fresh=True))
+            elif self.radio is not None and self.radio.linked:  # [communication]: those linked, still in range
+                rows = self.sensing.proximity.seed_rows(to, self.state[X], self.state[Y], self.radio.linked,
+                                                        recent_steps=int(FREEZE_JUMP_S / self.scn.dt),
+                                                        wait_s=FRESH_SEED_WAIT_S)
+                if rows:
+                    self.state[:SEEDED_ROWS] = seed(rows)
         self.plant.hold()
         now = min(steps, sync.rejoined(to, ids if active else [], after=k))
         if now != to and now < steps:

@@ -90,8 +90,8 @@ class Proximity:
                 return
             if m.out is not None:
                 self.frozen[m.robot_id] = _merged(self.frozen.get(m.robot_id), m.out, tuple(m.pose))
-            else:  # the pose, then what a neighbour in range sums ([communication])
-                self.poses.setdefault(m.robot_id, {})[m.step] = (*m.pose, *m.exchanged)
+            else:  # the pose, then what a neighbour in range sums ([communication]), then its zhat3 (a seed's)
+                self.poses.setdefault(m.robot_id, {})[m.step] = (*m.pose, *m.exchanged, m.zhat3)
                 if m.links is not None and m.step >= self.listed.get(m.robot_id, (-1,))[0]:
                     self.listed[m.robot_id] = (m.step, frozenset(m.links))
             if m.robot_id not in self.tracked:
@@ -139,6 +139,35 @@ class Proximity:
                     pulled = time.monotonic()
                     continue
                 self.inbox.wait(PULL_AFTER_S, until=lambda: not missing())
+
+    def seed_rows(self, k: int, x: float, y: float, linked, *, recent_steps: int, wait_s: float) -> list[tuple]:
+        """Realtime, a robot back from a freeze at step k at (x, y): the estimates (swarm.law rows ZETA1..ZHAT3)
+        of the robots it is `linked` with that are still within range of it, from their newest messages, in
+        scenario order; waiting up to `wait_s` for each to have one within `recent_steps` of k (what came before
+        its freeze would pull it back), then taking what there is."""
+        deadline = time.monotonic() + wait_s
+        reach2 = self.heard * self.heard
+
+        def newest(rid):
+            by_step = self.poses.get(rid, {})
+            step = max((s for s in by_step if s <= k), default=None)
+            return None if step is None else (step, by_step[step])
+
+        with self.inbox:
+            while True:
+                got = {rid: newest(rid) for rid in linked}
+                if all(g is not None and g[0] >= k - recent_steps for g in got.values()):
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.inbox.wait(min(left, PULL_AFTER_S))
+        rows = []
+        for rid in sorted((r for r, g in got.items() if g is not None), key=self.order.__getitem__):
+            pose = got[rid][1]
+            if len(pose) > 3 and (x - pose[0]) ** 2 + (y - pose[1]) ** 2 <= reach2:
+                rows.append(pose[3:])
+        return rows
 
     # ---- what the filter gets -------------------------------------------------------------------------------
     def sense(self, k: int, x: float, y: float, *, realtime: bool, radio=None) -> Sensed:
