@@ -74,12 +74,14 @@ def test_range_sweep(tmp_path):
 
 
 def test_realtime_delay():
-    """d = 0 is simulate's run (range-limited settles at 40.7 s, the summary's figure); one step of staleness
-    takes it the slow way (not settled by 45 s). A scenario without [communication] is one line."""
-    out = example("realtime_delay.py", "--delays", "0,1", "--duration", 45)
+    """Delay 0 is simulate's run (range-limited settles at 40.7 s, the summary's figure); one step of staleness,
+    uniform or by a realtime run's wake order, takes it elsewhere (not settled by 45 s). A scenario without
+    [communication] is one line."""
+    out = example("realtime_delay.py", "--delays", "0,1", "--wake-seeds", 1, "--duration", 45)
     rows = [ln.split() for ln in out.splitlines()[1:]]
-    assert rows[0][:2] == ["0", "own"] and rows[0][-2:] == ["40.7", "s"]
-    assert rows[1][:2] == ["1", "own"] and rows[1][-1] == "never" and float(rows[1][4]) > 0.5  # at 45 s
+    assert [r[:3] for r in rows] == [["delay", "0", "own"], ["delay", "1", "own"], ["wake", "0", "own"]]
+    assert rows[0][-2:] == ["40.7", "s"]
+    assert all(r[-1] == "never" and float(r[5]) > 0.5 for r in rows[1:])  # at 45 s
     p = subprocess.run([sys.executable, str(EXAMPLES / "realtime_delay.py"), "--scenario", "paper-fixed"],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode != 0 and p.stderr.strip() == "--scenario: 'paper-fixed' has no [communication]; give one " \
