@@ -271,7 +271,7 @@ def test_realtime_range_limited_stays_connected_through_a_freeze(tmp_path):
     assert c["one_sided_steps"] < 0.02 * 6 * 3000
 
 
-def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_both_ends_list():
+def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_both_ends_decide():
     from agents.robot.radio import Radio
 
     scn = load_scenario("range-limited")
@@ -279,20 +279,22 @@ def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_b
     pose = (0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0)  # x, y, theta, then the exchanged rows
     band = (c.appear + 0.5 * c.hysteresis) ** 2  # between range - hysteresis and range
     radio = Radio(c, me=1, order=scn.index_of, offsets=scn.offsets)
-    near = [(1, 2, 0.1, pose, True), (2, 3, band, pose, True), (3, 4, 0.1, pose[:3], True)]  # 4 stopped: no rows
+    near = [(1, 2, 0.1, pose, True, 7), (2, 3, band, pose, True, 7), (3, 4, 0.1, pose[:3], True, 7)]  # 4 stopped
     radio.decide(near, c.lookahead)
     assert radio.linked == {2} and radio.values == [pose[3:7]]  # 3 is in the band: no new edge there
     radio.restore([2, 3], [5, 1])  # a restart: its checkpoint's links and counts
     kept = radio.decide(near, c.lookahead)
     assert radio.linked == {2, 3} and (radio.added, radio.removed) == (5, 1)  # the band keeps 3
     assert len(kept) == 1  # robot 2 is robot 1's neighbour in the line, robot 3 is not
-    radio.decide(near, c.lookahead, listed={2: frozenset({1}), 3: frozenset()})  # 3 does not list it (yet)
-    assert radio.linked == {2, 3} and len(radio.values) == 1 and radio.one_sided == 1
+    radio.decide(near, c.lookahead, listed={2: frozenset({1}), 3: frozenset()})  # 3 does not hold it: 3 decides
+    assert radio.linked == {2} and len(radio.values) == 1 and radio.one_sided == 1  # no edge: neither keeps it
+    radio.restore([2, 3], None)
     # realtime, robot 2 not heard for a while: its edge is decided on its newest pose and kept by the barrier,
     # but its old values are not summed
-    stale = [(1, 2, 0.1, pose, False), (2, 3, band, pose, True)]
+    stale = [(1, 2, 0.1, pose, False, 3), (2, 3, band, pose, True, 7)]
     kept = radio.decide(stale, c.lookahead, listed={2: frozenset({1}), 3: frozenset({1})})
-    assert radio.linked == {2, 3} and radio.values == [pose[3:7]] and len(kept) == 1 and radio.one_sided == 1
+    assert radio.linked == {2, 3} and radio.values == [pose[3:7]] and radio.steps == [7] and len(kept) == 1
+    assert radio.one_sided == 1  # both list it now
 
 
 def test_in_realtime_a_robot_not_heard_for_a_while_keeps_its_edge_and_barrier_but_not_its_values():
@@ -355,6 +357,44 @@ def test_a_robot_back_from_a_freeze_seeds_from_those_it_is_linked_with_and_still
     rows = p.seed_rows(100, 0.0, 0.0, {2, 3, 5, 6}, recent_steps=12, wait_s=0.0)
     assert rows == [(2 + 49.5,) * N_EXCHANGED + (-2.0,), (5 + 49.0,) * N_EXCHANGED + (-5.0,)]
     assert seed(rows) == [(51.5 + 54.0) / 2] * N_EXCHANGED + [-3.5]
+
+
+def test_in_realtime_a_robot_waits_within_its_receive_window_for_the_steps_poses():
+    """Realtime with [communication]: the step's poses (which carry the neighbours' values) are waited for as a
+    topology robot waits for its neighbours' messages, up to the receive window: not at all when every tracked
+    robot's step-k pose is in or will not come (a later step sent), the whole window when one is missing."""
+    import threading
+    import time
+
+    from agents.robot.inbox import Inbox
+    from agents.robot.sensing import Proximity
+    from agents.runtime.receipt import Drops
+    from swarm.law import N_EXCHANGED
+    from swarm.wire import messages as msg
+
+    scn = load_scenario("range-limited")
+    initial = {r.id: (9.0 * r.id, 0.0, 0.0) for r in scn.robots} | {1: (0.0, 0.0, 0.0), 2: (0.3, 0.0, 0.0)}
+    p = Proximity(Inbox(), me=1, safety=None, v_max=0.22, dt=scn.dt, order=scn.index_of, initial=initial,
+                  drops=Drops(), comm=scn.communication, lookahead=0.0)
+    assert p.tracked == {2}
+
+    def heard(k):
+        p.offer(msg.RobotState(2, k, [0.0] * N_EXCHANGED, [0.3, 0.0, 0.0], 0.0, [1.0, 1.0], None, None, [1]).encode())
+
+    def waited(k, window_s):
+        started = time.monotonic()
+        p.wait_window(k, window_s, give_up_s=5.0)
+        return time.monotonic() - started
+
+    heard(5)
+    assert waited(5, 5.0) < 1.0  # in: no wait
+    assert 0.2 <= waited(6, 0.2) < 1.0  # missing: the window
+    heard(8)
+    assert waited(7, 5.0) < 1.0  # robot 2 sent a later step: step 7 will not come
+    t = threading.Timer(0.1, heard, (9,))
+    t.start()
+    assert 0.05 < waited(9, 5.0) < 2.0  # woken when it comes
+    t.join()
 
 
 def test_a_sampled_edge_in_the_band_is_one_both_ends_carried_in():

@@ -303,7 +303,8 @@ class RobotAgent(Role):
         before, scn = self.state, self.scn
         sensed = None if self.sensing is None else self._sensed(k, sync)
         if self.radio is not None:  # its neighbours at step k: the robots in range (decided as it sensed)
-            values, weights = self.radio.values, [scn.communication.weight] * len(self.radio.values)
+            values = sync.held(k, list(zip(self.radio.steps, self.radio.values)), self.state[ZHAT1])
+            weights = [scn.communication.weight] * len(values)
         self.state, v, w = law_step_one(before, values, weights, self.informed, theta0, omega0, z20,
                                         part.px, part.py, scn.gains, scn.dt, scn.limits, scn.filter, sensed)
         if scn.filter is None:
@@ -326,7 +327,7 @@ class RobotAgent(Role):
     def _sensed(self, k: int, sync: StepSync):
         """What the safety filter senses at step k (agents.robot.sensing)."""
         return self.sensing.sensed(k, self.state, lockstep=sync.mode == Mode.LOCKSTEP, check=self.check_launcher,
-                                   give_up_s=self.give_up_s)
+                                   give_up_s=self.give_up_s, window_s=sync.sense_window(k) if self.radio else None)
 
     def _part_at(self, k: int) -> Part:
         """This robot's part of the graph at step k (the same value for the whole epoch)."""

@@ -88,10 +88,14 @@ class Sensing:
                                self.drops):
             self.proximity.offer(payload)
 
-    def sensed(self, k: int, state: list[float], *, lockstep: bool, check, give_up_s: float) -> Sensed:
-        """What the filter gets at step k (lockstep: after every tracked robot's step-k pose is in)."""
+    def sensed(self, k: int, state: list[float], *, lockstep: bool, check, give_up_s: float,
+               window_s: float | None = None) -> Sensed:
+        """What the filter gets at step k (lockstep: after every tracked robot's step-k pose is in; realtime: once
+        they are, or `window_s` from now)."""
         if lockstep:
             self.proximity.wait(k, self._pull, check, give_up_s)
+        elif window_s is not None:
+            self.proximity.wait_window(k, window_s, give_up_s)
         return self.proximity.sense(k, state[X], state[Y], realtime=not lockstep, radio=self.radio)
 
     def figures(self, acting: int, infeasible: int) -> dict:

@@ -28,6 +28,7 @@ class Radio:
         self.mine = order[me]
         self.linked: frozenset[int] = frozenset()  # the robots it is linked with (after the step decided)
         self.values: list[tuple[float, ...]] = []  # the exchanged rows of those it uses, in scenario order
+        self.steps: list[int] = []  # the step each of those was sent at
         self.added = self.removed = 0
         self.one_sided = 0  # realtime: robot-steps an edge it decided was not (yet) listed by the other end
 
@@ -38,29 +39,33 @@ class Radio:
             self.added, self.removed = counts
 
     def decide(self, found, lookahead: float, listed: dict | None = None) -> list[tuple[float, float]] | None:
-        """The step's links from `found` [(scenario order, id, d2, pose entry, fresh)], sorted by order; returns
+        """The step's links from `found` [(scenario order, id, d2, pose entry, fresh, its step)], sorted by order;
+        `values` and `steps` then hold the exchanged rows of those it uses and the steps they were sent at. Returns
         the look-ahead points of the kept ones (maintain), else None. A robot out of the team (a pose without
         exchanged rows: stopped) is not linked. `listed` (realtime): robot id -> the links its newest message
-        lists; an edge is used only while the other end lists it too (each end sees the other's pose at its own
-        age, so near the threshold the two may decide apart: then neither uses it). A robot whose pose is not
-        `fresh` (realtime: not heard for a while) keeps the edge its newest pose decides, and its barrier, but
-        its values are not summed."""
+        lists (its hysteresis state at that step); an edge is used only if the other end decides it too, which
+        this end works out from the same d2 and that state: with both poses of the step, exactly the other's
+        decision (lockstep's graph, with no step's lag); with one stale, near a threshold the two may decide apart,
+        and then neither uses it, nor keeps it as its hysteresis state (an edge one end held and the other not
+        would stay one-sided while in the band). A robot whose pose is not `fresh` (realtime: not heard for a while) keeps the
+        edge its newest pose decides, and its barrier, but its values are not summed."""
         comm, was = self.comm, self.linked
-        now = [(o, rid, pose, fresh) for o, rid, d2, pose, fresh in found
+        now = [(o, rid, pose, fresh, step, d2) for o, rid, d2, pose, fresh, step in found
                if len(pose) > 3 and linked(d2, rid in was, comm)]
+        if listed is not None:  # and its hysteresis state is what both ends use: they agree again by the next step
+            used = [x for x in now if linked(x[5], self.me in listed.get(x[1], ()), comm)]
+            self.one_sided += len(now) - len(used)
+            now = used
         ids = frozenset(x[1] for x in now)
         self.added += len(ids - was)
         self.removed += len(was - ids)
         self.linked = ids
-        if listed is not None:
-            used = [x for x in now if self.me in listed.get(x[1], ())]
-            self.one_sided += len(now) - len(used)
-            now = used
-        self.values = [pose[3:7] for _, _, pose, fresh in now if fresh]
+        self.values = [x[2][3:7] for x in now if x[3]]
+        self.steps = [x[4] for x in now if x[3]]
         if not comm.maintain:
             return None
         ox, oy = self.ox[self.mine], self.oy[self.mine]
-        return [(p[0] + lookahead * math.cos(p[2]), p[1] + lookahead * math.sin(p[2])) for o, _, p, _ in now
+        return [(p[0] + lookahead * math.cos(p[2]), p[1] + lookahead * math.sin(p[2])) for o, _, p, *_ in now
                 if formation_linked(ox - self.ox[o], oy - self.oy[o], comm)]
 
     def figures(self) -> dict:

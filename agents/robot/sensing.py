@@ -169,6 +169,33 @@ class Proximity:
                 rows.append(pose[3:])
         return rows
 
+    def wait_window(self, k: int, window_s: float, give_up_s: float) -> None:
+        """Realtime: until the step-k pose of every tracked robot is in (or it is stopped at k, or has sent a later
+        step: it will not send step k), for `window_s` at most, then the newest are used; longer only for a tracked
+        robot never heard from yet (the run's first steps: as a topology robot waits for its neighbours'),
+        RunAborted after `give_up_s`."""
+        def complete() -> bool:
+            return all(self._settled(r, k) for r in self.tracked)
+
+        def heard() -> bool:
+            return all(r in self.poses or r in self.frozen for r in self.tracked)
+
+        started = time.monotonic()
+        deadline = started + window_s
+        with self.inbox:
+            while not complete():
+                left = deadline - time.monotonic()
+                if left <= 0 and heard():
+                    return
+                if time.monotonic() - started > give_up_s:
+                    lacking = sorted(r for r in self.tracked if r not in self.poses and r not in self.frozen)
+                    raise RunAborted(f"sensing: nothing from robot {lacking[0]} within {give_up_s:g} s (step {k})")
+                self.inbox.wait(left if left > 0 else PULL_AFTER_S, until=complete if left > 0 else heard)
+
+    def _settled(self, rid: int, k: int) -> bool:
+        by_step = self.poses.get(rid, {})
+        return k in by_step or self._frozen_at(rid, k) is not None or any(s > k for s in by_step)
+
     # ---- what the filter gets -------------------------------------------------------------------------------
     def sense(self, k: int, x: float, y: float, *, realtime: bool, radio=None) -> Sensed:
         """The look-ahead points of the robots within sensing range of (x, y) at step k, in scenario order; their
@@ -181,7 +208,7 @@ class Proximity:
         points = []
         if self.safety is not None:
             ell, r2 = self.lookahead, self.safety.sensing_range * self.safety.sensing_range
-            for _, rid, d2, pose, fresh in found:
+            for _, rid, d2, pose, fresh, _ in found:
                 if d2 > r2 or not fresh:
                     continue
                 d = math.sqrt(d2)
@@ -192,9 +219,10 @@ class Proximity:
         kept = None if radio is None else radio.decide(found, self.lookahead, listed)
         return Sensed.of_one(points, kept)
 
-    def _scan(self, k: int, x: float, y: float, realtime: bool) -> list[tuple[int, int, float, tuple, bool]]:
-        """(scenario order, robot id, squared centre distance, its pose entry, whether it is fresh) of every robot
-        heard at step k within tracking reach, sorted by scenario order; d2 from this robot's x minus the other's,
+    def _scan(self, k: int, x: float, y: float, realtime: bool) -> list[tuple[int, int, float, tuple, bool, int]]:
+        """(scenario order, robot id, squared centre distance, its pose entry, whether it is fresh, the step it was
+        sent at) of every robot heard at step k within tracking reach, sorted by scenario order; d2 from this
+        robot's x minus the other's,
         as the other gets it from its own (negation is exact). Realtime: a pose older than SENSE_MAX_AGE_S within
         reach is counted stale (a robot beyond reach is not: its cells are no longer listened to)."""
         found = []
@@ -217,7 +245,7 @@ class Proximity:
                         self.max_age_steps = max(self.max_age_steps, age)
                     else:
                         self.stale += 1
-                    found.append((self.order[rid], rid, d2, pose, fresh))
+                    found.append((self.order[rid], rid, d2, pose, fresh, k - age))
                 if len(by_step) > 2 * KEEP_POSE_STEPS:  # now and then, not every step
                     for old in [s for s in by_step if s <= k - KEEP_POSE_STEPS]:
                         del by_step[old]

@@ -84,6 +84,17 @@ class StepSync(ABC):
     def gather(self, k: int, ids: list[int], own_zhat1: float) -> tuple[Values, msg.ReferenceState | None]:
         """Step k's inputs from neighbours `ids` (in that order) and the reference (None if uninformed)."""
 
+    def sense_window(self, k: int) -> float | None:
+        """Realtime: how long from now step k's sensed poses may still be waited for ([communication]'s robots
+        take their neighbours' values from them: the same receive window as `gather`'s); lockstep: None (they
+        are waited for, all of them)."""
+        return None
+
+    def held(self, k: int, picked: list[tuple[int, list[float]]], own_zhat1: float) -> Values:
+        """The values of step k's neighbours from (the step each was sent at, its values): as they are in
+        lockstep (all of step k)."""
+        return [q for _, q in picked]
+
     @abstractmethod
     def seed_values(self, k: int, ids: list[int], *, fresh: bool = False) -> Values:
         """What a robot joining at step k seeds its estimates from; `fresh`: messages of step k or later wanted
@@ -269,6 +280,17 @@ class Realtime(StepSync):
 
     def gather(self, k: int, ids: list[int], own_zhat1: float) -> tuple[Values, msg.ReferenceState | None]:
         picked, ref = self._wait(k, ids)
+        values = self.held(k, picked, own_zhat1)
+        if ref is not None:
+            self._count_age(k - ref.step)
+        return values, ref
+
+    def sense_window(self, k: int) -> float:
+        return max(self.tick(k), self.clock()) + self.window_s - self.clock()
+
+    def held(self, k: int, picked: list[tuple[int, list[float]]], own_zhat1: float) -> Values:
+        """Each neighbour's values, counted by age; one older than step k with its zhat1 shifted by how much this
+        robot's own moved since (see the class)."""
         values = []
         for step_i, q in picked:
             self._count_age(k - step_i)
@@ -277,9 +299,7 @@ class Realtime(StepSync):
                 q = list(q)
                 q[ZHAT1] += own_zhat1 - own_then
             values.append(q)
-        if ref is not None:
-            self._count_age(k - ref.step)
-        return values, ref
+        return values
 
     def _wait(self, k: int, ids: list[int]) -> tuple[list[tuple[int, list[float]]], msg.ReferenceState | None]:
         """Until step k's inputs are in or the receive window is over, from the tick (or from now when this step
