@@ -1,12 +1,13 @@
 """What staleness does to a range-limited run: `range-limited` in-process with every robot seeing the others' state
-as old as a realtime run's robots see it (docs/communication.md, 'Realtime').
+as old as a realtime run's robots may see it (docs/communication.md, 'Realtime').
 
     python examples/realtime_delay.py [--delays 0,1,2] [--wake-seeds 4] [--seeds 0] [--duration 90]
                                       [--scenario range-limited] [--parts sums,points,links]
 
-Two models of staleness. `--delays D`: every robot sees every other D steps old. `--wake-seeds N`: a realtime
-run's own pattern, N runs: each step the robots wake in a random order (seeded), each publishes its state and then
-reads the others' newest, so it sees those that woke before it at this step and the others one step old. Either
+Two models of staleness. `--delays D`: every robot sees every other D steps old. `--wake-seeds N`: the pattern of
+a realtime run whose robots take the others' newest at once (`swarm run --receive-window 0`), N runs: each step
+the robots wake in a random order (seeded), each publishes its state and then reads the others' newest, so it
+sees those that woke before it at this step and the others one step old. Either
 way each robot decides its edges from its own pose and the others' as seen (`swarm.communication.linked`, its own
 hysteresis state), uses an edge only while the other end decided it at the step before too (the realtime rule),
 sums the others' estimates as seen over the edges it uses, and with maintain keeps the barrier on their look-ahead
