@@ -253,13 +253,13 @@ def test_a_live_topology_change_is_refused_when_the_graph_follows_the_robots():
 @pytest.mark.processes
 def test_realtime_range_limited_stays_connected_through_a_freeze(tmp_path):
     """range-limited's first 60 s at the wall clock, robot 2 frozen for 0.8 s at 10 s (SIGSTOP, SIGCONT) while the
-    cluster unfolds: each robot decides its edges from the newest poses it senses, uses an edge only while the other
-    end lists it too, keeps deciding a robot's edge on its newest pose while it is not heard (the frozen one), and
-    the frozen one seeds its estimates from those it is linked with. Connected at every sample (without maintenance
-    the graph splits at 3.3 s for good), few one-sided robot-steps (67 and 246 of 27,000 in 90 s runs). Convergence
-    is not asserted: with a realtime run's staleness this start settles at 78-80 s, or is still 0.91-0.99 m out of
-    formation at 90 s (a CI run; examples/realtime_delay.py's wake-order model, 3 runs of 4; docs/communication.md
-    'Realtime')."""
+    cluster unfolds: each robot waits for the step's poses within its receive window, uses an edge only if the
+    other end decides it too, keeps deciding a robot's edge on its newest pose while it is not heard (the frozen
+    one), and the frozen one seeds its estimates from those it is linked with. Connected at every sample (without maintenance
+    the graph splits at 3.3 s for good), few one-sided robot-steps (53 of 27,000 in a 90 s run). Convergence
+    is not asserted: this start takes its slow way in realtime (settled at 79.6-80.3 s in three 90 s runs) and,
+    before the receive window, a CI run was still 0.985 m out of formation at 90 s (examples/realtime_delay.py's
+    wake-order model: 3 runs of 4; docs/communication.md 'Realtime')."""
     run = Proc("run", "range-limited", "--mode", "realtime", "--duration", "60", "--viewer", "none",
                "--out", tmp_path / "run", "--json", "--fault", "stop:robot-2@10", "--fault", "cont:robot-2@10.8")
     code, out, err = run.finish(150)
