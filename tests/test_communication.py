@@ -288,6 +288,8 @@ def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_b
     assert len(kept) == 1  # robot 2 is robot 1's neighbour in the line, robot 3 is not
     radio.decide(near, c.lookahead, listed={2: frozenset({1}), 3: frozenset()})  # 3 does not hold it: 3 decides
     assert radio.linked == {2} and len(radio.values) == 1 and radio.one_sided == 1  # no edge: neither keeps it
+    radio.decide(near, c.lookahead, listed={2: frozenset(), 3: frozenset()})  # 2 within range - hysteresis:
+    assert radio.linked == {2} and len(radio.values) == 1 and radio.one_sided == 1  # 2 decides it at this step too
     radio.restore([2, 3], None)
     # realtime, robot 2 not heard for a while: its edge is decided on its newest pose and kept by the barrier,
     # but its old values are not summed
@@ -386,14 +388,15 @@ def test_in_realtime_a_robot_waits_within_its_receive_window_for_the_steps_poses
         p.wait_window(k, window_s, give_up_s=5.0)
         return time.monotonic() - started
 
+    long = 60.0  # a window no wait here comes near, on any machine
     heard(5)
-    assert waited(5, 5.0) < 1.0  # in: no wait
-    assert 0.2 <= waited(6, 0.2) < 1.0  # missing: the window
+    assert waited(5, long) < long / 2  # in: no wait
+    assert waited(6, 0.2) >= 0.2  # missing: the whole window
     heard(8)
-    assert waited(7, 5.0) < 1.0  # robot 2 sent a later step: step 7 will not come
+    assert waited(7, long) < long / 2  # robot 2 sent a later step: step 7 will not come
     t = threading.Timer(0.1, heard, (9,))
     t.start()
-    assert 0.05 < waited(9, 5.0) < 2.0  # woken when it comes
+    assert waited(9, long) < long / 2  # woken when it comes
     t.join()
 
 

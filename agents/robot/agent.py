@@ -327,7 +327,7 @@ class RobotAgent(Role):
     def _sensed(self, k: int, sync: StepSync):
         """What the safety filter senses at step k (agents.robot.sensing)."""
         return self.sensing.sensed(k, self.state, lockstep=sync.mode == Mode.LOCKSTEP, check=self.check_launcher,
-                                   give_up_s=self.give_up_s, window_s=sync.sense_window(k) if self.radio else None)
+                                   give_up_s=self.give_up_s, window_s=None if self.radio is None else sync.sense_window(k))
 
     def _part_at(self, k: int) -> Part:
         """This robot's part of the graph at step k (the same value for the whole epoch)."""

@@ -147,25 +147,19 @@ class Proximity:
         its freeze would pull it back), then taking what there is."""
         deadline = time.monotonic() + wait_s
         reach2 = self.heard * self.heard
-
-        def newest(rid):
-            by_step = self.poses.get(rid, {})
-            step = max((s for s in by_step if s <= k), default=None)
-            return None if step is None else (step, by_step[step])
-
         with self.inbox:
             while True:
-                got = {rid: newest(rid) for rid in linked}
-                if all(g is not None and g[0] >= k - recent_steps for g in got.values()):
+                got = {rid: self._pose_at(k, rid, self.poses.get(rid, {}), True) for rid in linked}
+                if all(pose is not None and age <= recent_steps for pose, age in got.values()):
                     break
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
                 self.inbox.wait(min(left, PULL_AFTER_S))
         rows = []
-        for rid in sorted((r for r, g in got.items() if g is not None), key=self.order.__getitem__):
-            pose = got[rid][1]
-            if len(pose) > 3 and (x - pose[0]) ** 2 + (y - pose[1]) ** 2 <= reach2:
+        for rid in sorted((r for r, (pose, _) in got.items() if pose is not None), key=self.order.__getitem__):
+            pose = got[rid][0]
+            if len(pose) > 3 and (x - pose[0]) ** 2 + (y - pose[1]) ** 2 <= reach2:  # not stopped, in range
                 rows.append(pose[3:])
         return rows
 
@@ -222,9 +216,8 @@ class Proximity:
     def _scan(self, k: int, x: float, y: float, realtime: bool) -> list[tuple[int, int, float, tuple, bool, int]]:
         """(scenario order, robot id, squared centre distance, its pose entry, whether it is fresh, the step it was
         sent at) of every robot heard at step k within tracking reach, sorted by scenario order; d2 from this
-        robot's x minus the other's,
-        as the other gets it from its own (negation is exact). Realtime: a pose older than SENSE_MAX_AGE_S within
-        reach is counted stale (a robot beyond reach is not: its cells are no longer listened to)."""
+        robot's x minus the other's, as the other gets it from its own (negation is exact). Realtime: a pose older
+        than SENSE_MAX_AGE_S within reach is counted stale (one beyond reach is not: its cells are not heard)."""
         found = []
         with self.inbox:
             self.own[k] = (x, y)
