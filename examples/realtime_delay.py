@@ -25,7 +25,7 @@ from swarm.communication import formation_linked, linked
 from swarm.law import N_EXCHANGED, THETA, X, Y, initial_state, law_step_sums
 from swarm.metrics import error_series
 from swarm.reference import OMEGA0, THETA0, reference_table, z20_series
-from swarm.safety import Sensed
+from swarm.safety import Sensed, sensed_arrays
 
 SETTLED_M = 0.05  # the formation error a run settles within (the summary's tolerance)
 PARTS = ("sums", "points", "links")
@@ -85,18 +85,14 @@ def delayed_run(scn, staleness, start, parts=PARTS) -> tuple[np.ndarray, np.ndar
 
 def _kept(scn, seen, kept: np.ndarray) -> Sensed:
     """What the filter senses: for each robot i, the look-ahead points of the robots j of its kept edges as i sees
-    them, in ascending order, padded."""
+    them, in ascending order, padded (`sensed_arrays` over the pairs' own points)."""
     m = len(kept)
     ell = scn.filter.lookahead
     lx, ly = seen[X] + ell * np.cos(seen[THETA]), seen[Y] + ell * np.sin(seen[THETA])
     i, j = np.nonzero(kept)
-    counts = np.bincount(i, minlength=m)
-    col = np.arange(len(i)) - np.concatenate([[0], np.cumsum(counts)[:-1]])[i]
-    width = int(counts.max()) if len(i) else 0
-    kx, ky, valid = np.zeros((m, width)), np.zeros((m, width)), np.zeros((m, width), dtype=bool)
-    kx[i, col], ky[i, col], valid[i, col] = lx[i, j], ly[i, j], True
-    return Sensed(px=np.zeros((m, 0)), py=np.zeros((m, 0)), valid=np.zeros((m, 0), dtype=bool), kx=kx, ky=ky,
-                  kvalid=valid)
+    points = sensed_arrays(m, i, np.arange(len(i)), lx[i, j], ly[i, j])
+    return Sensed(px=np.zeros((m, 0)), py=np.zeros((m, 0)), valid=np.zeros((m, 0), dtype=bool), kx=points.px,
+                  ky=points.py, kvalid=points.valid)
 
 
 def settled_at(t: np.ndarray, f: np.ndarray) -> float | None:

@@ -63,7 +63,7 @@ def _row_pairs(r: int) -> tuple[np.ndarray, np.ndarray]:
 
 def holds_each(g1, g2, b, floor, z1, z2):
     """(n, C): whether each candidate z = (z1, z2) (n, C) keeps every row (n, R) of its robot; `floor` the rows'
-    tolerance, -FEASIBLE_TOL (1 + |b|): `_holds`' comparison, row against candidate."""
+    tolerance, -FEASIBLE_TOL (1 + |b|): `holds`' comparison, row against candidate."""
     n, r = g1.shape
     if n * r * z1.shape[1] <= BROADCAST_MAX:  # every row against every candidate at once
         return np.all(g1[:, :, None] * z1[:, None, :] + g2[:, :, None] * z2[:, None, :] - b[:, :, None]

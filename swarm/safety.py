@@ -127,15 +127,11 @@ def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, 
     box, then the walls, then one per column of `sensed` (padding: 0 >= -1, never a candidate). On arrays (xp =
     numpy, a row per robot) or on one robot's floats (xp = swarm.law.ScalarOps): the same arithmetic."""
     ell, gain = safety.lookahead, safety.gain
-    rows = [(-1.0, 0.0, -v_max, True), (1.0, 0.0, -v_max, True)]
-    if bounded(omega_max):
-        rows += [(0.0, -1.0, -ell * omega_max, True), (0.0, 1.0, -ell * omega_max, True)]
+    limits = (v_max, v_max, ell * omega_max, ell * omega_max)
+    rows = [(g1, g2, -limit, True) for (g1, g2), limit in zip(BOX[:4 if bounded(omega_max) else 2], limits)]
     if safety.arena is not None:
-        xmin, xmax, ymin, ymax = safety.arena
-        m = safety.wall_margin
         # p' = z1 e + z2 e_perp, e = (cos, sin), e_perp = (-sin, cos): the wall normal n gives (n.e, n.e_perp)
-        for nx, ny, h in ((1.0, 0.0, px - (xmin + m)), (-1.0, 0.0, (xmax - m) - px),
-                          (0.0, 1.0, py - (ymin + m)), (0.0, -1.0, (ymax - m) - py)):
+        for (nx, ny), h in zip(WALL_NORMALS, _wall_gaps(safety, px, py)):
             rows.append((nx * cos_t + ny * sin_t, ny * cos_t - nx * sin_t, -gain * h, True))
     rows += _point_rows(xp, px, py, cos_t, sin_t, sensed.px, sensed.py, sensed.valid, 1.0,
                         safety.barrier * safety.barrier, gain)
@@ -163,23 +159,30 @@ def _fixed_block(safety: Safety, v_max, omega_max, px, py, cos_t, sin_t) -> list
     box = 4 if bounded(omega_max) else 2
     walls = 0 if safety.arena is None else 4
     g1, g2, b = (np.empty((n, box + walls)) for _ in range(3))
-    g1[:, :box], g2[:, :box] = _BOX_G1[:box], _BOX_G2[:box]
+    g1[:, :box], g2[:, :box] = _BOX_ARRAY[:box, 0], _BOX_ARRAY[:box, 1]
     b[:, 0] = b[:, 1] = -v_max
     if box == 4:
-        b[:, 2] = b[:, 3] = -ell * omega_max
+        b[:, 2] = b[:, 3] = -(ell * omega_max)
     if walls:
-        xmin, xmax, ymin, ymax = safety.arena
-        m = safety.wall_margin
-        h = np.stack((px - (xmin + m), (xmax - m) - px, py - (ymin + m), (ymax - m) - py), axis=1)
+        h = np.stack(_wall_gaps(safety, px, py), axis=1)
         c, s = cos_t[:, None], sin_t[:, None]
-        g1[:, box:] = _WALL_NX * c + _WALL_NY * s
-        g2[:, box:] = _WALL_NY * c - _WALL_NX * s
+        nx, ny = _WALL_ARRAY[:, 0], _WALL_ARRAY[:, 1]
+        g1[:, box:] = nx * c + ny * s
+        g2[:, box:] = ny * c - nx * s
         b[:, box:] = column(-gain) * h
     return [g1, g2, b, np.ones((n, box + walls), dtype=bool)]
 
 
-_BOX_G1, _BOX_G2 = np.array([-1.0, 1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0, 1.0])  # constraint_rows' box
-_WALL_NX, _WALL_NY = np.array([1.0, -1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0, -1.0])  # its walls' normals
+BOX = ((-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))  # the actuator box over z: v >= -v_max, ... (g1, g2)
+WALL_NORMALS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))  # the arena's walls: xmin, xmax, ymin, ymax
+_BOX_ARRAY, _WALL_ARRAY = np.array(BOX), np.array(WALL_NORMALS)
+
+
+def _wall_gaps(safety: Safety, px, py) -> tuple:
+    """How far a look-ahead point is inside each wall's margin (xmin, xmax, ymin, ymax): floats or arrays."""
+    xmin, xmax, ymin, ymax = safety.arena
+    m = safety.wall_margin
+    return px - (xmin + m), (xmax - m) - px, py - (ymin + m), (ymax - m) - py
 
 
 def constraint_arrays(safety: Safety, v_max, omega_max, px, py, cos_t, sin_t, sensed: Sensed) -> list:

@@ -255,8 +255,9 @@ def test_realtime_range_limited_stays_connected_through_a_freeze(tmp_path):
     """range-limited's first 60 s at the wall clock, robot 2 frozen for 0.8 s at 10 s (SIGSTOP, SIGCONT) while the
     cluster unfolds: each robot waits for the step's poses within its receive window, uses an edge only if the
     other end decides it too, keeps deciding a robot's edge on its newest pose while it is not heard (the frozen
-    one), and the frozen one seeds its estimates from those it is linked with. Connected at every sample (without maintenance
-    the graph splits at 3.3 s for good), few one-sided robot-steps (53 of 27,000 in a 90 s run). Convergence
+    one), and the frozen one seeds its estimates from those it is linked with. Connected at every sample (without
+    maintenance the graph splits at 3.3 s for good), few one-sided robot-steps (53 of 27,000 in a 90 s run), the
+    values used those of the step (the receive window). Convergence
     is not asserted: this start takes its slow way in realtime (settled at 79.6-80.3 s in three 90 s runs) and,
     before the receive window, a CI run was still 0.985 m out of formation at 90 s (examples/realtime_delay.py's
     wake-order model: 3 runs of 4; docs/communication.md 'Realtime')."""
@@ -269,6 +270,7 @@ def test_realtime_range_limited_stays_connected_through_a_freeze(tmp_path):
     c = m["communication"]
     assert c["disconnected_steps"] == 0 and c["recorded_steps"] == 601 and c["edges_added"] >= 10
     assert c["one_sided_steps"] < 0.02 * 6 * 3000
+    assert m["stale_fraction"] < 0.25  # the receive window: values of the step (0.0023 measured; 0.93 without)
 
 
 def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_both_ends_decide():
