@@ -5,6 +5,8 @@ The optimum of a strictly convex quadratic over a polygon in the plane is z0, th
 constraint's line, or a vertex where two lines cross; the nearest feasible candidate is taken (the first of them
 in a fixed order on a tie). Rows come as (n, R) arrays, a robot per row, padded (0 >= -1, never a candidate); every
 operation is element by element, so one robot's row gives the bits it gives among many (swarm.safety's callers).
+`nearest_one` is the same QP for one robot on Python floats (the same operations, the same choice): numpy's cost
+per call is most of the time on a few rows, so a robot process, and a simulator with few robots, use it.
 """
 
 from __future__ import annotations
@@ -77,7 +79,8 @@ def holds_each(g1, g2, b, floor, z1, z2):
 def nearest_feasible(g1, g2, b, real, z01, z02):
     """The QP by enumeration over (n, R) rows: (z1, z2, feasible) of the nearest feasible candidate. A robot for
     which the projection of z0 on a row it breaks keeps every other row takes the nearest such (it is the optimum:
-    no point nearer z0 keeps that row), and needs no vertex; the others enumerate every candidate."""
+    no point nearer z0 keeps that row), and needs no vertex; the others enumerate every candidate. A command that
+    is not finite (a diverged law) has no feasible candidate."""
     n, r = g1.shape
     viol = b - (g1 * z01[:, None] + g2 * z02[:, None])
     norm2 = g1 * g1 + g2 * g2
@@ -107,5 +110,64 @@ def nearest_feasible(g1, g2, b, real, z01, z02):
     best = np.argmin(dist, axis=1)  # the first nearest: the same choice whatever padding follows
     feasible = np.concatenate([ok1, ok2], axis=1)[rows, best]
     w1, w2 = np.concatenate([c1[0], c2[0]], axis=1), np.concatenate([c1[1], c2[1]], axis=1)
+    finite = np.isfinite(z01) & np.isfinite(z02)  # a diverged command: every distance NaN, argmin's first
     return (np.where(projected, z1, w1[rows, best]), np.where(projected, z2, w2[rows, best]),
-            projected | feasible)
+            projected | (feasible & finite))
+
+
+def essential_one(rows, box_v: float, box_w: float, box: int) -> list:
+    """`essential` for one robot's rows [(g1, g2, b), ...], the first `box` of them the actuator box: the rows
+    that can bind, in their order (a row left out is never a candidate and every finite candidate keeps it, so the
+    choice among the others is the same)."""
+    return [(g1, g2, b) for q, (g1, g2, b) in enumerate(rows)
+            if q < box or not -abs(g1) * box_v - abs(g2) * box_w - b >= 0.0]
+
+
+def nearest_one(rows, z01: float, z02: float) -> tuple[float, float, bool]:
+    """`nearest_feasible` for one robot, on Python floats: the same operations in the same order on each element
+    (IEEE arithmetic gives the same bits) and the same choice (numpy's argmin: the first least), without an array.
+    `rows`: what `essential_one` keeps, the actuator box first (so a feasible candidate is finite). A candidate's
+    rows are checked only if it is nearer than the best found so far (the choice is the same, the work less). A
+    robot process filters its own command with it; the simulator too while few robots need the QP
+    (tests/test_qp.py holds it equal to `nearest_feasible` bit for bit)."""
+    if not (math.isfinite(z01) and math.isfinite(z02)):  # a diverged command: no candidate is nearest
+        return z01, z02, False
+    checks = [(g1, g2, b, -FEASIBLE_TOL * (1.0 + abs(b))) for g1, g2, b in rows]
+
+    def keeps(z1, z2):
+        for g1, g2, b, floor in checks:
+            if not g1 * z1 + g2 * z2 - b >= floor:
+                return False
+        return True
+
+    proj = []  # (dist, row, z1, z2) of the projection of z0 on each line, in row order; viol > 0: z0 breaks it
+    for q, (g1, g2, b) in enumerate(rows):
+        norm2 = g1 * g1 + g2 * g2
+        if norm2 > 0.0:
+            viol = b - (g1 * z01 + g2 * z02)
+            t = viol / norm2
+            z1, z2 = z01 + t * g1, z02 + t * g2
+            d1, d2 = z1 - z01, z2 - z02
+            dist = d1 * d1 + d2 * d2
+            if dist == dist:  # NaN: not a candidate (it keeps no row), nor a key to sort on
+                proj.append((dist, q, z1, z2, viol > 0.0))
+    for _, _, z1, z2, broken in sorted(proj):  # the nearest feasible projection on a line z0 breaks, if any
+        if broken and keeps(z1, z2):
+            return z1, z2, True
+    best = None, math.inf  # else the first nearest feasible candidate: projections, then vertices
+    for dist, _, z1, z2, broken in proj:
+        if dist < best[1] and not broken and keeps(z1, z2):
+            best = (z1, z2), dist
+    for a, (g1a, g2a, ba) in enumerate(rows):
+        na = g1a * g1a + g2a * g2a
+        for g1b, g2b, bb in rows[a + 1:]:
+            det = g1a * g2b - g2a * g1b
+            if abs(det) > PARALLEL_TOL * math.sqrt(na * (g1b * g1b + g2b * g2b)):
+                z1, z2 = (ba * g2b - bb * g2a) / det, (g1a * bb - g1b * ba) / det
+                d1, d2 = z1 - z01, z2 - z02
+                dist = d1 * d1 + d2 * d2
+                if dist < best[1] and keeps(z1, z2):
+                    best = (z1, z2), dist
+    if best[0] is None:
+        return z01, z02, False
+    return best[0][0], best[0][1], True

@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.qp import bounded, column, essential, holds, nearest_feasible, of
+from swarm.qp import bounded, column, essential, essential_one, holds, nearest_feasible, nearest_one, of
 
 DEFAULT_GAIN = 2.0  # [1/s] barrier rate: two robots close in at most about gain x (gap to the barrier)
 DEFAULT_LOOKAHEAD_FRACTION = 0.25  # lookahead l = this x radius when a scenario does not set it
+FILTER_EACH_UP_TO = 16  # robots filtered at once: up to this many, one at a time on floats (filter_one)
 
 @dataclass(frozen=True)
 class Safety:
@@ -83,6 +84,16 @@ class Sensed:
     ky: np.ndarray | None = field(default=None)
     kvalid: np.ndarray | None = field(default=None)
 
+    def lists(self) -> list[tuple[list, list]]:
+        """Per robot, the points it senses and those of its kept edges as lists of (x, y) floats, padding left
+        out (what `filter_one` takes)."""
+        def each(qx, qy, valid):
+            return [[p for p, ok in zip(zip(xs, ys), oks) if ok]
+                    for xs, ys, oks in zip(qx.tolist(), qy.tolist(), valid.tolist())]
+        points = each(self.px, self.py, self.valid)
+        kept = [[] for _ in points] if self.kx is None else each(self.kx, self.ky, self.kvalid)
+        return list(zip(points, kept))
+
     def block(self, lo: int, hi: int) -> Sensed:
         """Rows lo..hi-1 alone (one core's block of robots)."""
         kept = {} if self.kx is None else {"kx": self.kx[lo:hi], "ky": self.ky[lo:hi], "kvalid": self.kvalid[lo:hi]}
@@ -106,38 +117,33 @@ def _one_row(points) -> tuple[np.ndarray, np.ndarray]:
     return arr[:, :, 0].copy(), arr[:, :, 1].copy()
 
 
-def _point_rows(xp, px, py, cos_t, sin_t, qx, qy, valid, sign: float, d2: float, gain: float):
-    """One half-plane per column of points (qx, qy): sign +1 keeps p at least sqrt(d2) from them (a collision
+def _point_rows(px: float, py: float, cos_t: float, sin_t: float, points, sign: float, d2: float, gain: float):
+    """One half-plane (g1, g2, b) per point (qx, qy): sign +1 keeps p at least sqrt(d2) from it (a collision
     barrier h = |p - q|^2 - d2), sign -1 within it (a kept edge, h = d2 - |p - q|^2); this robot takes half of
-    h' >= -gain h. Padding: 0 >= -1, never a candidate."""
+    h' >= -gain h. One robot's floats; `_point_block` is the same arithmetic on arrays."""
     rows = []
-    for q in range(qx.shape[1]):
-        ok = valid[:, q] if xp is np else True
-        dx = px - (qx[:, q] if xp is np else float(qx[0, q]))
-        dy = py - (qy[:, q] if xp is np else float(qy[0, q]))
+    for qx, qy in points:
+        dx, dy = px - qx, py - qy
         h = sign * (dx * dx + dy * dy - d2)
-        rows.append((xp.where(ok, (2.0 * sign) * (dx * cos_t + dy * sin_t), 0.0),
-                     xp.where(ok, (2.0 * sign) * (dy * cos_t - dx * sin_t), 0.0),
-                     xp.where(ok, (-0.5 * gain) * h, -1.0), ok))
+        rows.append(((2.0 * sign) * (dx * cos_t + dy * sin_t), (2.0 * sign) * (dy * cos_t - dx * sin_t),
+                     (-0.5 * gain) * h))
     return rows
 
 
-def constraint_rows(xp, safety: Safety, v_max: float, omega_max: float, px, py, cos_t, sin_t, sensed: Sensed):
-    """Every half-plane g1 z1 + g2 z2 >= b over z = (v, l omega), as a list of (g1, g2, b, real): the actuator
-    box, then the walls, then one per column of `sensed` (padding: 0 >= -1, never a candidate). On arrays (xp =
-    numpy, a row per robot) or on one robot's floats (xp = swarm.law.ScalarOps): the same arithmetic."""
+def constraint_rows(safety: Safety, v_max: float, omega_max: float, px: float, py: float, cos_t: float,
+                    sin_t: float, points, kept=()) -> list[tuple[float, float, float]]:
+    """One robot's half-planes g1 z1 + g2 z2 >= b over z = (v, l omega) on its floats, as (g1, g2, b): the
+    actuator box, then the walls, then one per point it senses, then one per kept edge's point (maintain);
+    `constraint_arrays` gives the same values for a row per robot."""
     ell, gain = safety.lookahead, safety.gain
     limits = (v_max, v_max, ell * omega_max, ell * omega_max)
-    rows = [(g1, g2, -limit, True) for (g1, g2), limit in zip(BOX[:4 if bounded(omega_max) else 2], limits)]
+    rows = [(g1, g2, -limit) for (g1, g2), limit in zip(BOX[:4 if bounded(omega_max) else 2], limits)]
     if safety.arena is not None:
         # p' = z1 e + z2 e_perp, e = (cos, sin), e_perp = (-sin, cos): the wall normal n gives (n.e, n.e_perp)
         for (nx, ny), h in zip(WALL_NORMALS, _wall_gaps(safety, px, py)):
-            rows.append((nx * cos_t + ny * sin_t, ny * cos_t - nx * sin_t, -gain * h, True))
-    rows += _point_rows(xp, px, py, cos_t, sin_t, sensed.px, sensed.py, sensed.valid, 1.0,
-                        safety.barrier * safety.barrier, gain)
-    if sensed.kx is not None:
-        rows += _point_rows(xp, px, py, cos_t, sin_t, sensed.kx, sensed.ky, sensed.kvalid, -1.0,
-                            safety.keep * safety.keep, gain)
+            rows.append((nx * cos_t + ny * sin_t, ny * cos_t - nx * sin_t, -gain * h))
+    rows += _point_rows(px, py, cos_t, sin_t, points, 1.0, safety.barrier * safety.barrier, gain)
+    rows += _point_rows(px, py, cos_t, sin_t, kept, -1.0, safety.keep * safety.keep, gain)
     return rows
 
 
@@ -203,20 +209,20 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
                     sensed: Sensed):
     """The least change to (v, omega) that keeps every barrier non-negative, within the actuator limits (v,
     omega are the law's commands after them). Arrays (n,) with xp = numpy, or one robot's floats with xp =
-    ScalarOps (a robot whose command is already safe never builds an array). Returns (v, omega) and writes
-    `sensed.acting` and `sensed.infeasible` (one entry per robot)."""
+    ScalarOps. Returns (v, omega) and writes `sensed.acting` and `sensed.infeasible` (one entry per robot).
+    Up to FILTER_EACH_UP_TO robots (one variant), each robot is filtered on its floats (`filter_one`, what a
+    robot process does): cheaper than arrays this small, the same bits."""
+    if xp is not np:
+        v, omega, acting, infeasible = filter_one(safety, v_max, omega_max, x, y, cos_t, sin_t, v, omega,
+                                                  *sensed.lists()[0])
+        sensed.acting, sensed.infeasible = np.array([acting]), np.array([infeasible])
+        return v, omega
+    if len(v) <= FILTER_EACH_UP_TO and isinstance(safety, Safety) and not isinstance(v_max, np.ndarray) \
+            and not isinstance(omega_max, np.ndarray):
+        return _filter_each(safety, v_max, omega_max, x, y, cos_t, sin_t, v, omega, sensed)
     ell = safety.lookahead
     px, py = lookahead_points(x, y, cos_t, sin_t, ell)
     z02 = ell * omega
-    if xp is not np:
-        rows = constraint_rows(xp, safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
-        if all(holds(g1, g2, b, v, z02) for g1, g2, b, _ in rows):
-            sensed.acting, sensed.infeasible = np.zeros(1, dtype=bool), np.zeros(1, dtype=bool)
-            return v, omega
-        one = [np.array([[q[c] for q in rows]], dtype=bool if c == 3 else np.float64) for c in range(4)]
-        z1, z2, ok = nearest_feasible(*essential(*one, v_max, ell * omega_max), np.array([v]), np.array([z02]))
-        sensed.acting, sensed.infeasible = np.ones(1, dtype=bool), ~ok
-        return (float(z1[0]), float(z2[0]) / ell) if ok[0] else (0.0, 0.0)
     n = len(v)
     g1, g2, b, real = constraint_arrays(safety, v_max, omega_max, px, py, cos_t, sin_t, sensed)
     need = np.flatnonzero(~np.all(holds(g1, g2, b, v[:, None], z02[:, None]), axis=1))
@@ -231,6 +237,31 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
         acting[need] = True
         infeasible[need] = ~ok
     sensed.acting, sensed.infeasible = acting, infeasible
+    return v_out, omega_out
+
+
+def filter_one(safety: Safety, v_max: float, omega_max: float, x: float, y: float, cos_t: float, sin_t: float,
+               v: float, omega: float, points, kept=()) -> tuple[float, float, bool, bool]:
+    """One robot's filter on its floats: `points` the look-ahead points [(px, py), ...] it senses, `kept` those
+    at the other end of its kept edges (maintain), each in ascending robot order. Returns (v, omega, acting,
+    infeasible); a robot whose command keeps every barrier keeps it (no QP)."""
+    ell = safety.lookahead
+    px, py = lookahead_points(x, y, cos_t, sin_t, ell)
+    z02 = ell * omega
+    rows = constraint_rows(safety, v_max, omega_max, px, py, cos_t, sin_t, points, kept)
+    if all(holds(g1, g2, b, v, z02) for g1, g2, b in rows):
+        return v, omega, False, False
+    z1, z2, ok = nearest_one(essential_one(rows, v_max, ell * omega_max, 4 if bounded(omega_max) else 2), v, z02)
+    return (z1, z2 / ell, True, False) if ok else (0.0, 0.0, True, True)
+
+
+def _filter_each(safety: Safety, v_max: float, omega_max: float, x, y, cos_t, sin_t, v, omega, sensed: Sensed):
+    """`filter_commands` on arrays, a robot at a time through `filter_one`."""
+    out = [filter_one(safety, v_max, omega_max, *values, *lists) for values, lists in
+           zip(zip(x.tolist(), y.tolist(), cos_t.tolist(), sin_t.tolist(), v.tolist(), omega.tolist()),
+               sensed.lists())]
+    v_out, omega_out, acting, infeasible = (np.array(c) for c in zip(*out)) if out else (np.zeros(0),) * 4
+    sensed.acting, sensed.infeasible = acting.astype(bool), infeasible.astype(bool)
     return v_out, omega_out
 
 

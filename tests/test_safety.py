@@ -21,7 +21,7 @@ from swarm.metrics import errors, least_distance_series, run_metrics
 from swarm.safety import (
     Safety,
     Sensed,
-    constraint_rows,
+    constraint_arrays,
     discretisation_bound,
     filter_commands,
     lookahead_points,
@@ -85,12 +85,10 @@ def test_the_filter_is_the_least_change_that_keeps_every_barrier():
     sensed = sensed_arrays(len(x), i, j, px, py)
     vf, wf = filter_commands(np, SAFE, 0.22, 2.84, x, y, c, s, v, omega, sensed)
     assert sensed.acting.sum() >= 10  # the case exercises the filter
-    rows = constraint_rows(np, SAFE, 0.22, 2.84, px, py, c, s, sensed)
+    g1, g2, lower, real = constraint_arrays(SAFE, 0.22, 2.84, px, py, c, s, sensed)
     checked = 0
     for r in np.flatnonzero(sensed.acting & ~sensed.infeasible)[:25]:
-        half = [(np.array([np.broadcast_to(g1, x.shape)[r], np.broadcast_to(g2, x.shape)[r]]),
-                 float(np.broadcast_to(b, x.shape)[r])) for g1, g2, b, real in rows
-                if bool(np.broadcast_to(real, x.shape)[r])]
+        half = [(np.array([g1[r, q], g2[r, q]]), float(lower[r, q])) for q in range(g1.shape[1]) if real[r, q]]
         want = dykstra(half, (v[r], SAFE.lookahead * omega[r]))
         got = np.array([vf[r], SAFE.lookahead * wf[r]])
         assert np.abs(got - want).max() < 1e-6, (r, got, want)
