@@ -192,5 +192,5 @@ def batch_sensed(step: int, state: np.ndarray, safety: SafetyColumns, sensing: B
         sensed = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool))
     if links is not None and links.maintain:
         kept = sensed_arrays(n, *both_ways(*links.kept()), px, py)
-        sensed.kx, sensed.ky, sensed.kvalid = kept.px, kept.py, kept.valid
+        sensed.keep_points(kept)
     return sensed

@@ -32,7 +32,8 @@ from swarm.qp import bounded, column, essential, essential_one, holds, nearest_f
 
 DEFAULT_GAIN = 2.0  # [1/s] barrier rate: two robots close in at most about gain x (gap to the barrier)
 DEFAULT_LOOKAHEAD_FRACTION = 0.25  # lookahead l = this x radius when a scenario does not set it
-FILTER_EACH_UP_TO = 16  # robots filtered at once: up to this many, one at a time on floats (filter_one)
+FLOATS_UP_TO = 12  # robots: up to this many, their pairs, what they sense and their filter are worked out on Python
+# floats, a robot at a time (numpy's cost per call is most of the time on arrays this small; the same bits)
 
 @dataclass(frozen=True)
 class Safety:
@@ -83,6 +84,23 @@ class Sensed:
     kx: np.ndarray | None = field(default=None)
     ky: np.ndarray | None = field(default=None)
     kvalid: np.ndarray | None = field(default=None)
+    # the same points as lists of (x, y) floats per robot, when they were made so (a small swarm, `of_rows`)
+    point_rows: list | None = field(default=None)
+    kept_rows: list | None = field(default=None)
+
+    @classmethod
+    def of_rows(cls, rows: list[list[tuple[float, float]]]) -> Sensed:
+        """Per robot, the points it senses [(x, y), ...] in ascending robot order: the arrays padded, and the
+        lists kept for `lists`."""
+        n, width = len(rows), max(map(len, rows), default=0)
+        pad = [[(0.0, 0.0)] * (width - len(r)) for r in rows]
+        arr = np.array([r + p for r, p in zip(rows, pad)], dtype=np.float64).reshape(n, width, 2)
+        valid = np.array([[True] * len(r) + [False] * len(p) for r, p in zip(rows, pad)], dtype=bool)
+        return cls(px=arr[:, :, 0], py=arr[:, :, 1], valid=valid.reshape(n, width), point_rows=rows)
+
+    def keep_points(self, kept: Sensed) -> None:
+        """With maintain: `kept`'s points (those at the other end of each robot's kept edges) as the kept ones."""
+        self.kx, self.ky, self.kvalid, self.kept_rows = kept.px, kept.py, kept.valid, kept.point_rows
 
     def lists(self) -> list[tuple[list, list]]:
         """Per robot, the points it senses and those of its kept edges as lists of (x, y) floats, padding left
@@ -90,8 +108,10 @@ class Sensed:
         def each(qx, qy, valid):
             return [[p for p, ok in zip(zip(xs, ys), oks) if ok]
                     for xs, ys, oks in zip(qx.tolist(), qy.tolist(), valid.tolist())]
-        points = each(self.px, self.py, self.valid)
-        kept = [[] for _ in points] if self.kx is None else each(self.kx, self.ky, self.kvalid)
+        points = self.point_rows if self.point_rows is not None else each(self.px, self.py, self.valid)
+        if self.kx is None:
+            return [(p, []) for p in points]
+        kept = self.kept_rows if self.kept_rows is not None else each(self.kx, self.ky, self.kvalid)
         return list(zip(points, kept))
 
     def block(self, lo: int, hi: int) -> Sensed:
@@ -105,10 +125,10 @@ class Sensed:
         `kept`: those of the robots at the other end of its kept edges (maintain), likewise, or None."""
         px, py = _one_row(points)
         if kept is None:
-            return cls(px=px, py=py, valid=np.ones(px.shape, dtype=bool))
+            return cls(px=px, py=py, valid=np.ones(px.shape, dtype=bool), point_rows=[list(points)])
         kx, ky = _one_row(kept)
         return cls(px=px, py=py, valid=np.ones(px.shape, dtype=bool), kx=kx, ky=ky,
-                   kvalid=np.ones(kx.shape, dtype=bool))
+                   kvalid=np.ones(kx.shape, dtype=bool), point_rows=[list(points)], kept_rows=[list(kept)])
 
 
 def _one_row(points) -> tuple[np.ndarray, np.ndarray]:
@@ -210,14 +230,14 @@ def filter_commands(xp, safety: Safety, v_max: float, omega_max: float, x, y, co
     """The least change to (v, omega) that keeps every barrier non-negative, within the actuator limits (v,
     omega are the law's commands after them). Arrays (n,) with xp = numpy, or one robot's floats with xp =
     ScalarOps. Returns (v, omega) and writes `sensed.acting` and `sensed.infeasible` (one entry per robot).
-    Up to FILTER_EACH_UP_TO robots (one variant), each robot is filtered on its floats (`filter_one`, what a
+    Up to FLOATS_UP_TO robots (one variant), each robot is filtered on its floats (`filter_one`, what a
     robot process does): cheaper than arrays this small, the same bits."""
     if xp is not np:
         v, omega, acting, infeasible = filter_one(safety, v_max, omega_max, x, y, cos_t, sin_t, v, omega,
                                                   *sensed.lists()[0])
         sensed.acting, sensed.infeasible = np.array([acting]), np.array([infeasible])
         return v, omega
-    if len(v) <= FILTER_EACH_UP_TO and isinstance(safety, Safety) and not isinstance(v_max, np.ndarray) \
+    if len(v) <= FLOATS_UP_TO and isinstance(safety, Safety) and not isinstance(v_max, np.ndarray) \
             and not isinstance(omega_max, np.ndarray):
         return _filter_each(safety, v_max, omega_max, x, y, cos_t, sin_t, v, omega, sensed)
     ell = safety.lookahead
@@ -288,6 +308,8 @@ def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | N
     robots that take part (None: all); `upper`: the pairs with i < j only. Returns (i, j, d2) sorted by i then j,
     d2 = squared distance."""
     idx = np.arange(len(x)) if among is None else np.flatnonzero(among)
+    if 2 <= len(idx) <= FLOATS_UP_TO:
+        return _float_pairs(x.tolist(), y.tolist(), idx.tolist(), reach * reach, upper)
     if len(idx) < 2:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0)
@@ -304,6 +326,22 @@ def near_pairs(x: np.ndarray, y: np.ndarray, reach: float, among: np.ndarray | N
     i, j, d2 = i[keep], j[keep], d2[keep]
     order = np.argsort(i * len(idx) + j)  # by i then j: one key per pair (the keys are distinct)
     return idx[i[order]], idx[j[order]], d2[order]
+
+
+def _float_pairs(xs: list, ys: list, idx: list, reach2: float, upper: bool):
+    """`near_pairs` of a few robots on Python floats: the same pairs, d2 and order."""
+    out_i, out_j, out_d2 = [], [], []
+    for a in idx:
+        xa, ya = xs[a], ys[a]
+        for b in idx:
+            if b > a or (b < a and not upper):
+                dx, dy = xa - xs[b], ya - ys[b]
+                d2 = dx * dx + dy * dy
+                if d2 <= reach2:
+                    out_i.append(a)
+                    out_j.append(b)
+                    out_d2.append(d2)
+    return np.array(out_i, dtype=np.int64), np.array(out_j, dtype=np.int64), np.array(out_d2, dtype=np.float64)
 
 
 def _cell_pairs(xs: np.ndarray, ys: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
@@ -345,6 +383,11 @@ def _cell_pairs(xs: np.ndarray, ys: np.ndarray, reach: float) -> tuple[np.ndarra
 def sensed_arrays(n: int, i: np.ndarray, j: np.ndarray, px: np.ndarray, py: np.ndarray) -> Sensed:
     """The (n, K) look-ahead points each robot senses from the pairs (i, j) sorted by i then j: row i holds its
     j's in ascending order, padding after."""
+    if n <= FLOATS_UP_TO:  # a few robots: the rows as lists first (what their filter takes, `Sensed.lists`)
+        xs, ys, rows = px.tolist(), py.tolist(), [[] for _ in range(n)]
+        for a, b in zip(i.tolist(), j.tolist()):
+            rows[a].append((xs[b], ys[b]))
+        return Sensed.of_rows(rows)
     counts = np.bincount(i, minlength=n)
     width = int(counts.max()) if len(i) else 0
     starts = np.zeros(n, dtype=np.int64)

@@ -223,8 +223,7 @@ def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int
     else:
         sensed = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool))
     if links is not None and scn.communication.maintain:
-        kept = sensed_arrays(n, *both_ways(*links.kept()), px, py)
-        sensed.kx, sensed.ky, sensed.kvalid = kept.px, kept.py, kept.valid
+        sensed.keep_points(sensed_arrays(n, *both_ways(*links.kept()), px, py))
     return sensed
 
 

@@ -63,7 +63,7 @@ def test_a_nan_command_is_infeasible_on_floats_as_on_arrays():
 
 @pytest.mark.parametrize("keep", [0.0, 0.9])
 def test_a_small_swarm_filtered_a_robot_at_a_time_gives_the_arrays_bits(monkeypatch, keep):
-    """Ten robots (at most FILTER_EACH_UP_TO: filtered one by one on floats), in crowded random poses, with walls
+    """Ten robots (at most FLOATS_UP_TO: filtered one by one on floats), in crowded random poses, with walls
     and, with `keep`, kept edges: the same commands and the same acting / infeasible flags as the array path."""
     safety = Safety(radius=0.3, sensing_range=0.8, gain=2.0, lookahead=0.075, arena=(-1.0, 1.0, -1.0, 1.0),
                     keep=keep)
@@ -79,12 +79,11 @@ def test_a_small_swarm_filtered_a_robot_at_a_time_gives_the_arrays_bits(monkeypa
         i, j, _ = near_pairs(x, y, safety.sensing_range)
         runs = []
         for each in (16, 0):
-            monkeypatch.setattr(safety_module, "FILTER_EACH_UP_TO", each)
+            monkeypatch.setattr(safety_module, "FLOATS_UP_TO", each)
             sensed = sensed_arrays(n, i, j, px, py)
             if keep:
                 ki, kj, _ = near_pairs(x, y, 0.7)
-                kept = sensed_arrays(n, ki, kj, px, py)
-                sensed.kx, sensed.ky, sensed.kvalid = kept.px, kept.py, kept.valid
+                sensed.keep_points(sensed_arrays(n, ki, kj, px, py))
             runs.append((*filter_commands(np, safety, 0.22, 2.84, x, y, c, s, v, omega, sensed), sensed.acting,
                          sensed.infeasible))
         for a, b in zip(*runs):

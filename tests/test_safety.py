@@ -106,12 +106,35 @@ def test_every_pair_looked_at_gives_the_cells_pairs_distances_and_order(monkeypa
     rng = np.random.default_rng(5)
     cases = [(rng.uniform(-3, 3, m), rng.uniform(-3, 3, m), rng.random(m) > 0.3 if k % 2 else None)
              for m in (2, 5, 12, 48) for k in range(20)]
-    small = [near_pairs(x, y, 0.8, among) for x, y, among in cases]
+    small = [near_pairs(x, y, 0.8, among) for x, y, among in cases]  # on floats up to FLOATS_UP_TO robots
+    monkeypatch.setattr(safety_module, "FLOATS_UP_TO", 0)
+    every = [near_pairs(x, y, 0.8, among) for x, y, among in cases]
     monkeypatch.setattr(safety_module, "ALL_PAIRS_UP_TO", 0)
-    for (x, y, among), got in zip(cases, small):
+    for (x, y, among), got, looked in zip(cases, small, every):
         want = near_pairs(x, y, 0.8, among)
-        assert all(np.array_equal(a, b) for a, b in zip(got, want))
+        assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(got, want))
+        assert all(np.array_equal(a, b) for a, b in zip(looked, want))
     assert sum(len(p[0]) for p in small) > 100  # the cases have pairs
+
+
+def test_a_few_robots_sensed_points_made_as_lists_are_the_arrays(monkeypatch):
+    """Up to FLOATS_UP_TO robots, what each senses is made as lists (what its filter takes): the same padded
+    arrays as the array path, and the same lists as those arrays give."""
+    import swarm.safety as safety_module
+
+    rng = np.random.default_rng(8)
+    for m in (1, 3, 7, 12):
+        x, y = rng.uniform(-1, 1, m), rng.uniform(-1, 1, m)
+        px, py = x + 0.01, y - 0.02
+        i, j, _ = near_pairs(x, y, 0.9)
+        rows = sensed_arrays(m, i, j, px, py)
+        monkeypatch.setattr(safety_module, "FLOATS_UP_TO", 0)
+        arrays = sensed_arrays(m, i, j, px, py)
+        monkeypatch.undo()
+        assert rows.point_rows is not None and arrays.point_rows is None
+        for a, b in ((rows.px, arrays.px), (rows.py, arrays.py), (rows.valid, arrays.valid)):
+            assert a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b)
+        assert rows.lists() == arrays.lists()
 
 
 def test_a_robot_filtering_its_own_command_gets_the_simulators_bits():
