@@ -251,26 +251,26 @@ def test_a_live_topology_change_is_refused_when_the_graph_follows_the_robots():
 
 @pytest.mark.realtime
 @pytest.mark.processes
-def test_realtime_range_limited_stays_connected_through_a_freeze(tmp_path):
-    """range-limited's first 60 s at the wall clock, robot 2 frozen for 0.8 s at 10 s (SIGSTOP, SIGCONT) while the
+def test_realtime_range_limited_stays_connected_through_a_freeze_and_converges(tmp_path):
+    """range-limited's whole 90 s at the wall clock, robot 2 frozen for 0.8 s at 10 s (SIGSTOP, SIGCONT) while the
     cluster unfolds: each robot waits for the step's poses within its receive window, uses an edge only if the
     other end decides it too, keeps deciding a robot's edge on its newest pose while it is not heard (the frozen
     one), and the frozen one seeds its estimates from those it is linked with. Connected at every sample (without
     maintenance the graph splits at 3.3 s for good), few one-sided robot-steps (53 of 27,000 in a 90 s run), the
-    values used those of the step (the receive window). Convergence
-    is not asserted: this start takes its slow way in realtime (settled at 79.6-80.3 s in three 90 s runs) and,
-    before the receive window, a CI run was still 0.985 m out of formation at 90 s (examples/realtime_delay.py's
-    wake-order model: 3 runs of 4; docs/communication.md 'Realtime')."""
-    run = Proc("run", "range-limited", "--mode", "realtime", "--duration", "60", "--viewer", "none",
-               "--out", tmp_path / "run", "--json", "--fault", "stop:robot-2@10", "--fault", "cont:robot-2@10.8")
-    code, out, err = run.finish(150)
+    values used those of the step (the receive window), and in formation at the end. This start has two ways to
+    converge, in simulate too: of 24 starts perturbed by 1e-9 to 1e-2 m, 17 settle at 41 s and 7 at 76-78 s, every
+    one within 0.049 m at 90 s; realtime runs settled at 41.0, 79.6, 80.0 and 80.3 s (docs/communication.md)."""
+    run = Proc("run", "range-limited", "--mode", "realtime", "--viewer", "none", "--out", tmp_path / "run", "--json",
+               "--fault", "stop:robot-2@10", "--fault", "cont:robot-2@10.8")
+    code, out, err = run.finish(200)
     assert code == 0, err
     m = json.loads(out.strip().splitlines()[-1])
     assert [r["process"] for r in m["recoveries"]] == ["robot 2"]
     c = m["communication"]
-    assert c["disconnected_steps"] == 0 and c["recorded_steps"] == 601 and c["edges_added"] >= 10
-    assert c["one_sided_steps"] < 0.02 * 6 * 3000
+    assert c["disconnected_steps"] == 0 and c["recorded_steps"] == 901 and c["edges_added"] >= 10
+    assert c["one_sided_steps"] < 0.02 * 6 * 4500
     assert m["stale_fraction"] < 0.25  # the receive window: values of the step (0.0023 measured; 0.93 without)
+    assert m["final"]["formation_error"] < 0.1 and m["final"]["centroid_error"] < 0.2  # simulate: 0.049, 0.095
 
 
 def test_a_robots_radio_keeps_its_hysteresis_and_in_realtime_uses_an_edge_only_both_ends_decide():

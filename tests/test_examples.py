@@ -86,3 +86,10 @@ def test_realtime_delay():
                        capture_output=True, text=True, timeout=60)
     assert p.returncode != 0 and p.stderr.strip() == "--scenario: 'paper-fixed' has no [communication]; give one " \
                                                      "with a range"
+
+
+def test_settling_ways():
+    out = example("settling_ways.py", "--starts", 2, "--gains", "2,5", "--duration", 6)
+    rows = out.splitlines()[1:]
+    assert [r.split()[1] for r in rows] == ["2:", "5:"]
+    assert all("disconnected samples 0" in r for r in rows)  # maintained: never split
