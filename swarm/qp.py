@@ -140,7 +140,7 @@ def nearest_one(rows, z01: float, z02: float) -> tuple[float, float, bool]:
                 return False
         return True
 
-    proj = []  # (dist, row, z1, z2) of the projection of z0 on each line, in row order; viol > 0: z0 breaks it
+    proj = []  # (dist, row, z1, z2, broken) of the projection of z0 on each line, in row order (broken: z0 breaks it)
     for q, (g1, g2, b) in enumerate(rows):
         norm2 = g1 * g1 + g2 * g2
         if norm2 > 0.0:

@@ -1,9 +1,10 @@
 """The launcher's parts held alone, with no zenoh session and no process: what it collects, its failure policy,
-its resume answers, and the supervisor's handling of a child that will not die."""
+its resume answers, the journal's tap, the standbys' turns, and the supervisor's handling of a child that will not die."""
 
 from __future__ import annotations
 
 import subprocess
+import threading
 from pathlib import Path
 
 import msgpack
@@ -12,8 +13,10 @@ import pytest
 
 from agents.kinds import OnFailure, ProcessId, WhenExhausted
 from agents.launcher.collection import Collected
+from agents.launcher.journal import Journal, Kind
 from agents.launcher.policy import Action, FailurePolicy, failure_text
 from agents.launcher.resume import NotYet, Refused, ResumeService
+from agents.launcher.standby import Turns
 from agents.runtime.receipt import Drops
 from agents.supervision.supervisor import Child, SupervisionError, Supervisor
 from swarm.law import initial_state
@@ -374,3 +377,48 @@ def test_a_child_that_outlives_every_sigkill_is_reported_in_one_line_naming_it(t
         sup.restart(child)
     assert str(err.value) == "robot 3 (pid 4242) is still there 10 s after SIGKILL; it cannot be restarted"
     assert "\n" not in str(err.value)
+
+
+def test_a_standby_whose_token_went_after_the_launcher_still_has_its_turn():
+    """Two ready standbys, "a" the older; the launcher goes at 10 s. "a" takes over and undeclares its ready
+    token at 12.5 s; "b", looking at 12.55 s, must not find itself the oldest (it did, and led a second launcher:
+    CI). If "a" never leads, "b" stands again after the hold; a standby gone before the launcher went is gone."""
+    b = Turns("b", hold_s=12.5)
+    b.seen("a", True, 1.0)
+    assert not b.mine(gone_at=10.0, now=12.45)  # "a" is older and ready
+    b.seen("a", False, 12.5)  # "a" hands over
+    assert not b.mine(gone_at=10.0, now=12.55)
+    assert b.mine(gone_at=10.0, now=22.6)  # no launcher came within the hold: "a" failed, "b" stands again
+    assert b.mine(gone_at=13.0, now=13.1)  # a later outage: "a" left before it began
+    b.seen("a", True, 30.0)  # "a" back, ready
+    assert not b.mine(gone_at=40.0, now=42.5)
+    b.seen("z", False, 41.0)  # a token it never saw come: nothing
+    assert Turns("a", hold_s=12.5).mine(gone_at=10.0, now=12.5)  # the oldest alone: its turn
+
+
+def test_the_journals_untap_waits_for_a_tap_that_is_running(tmp_path):
+    """The standbys' mirror puts each record from the thread that appends it, and undeclares its publisher when the
+    run ends: a put still in flight then raised 'Already borrowed' through the run's end (seen in a test of two
+    standbys). `untap` returns only once no tap runs, and none is called after it."""
+    journal = Journal(tmp_path / "journal.swr", {"run": "test"})
+    inside, release, untapped, calls = threading.Event(), threading.Event(), threading.Event(), []
+
+    def tap(offset: int, record: bytes) -> None:
+        calls.append(offset)
+        inside.set()
+        release.wait(10)
+
+    journal.tap = tap
+    appender = threading.Thread(target=journal.append_json, args=(Kind.REPORT, {"n": 1}))
+    appender.start()
+    assert inside.wait(10)
+    closer = threading.Thread(target=lambda: (journal.untap(), untapped.set()))
+    closer.start()
+    assert not untapped.wait(0.2)  # the tap still runs: untap waits for it
+    release.set()
+    assert untapped.wait(10)
+    appender.join(10)
+    closer.join(10)
+    journal.append_json(Kind.REPORT, {"n": 2})
+    assert len(calls) == 1
+    journal.close()

@@ -137,6 +137,12 @@ class Journal:
                     self.tap(self.size, record)
                 self.size += len(record)
 
+    def untap(self) -> None:
+        """No tap any more: once this returns none is running either (it runs under the lock), so what it used may
+        go (a zenoh publisher undeclared while another thread puts on it raises 'Already borrowed')."""
+        with self._lock:
+            self.tap = None
+
     def read_from(self, offset: int, limit: int) -> tuple[bytes, int]:
         """The file's bytes from `offset` (at most `limit`), everything appended so far written first, and its size."""
         self.flush()

@@ -57,6 +57,6 @@ class JournalMirror:
             query.reply(str(query.key_expr), msg.JournalChunk(offset, data, size, self.leader).encode())
 
     def close(self) -> None:
-        self.journal.tap = None
+        self.journal.untap()  # no put in flight on the publisher it undeclares (tests/test_launcher_parts.py)
         for d in self._decls:
             d.undeclare()

@@ -47,6 +47,35 @@ class Takeover:
     alive: frozenset[str] = frozenset()
 
 
+class Turns:
+    """Whose turn it is to take a run over, as one standby (`me`) sees the others' ready tokens: the oldest ready
+    name. A standby whose ready token went after the launcher did is taking the run over (it undeclares its token
+    as it hands over), so it still counts for `hold_s` after the launcher went; without that, a standby that looked
+    a moment after the oldest had handed over found itself the oldest and led a second launcher (seen in CI)."""
+
+    def __init__(self, me: str, hold_s: float):
+        self.me, self.hold_s = me, hold_s
+        self.ready: set[str] = set()
+        self.left: dict[str, float] = {}  # a ready token gone: when (monotonic s)
+
+    def seen(self, name: str, ready: bool, at: float) -> None:
+        """A ready token came (ready) or went, at `at` (monotonic s)."""
+        if ready:
+            self.ready.add(name)
+            self.left.pop(name, None)
+        elif name in self.ready:
+            self.ready.discard(name)
+            self.left[name] = at
+
+    def mine(self, gone_at: float, now: float) -> bool:
+        """Whether it is this standby's turn, the launcher gone since `gone_at` (monotonic s); its own name counts
+        whether or not it hears its token."""
+        names = self.ready | {self.me}
+        if now - gone_at <= self.hold_s:
+            names |= {name for name, at in self.left.items() if at >= gone_at}
+        return min(names) == self.me
+
+
 def standby_name() -> str:
     """Oldest first when sorted: the start time (µs), then host and process id."""
     return f"{time.time_ns() // 1000:017d}-{socket.gethostname()[:24]}-{os.getpid()}"
@@ -138,7 +167,7 @@ class Standby:
         self.name = standby_name()
         self.drops = Drops()
         self.chunks: queue.Queue[msg.JournalChunk] = queue.Queue()
-        self.ready: set[str] = set()
+        self.turns = Turns(self.name, MOVE_GRACE_S + grace_s + STANDBY_RETRY_S)
         self._lock = threading.Lock()
         out.mkdir(parents=True, exist_ok=True)
         self.mirror = Mirror(out / JOURNAL_NAME, self._fetch)
@@ -157,7 +186,7 @@ class Standby:
     def _on_ready(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).rsplit("/", 1)
         with self._lock:
-            (self.ready.add if sample.kind == zenoh.SampleKind.PUT else self.ready.discard)(parts[-1])
+            self.turns.seen(parts[-1], sample.kind == zenoh.SampleKind.PUT, time.monotonic())
 
     def _fetch(self, offset: int) -> msg.JournalChunk | None:
         for reply in self.session.get(f"{self.keys.journal_bytes}?from={offset}", timeout=QUERY_TIMEOUT_S):
@@ -211,7 +240,7 @@ class Standby:
                 continue
             if absent < MOVE_GRACE_S + self.grace_s:
                 continue
-            if ready and self._first():
+            if ready and self._first(absent):
                 self.mirror.catch_up()  # whatever it can still get (nothing, if the launcher's host is gone)
                 return self._hand_over(time.time() - absent)
             if ready:  # not this one's turn: it mirrors the next launcher's journal from its start
@@ -221,10 +250,11 @@ class Standby:
                 self._set_ready(True)  # no launcher came: the one whose turn it was failed, so stand again
                 ready = True
 
-    def _first(self) -> bool:
-        """The oldest ready standby is this one (its own token counted whether or not it hears it)."""
+    def _first(self, absent: float) -> bool:
+        """It is this standby's turn (Turns), the launcher gone `absent` s."""
+        now = time.monotonic()
         with self._lock:
-            return min(self.ready | {self.name}) == self.name
+            return self.turns.mine(now - absent, now)
 
     def _hand_over(self, gone_at: float) -> Takeover:
         self.mirror.close()
