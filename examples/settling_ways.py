@@ -4,10 +4,10 @@
 
 Each start moves every robot's x, y and theta by a normal draw times a scale drawn log-uniform in [1e-9, 1e-2]
 (m, rad); the same starts for every gain. A row per gain: the formation's settling times grouped (how many starts
-settled in each group), the worst final formation error and the disconnected samples over all starts. On 2026-12-24 (the 2-core VM, 24
-starts): gain 2 (the default) settled 17 starts at 41 s and 7 at 76-78 s, every start within 0.049 m at 90 s and
-connected at every sample; no gain removes the slow way (gain 3: 9 slow, 4: 2, 5: 4, 8: 21). A realtime run is such
-a perturbed run (docs/communication.md, 'Realtime').
+settled in each group), the worst final formation error and the disconnected samples over all starts. On
+2026-12-24 (the 2-core VM, 24 starts): gain 2 (the default) settled 17 starts at 41 s and 7 at 76-78 s, every start
+within 0.049 m at 90 s and connected at every sample; no gain removes the slow way (gain 3: 9 slow, 4: 2, 5: 4,
+8: 21). A realtime run is such a perturbed run (docs/communication.md, 'Realtime').
 """
 
 import argparse

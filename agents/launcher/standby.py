@@ -167,6 +167,7 @@ class Standby:
         self.name = standby_name()
         self.drops = Drops()
         self.chunks: queue.Queue[msg.JournalChunk] = queue.Queue()
+        # its turn, or another's, lasts until STANDBY_RETRY_S past the takeover's grace: then it stands again
         self.turns = Turns(self.name, MOVE_GRACE_S + grace_s + STANDBY_RETRY_S)
         self._lock = threading.Lock()
         out.mkdir(parents=True, exist_ok=True)
@@ -246,7 +247,7 @@ class Standby:
             if ready:  # not this one's turn: it mirrors the next launcher's journal from its start
                 self._set_ready(False)
                 ready = False
-            elif absent > MOVE_GRACE_S + self.grace_s + STANDBY_RETRY_S:
+            elif absent > self.turns.hold_s:
                 self._set_ready(True)  # no launcher came: the one whose turn it was failed, so stand again
                 ready = True
 
