@@ -90,9 +90,9 @@ def _kept(scn, seen, kept: np.ndarray) -> Sensed:
     ell = scn.filter.lookahead
     lx, ly = seen[X] + ell * np.cos(seen[THETA]), seen[Y] + ell * np.sin(seen[THETA])
     i, j = np.nonzero(kept)
-    points = sensed_arrays(m, i, np.arange(len(i)), lx[i, j], ly[i, j])
-    return Sensed(px=np.zeros((m, 0)), py=np.zeros((m, 0)), valid=np.zeros((m, 0), dtype=bool), kx=points.px,
-                  ky=points.py, kvalid=points.valid)
+    sensed = Sensed.empty(m)
+    sensed.keep_points(sensed_arrays(m, i, np.arange(len(i)), lx[i, j], ly[i, j]))
+    return sensed
 
 
 def settled_at(t: np.ndarray, f: np.ndarray) -> float | None:

@@ -189,7 +189,7 @@ def batch_sensed(step: int, state: np.ndarray, safety: SafetyColumns, sensing: B
     if sensing is not None:
         sensed = sensing.sense(step, x, y, px, py)
     else:
-        sensed = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool))
+        sensed = Sensed.empty(n)
     if links is not None and links.maintain:
         kept = sensed_arrays(n, *both_ways(*links.kept()), px, py)
         sensed.keep_points(kept)

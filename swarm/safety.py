@@ -89,6 +89,11 @@ class Sensed:
     kept_rows: list | None = field(default=None)
 
     @classmethod
+    def empty(cls, n: int) -> Sensed:
+        """n robots that sense nobody (no [safety]: only kept edges' points may be added, `keep_points`)."""
+        return cls.of_rows([[] for _ in range(n)])
+
+    @classmethod
     def of_rows(cls, rows: list[list[tuple[float, float]]]) -> Sensed:
         """Per robot, the points it senses [(x, y), ...] in ascending robot order: the arrays padded, and the
         lists kept for `lists`."""

@@ -221,7 +221,7 @@ def sense(state: np.ndarray, scn: Scenario, active: np.ndarray | None, step: int
         log.near(step, i, j, d2)
         sensed = sensed_arrays(n, i, j, px, py)
     else:
-        sensed = Sensed(px=np.zeros((n, 0)), py=np.zeros((n, 0)), valid=np.zeros((n, 0), dtype=bool))
+        sensed = Sensed.empty(n)
     if links is not None and scn.communication.maintain:
         sensed.keep_points(sensed_arrays(n, *both_ways(*links.kept()), px, py))
     return sensed
